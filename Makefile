@@ -1,0 +1,26 @@
+# The README's commands. Each target creates the project environment (.venv) when it is missing.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: test venv bench clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+## make test: the CPU test suite (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures).
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+## make bench: data-loader throughput against a hand-written tf.data pipeline (prints one JSON line).
+bench: $(STAMP)
+	$(BIN)/python benchmarks/data_throughput.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache
