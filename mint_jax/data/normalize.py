@@ -1,0 +1,158 @@
+"""Normalisation statistics (openpi's `norm_stats.json` layout) and the normalisation modes.
+
+Statistics are per dimension over all frames: mean, std (population), q01, q99 of `state` and
+`actions` (canonical actions, see `standardize.py`). The file layout is exactly openpi's:
+
+    {"norm_stats": {"actions": {"mean": [...], "std": [...], "q01": [...], "q99": [...]},
+                    "state":   {...}},
+     "metadata": {...}}        # ours; openpi's loader ignores extra top-level keys
+
+Modes (formulas are openpi's, so values match its `Normalize`/`Unnormalize` bit for bit in fp64):
+    none       x
+    mean_std   (x - mean) / (std + 1e-6)
+    quantile   (x - q01) / (q99 - q01 + 1e-6) * 2 - 1      (optionally clipped to [-1, 1])
+Binary gripper dims (`binary_dims`) are never normalised.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+from mint_jax.errors import DataError
+
+MODES = ("none", "mean_std", "quantile")
+EPS = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class Stats:
+    mean: np.ndarray
+    std: np.ndarray
+    q01: np.ndarray
+    q99: np.ndarray
+
+    @staticmethod
+    def of(x: np.ndarray) -> "Stats":
+        """Statistics of frames `x` [N, D] (fp64 accumulation)."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] == 0:
+            raise ValueError(f"need frames [N, D] with N > 0, got shape {x.shape}")
+        return Stats(x.mean(0), x.std(0), np.quantile(x, 0.01, axis=0), np.quantile(x, 0.99, axis=0))
+
+    def to_json(self) -> dict:
+        return {k: [float(v) for v in getattr(self, k)] for k in ("mean", "std", "q01", "q99")}
+
+    @staticmethod
+    def from_json(d: dict, where: str = "") -> "Stats":
+        try:
+            arrs = {k: np.asarray(d[k], dtype=np.float64) for k in ("mean", "std", "q01", "q99")}
+        except KeyError as e:
+            raise DataError("norm stats entry lacks a field", path=where, key=str(e.args[0])) from None
+        dims = {k: a.shape for k, a in arrs.items()}
+        if len(set(dims.values())) != 1 or len(next(iter(dims.values()))) != 1:
+            raise DataError(f"norm stats fields must be vectors of one length, got {dims}", path=where)
+        return Stats(**arrs)
+
+    @property
+    def dim(self) -> int:
+        return int(self.mean.shape[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class NormStats:
+    """Statistics for `state` and `actions`, as stored in `norm_stats.json`."""
+
+    actions: Stats
+    state: Stats
+    metadata: dict = dataclasses.field(default_factory=dict, compare=False)
+
+    def save(self, path: str | os.PathLike) -> None:
+        payload = {"norm_stats": {"actions": self.actions.to_json(), "state": self.state.to_json()}}
+        if self.metadata:
+            payload["metadata"] = self.metadata
+        atomic_write_text(path, json.dumps(payload, indent=2))
+
+    @staticmethod
+    def load(path: str | os.PathLike) -> "NormStats":
+        path = str(path)
+        try:
+            d = json.loads(pathlib.Path(path).read_text())
+        except FileNotFoundError:
+            raise DataError("norm stats file not found", path=path) from None
+        except (OSError, json.JSONDecodeError) as e:
+            raise DataError(f"unreadable norm stats ({e})", path=path) from None
+        if "norm_stats" not in d:
+            raise DataError("not an openpi norm_stats.json (no top-level 'norm_stats')", path=path,
+                            key="norm_stats")
+        ns = d["norm_stats"]
+        for k in ("actions", "state"):
+            if k not in ns:
+                raise DataError("norm stats lack an entry", path=path, key=f"norm_stats/{k}")
+        return NormStats(Stats.from_json(ns["actions"], path), Stats.from_json(ns["state"], path),
+                         d.get("metadata", {}))
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write via a temporary file in the same folder + rename: never a half-written `path`."""
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _binary_mask(dim: int, binary_dims) -> np.ndarray:
+    mask = np.zeros(dim, dtype=bool)
+    for d in binary_dims:
+        mask[d] = True
+    return mask
+
+
+def normalize(x, stats: Stats | None, mode: str, *, binary_dims=(), clip: bool = False, xp=np):
+    """Normalise the last axis of `x`. `xp` is numpy, jax.numpy or tensorflow (graph-side use)."""
+    if mode not in MODES:
+        raise ValueError(f"unknown normalisation mode '{mode}' (known: {MODES})")
+    if mode == "none" or stats is None:
+        return x
+    dt = getattr(x, "dtype", np.float32)
+    f32 = lambda a: a.astype(np.float32) if xp is not np else a  # noqa: E731  (keep tf/jax in f32)
+    if mode == "mean_std":
+        y = (x - f32(stats.mean)) / f32(stats.std + EPS)
+    else:
+        y = (x - f32(stats.q01)) / f32(stats.q99 - stats.q01 + EPS) * 2.0 - 1.0
+        if clip:
+            y = xp.minimum(xp.maximum(y, -1.0), 1.0)
+    if len(binary_dims):
+        y = xp.where(_binary_mask(stats.dim, binary_dims), x, y)
+    return y if xp is not np else y.astype(dt, copy=False)
+
+
+def unnormalize(y, stats: Stats | None, mode: str, *, binary_dims=(), xp=np):
+    """Inverse of `normalize` (exact unless `clip` cut values off)."""
+    if mode not in MODES:
+        raise ValueError(f"unknown normalisation mode '{mode}' (known: {MODES})")
+    if mode == "none" or stats is None:
+        return y
+    f32 = lambda a: a.astype(np.float32) if xp is not np else a  # noqa: E731
+    if mode == "mean_std":
+        x = y * f32(stats.std + EPS) + f32(stats.mean)
+    else:
+        x = (y + 1.0) / 2.0 * f32(stats.q99 - stats.q01 + EPS) + f32(stats.q01)
+    if len(binary_dims):
+        x = xp.where(_binary_mask(stats.dim, binary_dims), y, x)
+    return x

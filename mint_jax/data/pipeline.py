@@ -1,0 +1,201 @@
+"""The tf.data input pipeline: RLDS mixture -> host-local batches of frames.
+
+Per dataset:  read files in parallel (this host's share) -> standardise -> check episodes ->
+              chunk actions (H) -> normalise -> flatten to frames [-> repeat]
+Then:         mix datasets by weight -> shuffle (images still JPEG) -> decode + resize -> batch -> prefetch
+
+A batch (host-local, leading axis = batch_size / process_count) is a dict of numpy arrays:
+
+    dataset, episode_id, language   bytes  [B]
+    step, episode_length            int32  [B]
+    state                           f32    [B, S]       normalised
+    actions                         f32    [B, H, 7]    canonical, normalised (gripper dim untouched)
+    action_is_pad                   bool   [B, H]       True past the episode end
+    images      {camera: uint8 [B, h, w, 3]}            absent in actions-only mode
+    image_masks {camera: bool [B]}                      False for missing / all-zero dummy views
+
+Deterministic for a given seed (ordered parallel maps, seeded file/frame shuffles and mixing).
+"""
+
+from __future__ import annotations
+
+import logging
+
+from mint_jax.data import standardize
+from mint_jax.data._tf import tf
+from mint_jax.data.chunking import chunk_actions
+from mint_jax.data.config import DataConfig
+from mint_jax.data.dataset import OpenedDataset, canonical_episodes, iterate_numpy, open_dataset
+from mint_jax.data.normalize import NormStats, normalize
+from mint_jax.errors import ConfigError, DataError
+
+log = logging.getLogger(__name__)
+
+
+def _short_episode_policy(eps, cfg: DataConfig):
+    h = cfg.horizon
+    if cfg.short_episodes == "drop":
+        return eps.filter(lambda ep: tf.shape(ep["actions"])[0] >= h)
+    if cfg.short_episodes == "pad":
+        return eps.filter(lambda ep: tf.shape(ep["actions"])[0] > 0)
+
+    def check(ep):
+        t = tf.shape(ep["actions"])[0]
+        ok = tf.debugging.Assert(t >= h, [standardize.ERROR_MARKER, ep["episode_id"], "episode has",
+                                          t, f"steps, fewer than the action horizon H={h} (set "
+                                          "short_episodes='drop' or 'pad' to accept such episodes)"])
+        with tf.control_dependencies([ok]):
+            return tf.identity(t) >= 0
+
+    return eps.filter(check)
+
+
+def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int):
+    with_images = not cfg.actions_only
+    mode = cfg.normalization
+
+    def fn(ep):
+        t = tf.shape(ep["actions"])[0]
+        chunks, is_pad = chunk_actions(ep["actions"], cfg.horizon, cfg.pad_mode, standardize.GRIPPER_DIMS)
+        chunks = normalize(chunks, stats and stats.actions, mode, binary_dims=standardize.GRIPPER_DIMS,
+                           clip=cfg.clip_normalized, xp=tf)
+        state = normalize(ep["state"], stats and stats.state, mode, clip=cfg.clip_normalized, xp=tf)
+        if state_dim > ds.state_dim:
+            state = tf.pad(state, [[0, 0], [0, state_dim - ds.state_dim]])
+        out = {
+            "dataset": tf.fill([t], ep["dataset"]),
+            "episode_id": tf.fill([t], ep["episode_id"]),
+            "step": ep["step"],
+            "episode_length": tf.fill([t], t),
+            "language": ep["language"],
+            "state": tf.ensure_shape(state, [None, state_dim]),
+            "actions": tf.ensure_shape(chunks, [None, cfg.horizon, standardize.ACTION_DIM]),
+            "action_is_pad": is_pad,
+        }
+        if with_images:
+            out["images"] = {cam: ep["images"].get(cam, tf.fill([t], "")) for cam in cfg.cameras}
+        return out
+
+    return fn
+
+
+def _decode_fn(cfg: DataConfig):
+    h, w = cfg.image_size
+
+    def decode_one(jpeg):
+        img = tf.io.decode_jpeg(jpeg, channels=3)
+        same = (tf.shape(img)[0] == h) & (tf.shape(img)[1] == w)
+        img = tf.cond(same, lambda: img, lambda: tf.cast(tf.clip_by_value(tf.round(
+            tf.image.resize(img, (h, w), method="bilinear", antialias=True)), 0, 255), tf.uint8))
+        return tf.ensure_shape(img, [h, w, 3])
+
+    def fn(frame):
+        images, masks = {}, {}
+        for cam, jpeg in frame["images"].items():
+            present = tf.strings.length(jpeg) > 0
+            img = tf.cond(present, lambda j=jpeg: decode_one(j), lambda: tf.zeros([h, w, 3], tf.uint8))
+            images[cam] = img
+            # Bridge pads missing views with all-zero JPEGs (and its has_image_* flags lie).
+            masks[cam] = present & (tf.reduce_max(img) > 0)
+        return {**frame, "images": images, "image_masks": masks}
+
+    return fn
+
+
+def resolve_norm_stats(datasets: list[OpenedDataset], cfg: DataConfig) -> list[NormStats | None]:
+    """Load each dataset's statistics (or compute them once, with a progress bar)."""
+    from mint_jax.data.stats import compute_norm_stats
+
+    out = []
+    for d in datasets:
+        if cfg.normalization == "none":
+            out.append(None)
+            continue
+        if d.spec.norm_stats:
+            st = NormStats.load(d.spec.norm_stats)
+        else:
+            log.warning("no norm_stats for %s: computing them now (precompute with `mint data stats`)",
+                        d.source.directory)
+            st = compute_norm_stats([d])
+        if st.state.dim != d.state_dim or st.actions.dim != standardize.ACTION_DIM:
+            raise DataError(f"statistics have state/action sizes {st.state.dim}/{st.actions.dim}, "
+                            f"but {d.name} has {d.state_dim}/{standardize.ACTION_DIM}",
+                            path=d.spec.norm_stats or str(d.source.directory))
+        out.append(st)
+    return out
+
+
+class Loader:
+    """Host-local batches from a `DataConfig`; iterate for numpy dicts, or `global_batches(...)`.
+
+    `process_index` / `process_count` default to JAX's (`jax.process_index()` / `process_count()`).
+    """
+
+    def __init__(self, cfg: DataConfig, *, process_index: int | None = None,
+                 process_count: int | None = None, norm_stats: list[NormStats | None] | None = None):
+        if process_index is None or process_count is None:
+            import jax
+
+            process_index, process_count = jax.process_index(), jax.process_count()
+        if cfg.batch_size % process_count:
+            raise ConfigError(f"global batch_size {cfg.batch_size} is not divisible by "
+                              f"{process_count} processes")
+        self.cfg = cfg
+        self.process_index, self.process_count = process_index, process_count
+        self.local_batch_size = cfg.batch_size // process_count
+        self.datasets = [open_dataset(s) for s in cfg.datasets]
+        dims = {d.name: d.state_dim for d in self.datasets}
+        self.state_dim = cfg.state_dim or max(dims.values())
+        if cfg.state_dim is None and len(set(dims.values())) > 1:
+            raise ConfigError(f"datasets have different state sizes {dims}: set DataConfig.state_dim "
+                              f"(e.g. {max(dims.values())}) to zero-pad them to one size")
+        if any(v > self.state_dim for v in dims.values()):
+            raise ConfigError(f"DataConfig.state_dim={cfg.state_dim} is smaller than a dataset's state {dims}")
+        self.norm_stats = norm_stats if norm_stats is not None else resolve_norm_stats(self.datasets, cfg)
+        self.files = [f for d in self.datasets for f in d.source.files]
+        self.dataset = self._build()
+
+    def _build(self) -> tf.data.Dataset:
+        cfg = self.cfg
+        seed = cfg.seed + 7919 * self.process_index
+        streams = []
+        for i, (d, st) in enumerate(zip(self.datasets, self.norm_stats)):
+            eps = canonical_episodes(d, with_images=not cfg.actions_only, shuffle=cfg.shuffle,
+                                     seed=seed + i, process_index=self.process_index,
+                                     process_count=self.process_count,
+                                     parallel_reads=cfg.parallel_reads)
+            eps = _short_episode_policy(eps, cfg)
+            frames = eps.map(_frames_fn(d, st, cfg, self.state_dim),
+                             num_parallel_calls=tf.data.AUTOTUNE, deterministic=True).unbatch()
+            streams.append(frames.repeat() if cfg.repeat else frames)
+        if len(streams) == 1:
+            ds = streams[0]
+        else:
+            total = sum(s.weight for s in cfg.datasets)
+            ds = tf.data.Dataset.sample_from_datasets(
+                streams, weights=[s.weight / total for s in cfg.datasets], seed=seed,
+                stop_on_empty_dataset=False)
+        if cfg.shuffle:
+            ds = ds.shuffle(cfg.shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
+        if not cfg.actions_only:
+            ds = ds.map(_decode_fn(cfg), num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+        ds = ds.batch(self.local_batch_size, drop_remainder=cfg.repeat,
+                      num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+        options = tf.data.Options()
+        options.deterministic = True
+        options.experimental_optimization.map_parallelization = True
+        return ds.with_options(options).prefetch(cfg.prefetch)
+
+    def __iter__(self):
+        return iterate_numpy(self.dataset, self.files)
+
+    def global_batches(self, sharding):
+        """Yield batches as global `jax.Array`s laid out by `sharding` (see `multihost.py`)."""
+        from mint_jax.data.multihost import to_global_batch
+
+        for batch in self:
+            yield to_global_batch(batch, sharding)
+
+
+def make_loader(cfg: DataConfig, **kw) -> Loader:
+    return Loader(cfg, **kw)
