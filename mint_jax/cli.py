@@ -1,0 +1,129 @@
+"""The `mint` command.
+
+    mint data inspect --dataset DIR [--json] [--plot PNG]
+    mint data stats   --dataset DIR [--dataset DIR ...] --out norm_stats.json
+
+Bad input ends with one `mint: error: ...` line naming the file/key/episode, exit status 2, and no
+traceback (set MINT_DEBUG=1 for one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _key_mapping(pairs):
+    out = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise SystemExit(f"mint: error: --keys expects NAME=PATH pairs, got '{p}'")
+        k, v = p.split("=", 1)
+        out[k] = v
+    return out or None
+
+
+def _specs(args):
+    from mint_jax.data.config import DatasetSpec
+
+    return [DatasetSpec(path=p, split=args.split, layout=args.layout, keys=_key_mapping(args.keys),
+                        gripper_open=args.gripper_open, gripper_closed=args.gripper_closed)
+            for p in args.dataset]
+
+
+def cmd_data_inspect(args) -> int:
+    from mint_jax.data.dataset import open_dataset
+    from mint_jax.data.summary import plot_dataset, summarize
+
+    ds = open_dataset(_specs(args)[0])
+    info = summarize(ds, progress=not args.json)
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    print(f"{info['dataset']} ({info['layout']} layout) at {info['path']}, split '{info['split']}'")
+    print(f"  episodes {info['num_episodes']}, steps {info['num_steps']}, frames {info['num_frames']} "
+          f"(episode length {info['episode_length']['min']}-{info['episode_length']['max']}, "
+          f"mean {info['episode_length']['mean']:.1f}); {info['num_files']} files")
+    print(f"  cameras {info['cameras']}, state dim {info['state_dim']}")
+    print(f"  {info['num_instructions']} instructions, e.g.:")
+    for s in info["sample_instructions"]:
+        print(f"    - {s!r}")
+    print("  features:")
+    for k, v in info["features"].items():
+        enc = f" {v['encoding']}" if "encoding" in v else ""
+        print(f"    {k:42s} {v['dtype']:8s} {tuple(v['shape'])}{enc}")
+    out = args.plot or f"{info['dataset']}_{info['split']}_inspect.png"
+    print(f"  plot: {plot_dataset(ds, out)}")
+    return 0
+
+
+def cmd_data_stats(args) -> int:
+    from mint_jax.data.dataset import open_dataset
+    from mint_jax.data.stats import compute_norm_stats
+
+    datasets = [open_dataset(s) for s in _specs(args)]
+    stats = compute_norm_stats(datasets)
+    stats.save(args.out)
+    print(f"wrote {args.out}: {stats.metadata['num_frames']} frames from "
+          f"{', '.join(d.name for d in datasets)}")
+    return 0
+
+
+def _add_dataset_args(p, multiple: bool):
+    p.add_argument("--dataset", required=True, action="append" if multiple else None,
+                   help="RLDS dataset folder (e.g. .../bridge_dataset or .../libero_10_no_noops)"
+                   + (" (repeat for several)" if multiple else ""))
+    p.add_argument("--split", default="train", help="TFDS split, slices allowed (default: train)")
+    p.add_argument("--layout", default="auto", help="auto | bridge | libero | generic")
+    p.add_argument("--keys", nargs="*", metavar="NAME=PATH",
+                   help="generic layout: action=... state=... [language=...] [image.CAM=...] "
+                   "(paths inside steps, '/'-separated)")
+    p.add_argument("--gripper-open", type=float, default=1.0, help="generic: raw gripper value for open")
+    p.add_argument("--gripper-closed", type=float, default=0.0,
+                   help="generic: raw gripper value for closed")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mint", description="MINT in JAX: data, training, evaluation.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    data = sub.add_parser("data", help="inspect RLDS datasets, compute normalisation statistics")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+
+    p = dsub.add_parser("inspect", help="schema, sizes, sample instructions (+ a PNG of frames/actions)")
+    _add_dataset_args(p, multiple=False)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead (no plot)")
+    p.add_argument("--plot", help="PNG path (default: ./<dataset>_<split>_inspect.png)")
+    p.set_defaults(func=cmd_data_inspect, dataset_list=False)
+
+    p = dsub.add_parser("stats", help="mean/std/q01/q99 of state and actions -> norm_stats.json")
+    _add_dataset_args(p, multiple=True)
+    p.add_argument("--out", required=True, help="output JSON (openpi norm_stats.json layout)")
+    p.set_defaults(func=cmd_data_stats)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if isinstance(getattr(args, "dataset", None), str):
+        args.dataset = [args.dataset]
+    from mint_jax.errors import MintError
+
+    try:
+        return args.func(args)
+    except MintError as e:
+        if os.environ.get("MINT_DEBUG"):
+            raise
+        print(f"mint: error: {e}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `mint ... | head`
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        print("mint: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
