@@ -59,7 +59,8 @@ def translate_tf_error(err: Exception, files, directory=None) -> DataError:
     msg = getattr(err, "message", None) or str(err)
     by_name = {pathlib.Path(f).name: str(f) for f in files}
     if standardize.ERROR_MARKER in msg:
-        fields = _BRACKETS.findall(msg.split(standardize.ERROR_MARKER, 1)[1])
+        # TF's Assert message: "... [MARKER] [episode] [reason...]\n\t [[{{node ...}}]] [Op:...]"
+        fields = _BRACKETS.findall(msg.split(standardize.ERROR_MARKER, 1)[1].split("\n", 1)[0])
         episode = fields[0] if fields else None
         reason = " ".join(f.strip() for f in fields[1:]) or "invalid episode"
         fname = episode.split("__")[0] if episode else None
