@@ -62,7 +62,7 @@ def translate_tf_error(err: Exception, files, directory=None) -> DataError:
         # TF's Assert message: "... [MARKER] [episode] [reason...]\n\t [[{{node ...}}]] [Op:...]"
         fields = _BRACKETS.findall(msg.split(standardize.ERROR_MARKER, 1)[1].split("\n", 1)[0])
         episode = fields[0] if fields else None
-        reason = " ".join(f.strip() for f in fields[1:]) or "invalid episode"
+        reason = " ".join(f.strip() for f in fields[1:]).replace("\\'", "'") or "invalid episode"
         fname = episode.split("__")[0] if episode else None
         return DataError(reason, path=by_name.get(fname, str(directory or "")), episode=episode)
     if isinstance(err, tf.errors.DataLossError) or "record" in msg.lower() or "parse" in msg.lower():
