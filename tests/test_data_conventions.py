@@ -334,3 +334,30 @@ def test_generic_layout_default_gripper_differs_from_libero():
             np.testing.assert_array_equal(eps[eid]["actions"][:, 6], libero[eid]["actions"][:, 6])
     for eid in libero:  # only the gripper changes
         np.testing.assert_array_equal(eps[eid]["actions"][:, :6], libero[eid]["actions"][:, :6])
+
+
+# ------------------------------------------------------------------- binarisation, synthetic
+
+
+def _random_gripper(rng, n_transitions=6):
+    """Definite plateaus (near 1 or near 0) joined by runs of 1..4 in-between values; ends definite."""
+    g, state = [], int(rng.integers(0, 2))
+    for _ in range(n_transitions):
+        n = int(rng.integers(1, 6))
+        g += list(rng.uniform(0.96, 1.0, n) if state else rng.uniform(0.0, 0.04, n))
+        state = 1 - state
+        g += list(rng.uniform(0.06, 0.94, rng.integers(1, 5)))
+    g += [float(state)] * int(rng.integers(1, 4))
+    return np.asarray(g, np.float32)
+
+
+def test_binarize_matches_octo_on_longer_transitions():
+    """The fixture has one in-between value per transition; real Bridge has runs of a few."""
+    from mint_jax.data._tf import tf
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        g = _random_gripper(rng)
+        got = standardize._binarize_tf(tf.constant(g), tf).numpy()
+        np.testing.assert_array_equal(got, ref.octo_binarize(g), err_msg=str(g))
+        assert set(np.unique(got).tolist()) <= {0.0, 1.0}

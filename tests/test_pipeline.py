@@ -69,7 +69,9 @@ def test_same_seed_same_batches(seeded_batches):
 
 def test_different_seed_different_order(seeded_batches):
     first, _, other = seeded_batches
-    order = lambda bs: [(e, int(s)) for b in bs for e, s in zip(b["episode_id"], b["step"])]  # noqa: E731
+    def order(bs):
+        return [(e, int(s)) for b in bs for e, s in zip(b["episode_id"], b["step"])]
+
     assert order(first) != order(other)
 
 

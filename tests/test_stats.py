@@ -87,8 +87,8 @@ def test_same_state_dim_datasets_pool_all_frames():
     nsp = sum(len(e["actions"]) for e in ref.canonical(ref.LIBERO_SPATIAL).values())
     assert both.metadata["num_frames"] == n10 + nsp == 181 + 167
     # Frame-weighted pooling: the pooled mean is the frame-weighted mean of the two.
-    np.testing.assert_allclose(both.actions.mean, (n10 * a.actions.mean + nsp * b.actions.mean) / (n10 + nsp),
-                               rtol=1e-9, atol=1e-12)
+    pooled_mean = (n10 * a.actions.mean + nsp * b.actions.mean) / (n10 + nsp)
+    np.testing.assert_allclose(both.actions.mean, pooled_mean, rtol=1e-9, atol=1e-12)
     assert not np.allclose(both.state.q99, a.state.q99) or not np.allclose(both.state.q01, a.state.q01)
     assert [d["name"] for d in both.metadata["datasets"]] == ["liber_o10", "libero_spatial"]
 

@@ -82,6 +82,12 @@ class DataConfig:
             raise ConfigError(f"DataConfig.horizon must be >= 1, got {self.horizon}")
         if self.batch_size < 1:
             raise ConfigError(f"DataConfig.batch_size must be >= 1, got {self.batch_size}")
+        if self.state_dim is not None and self.state_dim < 1:
+            raise ConfigError(f"DataConfig.state_dim must be None or >= 1, got {self.state_dim}")
+        if len(self.image_size) != 2 or min(self.image_size) < 1:
+            raise ConfigError(f"DataConfig.image_size must be (height, width) >= 1, got {self.image_size}")
+        if self.shuffle_buffer < 1:
+            raise ConfigError(f"DataConfig.shuffle_buffer must be >= 1, got {self.shuffle_buffer}")
         if any(d.weight <= 0 for d in self.datasets):
             raise ConfigError(f"dataset weights must be > 0, got {[d.weight for d in self.datasets]}")
 

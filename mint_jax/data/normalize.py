@@ -148,6 +148,7 @@ def unnormalize(y, stats: Stats | None, mode: str, *, binary_dims=(), xp=np):
         raise ValueError(f"unknown normalisation mode '{mode}' (known: {MODES})")
     if mode == "none" or stats is None:
         return y
+    dt = getattr(y, "dtype", np.float32)
     f32 = lambda a: a.astype(np.float32) if xp is not np else a  # noqa: E731
     if mode == "mean_std":
         x = y * f32(stats.std + EPS) + f32(stats.mean)
@@ -155,4 +156,4 @@ def unnormalize(y, stats: Stats | None, mode: str, *, binary_dims=(), xp=np):
         x = (y + 1.0) / 2.0 * f32(stats.q99 - stats.q01 + EPS) + f32(stats.q01)
     if len(binary_dims):
         x = xp.where(_binary_mask(stats.dim, binary_dims), y, x)
-    return x
+    return x if xp is not np else x.astype(dt, copy=False)

@@ -145,12 +145,18 @@ class Loader:
         self.local_batch_size = cfg.batch_size // process_count
         self.datasets = [open_dataset(s) for s in cfg.datasets]
         dims = {d.name: d.state_dim for d in self.datasets}
-        self.state_dim = cfg.state_dim or max(dims.values())
+        self.state_dim = max(dims.values()) if cfg.state_dim is None else cfg.state_dim
         if cfg.state_dim is None and len(set(dims.values())) > 1:
             raise ConfigError(f"datasets have different state sizes {dims}: set DataConfig.state_dim "
                               f"(e.g. {max(dims.values())}) to zero-pad them to one size")
         if any(v > self.state_dim for v in dims.values()):
             raise ConfigError(f"DataConfig.state_dim={cfg.state_dim} is smaller than a dataset's state {dims}")
+        if not cfg.actions_only:
+            known = {c for d in self.datasets for c in d.layout.cameras}
+            unknown = [c for c in cfg.cameras if c not in known]
+            if unknown:
+                raise ConfigError(f"DataConfig.cameras {unknown} exist in none of the datasets "
+                                  f"(they have {sorted(known)})")
         self.norm_stats = norm_stats if norm_stats is not None else resolve_norm_stats(self.datasets, cfg)
         self.files = [f for d in self.datasets for f in d.source.files]
         self.dataset = self._build()
