@@ -17,6 +17,7 @@ import pytest
 from mint_jax.data import DataConfig, DatasetSpec, Loader, standardize
 from mint_jax.data.dataset import canonical_episodes, iterate_numpy, open_dataset
 from mint_jax.data.standardize import generic_layout, get_layout, to_dataset_actions
+from mint_jax.errors import ConfigError
 from tests import rlds_reference as ref
 from tests.fixtures import rlds_path
 
@@ -272,16 +273,28 @@ def test_bridge_has_image_flags_ignored(bridge_image_frames):
 
 
 def test_libero_missing_camera_is_zeros_and_masked():
-    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(ref.LIBERO_SPATIAL))),), horizon=2,
+    # Mixed with Bridge (which has a 'secondary' view), LIBERO frames get zeros + mask False there.
+    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(ref.LIBERO_SPATIAL))),
+                               DatasetSpec(str(rlds_path(ref.BRIDGE)))), horizon=2, state_dim=8,
                      batch_size=64, normalization="none", actions_only=False, shuffle=False,
                      repeat=False, cameras=("primary", "secondary", "wrist"), image_size=(64, 64))
     frames = ref.frames_of(Loader(cfg, process_index=0, process_count=1))
-    assert len(frames) == sum(len(e["actions"]) for e in ref.canonical(ref.LIBERO_SPATIAL).values())
-    for f in frames.values():
+    libero = {k: f for k, f in frames.items() if f["dataset"] == b"libero_spatial"}
+    assert len(libero) == sum(len(e["actions"]) for e in ref.canonical(ref.LIBERO_SPATIAL).values())
+    assert len(frames) > len(libero)
+    for f in libero.values():
         assert f["image_masks"]["primary"] and f["image_masks"]["wrist"]
         assert not f["image_masks"]["secondary"]
         assert f["images"]["secondary"].shape == (64, 64, 3) and not f["images"]["secondary"].any()
         assert f["images"]["primary"].any()
+    assert any(f["image_masks"]["secondary"] for f in frames.values() if f["dataset"] == b"bridge_dataset")
+
+
+def test_camera_in_no_dataset_is_an_error():
+    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(ref.LIBERO_SPATIAL))),),
+                     cameras=("primary", "secondary"), normalization="none")
+    with pytest.raises(ConfigError, match="secondary"):
+        Loader(cfg, process_index=0, process_count=1)
 
 
 # ----------------------------------------------------------------------------- generic layout
