@@ -30,8 +30,10 @@ What it measures
 Measurement
     For each (case, pipeline) and each of `--repeats` rounds (mint and baseline alternate): build a
     fresh iterator, skip `--warmup` batches (this includes filling the 10k-frame shuffle buffer),
-    then time a fixed number of batches. The median over rounds is reported; ratio = mint/baseline.
-    Progress goes to stderr; stdout gets exactly one JSON line.
+    then time a fixed number of batches. The median over rounds is reported; ratio = mint/baseline
+    (of frames/s). The process CPU time per frame (all threads, user + sys) is reported too: it is
+    less sensitive than wall time to other processes sharing the cores (`host.loadavg_1m_*` tells
+    whether there were any). Progress goes to stderr; stdout gets exactly one JSON line.
 
 Run
     .venv/bin/python benchmarks/data_throughput.py            # ~2-3 min on 2 CPU cores
@@ -51,6 +53,7 @@ import json
 import os
 import pathlib
 import platform
+import resource
 import statistics
 import sys
 import time
@@ -228,24 +231,28 @@ def check_same_frames(name, path, stats, decoded) -> bool:
     return ok
 
 
-def time_run(make_iter, warmup: int, n: int) -> tuple[float, float]:
-    """(frames/s over n timed batches, seconds spent in warm-up) for a fresh iterator."""
+def _cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)  # all threads of this process (tf.data's included)
+    return ru.ru_utime + ru.ru_stime
+
+
+def time_run(make_iter, warmup: int, n: int) -> tuple[float, float, float]:
+    """(frames/s, process CPU microseconds per frame) over n timed batches of a fresh iterator, and
+    the seconds its warm-up took. CPU time per frame is less sensitive than wall time to other
+    processes competing for the cores."""
     t0 = time.perf_counter()
     it = make_iter()
-    bs = None
     for _ in range(warmup):
         batch = next(it)
-        bs = len(batch["actions"])
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), _cpu_s()
     frames = 0
     for _ in range(n):
         batch = next(it)
         frames += len(batch["actions"])
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), _cpu_s()
     del it, batch
     gc.collect()
-    assert bs is None or bs > 0
-    return frames / (t2 - t1), t1 - t0
+    return frames / (t2 - t1), 1e6 * (c2 - c1) / frames, t1 - t0
 
 
 def host_info() -> dict:
@@ -262,7 +269,8 @@ def host_info() -> dict:
     except AttributeError:
         usable = os.cpu_count()
     return {"cpu_count": os.cpu_count(), "cpus_usable": usable, "cpu_model": cpu_model,
-            "platform": platform.platform(), "python": platform.python_version()}
+            "platform": platform.platform(), "python": platform.python_version(),
+            "loadavg_1m_start": round(os.getloadavg()[0], 2)}
 
 
 def main(argv=None) -> int:
@@ -276,19 +284,20 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=None, help="timed rounds per pipeline (default 3; 1 with --quick)")
     p.add_argument("--warmup", type=int, default=5, help="untimed batches after building the iterator")
     p.add_argument("--frames-actions", type=int, default=None,
-                   help="frames timed per round, actions-only (default 96000; 9600 with --quick)")
+                   help="frames timed per round, actions-only (default 160000; 9600 with --quick)")
     p.add_argument("--frames-decoded", type=int, default=None,
-                   help="frames timed per round, decoded (default 4480; 640 with --quick)")
+                   help="frames timed per round, decoded (default 1600; 640 with --quick)")
     p.add_argument("--no-check", action="store_true", help="skip the baseline-equals-mint output check")
     args = p.parse_args(argv)
 
     repeats = args.repeats or (1 if args.quick else 3)
-    frames_actions = args.frames_actions or (9_600 if args.quick else 96_000)
-    frames_decoded = args.frames_decoded or (640 if args.quick else 4_480)
+    frames_actions = args.frames_actions or (9_600 if args.quick else 160_000)
+    frames_decoded = args.frames_decoded or (640 if args.quick else 1_600)
     bs = args.batch_size
     n_batches = {"actions_only": max(1, frames_actions // bs), "decoded_224": max(1, frames_decoded // bs)}
 
     t_start = time.perf_counter()
+    host = host_info()  # before any work: the load average then is other processes' load
     datasets = {"bridge": args.bridge, "libero": args.libero}
     stats = {}
     for name, path in datasets.items():
@@ -310,19 +319,23 @@ def main(argv=None) -> int:
             makers = {"mint": lambda: iter(loader), "baseline": lambda: base.as_numpy_iterator()}
             runs = {"mint": [], "baseline": []}
             warm = {"mint": [], "baseline": []}
+            cpu = {"mint": [], "baseline": []}
             for r in range(repeats):
                 order = ("mint", "baseline") if r % 2 == 0 else ("baseline", "mint")
                 for which in order:
-                    fps, w = time_run(makers[which], args.warmup, n_batches[mode])
+                    fps, cpu_us, w = time_run(makers[which], args.warmup, n_batches[mode])
                     runs[which].append(fps)
+                    cpu[which].append(cpu_us)
                     warm[which].append(w)
                     log(f"[{key}] round {r + 1}/{repeats} {which:8s} {fps:10.1f} frames/s "
-                        f"(warm-up {w:.2f}s, {n_batches[mode]} batches)")
+                        f"{cpu_us:8.1f} cpu-us/frame (warm-up {w:.2f}s, {n_batches[mode]} batches)")
             m, b = statistics.median(runs["mint"]), statistics.median(runs["baseline"])
             cases.append({"dataset": name, "mode": mode, "mint_fps": round(m, 1),
                           "baseline_fps": round(b, 1), "ratio": round(m / b, 3),
                           "mint_runs": [round(x, 1) for x in runs["mint"]],
                           "baseline_runs": [round(x, 1) for x in runs["baseline"]],
+                          "mint_cpu_us_per_frame": round(statistics.median(cpu["mint"]), 1),
+                          "baseline_cpu_us_per_frame": round(statistics.median(cpu["baseline"]), 1),
                           "timed_batches": n_batches[mode],
                           "warmup_s": {k: round(statistics.median(v), 2) for k, v in warm.items()}})
             log(f"[{key}] mint {m:.1f} / baseline {b:.1f} frames/s -> ratio {m / b:.3f}")
@@ -331,7 +344,7 @@ def main(argv=None) -> int:
 
     result = {
         "benchmark": "data_throughput",
-        "host": host_info(),
+        "host": {**host, "loadavg_1m_end": round(os.getloadavg()[0], 2)},
         "tf_version": tf.__version__,
         "numpy_version": np.__version__,
         "batch_size": bs,
