@@ -185,11 +185,15 @@ class Loader:
             ds = ds.shuffle(cfg.shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
         if not cfg.actions_only:
             ds = ds.map(_decode_fn(cfg), num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
-        ds = ds.batch(self.local_batch_size, drop_remainder=cfg.repeat,
-                      num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+        ds = ds.batch(self.local_batch_size, drop_remainder=cfg.repeat)
         options = tf.data.Options()
         options.deterministic = True
-        options.experimental_optimization.map_parallelization = True
+        opt = options.experimental_optimization
+        opt.map_parallelization = True
+        # parse -> standardise -> check -> chunk/normalise are separate maps for readability;
+        # fusing them removes per-element hand-offs between stages (measured: benchmarks/).
+        opt.map_fusion = True
+        opt.filter_fusion = True
         return ds.with_options(options).prefetch(cfg.prefetch)
 
     def __iter__(self):

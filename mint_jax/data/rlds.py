@@ -190,8 +190,7 @@ def read_episodes(source: RldsSource, keys, *, shuffle: bool = False, seed: int 
 
     def records(path, name, skip, take):
         recs = tf.data.TFRecordDataset(path, buffer_size=8 << 20).skip(skip).take(take)
-        idx = tf.data.Dataset.range(skip, skip + take)
-        return tf.data.Dataset.zip((idx, recs)).map(lambda i, r: (name, i, r))
+        return recs.enumerate(start=skip).map(lambda i, r: (name, i, r))
 
     ds = ds.interleave(records, cycle_length=max(1, min(parallel_reads, len(files))), block_length=1,
                        num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
