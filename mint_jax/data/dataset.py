@@ -42,12 +42,14 @@ def open_dataset(spec: DatasetSpec | str) -> OpenedDataset:
 
 def canonical_episodes(ds: OpenedDataset, *, with_images: bool, shuffle: bool = False, seed: int = 0,
                        process_index: int = 0, process_count: int = 1,
-                       parallel_reads: int = 16) -> tf.data.Dataset:
-    """Episodes in the canonical schema (`standardize.py`), images still JPEG bytes."""
-    raw = rlds.read_episodes(ds.source, standardize.read_keys(ds.layout, with_images),
+                       parallel_reads: int = 16, cameras=None) -> tf.data.Dataset:
+    """Episodes in the canonical schema (`standardize.py`), images still JPEG bytes.
+
+    `cameras` restricts the views that are read (default: all of the layout's)."""
+    raw = rlds.read_episodes(ds.source, standardize.read_keys(ds.layout, with_images, cameras),
                              shuffle=shuffle, seed=seed, process_index=process_index,
                              process_count=process_count, parallel_reads=parallel_reads)
-    fn = standardize.make_standardize_fn(ds.layout, ds.name, with_images=with_images)
+    fn = standardize.make_standardize_fn(ds.layout, ds.name, with_images=with_images, cameras=cameras)
     return raw.map(fn, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
 
 

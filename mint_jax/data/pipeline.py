@@ -169,7 +169,7 @@ class Loader:
             eps = canonical_episodes(d, with_images=not cfg.actions_only, shuffle=cfg.shuffle,
                                      seed=seed + i, process_index=self.process_index,
                                      process_count=self.process_count,
-                                     parallel_reads=cfg.parallel_reads)
+                                     parallel_reads=cfg.parallel_reads, cameras=cfg.cameras)
             eps = _short_episode_policy(eps, cfg)
             frames = eps.map(_frames_fn(d, st, cfg, self.state_dim),
                              num_parallel_calls=tf.data.AUTOTUNE, deterministic=True).unbatch()

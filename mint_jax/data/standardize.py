@@ -209,13 +209,20 @@ def _binarize_tf(g, tf):
     return tf.where(definite | (n == 0), value, filled)
 
 
-def read_keys(layout: Layout, with_images: bool) -> list[str]:
-    """The `steps` keys a pipeline must parse for `layout`."""
+def used_cameras(layout: Layout, with_images: bool, cameras=None) -> dict:
+    """Canonical camera -> key for the cameras a pipeline uses (all of the layout's if None)."""
+    if not with_images:
+        return {}
+    return {c: k for c, k in layout.cameras.items() if cameras is None or c in cameras}
+
+
+def read_keys(layout: Layout, with_images: bool, cameras=None) -> list[str]:
+    """The `steps` keys a pipeline must parse for `layout` (unused cameras are never copied)."""
     keys = [layout.action_key, layout.state_key] + ([layout.language_key] if layout.language_key else [])
-    return keys + (list(layout.cameras.values()) if with_images else [])
+    return keys + list(used_cameras(layout, with_images, cameras).values())
 
 
-def make_standardize_fn(layout: Layout, dataset_name: str, *, with_images: bool = True):
+def make_standardize_fn(layout: Layout, dataset_name: str, *, with_images: bool = True, cameras=None):
     """A tf.data map function: episode from `rlds.read_episodes` -> canonical episode."""
     from mint_jax.data._tf import tf
 
@@ -243,7 +250,7 @@ def make_standardize_fn(layout: Layout, dataset_name: str, *, with_images: bool 
             "actions": tf.concat([raw[:, :-1], g[:, None]], axis=-1),
         }
         if with_images:
-            out["images"] = {cam: steps[key] for cam, key in layout.cameras.items()}
+            out["images"] = {c: steps[k] for c, k in used_cameras(layout, True, cameras).items()}
         if layout.drop_last_step:
             t = tf.maximum(t - 1, 0)
             out = tf.nest.map_structure(lambda x: x[:t], out)
