@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_dataset_args(p, multiple=False)
     p.add_argument("--json", action="store_true", help="print one JSON object instead (no plot)")
     p.add_argument("--plot", help="PNG path (default: ./<dataset>_<split>_inspect.png)")
-    p.set_defaults(func=cmd_data_inspect, dataset_list=False)
+    p.set_defaults(func=cmd_data_inspect)
 
     p = dsub.add_parser("stats", help="mean/std/q01/q99 of state and actions -> norm_stats.json")
     _add_dataset_args(p, multiple=True)

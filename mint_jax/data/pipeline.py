@@ -205,7 +205,3 @@ class Loader:
 
         for batch in self:
             yield to_global_batch(batch, sharding)
-
-
-def make_loader(cfg: DataConfig, **kw) -> Loader:
-    return Loader(cfg, **kw)

@@ -277,10 +277,3 @@ def to_dataset_actions(actions, layout: Layout):
         import jax.numpy as jnp
         return jnp.concatenate([actions[..., :-1], g], axis=-1)
     return np.concatenate([actions[..., :-1], g], axis=-1)
-
-
-def from_dataset_actions(raw, layout: Layout):
-    """The dataset's raw actions (..., 7) -> canonical (numpy), the per-step part of standardise."""
-    raw = np.asarray(raw, dtype=np.float32)
-    g = layout.gripper.to_canonical(raw[..., -1:])
-    return np.concatenate([raw[..., :-1], g], axis=-1).astype(np.float32)
