@@ -1,7 +1,8 @@
 """The tf.data input pipeline: RLDS mixture -> host-local batches of frames.
 
-Per dataset:  read files in parallel (this host's share) -> standardise -> check episodes ->
-              chunk actions (H) -> normalise -> flatten to frames [-> repeat]
+Per dataset:  read files in parallel (this host's share; file list shuffled [and repeated]) ->
+              one map per episode: parse -> standardise -> check -> chunk actions (H) -> normalise
+              -> flatten to frames
 Then:         mix datasets by weight -> shuffle (images still JPEG) -> decode + resize -> batch -> prefetch
 
 A batch (host-local, leading axis = batch_size / process_count) is a dict of numpy arrays:
@@ -20,37 +21,53 @@ Deterministic for a given seed (ordered parallel maps, seeded file/frame shuffle
 from __future__ import annotations
 
 import logging
+import pathlib
 
-from mint_jax.data import standardize
+import numpy as np
+
+from mint_jax.data import rlds, standardize
 from mint_jax.data._tf import tf
 from mint_jax.data.chunking import chunk_actions
 from mint_jax.data.config import DataConfig
-from mint_jax.data.dataset import OpenedDataset, canonical_episodes, iterate_numpy, open_dataset
+from mint_jax.data.dataset import OpenedDataset, iterate_numpy, open_dataset
 from mint_jax.data.normalize import NormStats, normalize
 from mint_jax.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
 
 
-def _short_episode_policy(eps, cfg: DataConfig):
+_PER_STEP = ("step", "language", "state", "actions", "images")
+
+
+def _short_episode_policy(ep, cfg: DataConfig):
+    """Apply `cfg.short_episodes` to one canonical episode (inside the per-episode map).
+
+    'drop' keeps no frames of an episode shorter than H; 'pad' keeps every non-empty one (an empty
+    episode has no frames anyway); 'error' stops with the episode's id.
+    """
     h = cfg.horizon
-    if cfg.short_episodes == "drop":
-        return eps.filter(lambda ep: tf.shape(ep["actions"])[0] >= h)
+    t = tf.shape(ep["actions"])[0]
     if cfg.short_episodes == "pad":
-        return eps.filter(lambda ep: tf.shape(ep["actions"])[0] > 0)
+        return ep
+    if cfg.short_episodes == "drop":
+        n = tf.where(t >= h, t, 0)
+        return {k: (tf.nest.map_structure(lambda x: x[:n], v) if k in _PER_STEP else v)
+                for k, v in ep.items()}
+    ok = tf.debugging.Assert(t >= h, [standardize.ERROR_MARKER, ep["episode_id"], "episode has",
+                                      t, f"steps, fewer than the action horizon H={h} (set "
+                                      "short_episodes='drop' or 'pad' to accept such episodes)"])
+    with tf.control_dependencies([ok]):
+        return {**ep, "actions": tf.identity(ep["actions"])}
 
-    def check(ep):
-        t = tf.shape(ep["actions"])[0]
-        ok = tf.debugging.Assert(t >= h, [standardize.ERROR_MARKER, ep["episode_id"], "episode has",
-                                          t, f"steps, fewer than the action horizon H={h} (set "
-                                          "short_episodes='drop' or 'pad' to accept such episodes)"])
-        with tf.control_dependencies([ok]):
-            return tf.identity(t) >= 0
 
-    return eps.filter(check)
+def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int,
+               file_offset: int):
+    """Canonical episode -> its frames `[T, ...]` (unbatched later): chunk, normalise, pad state.
 
-
-def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int):
+    Ids travel as one int64 per frame, `episode_key` = (global file index << 32) | record index;
+    `Loader` turns them back into the `dataset` / `episode_id` strings per batch (strings per frame
+    cost more than every other per-frame field together: benchmarks/data_throughput.py).
+    """
     with_images = not cfg.actions_only
     mode = cfg.normalization
 
@@ -62,9 +79,9 @@ def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, stat
         state = normalize(ep["state"], stats and stats.state, mode, clip=cfg.clip_normalized, xp=tf)
         if state_dim > ds.state_dim:
             state = tf.pad(state, [[0, 0], [0, state_dim - ds.state_dim]])
+        key = tf.cast(ep["file_index"] + file_offset, tf.int64) * (1 << 32) + ep["record_index"]
         out = {
-            "dataset": tf.fill([t], ep["dataset"]),
-            "episode_id": tf.fill([t], ep["episode_id"]),
+            "episode_key": tf.fill([t], key),
             "step": ep["step"],
             "episode_length": tf.fill([t], t),
             "language": ep["language"],
@@ -75,6 +92,25 @@ def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, stat
         if with_images:
             out["images"] = {cam: ep["images"].get(cam, tf.fill([t], "")) for cam in cfg.cameras}
         return out
+
+    return fn
+
+
+def _episode_frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int,
+                       file_offset: int):
+    """One map per episode: parse -> standardise -> short-episode policy -> frames.
+
+    Written as one function (not a chain of maps) because every tf.data stage hands each element
+    over between threads; per episode that is cheap, but it is measurable at actions-only rates.
+    """
+    parse = rlds.make_parse_fn(ds.source, standardize.read_keys(ds.layout, not cfg.actions_only,
+                                                                 cfg.cameras))
+    canon = standardize.make_standardize_fn(ds.layout, ds.name, with_images=not cfg.actions_only,
+                                            cameras=cfg.cameras)
+    frames = _frames_fn(ds, stats, cfg, state_dim, file_offset)
+
+    def fn(file_index, record_index, record):
+        return frames(_short_episode_policy(canon(parse(file_index, record_index, record)), cfg))
 
     return fn
 
@@ -164,16 +200,16 @@ class Loader:
     def _build(self) -> tf.data.Dataset:
         cfg = self.cfg
         seed = cfg.seed + 7919 * self.process_index
-        streams = []
+        streams, offset = [], 0
         for i, (d, st) in enumerate(zip(self.datasets, self.norm_stats)):
-            eps = canonical_episodes(d, with_images=not cfg.actions_only, shuffle=cfg.shuffle,
-                                     seed=seed + i, process_index=self.process_index,
-                                     process_count=self.process_count,
-                                     parallel_reads=cfg.parallel_reads, cameras=cfg.cameras)
-            eps = _short_episode_policy(eps, cfg)
-            frames = eps.map(_frames_fn(d, st, cfg, self.state_dim),
-                             num_parallel_calls=tf.data.AUTOTUNE, deterministic=True).unbatch()
-            streams.append(frames.repeat() if cfg.repeat else frames)
+            records = rlds.read_records(d.source, shuffle=cfg.shuffle, seed=seed + i,
+                                        process_index=self.process_index,
+                                        process_count=self.process_count,
+                                        parallel_reads=cfg.parallel_reads, repeat=cfg.repeat)
+            fn = _episode_frames_fn(d, st, cfg, self.state_dim, offset)
+            streams.append(records.map(fn, num_parallel_calls=tf.data.AUTOTUNE,
+                                       deterministic=True).unbatch())
+            offset += len(d.source.files)
         if len(streams) == 1:
             ds = streams[0]
         else:
@@ -190,14 +226,18 @@ class Loader:
         options.deterministic = True
         opt = options.experimental_optimization
         opt.map_parallelization = True
-        # parse -> standardise -> check -> chunk/normalise are separate maps for readability;
-        # fusing them removes per-element hand-offs between stages (measured: benchmarks/).
-        opt.map_fusion = True
-        opt.filter_fusion = True
         return ds.with_options(options).prefetch(cfg.prefetch)
 
     def __iter__(self):
-        return iterate_numpy(self.dataset, self.files)
+        prefixes = np.array([pathlib.Path(f).name.encode() + b"__" for f in self.files], dtype=object)
+        names = np.array([d.name.encode() for d in self.datasets for _ in d.source.files], dtype=object)
+        for batch in iterate_numpy(self.dataset, self.files):
+            key = batch.pop("episode_key")
+            file, record = key >> 32, key & 0xFFFFFFFF
+            batch["dataset"] = names[file]
+            batch["episode_id"] = np.array([p + b"%d" % r for p, r in zip(prefixes[file], record)],
+                                           dtype=object)
+            yield batch
 
     def global_batches(self, sharding):
         """Yield batches as global `jax.Array`s laid out by `sharding` (see `multihost.py`)."""

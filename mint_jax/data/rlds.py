@@ -167,35 +167,51 @@ def _serialized_spec(source: RldsSource, keys):
     return spec, shapes
 
 
-def read_episodes(source: RldsSource, keys, *, shuffle: bool = False, seed: int = 0,
-                  process_index: int = 0, process_count: int = 1,
-                  parallel_reads: int = 16) -> tf.data.Dataset:
-    """Episodes as `{'steps': {key: [T, ...]}, 'episode_id': str}` with only `keys` parsed.
+def read_records(source: RldsSource, *, shuffle: bool = False, seed: int = 0,
+                 process_index: int = 0, process_count: int = 1, parallel_reads: int = 16,
+                 repeat: bool = False, buffer_size: int | None = None) -> tf.data.Dataset:
+    """Serialized episodes `(file_index, record_index, record)` of this host's share.
 
-    Images stay JPEG bytes. `episode_id` is `<file name>__<record index>` (TFDS's `tfds_id` format).
-    `shuffle` shuffles the order of files (seeded; reshuffled every epoch). Files are read
-    `parallel_reads` at a time, interleaved record by record; output order is deterministic.
+    `file_index` indexes `source.files`; `record_index` is the record's position in its file.
+    `shuffle` shuffles the order of files (seeded; reshuffled every epoch); `repeat` repeats the
+    file list, so epochs follow each other without restarting the readers. Files are read
+    `parallel_reads` at a time, interleaved record by record; the order is deterministic.
+    `buffer_size` is TFRecordDataset's read buffer (None: TF's default, 256 KiB; raise it for
+    network filesystems).
     """
     instr = file_instructions(source, process_index, process_count)
     if not instr:
         raise DataError(f"host {process_index} of {process_count} has no episodes to read",
                         path=str(source.directory))
+    position = {f: i for i, f in enumerate(source.files)}
     files, skips, takes = zip(*instr)
-    names = [pathlib.Path(f).name for f in files]
-    spec, shapes = _serialized_spec(source, keys)
     ds = tf.data.Dataset.from_tensor_slices(
-        (list(files), list(names), tf.constant(skips, tf.int64), tf.constant(takes, tf.int64)))
+        (list(files), tf.constant([position[f] for f in files], tf.int32),
+         tf.constant(skips, tf.int64), tf.constant(takes, tf.int64)))
     if shuffle:
         ds = ds.shuffle(len(files), seed=seed, reshuffle_each_iteration=True)
+    if repeat:
+        ds = ds.repeat()
 
-    def records(path, name, skip, take):
-        recs = tf.data.TFRecordDataset(path, buffer_size=8 << 20).skip(skip).take(take)
-        return recs.enumerate(start=skip).map(lambda i, r: (name, i, r))
+    def records(path, file_index, skip, take):
+        recs = tf.data.TFRecordDataset(path, buffer_size=buffer_size).skip(skip).take(take)
+        return recs.enumerate(start=skip).map(lambda i, r: (file_index, i, r))
 
-    ds = ds.interleave(records, cycle_length=max(1, min(parallel_reads, len(files))), block_length=1,
-                       num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+    return ds.interleave(records, cycle_length=max(1, min(parallel_reads, len(files))),
+                         block_length=1, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
 
-    def parse(name, index, record):
+
+def make_parse_fn(source: RldsSource, keys):
+    """`(file_index, record_index, record)` -> `{'steps': {key: [T, ...]}, 'episode_id', ...}`.
+
+    Only `keys` ('/'-paths inside `steps`) are parsed; images stay JPEG bytes. `episode_id` is
+    `<file name>__<record index>` (TFDS's `tfds_id` format); `file_index` / `record_index` are kept
+    as integers for pipelines that carry ids per frame (cheaper than strings).
+    """
+    spec, shapes = _serialized_spec(source, keys)
+    names = tf.constant([pathlib.Path(f).name for f in source.files])
+
+    def parse(file_index, index, record):
         flat = tf.io.parse_single_example(record, spec)
         steps = {}
         for key, (shape, dtype) in shapes.items():
@@ -203,10 +219,17 @@ def read_episodes(source: RldsSource, keys, *, shuffle: bool = False, seed: int 
             if x.dtype != dtype:
                 x = tf.cast(x, dtype)
             steps[key] = tf.reshape(x, (-1, *shape)) if shape else x
-        eid = tf.strings.join([name, "__", tf.strings.as_string(index)])
-        return {"steps": steps, "episode_id": eid}
+        eid = tf.strings.join([tf.gather(names, file_index), "__", tf.strings.as_string(index)])
+        return {"steps": steps, "episode_id": eid, "file_index": file_index, "record_index": index}
 
-    return ds.map(parse, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+    return parse
+
+
+def read_episodes(source: RldsSource, keys, **kwargs) -> tf.data.Dataset:
+    """Episodes as `{'steps': {key: [T, ...]}, 'episode_id': str, ...}` with only `keys` parsed
+    (`read_records` + `make_parse_fn`; keyword arguments go to `read_records`)."""
+    return read_records(source, **kwargs).map(make_parse_fn(source, keys),
+                                              num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
 
 
 def find_corrupt_files(files) -> list[tuple[str, str]]:

@@ -26,6 +26,7 @@ The canonical episode (one tf.data element) is:
 
     dataset      string []         builder name (e.g. 'bridge_dataset', 'liber_o10')
     episode_id   string []         '<tfrecord file>__<index>' (unique; names the record in errors)
+    file_index, record_index  int  the same id as integers (index into the source's files; record)
     step         int32  [T]
     language     string [T]
     state        float32[T, S]     S is per dataset (Bridge 7, LIBERO 8); pipelines pad to one S
@@ -257,6 +258,9 @@ def make_standardize_fn(layout: Layout, dataset_name: str, *, with_images: bool 
         out["step"] = tf.range(t, dtype=tf.int32)
         out["dataset"] = tf.constant(dataset_name)
         out["episode_id"] = eid
+        for k in ("file_index", "record_index"):  # integer ids, for pipelines that carry ids per frame
+            if k in episode:
+                out[k] = episode[k]
         return out
 
     return fn
