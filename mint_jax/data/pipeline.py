@@ -60,35 +60,47 @@ def _short_episode_policy(ep, cfg: DataConfig):
         return {**ep, "actions": tf.identity(ep["actions"])}
 
 
+# Largest file index / record index / step count a frame's float32-packed ids hold exactly.
+_F32_EXACT = 1 << 24
+
+
 def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int,
                file_offset: int):
-    """Canonical episode -> its frames `[T, ...]` (unbatched later): chunk, normalise, pad state.
+    """Canonical episode -> its frames `[T, ...]` (unbatched later): normalise, chunk, pack.
 
-    Ids travel as one int64 per frame, `episode_key` = (global file index << 32) | record index;
-    `Loader` turns them back into the `dataset` / `episode_id` strings per batch (strings per frame
-    cost more than every other per-frame field together: benchmarks/data_throughput.py).
+    Every numeric per-frame field travels in one float32 tensor `packed` = [state S | actions H*7 |
+    action_is_pad H | file, record, step, T] (ids are integers < 2**24, exact in float32); `Loader`
+    unpacks it into the documented batch. unbatch, shuffle and batch pay per tensor per frame, and
+    at actions-only rates that cost dominates (benchmarks/data_throughput.py); strings cost the most,
+    so `dataset` / `episode_id` are rebuilt from the ids per batch.
     """
     with_images = not cfg.actions_only
-    mode = cfg.normalization
+    mode, h, d = cfg.normalization, cfg.horizon, standardize.ACTION_DIM
+    a_stats = stats and stats.actions
+
+    def norm_actions(a):
+        return normalize(a, a_stats, mode, binary_dims=standardize.GRIPPER_DIMS,
+                         clip=cfg.clip_normalized, xp=tf)
 
     def fn(ep):
         t = tf.shape(ep["actions"])[0]
-        chunks, is_pad = chunk_actions(ep["actions"], cfg.horizon, cfg.pad_mode, standardize.GRIPPER_DIMS)
-        chunks = normalize(chunks, stats and stats.actions, mode, binary_dims=standardize.GRIPPER_DIMS,
-                           clip=cfg.clip_normalized, xp=tf)
+        # Normalise [T, 7] then chunk: elementwise, so equal to normalising [T, H, 7] (chunking.py).
+        zero = norm_actions(tf.zeros([1, d]))[0]
+        chunks, is_pad = chunk_actions(norm_actions(ep["actions"]), h, cfg.pad_mode,
+                                       standardize.GRIPPER_DIMS, zero=zero)
         state = normalize(ep["state"], stats and stats.state, mode, clip=cfg.clip_normalized, xp=tf)
         if state_dim > ds.state_dim:
             state = tf.pad(state, [[0, 0], [0, state_dim - ds.state_dim]])
-        key = tf.cast(ep["file_index"] + file_offset, tf.int64) * (1 << 32) + ep["record_index"]
-        out = {
-            "episode_key": tf.fill([t], key),
-            "step": ep["step"],
-            "episode_length": tf.fill([t], t),
-            "language": ep["language"],
-            "state": tf.ensure_shape(state, [None, state_dim]),
-            "actions": tf.ensure_shape(chunks, [None, cfg.horizon, standardize.ACTION_DIM]),
-            "action_is_pad": is_pad,
-        }
+        ok = tf.debugging.Assert(t < _F32_EXACT, [standardize.ERROR_MARKER, ep["episode_id"],
+                                                  "episode has", t, "steps, more than 2**24"])
+        with tf.control_dependencies([ok]):
+            ids = tf.cast(tf.stack([tf.fill([t], ep["file_index"] + file_offset),
+                                    tf.fill([t], tf.cast(ep["record_index"], tf.int32)),
+                                    ep["step"], tf.fill([t], t)], axis=1), tf.float32)
+        packed = tf.concat([tf.ensure_shape(state, [None, state_dim]),
+                            tf.reshape(tf.ensure_shape(chunks, [None, h, d]), [t, h * d]),
+                            tf.cast(is_pad, tf.float32), ids], axis=1)
+        out = {"packed": packed, "language": ep["language"]}
         if with_images:
             out["images"] = {cam: ep["images"].get(cam, tf.fill([t], "")) for cam in cfg.cameras}
         return out
@@ -195,6 +207,14 @@ class Loader:
                                   f"(they have {sorted(known)})")
         self.norm_stats = norm_stats if norm_stats is not None else resolve_norm_stats(self.datasets, cfg)
         self.files = [f for d in self.datasets for f in d.source.files]
+        records = max(fi.examples_in_shard for d in self.datasets
+                      for fi in d.source.builder.info.splits[d.source.split.split("[")[0]].file_instructions)
+        if len(self.files) >= _F32_EXACT or records >= _F32_EXACT:
+            raise ConfigError(f"{len(self.files)} files / {records} episodes in one file: frame ids "
+                              f"are packed as float32 and must stay below 2**24")
+        # per global file index (the high half of a frame's episode key): id prefix and dataset name
+        self._prefixes = np.array([pathlib.Path(f).name.encode() + b"__" for f in self.files], dtype="S")
+        self._names = np.array([d.name.encode() for d in self.datasets for _ in d.source.files], dtype=object)
         self.dataset = self._build()
 
     def _build(self) -> tf.data.Dataset:
@@ -228,16 +248,23 @@ class Loader:
         opt.map_parallelization = True
         return ds.with_options(options).prefetch(cfg.prefetch)
 
+    def _unpack(self, batch):
+        """Packed tf.data fields (`_frames_fn`) -> the documented batch; ids -> strings."""
+        s, h, d = self.state_dim, self.cfg.horizon, standardize.ACTION_DIM
+        packed = batch.pop("packed")
+        batch["state"] = packed[:, :s]
+        batch["actions"] = packed[:, s:s + h * d].reshape(-1, h, d)
+        batch["action_is_pad"] = packed[:, s + h * d:s + h * d + h] > 0.5
+        file, record, step, length = packed[:, s + h * d + h:].astype(np.int64).T
+        batch["dataset"] = self._names[file]
+        batch["episode_id"] = np.char.add(self._prefixes[file], record.astype("S")).astype(object)
+        batch["step"] = step.astype(np.int32)
+        batch["episode_length"] = length.astype(np.int32)
+        return batch
+
     def __iter__(self):
-        prefixes = np.array([pathlib.Path(f).name.encode() + b"__" for f in self.files], dtype=object)
-        names = np.array([d.name.encode() for d in self.datasets for _ in d.source.files], dtype=object)
         for batch in iterate_numpy(self.dataset, self.files):
-            key = batch.pop("episode_key")
-            file, record = key >> 32, key & 0xFFFFFFFF
-            batch["dataset"] = names[file]
-            batch["episode_id"] = np.array([p + b"%d" % r for p, r in zip(prefixes[file], record)],
-                                           dtype=object)
-            yield batch
+            yield self._unpack(batch)
 
     def global_batches(self, sharding):
         """Yield batches as global `jax.Array`s laid out by `sharding` (see `multihost.py`)."""

@@ -195,7 +195,9 @@ def read_records(source: RldsSource, *, shuffle: bool = False, seed: int = 0,
 
     def records(path, file_index, skip, take):
         recs = tf.data.TFRecordDataset(path, buffer_size=buffer_size).skip(skip).take(take)
-        return recs.enumerate(start=skip).map(lambda i, r: (file_index, i, r))
+        # Not `recs.enumerate(skip)`: measured ~15 us more per frame on the LIBERO fixture.
+        indexed = tf.data.Dataset.zip((tf.data.Dataset.range(skip, skip + take), recs))
+        return indexed.map(lambda i, r: (file_index, i, r))
 
     return ds.interleave(records, cycle_length=max(1, min(parallel_reads, len(files))),
                          block_length=1, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
