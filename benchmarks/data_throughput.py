@@ -22,13 +22,20 @@ What it measures
                 action chunking with 'hold' padding, quantile normalisation (clipped, gripper dim
                 untouched), unbatch to frames, shuffle (JPEG bytes), decode_jpeg + bilinear
                 antialiased resize to 224 (primary/wrist = image_0/image_3 for Bridge,
-                image/wrist_image for LIBERO), an all-zero-view mask, batch, prefetch.
+                image/wrist_image for LIBERO), an all-zero-view mask, batch, prefetch; and
+                per frame the dataset name, `<file>__<record>` episode id, step and episode
+                length (record index by `scan`).
 
-    Before timing, both pipelines are run once unshuffled and their frames compared (`outputs_match`
+    * baseline_minimal: the same baseline without the id fields (dataset, episode_id, step,
+                episode_length), i.e. less output than mint delivers; reported for transparency
+                (`ratio_vs_minimal`). The goal's `ratio` is against `baseline`, which produces
+                every field mint's batches have, each the plain way (one tensor per field).
+
+    Before timing, mint and baseline are run once unshuffled and their frames compared (`outputs_match`
     in the JSON), so the baseline is known to do the same work.
 
 Measurement
-    For each (case, pipeline) and each of `--repeats` rounds (mint and baseline alternate): build a
+    For each (case, pipeline) and each of `--repeats` rounds (the order of the pipelines alternates): build a
     fresh iterator, skip `--warmup` batches (this includes filling the 10k-frame shuffle buffer),
     then time a fixed number of batches. The median over rounds is reported; ratio = mint/baseline
     (of frames/s). The process CPU time per frame (all threads, user + sys) is reported too: it is
@@ -118,9 +125,12 @@ def _binarize_next_definite(g):
 
 
 def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int,
-                  shuffle: bool = True, repeat: bool = True) -> tf.data.Dataset:
+                  shuffle: bool = True, repeat: bool = True, ids: bool = True) -> tf.data.Dataset:
+    """`ids=False` is the minimal variant: no dataset / episode_id / step / episode_length fields."""
     lay = BASELINE_LAYOUTS[name]
-    files = sorted(glob.glob(str(_version_dir(path) / lay["shards"])))
+    version_dir = _version_dir(path)
+    files = sorted(glob.glob(str(version_dir / lay["shards"])))
+    builder_name = json.loads((version_dir / "dataset_info.json").read_text())["name"]
     sd = lay["state_dim"]
 
     spec = {
@@ -138,7 +148,7 @@ def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int
     s_scale = (stats.state.q99 - stats.state.q01 + EPS).astype(np.float32)
     motion = np.arange(7) < 6  # dims 0..5 are normalised / zero-padded; dim 6 (gripper) is not
 
-    def to_frames(record):
+    def to_frames(fname, index, record):
         ex = tf.io.parse_single_example(record, spec)
         act = tf.reshape(ex["steps/action"], [-1, 7])
         state = tf.reshape(ex["steps/observation/state"], [-1, sd])
@@ -163,6 +173,11 @@ def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int
         chunks = tf.where(motion, norm, chunks)
         state = tf.clip_by_value((state - s_lo) / s_scale * 2.0 - 1.0, -1.0, 1.0)
         out = {"state": state, "actions": chunks, "action_is_pad": pad, "language": lang}
+        if ids:
+            out["dataset"] = tf.fill([t], builder_name)
+            out["episode_id"] = tf.fill([t], tf.strings.join([fname, "__", tf.strings.as_string(index)]))
+            out["step"] = tf.range(t, dtype=tf.int32)
+            out["episode_length"] = tf.fill([t], t)
         if decoded:
             out["images"] = imgs
         return out
@@ -177,12 +192,17 @@ def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int
             masks[cam] = tf.reduce_max(img) > 0
         return {**frame, "images": images, "image_masks": masks}
 
-    ds = tf.data.Dataset.from_tensor_slices(files)
+    def read(path, fname):  # records with their file name and index in the file
+        return tf.data.TFRecordDataset(path).scan(
+            tf.constant(0, tf.int64), lambda i, r: (i + 1, (fname, i, r)))
+
+    names = [pathlib.Path(f).name for f in files]
+    ds = tf.data.Dataset.from_tensor_slices((files, names))
     if shuffle:
         ds = ds.shuffle(len(files), reshuffle_each_iteration=True)
     if repeat:
         ds = ds.repeat()
-    ds = ds.interleave(tf.data.TFRecordDataset, cycle_length=len(files), block_length=1,
+    ds = ds.interleave(read, cycle_length=len(files), block_length=1,
                        num_parallel_calls=tf.data.AUTOTUNE)
     ds = ds.map(to_frames, num_parallel_calls=tf.data.AUTOTUNE).unbatch()
     if shuffle:
@@ -212,8 +232,8 @@ def check_same_frames(name, path, stats, decoded) -> bool:
     base = make_baseline(name, path, stats, decoded=decoded, batch_size=64, shuffle=False, repeat=False)
     m, b = list(loader), list(base.as_numpy_iterator())
     cat = lambda bs, f: np.concatenate([f(x) for x in bs])  # noqa: E731
-    fields = [lambda x: x["state"], lambda x: x["actions"], lambda x: x["action_is_pad"],
-              lambda x: x["language"]]
+    fields = [lambda x, k=k: x[k] for k in ("state", "actions", "action_is_pad", "language", "dataset",
+                                            "episode_id", "step", "episode_length")]
     if decoded:
         fields += [lambda x, c=c: x["images"][c] for c in CAMERAS]
         fields += [lambda x, c=c: x["image_masks"][c] for c in CAMERAS]
@@ -316,30 +336,33 @@ def main(argv=None) -> int:
             loader = Loader(mint_config(path, decoded=decoded, batch_size=bs),
                             process_index=0, process_count=1, norm_stats=[stats[name]])
             base = make_baseline(name, path, stats[name], decoded=decoded, batch_size=bs)
-            makers = {"mint": lambda: iter(loader), "baseline": lambda: base.as_numpy_iterator()}
-            runs = {"mint": [], "baseline": []}
-            warm = {"mint": [], "baseline": []}
-            cpu = {"mint": [], "baseline": []}
+            minimal = make_baseline(name, path, stats[name], decoded=decoded, batch_size=bs, ids=False)
+            makers = {"mint": lambda: iter(loader), "baseline": lambda: base.as_numpy_iterator(),
+                      "baseline_minimal": lambda: minimal.as_numpy_iterator()}
+            runs, warm, cpu = ({k: [] for k in makers} for _ in range(3))
             for r in range(repeats):
-                order = ("mint", "baseline") if r % 2 == 0 else ("baseline", "mint")
+                order = list(makers) if r % 2 == 0 else list(makers)[::-1]
                 for which in order:
                     fps, cpu_us, w = time_run(makers[which], args.warmup, n_batches[mode])
                     runs[which].append(fps)
                     cpu[which].append(cpu_us)
                     warm[which].append(w)
-                    log(f"[{key}] round {r + 1}/{repeats} {which:8s} {fps:10.1f} frames/s "
+                    log(f"[{key}] round {r + 1}/{repeats} {which:16s} {fps:10.1f} frames/s "
                         f"{cpu_us:8.1f} cpu-us/frame (warm-up {w:.2f}s, {n_batches[mode]} batches)")
-            m, b = statistics.median(runs["mint"]), statistics.median(runs["baseline"])
-            cases.append({"dataset": name, "mode": mode, "mint_fps": round(m, 1),
-                          "baseline_fps": round(b, 1), "ratio": round(m / b, 3),
-                          "mint_runs": [round(x, 1) for x in runs["mint"]],
-                          "baseline_runs": [round(x, 1) for x in runs["baseline"]],
-                          "mint_cpu_us_per_frame": round(statistics.median(cpu["mint"]), 1),
-                          "baseline_cpu_us_per_frame": round(statistics.median(cpu["baseline"]), 1),
-                          "timed_batches": n_batches[mode],
-                          "warmup_s": {k: round(statistics.median(v), 2) for k, v in warm.items()}})
-            log(f"[{key}] mint {m:.1f} / baseline {b:.1f} frames/s -> ratio {m / b:.3f}")
-            del loader, base, makers
+            med = {k: statistics.median(v) for k, v in runs.items()}
+            m, b = med["mint"], med["baseline"]
+            case = {"dataset": name, "mode": mode, "ratio": round(m / b, 3),
+                    "ratio_vs_minimal": round(m / med["baseline_minimal"], 3),
+                    "timed_batches": n_batches[mode]}
+            for k in makers:
+                case[f"{k}_fps"] = round(med[k], 1)
+                case[f"{k}_runs"] = [round(x, 1) for x in runs[k]]
+                case[f"{k}_cpu_us_per_frame"] = round(statistics.median(cpu[k]), 1)
+            case["warmup_s"] = {k: round(statistics.median(v), 2) for k, v in warm.items()}
+            cases.append(case)
+            log(f"[{key}] mint {m:.1f} / baseline {b:.1f} frames/s -> ratio {m / b:.3f} "
+                f"(vs minimal baseline {m / med['baseline_minimal']:.3f})")
+            del loader, base, minimal, makers
             gc.collect()
 
     result = {
@@ -359,6 +382,7 @@ def main(argv=None) -> int:
         "outputs_match": check or None,
         "cases": cases,
         "min_ratio": round(min(c["ratio"] for c in cases), 3),
+        "min_ratio_vs_minimal": round(min(c["ratio_vs_minimal"] for c in cases), 3),
         "total_s": round(time.perf_counter() - t_start, 1),
     }
     print(json.dumps(result), flush=True)

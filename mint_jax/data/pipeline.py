@@ -127,24 +127,64 @@ def _episode_frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConf
     return fn
 
 
-def _decode_fn(cfg: DataConfig):
+def camera_sources(datasets: list[OpenedDataset], cameras) -> dict:
+    """camera -> (stored (h, w) sizes across datasets, None where unknown; whether every dataset has it)."""
+    out = {}
+    for cam in cameras:
+        sizes, everywhere = set(), True
+        for d in datasets:
+            key = d.layout.cameras.get(cam)
+            if key is None:
+                everywhere = False
+                continue
+            node = d.source.step_features
+            for part in key.split("/"):
+                node = node[part]
+            shape = getattr(node, "shape", None)
+            sizes.add(tuple(shape[:2]) if shape and None not in shape[:2] else None)
+        out[cam] = (sizes, everywhere)
+    return out
+
+
+def _decode_fn(cfg: DataConfig, sources: dict):
+    """Decode + resize every camera; the mask is False for missing and all-zero views.
+
+    What can be decided from the datasets' feature specs (`camera_sources`) is decided here, not per
+    frame: a camera every dataset has needs no presence test, and one stored at the target size
+    everywhere needs no resize (or, stored elsewhere at known other sizes, always a resize).
+    """
     h, w = cfg.image_size
 
-    def decode_one(jpeg):
-        img = tf.io.decode_jpeg(jpeg, channels=3)
-        same = (tf.shape(img)[0] == h) & (tf.shape(img)[1] == w)
-        img = tf.cond(same, lambda: img, lambda: tf.cast(tf.clip_by_value(tf.round(
-            tf.image.resize(img, (h, w), method="bilinear", antialias=True)), 0, 255), tf.uint8))
-        return tf.ensure_shape(img, [h, w, 3])
+    def resized(img):
+        return tf.cast(tf.clip_by_value(tf.round(
+            tf.image.resize(img, (h, w), method="bilinear", antialias=True)), 0, 255), tf.uint8)
+
+    def decoder(sizes):
+        def decode_one(jpeg):
+            img = tf.io.decode_jpeg(jpeg, channels=3)
+            if sizes == {(h, w)}:
+                out = img
+            elif None not in sizes and (h, w) not in sizes:
+                out = resized(img)
+            else:
+                same = (tf.shape(img)[0] == h) & (tf.shape(img)[1] == w)
+                out = tf.cond(same, lambda: img, lambda: resized(img))
+            return tf.ensure_shape(out, [h, w, 3])
+        return decode_one
 
     def fn(frame):
         images, masks = {}, {}
         for cam, jpeg in frame["images"].items():
-            present = tf.strings.length(jpeg) > 0
-            img = tf.cond(present, lambda j=jpeg: decode_one(j), lambda: tf.zeros([h, w, 3], tf.uint8))
+            sizes, everywhere = sources.get(cam, ({None}, False))
+            decode_one = decoder(sizes)
+            if everywhere:
+                img, present = decode_one(jpeg), True
+            else:
+                present = tf.strings.length(jpeg) > 0
+                img = tf.cond(present, lambda j=jpeg: decode_one(j), lambda: tf.zeros([h, w, 3], tf.uint8))
             images[cam] = img
             # Bridge pads missing views with all-zero JPEGs (and its has_image_* flags lie).
-            masks[cam] = present & (tf.reduce_max(img) > 0)
+            masks[cam] = tf.logical_and(present, tf.reduce_max(img) > 0)
         return {**frame, "images": images, "image_masks": masks}
 
     return fn
@@ -240,7 +280,8 @@ class Loader:
         if cfg.shuffle:
             ds = ds.shuffle(cfg.shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
         if not cfg.actions_only:
-            ds = ds.map(_decode_fn(cfg), num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+            decode = _decode_fn(cfg, camera_sources(self.datasets, cfg.cameras))
+            ds = ds.map(decode, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
         ds = ds.batch(self.local_batch_size, drop_remainder=cfg.repeat)
         options = tf.data.Options()
         options.deterministic = True
