@@ -1,0 +1,94 @@
+"""Tokenizer checkpoints: an orbax `CheckpointManager` directory with items `params` and `assets`.
+
+    CKPT_DIR/<step>/params   the SDAT parameter tree (plain nested dict, float32)
+    CKPT_DIR/<step>/assets   JSON: {"sdat_config": SDATConfig.to_dict(), "norm_stats": {...} | null,
+                             "source": {...}}  (what produced it: conversion, training run)
+
+Training runs write the same items (plus `train_state`) under `WORKDIR/checkpoints`, so
+`load_tokenizer` accepts a checkpoint directory or a training workdir. Saves are atomic (orbax
+writes to a temporary folder and renames it), so a half-written step is never restored.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from mint_jax.errors import MintError
+from mint_jax.tokenizer.config import SDATConfig
+
+
+class CheckpointError(MintError):
+    pass
+
+
+def _ocp():
+    import orbax.checkpoint as ocp
+
+    return ocp
+
+
+def resolve_checkpoint_dir(path) -> pathlib.Path:
+    """A manager directory: `path` itself, or `path/checkpoints` for a training workdir."""
+    p = pathlib.Path(path).expanduser().resolve()
+    if (p / "checkpoints").is_dir() and not any(c.name.isdigit() for c in p.iterdir()):
+        p = p / "checkpoints"
+    if not p.is_dir():
+        raise CheckpointError(f"{p}: no such checkpoint directory")
+    return p
+
+
+def manager(directory, *, max_to_keep: int | None = None, create: bool = True, item_names=None):
+    ocp = _ocp()
+    opts = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create)
+    return ocp.CheckpointManager(str(directory), options=opts,
+                                 item_names=tuple(item_names or ("params", "assets")))
+
+
+def save_tokenizer(directory, params, cfg: SDATConfig, *, step: int = 0, norm_stats: dict | None = None,
+                   source: dict | None = None, overwrite: bool = False) -> pathlib.Path:
+    """Write params + assets as `step` of a new (or, with `overwrite`, replaced) checkpoint dir."""
+    import jax
+
+    ocp = _ocp()
+    d = pathlib.Path(directory).expanduser().resolve()
+    if d.exists() and any(d.iterdir()):
+        if not overwrite:
+            raise CheckpointError(f"{d}: exists and is not empty (pass --overwrite to replace it)")
+        import shutil
+
+        shutil.rmtree(d)
+    params = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), params)
+    assets = {"sdat_config": cfg.to_dict(), "norm_stats": norm_stats, "source": source or {}}
+    mgr = manager(d)
+    mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
+                                           assets=ocp.args.JsonSave(assets)))
+    mgr.wait_until_finished()
+    mgr.close()
+    return d
+
+
+def load_tokenizer(path, step: int | None = None):
+    """(params, SDATConfig, assets) from a checkpoint dir or training workdir (latest step by default)."""
+    ocp = _ocp()
+    d = resolve_checkpoint_dir(path)
+    mgr = manager(d, create=False)
+    steps = mgr.all_steps()
+    if not steps:
+        raise CheckpointError(f"{d}: no checkpoint steps found")
+    step = mgr.latest_step() if step is None else step
+    if step not in steps:
+        raise CheckpointError(f"{d}: no step {step} (available: {sorted(steps)})")
+    try:
+        r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(),
+                                                      assets=ocp.args.JsonRestore()))
+    except Exception as e:  # orbax raises many types for damaged directories
+        raise CheckpointError(f"{d}/{step}: cannot restore params/assets ({type(e).__name__}: {e})") from None
+    finally:
+        mgr.close()
+    assets = dict(r["assets"])
+    if "sdat_config" not in assets:
+        raise CheckpointError(f"{d}/{step}/assets: no 'sdat_config' (not a tokenizer checkpoint?)")
+    cfg = SDATConfig.from_dict(assets["sdat_config"])
+    return r["params"], cfg, assets
