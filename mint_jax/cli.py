@@ -2,6 +2,10 @@
 
     mint data inspect --dataset DIR [--json] [--plot PNG]
     mint data stats   --dataset DIR [--dataset DIR ...] --out norm_stats.json
+    mint convert sdat-torch --state-dict PATH --config PATH.json --out CKPT_DIR
+    mint tokenizer encode --checkpoint CKPT_DIR --actions IN.npy --out OUT.npz
+    mint tokenizer decode --checkpoint CKPT_DIR --tokens IN.npz --out OUT.npz
+    mint train tokenizer --config NAME --workdir DIR [--steps N] [--resume | --overwrite]
 
 Bad input ends with one `mint: error: ...` line naming the file/key/episode, exit status 2, and no
 traceback (set MINT_DEBUG=1 for one).
@@ -101,6 +105,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_dataset_args(p, multiple=True)
     p.add_argument("--out", required=True, help="output JSON (openpi norm_stats.json layout)")
     p.set_defaults(func=cmd_data_stats)
+
+    # Other command groups register themselves (each module owns its commands).
+    from mint_jax.tokenizer import commands as tokenizer_commands
+    from mint_jax.train import commands as train_commands
+
+    convert = sub.add_parser("convert", help="convert checkpoints of other implementations")
+    tokenizer_commands.register_convert(convert.add_subparsers(dest="convert_command", required=True))
+    tok = sub.add_parser("tokenizer", help="encode action chunks to SDAT tokens, decode tokens to actions")
+    tokenizer_commands.register_tokenizer(tok.add_subparsers(dest="tokenizer_command", required=True))
+    train = sub.add_parser("train", help="train the tokenizer or a policy")
+    train_commands.register(train.add_subparsers(dest="train_command", required=True))
     return parser
 
 

@@ -51,21 +51,31 @@ def save_tokenizer(directory, params, cfg: SDATConfig, *, step: int = 0, norm_st
     """Write params + assets as `step` of a new (or, with `overwrite`, replaced) checkpoint dir."""
     import jax
 
+    import shutil
+    import tempfile
+
     ocp = _ocp()
     d = pathlib.Path(directory).expanduser().resolve()
-    if d.exists() and any(d.iterdir()):
-        if not overwrite:
-            raise CheckpointError(f"{d}: exists and is not empty (pass --overwrite to replace it)")
-        import shutil
-
-        shutil.rmtree(d)
+    if d.exists() and (not d.is_dir() or any(d.iterdir())) and not overwrite:
+        raise CheckpointError(f"{d}: exists and is not empty (pass --overwrite to replace it)")
     params = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), params)
     assets = {"sdat_config": cfg.to_dict(), "norm_stats": norm_stats, "source": source or {}}
-    mgr = manager(d)
-    mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
-                                           assets=ocp.args.JsonSave(assets)))
-    mgr.wait_until_finished()
-    mgr.close()
+    # Write next to the target, then swap it in: a failed save leaves nothing at `d`, and an
+    # overwrite only removes the old checkpoint once the new one is complete.
+    d.parent.mkdir(parents=True, exist_ok=True)
+    tmp = pathlib.Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.tmp-"))
+    try:
+        mgr = manager(tmp / "ckpt")
+        mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
+                                               assets=ocp.args.JsonSave(assets)))
+        mgr.wait_until_finished()
+        mgr.close()
+        if d.exists():
+            old = tmp / "old"
+            d.rename(old)
+        (tmp / "ckpt").rename(d)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return d
 
 

@@ -1,0 +1,147 @@
+"""`mint convert sdat-torch` and `mint tokenizer encode|decode`.
+
+    mint convert sdat-torch --state-dict SD.npz --config CFG.json --out CKPT_DIR [--allow-pickle]
+    mint tokenizer encode --checkpoint CKPT_DIR --actions IN.npy --out OUT.npz
+        -> idx_s1 ... idx_sK  int32 (B, n_k)
+    mint tokenizer decode --checkpoint CKPT_DIR --tokens IN.npz --out OUT.npz
+        -> actions (B, H, D) (grippers as the checkpoint's gripper values: -1/+1 for converted
+           reference checkpoints), xhat_s1 ... xhat_sK (continuous dims of each partial reconstruction)
+
+Outputs are written atomically (a temporary file renamed into place): a failed run leaves nothing.
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+
+import numpy as np
+
+from mint_jax.errors import MintError
+
+
+class CommandError(MintError):
+    pass
+
+
+def _atomic_savez(path, **arrays) -> pathlib.Path:
+    from mint_jax.data.normalize import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    p = pathlib.Path(path)
+    if p.suffix != ".npz":
+        raise CommandError(f"{p}: output must be a .npz file")
+    atomic_write_bytes(p, buf.getvalue())
+    return p
+
+
+def _batches(n: int, size: int):
+    for i in range(0, n, size):
+        yield slice(i, min(n, i + size))
+
+
+def cmd_convert_sdat_torch(args) -> int:
+    from mint_jax.interop import sdat_torch
+    from mint_jax.tokenizer.checkpoint import save_tokenizer
+
+    cfg = sdat_torch.load_reference_config(args.config)
+    sd = sdat_torch.load_state_dict(args.state_dict, allow_pickle=args.allow_pickle)
+    params = sdat_torch.convert_state_dict(sd, cfg)  # all checks happen before anything is written
+    out = save_tokenizer(args.out, params, cfg, overwrite=args.overwrite,
+                         source={"kind": "sdat-torch", "state_dict": str(pathlib.Path(args.state_dict).resolve()),
+                                 "config": str(pathlib.Path(args.config).resolve())})
+    n = sum(int(np.prod(x.shape)) for x in sdat_torch.params_to_torch(params, cfg).values())
+    print(f"wrote {out}: SDAT H={cfg.horizon} D={cfg.action_dim} scales {list(cfg.scales)} "
+          f"codebook {cfg.codebook_size}x{cfg.code_dim}, {n:,} parameters")
+    return 0
+
+
+def _load_actions(path) -> np.ndarray:
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise CommandError(f"{p}: no such file")
+    try:
+        if p.suffix == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                if "actions" not in z.files:
+                    raise CommandError(f"{p}: no 'actions' array (has {z.files})")
+                return np.asarray(z["actions"])
+        return np.load(p, allow_pickle=False)
+    except ValueError as e:
+        raise CommandError(f"{p}: not a numpy array file ({e})") from None
+
+
+def cmd_encode(args) -> int:
+    from mint_jax.tokenizer.api import Tokenizer, TokenizerInputError
+
+    tok = Tokenizer.load(args.checkpoint)
+    try:
+        a = tok.check_actions(_load_actions(args.actions), name=str(args.actions))
+    except TokenizerInputError as e:
+        raise CommandError(str(e)) from None
+    parts = [[] for _ in tok.cfg.scales]
+    for sl in _batches(len(a), args.batch_size):
+        for k, idx in enumerate(tok.encode(a[sl])):
+            parts[k].append(np.asarray(idx, np.int32))
+    out = {f"idx_s{k + 1}": np.concatenate(p) for k, p in enumerate(parts)}
+    _atomic_savez(args.out, **out)
+    print(f"wrote {args.out}: {len(a)} chunks -> " + ", ".join(f"{k} {v.shape}" for k, v in out.items()))
+    return 0
+
+
+def cmd_decode(args) -> int:
+    from mint_jax.tokenizer.api import Tokenizer, TokenizerInputError, continuous_part, raw_to_actions
+
+    tok = Tokenizer.load(args.checkpoint)
+    p = pathlib.Path(args.tokens)
+    if not p.is_file():
+        raise CommandError(f"{p}: no such file")
+    with np.load(p, allow_pickle=False) as z:
+        missing = [f"idx_s{k + 1}" for k in range(tok.cfg.num_scales) if f"idx_s{k + 1}" not in z.files]
+        if missing:
+            raise CommandError(f"{p}: missing {missing} (has {z.files}); this tokenizer has "
+                               f"{tok.cfg.num_scales} scales {list(tok.cfg.scales)}")
+        idx = [np.asarray(z[f"idx_s{k + 1}"]) for k in range(tok.cfg.num_scales)]
+    try:
+        idx = tok.check_indices(idx, name=str(p))
+    except TokenizerInputError as e:
+        raise CommandError(str(e)) from None
+    acts, xh = [], [[] for _ in idx]
+    for sl in _batches(len(idx[0]), args.batch_size):
+        parts = tok.partials_raw([i[sl] for i in idx])
+        acts.append(np.asarray(raw_to_actions(tok.cfg, parts[-1])))
+        for k, x in enumerate(parts):
+            xh[k].append(np.asarray(continuous_part(tok.cfg, x)))
+    out = {"actions": np.concatenate(acts)}
+    out.update({f"xhat_s{k + 1}": np.concatenate(x) for k, x in enumerate(xh)})
+    _atomic_savez(args.out, **out)
+    print(f"wrote {args.out}: actions {out['actions'].shape} + {len(xh)} partial reconstructions")
+    return 0
+
+
+def register_convert(sub) -> None:
+    p = sub.add_parser("sdat-torch", help="MINT's PyTorch SDAT state_dict -> a mint tokenizer checkpoint")
+    p.add_argument("--state-dict", required=True, help="state_dict as .npz or .safetensors (.pth with --allow-pickle)")
+    p.add_argument("--config", required=True,
+                   help="JSON with the reference constructor arguments (`build_vqvae_model_kwargs`) and `horizon`")
+    p.add_argument("--out", required=True, help="output checkpoint directory")
+    p.add_argument("--allow-pickle", action="store_true", help="allow reading torch pickle files (runs code!)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    p.set_defaults(func=cmd_convert_sdat_torch)
+
+
+def register_tokenizer(sub) -> None:
+    p = sub.add_parser("encode", help="action chunks (B, H, D) -> token indices per scale")
+    p.add_argument("--checkpoint", required=True, help="tokenizer checkpoint dir (or training workdir)")
+    p.add_argument("--actions", required=True, help=".npy (B, H, D) or .npz with 'actions'")
+    p.add_argument("--out", required=True, help="output .npz with idx_s1 ... idx_sK")
+    p.add_argument("--batch-size", type=int, default=4096)
+    p.set_defaults(func=cmd_encode)
+
+    p = sub.add_parser("decode", help="token indices -> actions and partial reconstructions")
+    p.add_argument("--checkpoint", required=True, help="tokenizer checkpoint dir (or training workdir)")
+    p.add_argument("--tokens", required=True, help=".npz with idx_s1 ... idx_sK")
+    p.add_argument("--out", required=True, help="output .npz with actions and xhat_s1 ... xhat_sK")
+    p.add_argument("--batch-size", type=int, default=4096)
+    p.set_defaults(func=cmd_decode)

@@ -1,0 +1,1 @@
+"""Training loops, optimizers, checkpoints and logging (`mint train ...`)."""

@@ -1,0 +1,129 @@
+"""`mint convert sdat-torch`, `mint tokenizer encode|decode`, and their bad-input errors."""
+
+import pathlib
+
+import numpy as np
+import pytest
+
+from mint_jax.cli import main
+from tests.fixtures import fixture_path
+
+
+@pytest.fixture(scope="module")
+def ref_files():
+    d = fixture_path("sdat_reference")
+    return d / "released_state_dict.npz", d / "released_config.json", dict(np.load(d / "released_io.npz"))
+
+
+@pytest.fixture(scope="module")
+def ckpt(ref_files, tmp_path_factory):
+    sd, cfg, _ = ref_files
+    out = tmp_path_factory.mktemp("ck") / "sdat"
+    assert main(["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--out", str(out)]) == 0
+    return out
+
+
+def _err(capsys):
+    return capsys.readouterr().err
+
+
+def test_convert_encode_decode_round_trip(ckpt, ref_files, tmp_path):
+    _, _, io = ref_files
+    acts = tmp_path / "a.npy"
+    np.save(acts, io["inputs"])
+    assert main(["tokenizer", "encode", "--checkpoint", str(ckpt), "--actions", str(acts),
+                 "--out", str(tmp_path / "t.npz"), "--batch-size", "10"]) == 0
+    tok = np.load(tmp_path / "t.npz")
+    for k in (1, 2, 3):
+        assert tok[f"idx_s{k}"].dtype == np.int32
+        np.testing.assert_array_equal(tok[f"idx_s{k}"], io[f"idx_s{k}"])
+    assert main(["tokenizer", "decode", "--checkpoint", str(ckpt), "--tokens", str(tmp_path / "t.npz"),
+                 "--out", str(tmp_path / "d.npz")]) == 0
+    dec = np.load(tmp_path / "d.npz")
+    np.testing.assert_allclose(dec["actions"], io["action_from_idx"], rtol=0, atol=1e-5)
+    assert set(np.unique(dec["actions"][..., 6])) <= {-1.0, 1.0}
+    for k in (1, 2, 3):
+        np.testing.assert_allclose(dec[f"xhat_s{k}"], io[f"xhat_s{k}"][..., :6], rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("shape,needle", [((4, 16, 6), "(B, 16, 7)"), ((4, 8, 7), "horizon 16")])
+def test_wrong_action_shape(ckpt, tmp_path, capsys, shape, needle):
+    np.save(tmp_path / "a.npy", np.zeros(shape, np.float32))
+    out = tmp_path / "t.npz"
+    assert main(["tokenizer", "encode", "--checkpoint", str(ckpt), "--actions", str(tmp_path / "a.npy"),
+                 "--out", str(out)]) == 2
+    err = _err(capsys)
+    assert needle in err and str(shape) in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_nan_actions(ckpt, tmp_path, capsys):
+    a = np.zeros((3, 16, 7), np.float32)
+    a[1, 5, 2] = np.nan
+    np.save(tmp_path / "a.npy", a)
+    assert main(["tokenizer", "encode", "--checkpoint", str(ckpt), "--actions", str(tmp_path / "a.npy"),
+                 "--out", str(tmp_path / "t.npz")]) == 2
+    err = _err(capsys)
+    assert "non-finite" in err and "chunk 1, step 5, dim 2" in err
+    assert not (tmp_path / "t.npz").exists()
+
+
+def test_bad_tokens(ckpt, tmp_path, capsys):
+    np.savez(tmp_path / "t.npz", idx_s1=np.zeros((2, 1), np.int32), idx_s2=np.zeros((2, 2), np.int32))
+    assert main(["tokenizer", "decode", "--checkpoint", str(ckpt), "--tokens", str(tmp_path / "t.npz"),
+                 "--out", str(tmp_path / "d.npz")]) == 2
+    assert "idx_s3" in _err(capsys)
+    np.savez(tmp_path / "t.npz", idx_s1=np.zeros((2, 1), np.int32), idx_s2=np.zeros((2, 2), np.int32),
+             idx_s3=np.full((2, 4), 600, np.int32))
+    assert main(["tokenizer", "decode", "--checkpoint", str(ckpt), "--tokens", str(tmp_path / "t.npz"),
+                 "--out", str(tmp_path / "d.npz")]) == 2
+    assert "outside [0, 512)" in _err(capsys)
+    assert not (tmp_path / "d.npz").exists()
+
+
+def _convert(sd: dict, cfg, tmp_path, *extra):
+    p = tmp_path / "sd.npz"
+    np.savez(p, **sd)
+    out = tmp_path / "out"
+    rc = main(["convert", "sdat-torch", "--state-dict", str(p), "--config", str(cfg), "--out", str(out), *extra])
+    return rc, out
+
+
+def test_state_dict_missing_and_misshaped_keys(ref_files, tmp_path, capsys):
+    sd_path, cfg, _ = ref_files
+    sd = dict(np.load(sd_path))
+    missing = dict(sd)
+    del missing["decoder.up.1.block.2.conv1.weight"]
+    rc, out = _convert(missing, cfg, tmp_path)
+    err = _err(capsys)
+    assert rc == 2 and "missing" in err and "decoder.up.1.block.2.conv1.weight" in err
+    assert not out.exists()
+    bad = dict(sd)
+    bad["quant_conv.weight"] = np.zeros((32, 32, 5), np.float32)
+    rc, out = _convert(bad, cfg, tmp_path)
+    err = _err(capsys)
+    assert rc == 2 and "quant_conv.weight" in err and "(32, 32, 5)" in err
+    assert not out.exists()
+    extra = dict(sd, **{"encoder.extra.weight": np.zeros(3, np.float32)})
+    rc, _ = _convert(extra, cfg, tmp_path)
+    assert rc == 2 and "encoder.extra.weight" in _err(capsys)
+
+
+def test_pickle_needs_flag_and_existing_output_needs_overwrite(ref_files, ckpt, tmp_path, capsys):
+    sd, cfg, _ = ref_files
+    pth = tmp_path / "m.pth"
+    pth.write_bytes(b"not really a pickle")
+    assert main(["convert", "sdat-torch", "--state-dict", str(pth), "--config", str(cfg),
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "--allow-pickle" in _err(capsys)
+    assert main(["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--out", str(ckpt)]) == 2
+    assert "--overwrite" in _err(capsys)
+    assert main(["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--out", str(ckpt),
+                 "--overwrite"]) == 0
+
+
+def test_missing_checkpoint(tmp_path, capsys):
+    np.save(tmp_path / "a.npy", np.zeros((1, 16, 7), np.float32))
+    assert main(["tokenizer", "encode", "--checkpoint", str(tmp_path / "nope"), "--actions",
+                 str(tmp_path / "a.npy"), "--out", str(tmp_path / "t.npz")]) == 2
+    assert "no such checkpoint directory" in _err(capsys)
