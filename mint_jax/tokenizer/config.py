@@ -142,6 +142,11 @@ class SDATConfig:
                               f"has {lay.num_branches} branches")
         if self.band_sizes and len(self.band_sizes) != len(self.scales):
             raise ConfigError(f"band_sizes {self.band_sizes} needs one entry per scale {self.scales}")
+        widths = {self.ch, *(self.ch * m for m in self.ch_mult)}
+        bad = sorted(w for w in widths if w >= 8 and w % 8)
+        if bad:
+            raise ConfigError(f"channel widths {bad} (ch={self.ch} x ch_mult={self.ch_mult}) must be "
+                              "multiples of 8: GroupNorm uses 8 groups from 8 channels up")
         if self.quant_conv_ks % 2 == 0:
             raise ConfigError(f"quant_conv_ks must be odd, got {self.quant_conv_ks}")
 
@@ -216,12 +221,17 @@ class SDATConfig:
     @staticmethod
     def reference(kwargs: dict, horizon: int, **overrides) -> "SDATConfig":
         """From `build_vqvae_model(**kwargs)` arguments of the released PyTorch code + the horizon."""
-        known = {"codebook_size", "codebook_dim", "ch", "ch_mult", "action_dim", "dropout", "patchwise",
-                 "beta", "znorm", "quant_conv_ks", "quant_resi", "share_quant_resi", "patch_nums",
-                 "vae_init", "vocab_init", "codebook_reset", "default_qresi_counts"}
-        unknown = set(kwargs) - known
-        if unknown:
-            raise ConfigError(f"unknown reference constructor arguments {sorted(unknown)}")
+        used = {"codebook_size", "codebook_dim", "ch", "ch_mult", "action_dim", "dropout", "patchwise",
+                "beta", "znorm", "quant_conv_ks", "quant_resi", "share_quant_resi", "patch_nums"}
+        init_only = {"vae_init", "vocab_init"}
+        ignored = sorted(set(kwargs) - used - init_only)
+        if ignored:
+            # build_vqvae_model(**kwargs) silently drops what it does not know (e.g. codebook_reset,
+            # default_qresi_counts): so do we, but say so.
+            import logging
+
+            logging.getLogger(__name__).warning("ignoring reference arguments the reference builder "
+                                                "also ignores: %s", ignored)
         pw = kwargs.get("patchwise") or {"enable": False}
         action_dim = int(kwargs.get("action_dim", 7))
         if pw.get("enable", False):
@@ -241,7 +251,7 @@ class SDATConfig:
             distance="cosine" if kwargs.get("znorm", True) else "l2",
             quant_conv_ks=int(kwargs.get("quant_conv_ks", 3)), quant_resi=float(kwargs.get("quant_resi", 0.5)),
             share_quant_resi=int(kwargs.get("share_quant_resi", 4)),
-            num_phi=int(kwargs.get("default_qresi_counts", 0)), beta=float(kwargs.get("beta", 0.25)),
+            beta=float(kwargs.get("beta", 0.25)),
             branch_weights=tuple(pw.get("per_branch_weights", ())) if pw.get("enable", False) else (),
             dct_channels=() if pw.get("enable", False) else tuple(range(min(6, action_dim))),
         )
