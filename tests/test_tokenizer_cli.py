@@ -127,3 +127,18 @@ def test_missing_checkpoint(tmp_path, capsys):
     assert main(["tokenizer", "encode", "--checkpoint", str(tmp_path / "nope"), "--actions",
                  str(tmp_path / "a.npy"), "--out", str(tmp_path / "t.npz")]) == 2
     assert "no such checkpoint directory" in _err(capsys)
+
+
+def test_safetensors_state_dict(ref_files, tmp_path):
+    from safetensors.numpy import save_file
+
+    sd_path, cfg, io = ref_files
+    sd = {k: np.ascontiguousarray(v) for k, v in np.load(sd_path).items()}
+    save_file(sd, str(tmp_path / "sd.safetensors"))
+    out = tmp_path / "ck"
+    assert main(["convert", "sdat-torch", "--state-dict", str(tmp_path / "sd.safetensors"), "--config", str(cfg),
+                 "--out", str(out)]) == 0
+    from mint_jax.tokenizer.api import Tokenizer
+
+    idx = Tokenizer.load(out).encode(io["inputs"][:4])
+    np.testing.assert_array_equal(np.asarray(idx[2]), io["idx_s3"][:4])
