@@ -84,3 +84,27 @@ def test_jax_image_resize_is_not_area():
     theirs = jax.image.resize(x, (1, 3, 1), method="linear")
     assert not np.allclose(np.asarray(ours), np.asarray(theirs))
     np.testing.assert_allclose(np.asarray(ours)[0, :, 0], [0.5, 1.5, 2.5], atol=1e-6)
+
+
+def test_reference_goldens():
+    """Golden values produced by running torch's F.interpolate (REFERENCE-policy.md §5.12)."""
+    lin = lambda x, n: spectral.linear_matrix(n, len(x), np.float64) @ np.asarray(x, np.float64)  # noqa: E731
+    area = lambda x, n: spectral.area_matrix(n, len(x), np.float64) @ np.asarray(x, np.float64)  # noqa: E731
+    np.testing.assert_allclose(lin([1, 3], 4), [1, 1.5, 2.5, 3])
+    np.testing.assert_allclose(lin([2], 4), [2, 2, 2, 2])
+    np.testing.assert_allclose(area([1, 2, 3, 5], 2), [1.5, 4])
+    np.testing.assert_allclose(area([1, 2, 3, 5], 1), [2.75])
+    np.testing.assert_allclose(area(np.arange(16), 13),
+                               [0.5, 1.5, 2.5, 3.5, 5, 6.5, 7.5, 8.5, 10, 11.5, 12.5, 13.5, 14.5])
+
+
+def test_phi_selection_goldens():
+    """Which phi each scale uses: K = 3 non-shared -> phi_k; 4 partially shared phis over 10 scales
+    (VAR) -> [0, 0, 1, 1, 1, 2, 2, 3, 3, 3]."""
+    from mint_jax.tokenizer.config import ActionLayout, SDATConfig
+
+    assert [SDATConfig().phi_index(k) for k in range(3)] == [0, 1, 2]
+    var = SDATConfig(horizon=16, ch_mult=(8,), ch=8, scales=(1, 2, 3, 4, 5, 6, 8, 10, 13, 16),
+                     share_quant_resi=4, patchwise=False,
+                     layout=ActionLayout(groups=(("all", tuple(range(7))),), grippers=()))
+    assert [var.phi_index(k) for k in range(10)] == [0, 0, 1, 1, 1, 2, 2, 3, 3, 3]
