@@ -11,7 +11,7 @@ V, C = 6, 3
 
 
 def _cfg(**kw):
-    return SDATConfig(horizon=8, ch=12, ch_mult=(1, 2), codebook_size=V, code_dim=C, scales=(1, 2, 4),
+    return SDATConfig(horizon=8, ch=24, ch_mult=(1, 2), codebook_size=V, code_dim=C, scales=(1, 2, 4),
                       codebook_mode="paper", ema_decay=0.9, ema_eps=1e-3, dropout=0.0, **kw)
 
 
