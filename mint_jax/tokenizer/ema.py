@@ -27,7 +27,8 @@ from mint_jax.tokenizer.config import SDATConfig
 
 def init_state(cfg: SDATConfig, codebook) -> dict:
     """{'cluster_size': (V,), 'embed_sum': (V, C)} for a codebook (V, C)."""
-    codebook = jnp.asarray(codebook, jnp.float32)
+    # a copy: the state must not alias the params' codebook buffer (both are donated to the step)
+    codebook = jnp.array(codebook, jnp.float32, copy=True)
     return {"cluster_size": jnp.ones((cfg.codebook_size,), jnp.float32), "embed_sum": codebook}
 
 

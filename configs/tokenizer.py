@@ -1,0 +1,195 @@
+"""SDAT tokenizer presets: one `TokenizerTrainConfig` per benchmark of the paper, plus `sdat_dummy`.
+
+    mint train tokenizer --config sdat_libero --workdir runs/sdat_libero
+    mint train tokenizer --config sdat_dummy --workdir /tmp/sdat_dummy   # ~1 min on 2 CPU cores (fixture)
+
+    from configs.tokenizer import get_preset
+    cfg = get_preset("sdat_bridge", data_root="/data/rlds", recipe="reference")
+
+Architecture: the paper's table (codebook size, code dim, horizon, scales per benchmark); every other
+field is the released model's (ch 48, ch_mult (2, 4, 8), 2 res blocks, dropout 0.1, patchwise
+branches with d_embed 8, cosine nearest neighbour, one phi per scale with rho 0.5, beta 0.25, the
+released trainer's loss weights). The last scale must equal the latent length H / 2^(levels-1), so
+CALVIN (H = 32, last scale 4) uses four levels, ch_mult (1, 2, 4, 8): our choice, the paper does not
+give CALVIN's encoder. mint's canonical actions have the gripper in [0, 1] (1 = open), so every
+preset uses `ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0, 1))`.
+
+Recipes (`recipe=`, CLI `--recipe`):
+
+* 'paper' (default): the paper's training table for SDAT on every benchmark: AdamW, batch 1024,
+  lr 3e-5, betas (0.9, 0.95), weight decay 0.01, EMA ratio 0.99, and the paper's EMA codebook
+  (`codebook_mode='paper'`, decay 0.99, Laplace smoothing). The paper states no schedule and no
+  gradient clipping, so the rate is constant and gradients are not clipped. "EMA ratio" is read as
+  both the codebook decay and the model-EMA decay (the release keeps a 0.99 model EMA).
+* 'reference': the released trainer (SDAT/configs/train.yaml, as summarised in the project's notes;
+  the file itself is not in our fixtures): lr 3e-4, weight decay 0.005, grad
+  clip 10, linear warmup from 0.005 lr over one epoch then cosine to 0.3 lr at the last step, model
+  EMA min(0.99, (g//2+1)/(g//2+10)), codebook learned by gradient (`codebook_mode='reference'`).
+  betas (0.9, 0.95) and batch 1024 are kept from the paper (not checked against train.yaml here).
+
+Training length: neither the paper nor the release fixes SDAT's iteration count in what we have, so
+`steps` are our choice (about 75 epochs of LIBERO at batch 1024); one-epoch warmups are estimated
+from the dataset sizes given in each docstring. Nothing of the full presets was run here: their
+expected numbers are "not measured here".
+
+Datasets: `data_root` (default `$MINT_DATA`, else `~/tensorflow_datasets`) as in `configs/data.py`;
+`--dataset DIR` (repeatable) replaces a preset's datasets (statistics are then computed at start over
+all of them together, unless `--norm-stats FILE`).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Callable
+
+from configs import data as data_presets
+from mint_jax.data.config import DataConfig, DatasetSpec
+from mint_jax.errors import ConfigError
+from mint_jax.tokenizer.config import ActionLayout, SDATConfig
+from mint_jax.train.optim import OptimConfig
+from mint_jax.train.tokenizer import TokenizerTrainConfig
+
+LAYOUT = ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0))
+BATCH = 1024
+
+
+def paper_optim() -> OptimConfig:
+    """The paper's SDAT table (all benchmarks)."""
+    return OptimConfig(lr=3e-5, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=0.0, schedule="constant",
+                       model_ema=0.99, model_ema_warmup=True)
+
+
+def reference_optim(warmup_steps: int) -> OptimConfig:
+    """The released trainer; `warmup_steps` = one epoch of the data at the batch size."""
+    return OptimConfig(lr=3e-4, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
+                       schedule="warmup_cosine", warmup_steps=warmup_steps, warmup_start_factor=0.005,
+                       final_lr_factor=0.3, model_ema=0.99, model_ema_warmup=True)
+
+
+def _sdat(recipe: str, **kw) -> SDATConfig:
+    return SDATConfig(layout=LAYOUT, codebook_mode="paper" if recipe == "paper" else "reference", **kw)
+
+
+def _optim(recipe: str, epoch_steps: int) -> OptimConfig:
+    if recipe == "paper":
+        return paper_optim()
+    if recipe == "reference":
+        return reference_optim(epoch_steps)
+    raise ConfigError(f"unknown recipe '{recipe}' (known: paper, reference)")
+
+
+def _actions(d: DataConfig, horizon: int) -> DataConfig:
+    return d.replace(actions_only=True, horizon=horizon, batch_size=BATCH)
+
+
+def _root(data_root: str | None) -> str:
+    return os.path.expanduser(data_root or os.environ.get("MINT_DATA", "~/tensorflow_datasets"))
+
+
+def sdat_libero(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
+    """LIBERO (the four `*_no_noops` suites mixed, ~270k chunks): codebook 512 x 32, H = 16, scales [1, 2, 4].
+
+    Run: `mint train tokenizer --config sdat_libero --workdir runs/sdat_libero` (statistics from
+    `$MINT_DATA/norm_stats/libero.json`, see configs/data.py). One epoch is ~264 steps at batch 1024;
+    20k steps. Expected result: not measured here (the paper reports policy success rates, not
+    tokenizer reconstruction numbers)."""
+    return TokenizerTrainConfig(
+        name="sdat_libero", recipe=recipe,
+        sdat=_sdat(recipe, horizon=16, codebook_size=512, code_dim=32, scales=(1, 2, 4)),
+        data=_actions(data_presets.libero(data_root), 16), optim=_optim(recipe, 264),
+        steps=20_000, log_every=100, checkpoint_every=2_000, keep_checkpoints=3, eval_chunks=4096)
+
+
+def sdat_calvin(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
+    """CALVIN ABC (splits A-C, ~24k demonstrations of <= 64 steps): codebook 512 x 32, H = 32,
+    scales [1, 2, 3, 4], encoder levels ch_mult (1, 2, 4, 8) so that 32 / 2^3 = 4 latent frames.
+
+    The data layer has no CALVIN layout yet: convert CALVIN to RLDS in the bridge/libero layout and
+    pass `--dataset DIR` (the default path `$MINT_DATA/calvin_abc` is a placeholder). Warmup: ~1,000
+    steps (an estimate: ~1M chunks per epoch). Expected result: not measured here."""
+    return TokenizerTrainConfig(
+        name="sdat_calvin", recipe=recipe,
+        sdat=_sdat(recipe, horizon=32, ch_mult=(1, 2, 4, 8), codebook_size=512, code_dim=32,
+                   scales=(1, 2, 3, 4)),
+        data=DataConfig(datasets=(DatasetSpec(f"{_root(data_root)}/calvin_abc"),), horizon=32,
+                        batch_size=BATCH, actions_only=True, short_episodes="pad"),
+        optim=_optim(recipe, 1_000), steps=20_000, log_every=100, checkpoint_every=2_000,
+        keep_checkpoints=3, eval_chunks=4096)
+
+
+def sdat_metaworld(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
+    """Meta-World MT50 (LeRobot demonstrations, 50 per task, 2,500 in all): codebook 256 x 32, H = 16,
+    scales [1, 2, 4].
+
+    The data layer has no Meta-World layout yet: convert the demonstrations to RLDS in the
+    bridge/libero layout and pass `--dataset DIR` (default path `$MINT_DATA/metaworld_mt50` is a
+    placeholder). Warmup ~300 steps (an estimate). Expected result: not measured here."""
+    return TokenizerTrainConfig(
+        name="sdat_metaworld", recipe=recipe,
+        sdat=_sdat(recipe, horizon=16, codebook_size=256, code_dim=32, scales=(1, 2, 4)),
+        data=DataConfig(datasets=(DatasetSpec(f"{_root(data_root)}/metaworld_mt50"),), horizon=16,
+                        batch_size=BATCH, actions_only=True, short_episodes="pad"),
+        optim=_optim(recipe, 300), steps=10_000, log_every=100, checkpoint_every=1_000,
+        keep_checkpoints=3, eval_chunks=4096)
+
+
+def sdat_bridge(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
+    """BridgeData V2 (`bridge_dataset` 1.0.0, ~2.3M chunks per epoch): codebook 1024 x 64, H = 16,
+    scales [1, 2, 3, 4].
+
+    Run: `mint train tokenizer --config sdat_bridge --workdir runs/sdat_bridge` (statistics from
+    `$MINT_DATA/norm_stats/bridge.json`). One epoch is ~2,250 steps at batch 1024; 50k steps.
+    Expected result: not measured here."""
+    return TokenizerTrainConfig(
+        name="sdat_bridge", recipe=recipe,
+        sdat=_sdat(recipe, horizon=16, codebook_size=1024, code_dim=64, scales=(1, 2, 3, 4)),
+        data=_actions(data_presets.bridge(data_root), 16), optim=_optim(recipe, 2_250),
+        steps=50_000, log_every=100, checkpoint_every=5_000, keep_checkpoints=3, eval_chunks=4096)
+
+
+def sdat_dummy(data_root: str | None = None, recipe: str = "custom") -> TokenizerTrainConfig:
+    """Tiny twin for tests and laptops: the LIBERO fixture (6 episodes, 181 chunks), H = 8, scales
+    [1, 2, 4], ch 24, ch_mult (1, 2), one res block, codebook 64 x 8, batch 32, 200 steps.
+
+    `data_root` defaults to `$MINT_FIXTURES/rlds` (else ../shared/fixtures/rlds).
+    Run: `mint train tokenizer --config sdat_dummy --workdir /tmp/sdat_dummy` (about a minute on 2
+    CPU cores, most of it compilation).
+    Recipe 'custom' (default): the paper's EMA codebook (as the full presets) with the reference
+    schedule shape at lr 2e-3 and a 5-step warmup, so that a couple of hundred steps visibly train.
+    'paper' / 'reference' switch the codebook mode and optimizer as for the full presets (their rates
+    are too low to learn much in 200 steps).
+    Measured on the fixture (2 CPU cores, jax 0.10.2, seed 0): the logged total loss stays near 2.0
+    for ~70 steps (the released init is small), then falls: 2.01 over steps 1-20, 1.25 over steps
+    181-200; partial-reconstruction MSE on 128 fixture chunks (model-EMA params) 0.333 / 0.275 /
+    0.273 for x̂_1 / x̂_2 / x̂_3. ~36 s of which ~25 s compile, then ~750 chunks/s.
+    tests/test_tokenizer_train.py checks the fall and the per-scale order."""
+    r = data_root or os.path.join(os.environ.get("MINT_FIXTURES", "../shared/fixtures"), "rlds")
+    sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
+                      codebook_size=64, code_dim=8, scales=(1, 2, 4),
+                      codebook_mode="reference" if recipe == "reference" else "paper")
+    if recipe == "custom":
+        optim = OptimConfig(lr=2e-3, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
+                            schedule="warmup_cosine", warmup_steps=5, final_lr_factor=0.3)
+    else:
+        optim = _optim(recipe, 6)
+    data = DataConfig(datasets=(DatasetSpec(f"{r}/libero_10_no_noops"),), horizon=8, batch_size=32,
+                      actions_only=True, shuffle_buffer=256, parallel_reads=2)
+    return TokenizerTrainConfig(name="sdat_dummy", recipe=recipe, sdat=sdat, data=data, optim=optim,
+                                steps=200, log_every=10, checkpoint_every=100, keep_checkpoints=2,
+                                eval_chunks=128)
+
+
+PRESETS: dict[str, Callable[..., TokenizerTrainConfig]] = {
+    "sdat_libero": sdat_libero, "sdat_calvin": sdat_calvin, "sdat_metaworld": sdat_metaworld,
+    "sdat_bridge": sdat_bridge, "sdat_dummy": sdat_dummy,
+}
+
+
+def get_preset(name: str, *, data_root: str | None = None, recipe: str | None = None) -> TokenizerTrainConfig:
+    """A preset by name; `recipe` ('paper' | 'reference', 'custom' for sdat_dummy) overrides its default."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown tokenizer preset '{name}' (known: {', '.join(sorted(PRESETS))})")
+    kw = {"data_root": data_root}
+    if recipe is not None:
+        kw["recipe"] = recipe
+    return PRESETS[name](**kw)

@@ -1,0 +1,126 @@
+"""Training logs: a tqdm bar with ETA, one summary line per log interval, TensorBoard, JSON lines.
+
+    log = TrainLogger(workdir, total_steps=N, start_step=s, log_every=100)
+    for step in ...:
+        metrics = train_step(...)               # device scalars; nothing is fetched per step
+        log.step(step + 1, metrics, batch_size=B)
+    log.close()
+
+Every `log_every` steps (and at the last one) the metrics of the interval are fetched and averaged,
+then written to `WORKDIR/tb` (TensorBoard scalars, through TensorFlow's `tf.summary.write`; the
+tensorboard package is not needed to write them), appended to
+`WORKDIR/metrics.jsonl` (one JSON object per interval, key `step` = steps done), and printed as
+one line. Throughput (chunks/s) is measured between log points after blocking on the interval's
+results, and the very first step (which compiles) is excluded from it and from the ETA.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import numpy as np
+
+# Keys printed in the one-line summary (when present), in this order; all keys go to TB/JSON.
+_SUMMARY_KEYS = ("total", "rec", "l2", "vq", "spectral", "grad_norm", "lr", "usage_all")
+
+
+def _fmt(v: float) -> str:
+    a = abs(v)
+    return f"{v:.3e}" if (a and (a < 1e-3 or a >= 1e4)) else f"{v:.4f}"
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class TrainLogger:
+    def __init__(self, workdir, *, total_steps: int, start_step: int = 0, log_every: int = 100,
+                 progress: bool = True, tensorboard: bool = True, unit: str = "chunks"):
+        from tqdm.auto import tqdm
+
+        self.workdir = pathlib.Path(workdir)
+        self.total, self.start, self.every, self.unit = total_steps, start_step, max(1, log_every), unit
+        self._pending: list[dict] = []
+        self._items = 0            # chunks since the timer started
+        self._t0 = None            # timer start: end of the first (compiling) step
+        self._timed_from = None    # step at which the timer started
+        self._last_line = None
+        self._json = open(self.workdir / "metrics.jsonl", "a")
+        self._writer = None
+        if tensorboard:
+            from mint_jax.data._tf import tf
+
+            self._tf = tf
+            self._writer = tf.summary.create_file_writer(str(self.workdir / "tb"))
+            # `tf.summary.scalar` needs the tensorboard package; the core `write` op with the scalars
+            # plugin's metadata makes the same events (TensorBoard shows them as scalars).
+            plugin = tf.compat.v1.SummaryMetadata.PluginData(plugin_name="scalars")
+            self._scalar_md = tf.compat.v1.SummaryMetadata(plugin_data=plugin).SerializeToString()
+        self._bar = tqdm(total=total_steps, initial=start_step, desc="train", unit="step",
+                         disable=not progress, dynamic_ncols=True, file=sys.stderr)
+
+    # ------------------------------------------------------------------
+    def step(self, step: int, metrics: dict, *, batch_size: int) -> dict | None:
+        """Record the metrics of the step that brought the count to `step`; returns the averaged
+        interval (a dict) when a log line was written, else None."""
+        self._pending.append(metrics)
+        if self._t0 is None:
+            # first step of this run: block once (compilation), then start the clock
+            jax.block_until_ready(metrics)
+            self._t0, self._timed_from = time.perf_counter(), step
+        else:
+            self._items += batch_size
+        self._bar.update(1)
+        if step % self.every == 0 or step == self.total:
+            return self._flush(step)
+        return None
+
+    def throughput(self) -> float | None:
+        """Chunks per second since the end of the first step (None before two steps)."""
+        if self._t0 is None or self._items == 0:
+            return None
+        return self._items / max(time.perf_counter() - self._t0, 1e-9)
+
+    def _flush(self, step: int) -> dict:
+        fetched = jax.device_get(self._pending)  # blocks until the interval's steps are done
+        self._pending = []
+        keys = fetched[-1].keys()
+        avg = {k: float(np.mean([np.asarray(m[k], np.float64) for m in fetched])) for k in keys}
+        tput = self.throughput()
+        rec = {"step": int(step), **avg}
+        if tput is not None:
+            rec["chunks_per_s"] = tput
+        self._json.write(json.dumps(rec) + "\n")
+        self._json.flush()
+        if self._writer is not None:
+            with self._writer.as_default():
+                for k, v in rec.items():
+                    if k != "step":
+                        self._tf.summary.write(k, self._tf.constant(v, self._tf.float32), step=step,
+                                               metadata=self._scalar_md)
+            self._writer.flush()
+        parts = [f"step {step}/{self.total}"]
+        parts += [f"{k} {_fmt(avg[k])}" for k in _SUMMARY_KEYS if k in avg]
+        if tput is not None:
+            per_step = (time.perf_counter() - self._t0) / max(step - self._timed_from, 1)
+            left = (self.total - step) * per_step
+            parts += [f"{tput:,.0f} {self.unit}/s", f"ETA {_hms(left)}"]
+        line = " | ".join(parts)
+        self._last_line = line
+        self._bar.write(line, file=sys.stderr)
+        if tput is not None:
+            self._bar.set_postfix_str(f"{tput:,.0f} {self.unit}/s, loss {_fmt(avg.get('total', float('nan')))}")
+        return rec
+
+    def close(self):
+        if self._pending:
+            self._flush(self._bar.n)
+        self._bar.close()
+        self._json.close()
+        if self._writer is not None:
+            self._writer.close()

@@ -1,0 +1,581 @@
+"""SDAT tokenizer training (`mint train tokenizer`): jitted step, model EMA, orbax checkpoints.
+
+    cfg = configs.tokenizer.get_preset("sdat_libero")            # TokenizerTrainConfig
+    summary = train(cfg, "runs/sdat_libero")                     # or resume=True / overwrite=True
+
+One step (`make_train_step`), on a batch of normalised action chunks a (B, H, D):
+
+    out = SDAT(a, train=True, dropout rng);   L, terms = sdat_loss(out, a)
+    g = dL/dparams -> clip (global norm) -> AdamW(schedule) -> params
+    paper codebook mode: codebook <- ema.update(state, out)   (the codebook is masked out of the
+                         optimizer: no Adam moments, no weight decay, no clipping share)
+    p_ema <- d p_ema + (1 - d) p                              (optim.model_ema_decay)
+
+Train state (a pytree of arrays): step, params, opt_state, ema_params, rng (raw uint32 key) and, in
+paper mode, codebook_ema (`tokenizer/ema.py` statistics).
+
+Workdir layout:
+
+    WORKDIR/config.json           the full TokenizerTrainConfig of the (latest) run
+    WORKDIR/norm_stats.json       action/state statistics the data were normalised with (openpi layout)
+    WORKDIR/checkpoints/<step>/   orbax: `params` = the model-EMA parameters (what inference loads:
+                                  `load_tokenizer(WORKDIR)` / `Tokenizer.load(WORKDIR)`), `train_state`
+                                  (raw params, optimizer state, rng, step, codebook EMA; for --resume),
+                                  `assets` (sdat_config, norm_stats, source)
+    WORKDIR/metrics.jsonl, tb/    per-interval metrics (JSON lines, TensorBoard)
+    WORKDIR/eval/                 metrics.json + PNGs on held chunks after training
+
+Multi-device: on one host with several devices the batch is split over a 1-D `data` mesh and the
+state is replicated (the codebook-EMA sums are global under jit). Multi-host runs are not handled
+yet (an error says so).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import pathlib
+import shutil
+import time
+
+import numpy as np
+
+from mint_jax.data.config import DataConfig, DatasetSpec
+from mint_jax.errors import ConfigError, MintError
+from mint_jax.tokenizer.config import SDATConfig
+from mint_jax.train.optim import OptimConfig
+
+RECIPES = ("paper", "reference", "custom")
+ITEMS = ("params", "train_state", "assets")
+
+
+class TrainError(MintError):
+    pass
+
+
+@dataclasses.dataclass(frozen=True)
+class TokenizerTrainConfig:
+    """Everything one tokenizer training run needs (presets: `configs/tokenizer.py`).
+
+    recipe:          which optimizer settings `optim` follows: 'paper' (the paper's table),
+                     'reference' (the released trainer), 'custom' (neither; say why in the preset).
+    steps:           total optimizer steps (the schedule's T).
+    eval_chunks:     chunks of a deterministic pass over the data evaluated after training (0: none).
+    """
+
+    name: str
+    sdat: SDATConfig
+    data: DataConfig
+    optim: OptimConfig
+    recipe: str = "custom"
+    steps: int = 1000
+    log_every: int = 100
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3
+    eval_chunks: int = 1024
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.recipe not in RECIPES:
+            raise ConfigError(f"recipe '{self.recipe}' is not one of {RECIPES}")
+        if self.data.horizon != self.sdat.horizon:
+            raise ConfigError(f"data horizon {self.data.horizon} != tokenizer horizon {self.sdat.horizon}")
+        if self.sdat.action_dim != 7:
+            raise ConfigError(f"the data pipeline yields 7-D canonical actions; the tokenizer layout has "
+                              f"{self.sdat.action_dim} dims")
+        for name in ("steps", "log_every", "checkpoint_every", "keep_checkpoints"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_chunks < 0:
+            raise ConfigError(f"eval_chunks must be >= 0, got {self.eval_chunks}")
+
+    def replace(self, **kw) -> "TokenizerTrainConfig":
+        return dataclasses.replace(self, **kw)
+
+    def with_datasets(self, paths) -> "TokenizerTrainConfig":
+        """Point the preset at other datasets (equal weights, split 'train', auto layout, statistics
+        computed at start unless `norm_stats` is set on the data config's specs)."""
+        paths = list(paths)
+        if not paths:
+            return self
+        specs = tuple(DatasetSpec(path=str(pathlib.Path(p).expanduser())) for p in paths)
+        return self.replace(data=self.data.replace(datasets=specs))
+
+    def with_norm_stats(self, path) -> "TokenizerTrainConfig":
+        specs = tuple(dataclasses.replace(s, norm_stats=str(path)) for s in self.data.datasets)
+        return self.replace(data=self.data.replace(datasets=specs))
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["sdat"] = self.sdat.to_dict()
+        return json.loads(json.dumps(d, default=lambda o: dict(o) if hasattr(o, "items") else list(o)))
+
+
+# ------------------------------------------------------------------------------ normalisation
+def resolve_norm_stats(cfg: TokenizerTrainConfig, workdir: pathlib.Path | None = None, *, progress=True):
+    """One NormStats for every dataset of the mixture (or None with normalization 'none').
+
+    Order: `WORKDIR/norm_stats.json` when resuming, else the specs' `norm_stats` file (all specs must
+    name the same one, or none), else statistics computed now over all the datasets together."""
+    from mint_jax.data.dataset import open_dataset
+    from mint_jax.data.normalize import NormStats
+    from mint_jax.data.stats import compute_norm_stats
+
+    if cfg.data.normalization == "none":
+        return None
+    if workdir is not None and (workdir / "norm_stats.json").exists():
+        return NormStats.load(workdir / "norm_stats.json")
+    files = {s.norm_stats for s in cfg.data.datasets}
+    if len(files) > 1:
+        raise ConfigError(f"the datasets name different norm_stats files {sorted(map(str, files))}: a tokenizer "
+                          "is trained on one normalisation; compute joint statistics with `mint data stats "
+                          "--dataset A --dataset B --out FILE` and pass --norm-stats FILE")
+    (path,) = files
+    if path:
+        return NormStats.load(path)
+    print("mint: computing normalisation statistics over "
+          f"{', '.join(s.path for s in cfg.data.datasets)} (precompute with `mint data stats`)")
+    return compute_norm_stats([open_dataset(s) for s in cfg.data.datasets], progress=progress)
+
+
+def norm_stats_asset(cfg: TokenizerTrainConfig, stats) -> dict | None:
+    """What the checkpoint's assets record: the mode and the openpi-layout statistics."""
+    if stats is None:
+        return None
+    return {"normalization": cfg.data.normalization, "clip_normalized": cfg.data.clip_normalized,
+            "norm_stats": {"actions": stats.actions.to_json(), "state": stats.state.to_json()},
+            "metadata": stats.metadata}
+
+
+# ------------------------------------------------------------------------------ state and step
+def codebook_frozen(params) -> dict:
+    """Pytree of bools: True at quantizer/embedding (the paper-mode EMA codebook)."""
+    import jax
+
+    def is_cb(path, _):
+        keys = [getattr(k, "key", None) for k in path]
+        return keys[-2:] == ["quantizer", "embedding"]
+
+    return jax.tree_util.tree_map_with_path(is_cb, params)
+
+
+@functools.lru_cache(maxsize=8)
+def _optimizer(sdat: SDATConfig, optim: OptimConfig, params_struct):
+    from mint_jax.train.optim import make_optimizer
+
+    frozen = None
+    if sdat.codebook_mode == "paper":
+        frozen = codebook_frozen(params_struct.unflatten())
+    return make_optimizer(optim, frozen=frozen)
+
+
+class _Struct:
+    """Hashable stand-in for a params tree structure (lru_cache keys)."""
+
+    def __init__(self, treedef, shapes):
+        self.treedef, self.shapes = treedef, shapes
+
+    def unflatten(self):
+        """The tree with placeholder leaves (for path-based labels)."""
+        return self.treedef.unflatten([0] * len(self.shapes))
+
+    def __hash__(self):
+        return hash((self.treedef, self.shapes))
+
+    def __eq__(self, other):
+        return isinstance(other, _Struct) and (self.treedef, self.shapes) == (other.treedef, other.shapes)
+
+
+def _struct(params) -> _Struct:
+    import jax
+
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    return _Struct(treedef, tuple(tuple(x.shape) for x in leaves))
+
+
+def _init_fn(sdat: SDATConfig, batch: int):
+    """Jitted key -> initial params. The codebook mode and its EMA settings do not change the
+    parameter tree or its init, so both modes share one compiled init."""
+    return _init_fn_cached(dataclasses.replace(sdat, codebook_mode="reference", ema_decay=0.99, ema_eps=1e-5,
+                                               dead_code_threshold=0.0), batch)
+
+
+@functools.lru_cache(maxsize=8)
+def _init_fn_cached(sdat: SDATConfig, batch: int):
+    import jax
+    import jax.numpy as jnp
+
+    from mint_jax.tokenizer.model import SDAT
+
+    model = SDAT(sdat)
+    dummy = jnp.zeros((batch, sdat.horizon, sdat.action_dim), jnp.float32)
+    return jax.jit(lambda key: model.init(key, dummy)["params"])
+
+
+def init_train_state(cfg: TokenizerTrainConfig, *, abstract: bool = False):
+    """The step-0 train state (or its `jax.eval_shape` skeleton, for restoring)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mint_jax.tokenizer import ema
+
+    def build():
+        key = jax.random.PRNGKey(cfg.seed)
+        init_key, train_key = jax.random.split(key)
+        params = _init_fn(cfg.sdat, 1)(init_key)
+        return params, train_key
+
+    if abstract:
+        params, train_key = jax.eval_shape(build)
+    else:
+        params, train_key = build()
+    tx = _optimizer(cfg.sdat, cfg.optim, _struct(params))
+
+    def rest(params):
+        state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": tx.init(params),
+                 "ema_params": jax.tree_util.tree_map(jnp.array, params)}
+        if cfg.sdat.codebook_mode == "paper":
+            # a copy: the state's leaves must be distinct buffers (the step donates them)
+            state["codebook_ema"] = ema.init_state(cfg.sdat, jnp.array(params["quantizer"]["embedding"], copy=True))
+        return state
+
+    state = jax.eval_shape(rest, params) if abstract else rest(params)
+    state["rng"] = train_key
+    return state
+
+
+def _usage(cfg: SDATConfig, idx_list) -> dict:
+    import jax.numpy as jnp
+
+    out, pooled = {}, jnp.zeros((cfg.codebook_size,), jnp.float32)
+    for k, idx in enumerate(idx_list):
+        c = jnp.zeros((cfg.codebook_size,), jnp.float32).at[idx.reshape(-1)].add(1.0)
+        out[f"usage_s{k + 1}"] = jnp.mean(c > 0)
+        pooled = pooled + c
+    out["usage_all"] = jnp.mean(pooled > 0)
+    p = pooled / jnp.sum(pooled)
+    out["perplexity_all"] = jnp.exp(-jnp.sum(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0)))
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct, donate: bool = False):
+    """Jitted (state, actions (B, H, D), total_steps) -> (state, metrics of scalars). Cached per
+    configuration (total_steps is traced), so a resumed run in the same process does not compile
+    again."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from mint_jax.tokenizer import ema
+    from mint_jax.tokenizer.losses import sdat_loss
+    from mint_jax.tokenizer.model import SDAT
+    from mint_jax.train.optim import apply_updates, ema_update, learning_rate, model_ema_decay
+
+    model = SDAT(sdat)
+    tx = _optimizer(sdat, optim, params_struct)
+    paper = sdat.codebook_mode == "paper"
+
+    def step(state, actions, total_steps):
+        rng, drop_key, ema_key = jax.random.split(state["rng"], 3)
+        # Dropout masks come from an 'rbg' key (XLA's RngBitGenerator): far cheaper to compile and
+        # run than threefry for a dozen dropout layers; the state's key stays threefry (portable).
+        drop_key = jax.random.wrap_key_data(jax.random.bits(drop_key, (4,), jnp.uint32), impl="rbg")
+
+        def loss_fn(params):
+            out = model.apply({"params": params}, actions, train=True, rngs={"dropout": drop_key})
+            total, terms = sdat_loss(sdat, out, actions)
+            return total, (terms, out)
+
+        (_, (terms, out)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        direction, opt_state = tx.update(grads, state["opt_state"], state["params"])
+        lr = learning_rate(optim, state["step"], total_steps)
+        params = apply_updates(state["params"], direction, lr)
+        new = {"step": state["step"] + 1, "opt_state": opt_state, "rng": rng}
+        if paper:
+            cb, new["codebook_ema"] = ema.update(sdat, state["codebook_ema"], params["quantizer"]["embedding"],
+                                                 out, ema_key)
+            params = {**params, "quantizer": {**params["quantizer"], "embedding": cb}}
+        decay = model_ema_decay(optim, state["step"])
+        new["params"] = params
+        new["ema_params"] = ema_update(state["ema_params"], params, decay)
+        metrics = {k: v.astype(jnp.float32) for k, v in terms.items()}
+        metrics["grad_norm"] = optax.global_norm(grads)
+        metrics["lr"] = lr
+        metrics["model_ema"] = decay
+        metrics.update(_usage(sdat, out["idx"]))
+        return new, metrics
+
+    return jax.jit(step, donate_argnums=(0,) if donate else ())
+
+
+# ------------------------------------------------------------------------------ checkpoints
+def _checkpoint_manager(workdir: pathlib.Path, keep: int, create: bool = True):
+    from mint_jax.tokenizer.checkpoint import manager
+
+    return manager(workdir / "checkpoints", max_to_keep=keep, create=create, item_names=ITEMS)
+
+
+def _save(mgr, state, cfg: TokenizerTrainConfig, stats_asset, *, wait: bool = False):
+    import jax
+    import orbax.checkpoint as ocp
+
+    step = int(jax.device_get(state["step"]))
+    train_state = {k: v for k, v in state.items() if k != "ema_params"}
+    assets = {"sdat_config": cfg.sdat.to_dict(), "norm_stats": stats_asset,
+              "source": {"kind": "mint train tokenizer", "preset": cfg.name, "step": step,
+                         "params": "model EMA", "config": cfg.to_dict()}}
+    mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(state["ema_params"]),
+                                           train_state=ocp.args.StandardSave(train_state),
+                                           assets=ocp.args.JsonSave(assets)), force=True)
+    if wait:
+        mgr.wait_until_finished()
+    return step
+
+
+def _restore(mgr, cfg: TokenizerTrainConfig, step: int):
+    import jax
+    import orbax.checkpoint as ocp
+
+    target = init_train_state(cfg, abstract=True)
+    ema_target = target.pop("ema_params")
+    target_np = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), target)
+    try:
+        r = mgr.restore(step, args=ocp.args.Composite(
+            params=ocp.args.StandardRestore(jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), ema_target)),
+            train_state=ocp.args.StandardRestore(target_np)))
+    except Exception as e:  # orbax raises many types for a mismatched or damaged checkpoint
+        raise TrainError(f"{mgr.directory}/{step}: cannot restore the train state for this config "
+                         f"({type(e).__name__}: {e})") from None
+    state = dict(r["train_state"])
+    state["ema_params"] = r["params"]
+    return jax.device_put(state)
+
+
+# ------------------------------------------------------------------------------ workdir
+def prepare_workdir(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
+    """Check the --resume / --overwrite rules; delete the old run with --overwrite."""
+    wd = pathlib.Path(workdir).expanduser().resolve()
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other: continue the run or replace it")
+    if wd.exists() and not wd.is_dir():
+        raise ConfigError(f"workdir {wd} exists and is not a directory")
+    nonempty = wd.is_dir() and any(wd.iterdir())
+    if resume:
+        if not (wd / "checkpoints").is_dir():
+            raise ConfigError(f"--resume: {wd} has no checkpoints to continue from")
+        return wd
+    if nonempty:
+        if not overwrite:
+            raise ConfigError(f"workdir {wd} exists and is not empty: pass --resume to continue its "
+                              "training or --overwrite to delete it and start over")
+        if not ((wd / "config.json").exists() or (wd / "checkpoints").exists()):
+            raise ConfigError(f"--overwrite: refusing to delete {wd}: it does not look like a training "
+                              "workdir (no config.json or checkpoints/)")
+        shutil.rmtree(wd)
+    wd.mkdir(parents=True, exist_ok=True)
+    return wd
+
+
+def _check_resume_config(wd: pathlib.Path, cfg: TokenizerTrainConfig):
+    p = wd / "config.json"
+    if not p.exists():
+        return
+    old = json.loads(p.read_text()).get("sdat", {})
+    new = cfg.sdat.to_dict()
+    new = json.loads(json.dumps(new))
+    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    if diff:
+        raise ConfigError(f"--resume: the tokenizer config differs from the run in {wd} in {diff}; "
+                          "resume with the same preset (or --overwrite to start over)")
+
+
+# ------------------------------------------------------------------------------ data
+def _data_config(cfg: TokenizerTrainConfig, start_step: int) -> DataConfig:
+    # The stream is re-seeded from (seed, step) on resume: deterministic, but it does not continue the
+    # exact data position of the interrupted run (restoring the tf.data iterator is a later issue).
+    return cfg.data.replace(actions_only=True, seed=cfg.data.seed + cfg.seed * 1_000_003 + start_step)
+
+
+def _mesh_put():
+    """(put_state, put_batch): replicate the state / split the batch over local devices."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+    if jax.process_count() > 1:
+        raise TrainError("multi-host tokenizer training is not implemented yet: run on one host "
+                         f"(this is process {jax.process_index()} of {jax.process_count()})")
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return (lambda s: s), (lambda a: a)
+    mesh = Mesh(np.asarray(devices), ("data",))
+    rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+    return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))
+
+
+def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
+    """The first `n` chunks of a deterministic (unshuffled, single) pass over the training data."""
+    from mint_jax.data import Loader
+
+    dcfg = cfg.data.replace(actions_only=True, shuffle=False, repeat=False, batch_size=min(n, 256))
+    loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
+    out, have = [], 0
+    for batch in loader:
+        out.append(batch["actions"])
+        have += len(batch["actions"])
+        if have >= n:
+            break
+    if not out:
+        raise TrainError("no chunks for evaluation: the data stream is empty")
+    return np.concatenate(out)[:n]
+
+
+@functools.lru_cache(maxsize=8)
+def eval_forward(sdat: SDATConfig):
+    """Jitted (params, actions (B, H, D)) -> (idx [K x (B, n_k)], raw partials [K x (B, H, O)])."""
+    import jax
+
+    from mint_jax.tokenizer.model import SDAT
+
+    model = SDAT(sdat)
+
+    def fwd(params, a):
+        idx = model.apply({"params": params}, a, method=SDAT.encode)
+        return idx, model.apply({"params": params}, idx, method=SDAT.partial_reconstructions)
+
+    return jax.jit(fwd)
+
+
+def tokenize_partials(sdat: SDATConfig, params, actions, batch_size: int = 512):
+    """(idx, partials) as numpy for every chunk, in fixed-size jitted batches (the last one padded)."""
+    import jax
+
+    n = len(actions)
+    bs = min(batch_size, n)
+    fwd = eval_forward(sdat)
+    idx, parts = [], []
+    for i in range(0, n, bs):
+        chunk = actions[i:i + bs]
+        m = len(chunk)
+        if m < bs:
+            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], bs - m, axis=0)])
+        ix, px = jax.device_get(fwd(params, chunk))
+        idx.append([np.asarray(x)[:m] for x in ix])
+        parts.append([np.asarray(x)[:m] for x in px])
+    cat = lambda lists: [np.concatenate(z) for z in zip(*lists)]  # noqa: E731
+    return cat(idx), cat(parts)
+
+
+def evaluate_run(cfg: TokenizerTrainConfig, params, stats, wd: pathlib.Path) -> dict | None:
+    """eval/metrics.json (the layout of `tokenizer.metrics.evaluate`) + reconstruction and
+    band-energy PNGs, with `tokenizer/metrics.py` (skipped if that module is absent)."""
+    try:
+        from mint_jax.tokenizer import metrics as tm
+    except ImportError:
+        print("mint: tokenizer metrics module not available: no evaluation written")
+        return None
+    from mint_jax.data.normalize import atomic_write_text
+
+    actions = eval_chunks(cfg, stats, cfg.eval_chunks)
+    idx, parts = tokenize_partials(cfg.sdat, params, actions)
+    m = {"num_chunks": int(len(actions)), "scales": [int(s) for s in cfg.sdat.scales],
+         "codebook": tm.codebook_stats(idx, cfg.sdat.codebook_size),
+         "reconstruction": tm.scale_errors(cfg.sdat, parts, actions),
+         "spectral": tm.band_energy(cfg.sdat, parts, actions)}
+    out = wd / "eval"
+    out.mkdir(exist_ok=True)
+    atomic_write_text(out / "metrics.json", json.dumps(m, indent=2))
+    tm.plot_reconstructions(out / "reconstructions.png", cfg.sdat, actions, parts)
+    tm.plot_band_energy(out / "band_energy.png", m)
+    return m
+
+
+# ------------------------------------------------------------------------------ the loop
+def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite: bool = False,
+          progress: bool = True) -> dict:
+    """Train (or continue) `cfg` in `workdir`; returns a summary dict (steps, last logged metrics,
+    throughput, paths). See the module docstring for what is written where."""
+    import jax
+
+    from mint_jax.data import Loader
+    from mint_jax.data.normalize import atomic_write_text
+    from mint_jax.train.logging import TrainLogger
+
+    wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite)
+    put_state, put_batch = _mesh_put()
+    mgr = _checkpoint_manager(wd, cfg.keep_checkpoints)
+    try:
+        start = 0
+        if resume:
+            _check_resume_config(wd, cfg)
+            latest = mgr.latest_step()
+            if latest is None:
+                raise ConfigError(f"--resume: {wd / 'checkpoints'} holds no complete checkpoint")
+            stats = resolve_norm_stats(cfg, wd, progress=progress)
+            state = put_state(_restore(mgr, cfg, latest))
+            start = int(jax.device_get(state["step"]))
+            print(f"mint: resuming {wd} from step {start}")
+        else:
+            stats = resolve_norm_stats(cfg, None, progress=progress)
+        conf = {**cfg.to_dict(), "resumed_from_step": start if resume else None}
+        atomic_write_text(wd / "config.json", json.dumps(conf, indent=2))
+        if stats is not None:
+            stats.save(wd / "norm_stats.json")
+        stats_asset = norm_stats_asset(cfg, stats)
+        if start >= cfg.steps:
+            print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
+            return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
+        if not resume:
+            state = put_state(init_train_state(cfg))
+
+        dcfg = _data_config(cfg, start)
+        n_local = len(jax.local_devices())
+        if dcfg.batch_size % n_local:
+            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_local} local devices")
+        loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
+        step_fn = make_train_step(cfg.sdat, cfg.optim, _struct(state["params"]), donate=True)
+        total = np.int32(cfg.steps)
+        log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
+                          progress=progress)
+        step, last, saved = start, None, None
+        t_start = time.perf_counter()
+        try:
+            batches = iter(loader)
+            while step < cfg.steps:
+                batch = next(batches, None)
+                if batch is None:
+                    raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
+                state, metrics = step_fn(state, put_batch(batch["actions"]), total)
+                step += 1
+                rec = log.step(step, metrics, batch_size=len(batch["actions"]))
+                last = rec or last
+                if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                    saved = _save(mgr, state, cfg, stats_asset)
+        except KeyboardInterrupt:
+            if step > start and saved != step:
+                print(f"mint: interrupted at step {step}; saving a checkpoint")
+                try:
+                    _save(mgr, state, cfg, stats_asset, wait=True)
+                except Exception as e:  # e.g. interrupted inside a step whose input was donated
+                    print(f"mint: could not save the interrupted state ({type(e).__name__}: {e}); "
+                          f"the latest checkpoint is step {saved}")
+            raise
+        finally:
+            tput = log.throughput()
+            log.close()
+            mgr.wait_until_finished()
+        elapsed = time.perf_counter() - t_start
+        summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
+                   "last": last, "chunks_per_s": tput, "seconds": elapsed,
+                   "checkpoint": str(wd / "checkpoints" / str(step))}
+        if cfg.eval_chunks:
+            m = evaluate_run(cfg, jax.device_get(state["ema_params"]), stats, wd)
+            if m is not None:
+                mse = m["reconstruction"]["mse"]
+                summary["eval_mse_per_scale"] = mse
+                print("mint: eval on %d chunks: partial-reconstruction MSE per scale %s -> %s"
+                      % (m["num_chunks"], " ".join(f"{v:.4g}" for v in mse), wd / "eval"))
+        return summary
+    finally:
+        mgr.close()
