@@ -119,8 +119,10 @@ class AttnBlock(nn.Module):
         q, k, v = jnp.split(qkv, 3, axis=-1)  # (B, L, C) each
         q = q * (c ** -0.5)
         k = jax.nn.softmax(k.astype(jnp.float32), axis=1).astype(self.dtype)
-        ctx = jnp.einsum("bld,ble->bde", k, v)
-        out = jnp.einsum("bde,bld->ble", ctx, q)
+        # q (k^T v) computed as (q k^T) v: the same function, but an (L, L) score matrix per chunk
+        # instead of a (C, C) context (L = 4 frames where C = 384 channels in the released model)
+        scores = jnp.einsum("bld,bmd->blm", q, k)
+        out = jnp.einsum("blm,bme->ble", scores, v)
         return x + Conv1d(c, 1, padding=0, dtype=self.dtype, name="proj_out")(out)
 
 
