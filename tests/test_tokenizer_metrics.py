@@ -224,7 +224,7 @@ def test_evaluate_batched_matches_pure_pieces(model):
 
     # the same forward run by hand on the same batch shape, the ragged tail padded with zeros
     # (not evaluate's padding): the padding must not reach any metric
-    fwd = metrics._forward(cfg)
+    fwd = metrics.encode_partials_fn(cfg)
     def padded(s):
         return np.concatenate([a[s:s + 3], np.zeros((3 - len(a[s:s + 3]), H, 7), np.float32)])
 
@@ -253,7 +253,7 @@ def test_evaluate_batched_matches_pure_pieces(model):
 def test_plots_write_png(model, tmp_path):
     cfg, params, a = model
     a = a[:3]  # the batch shape evaluate compiled
-    idx, parts = jax.device_get(metrics._forward(cfg)(params, a))
+    idx, parts = jax.device_get(metrics.encode_partials_fn(cfg)(params, a))
     p1 = metrics.plot_reconstructions(tmp_path / "sub" / "recon.png", cfg, a, parts, n=3)
     res = {"spectral": metrics.band_energy(cfg, parts, a)}
     p2 = metrics.plot_band_energy(tmp_path / "bands.png", res)

@@ -11,8 +11,6 @@ Inputs are checked (shape against the checkpoint, finiteness) with errors that s
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -97,37 +95,28 @@ class Tokenizer:
         return out
 
     # -------------------------------------------------------------- jitted pieces
-    @functools.cached_property
-    def _encode(self):
-        return jax.jit(lambda p, a: self.model.apply({"params": p}, a, method=SDAT.encode))
-
-    @functools.cached_property
-    def _decode_raw(self):
-        return jax.jit(lambda p, i: self.model.apply({"params": p}, i, method=SDAT.decode_indices))
-
-    @functools.cached_property
-    def _partials_raw(self):
-        return jax.jit(lambda p, i: self.model.apply({"params": p}, i, method=SDAT.partial_reconstructions))
-
-    @functools.cached_property
-    def _teacher(self):
-        return jax.jit(lambda p, i: self.model.apply({"params": p}, i, method=SDAT.teacher_forcing_inputs))
+    def _jitted(self, method):
+        """`SDAT.<method>` applied to this tokenizer's params, jitted once per method."""
+        cache = self.__dict__.setdefault("_jit_cache", {})
+        if method not in cache:
+            cache[method] = jax.jit(lambda p, x: self.model.apply({"params": p}, x, method=method))
+        return cache[method]
 
     # -------------------------------------------------------------- API
     def encode(self, actions) -> list:
-        return self._encode(self.params, jnp.asarray(self.check_actions(actions)))
+        return self._jitted(SDAT.encode)(self.params, jnp.asarray(self.check_actions(actions)))
 
     def decode_raw(self, idx_list):
-        return self._decode_raw(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])
+        return self._jitted(SDAT.decode_indices)(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])
 
     def decode(self, idx_list):
         return raw_to_actions(self.cfg, self.decode_raw(idx_list))
 
     def partials_raw(self, idx_list) -> list:
-        return self._partials_raw(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])
+        return self._jitted(SDAT.partial_reconstructions)(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])
 
     def partials(self, idx_list) -> list:
         return [raw_to_actions(self.cfg, x) for x in self.partials_raw(idx_list)]
 
     def teacher_forcing_inputs(self, idx_list):
-        return self._teacher(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])
+        return self._jitted(SDAT.teacher_forcing_inputs)(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])

@@ -274,7 +274,7 @@ def band_energy(cfg: SDATConfig, partials_raw, actions, edges=None) -> dict:
 
 # ---------------------------------------------------------------------------- evaluate
 @functools.lru_cache(maxsize=16)
-def _forward(cfg: SDATConfig, dtype=jnp.float32):
+def encode_partials_fn(cfg: SDATConfig, dtype=jnp.float32):
     """Jitted (params, actions) -> (idx [K x (B, n_k)], partials [K x (B, H, O)])."""
     model = SDAT(cfg, dtype=dtype)
 
@@ -300,7 +300,7 @@ def evaluate(params, cfg: SDATConfig, actions, *, batch_size: int = 4096, edges=
     if n == 0:
         raise ValueError("evaluate needs at least one action chunk")
     bs = min(batch_size, n)
-    fwd = _forward(cfg)
+    fwd = encode_partials_fn(cfg)
     counts, err, band = None, None, None
     for start in range(0, n, bs):
         chunk = a[start:start + bs]

@@ -431,29 +431,15 @@ def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
     return np.concatenate(out)[:n]
 
 
-@functools.lru_cache(maxsize=8)
-def eval_forward(sdat: SDATConfig):
-    """Jitted (params, actions (B, H, D)) -> (idx [K x (B, n_k)], raw partials [K x (B, H, O)])."""
-    import jax
-
-    from mint_jax.tokenizer.model import SDAT
-
-    model = SDAT(sdat)
-
-    def fwd(params, a):
-        idx = model.apply({"params": params}, a, method=SDAT.encode)
-        return idx, model.apply({"params": params}, idx, method=SDAT.partial_reconstructions)
-
-    return jax.jit(fwd)
-
-
 def tokenize_partials(sdat: SDATConfig, params, actions, batch_size: int = 512):
     """(idx, partials) as numpy for every chunk, in fixed-size jitted batches (the last one padded)."""
     import jax
 
     n = len(actions)
     bs = min(batch_size, n)
-    fwd = eval_forward(sdat)
+    from mint_jax.tokenizer.metrics import encode_partials_fn
+
+    fwd = encode_partials_fn(sdat)
     idx, parts = [], []
     for i in range(0, n, bs):
         chunk = actions[i:i + bs]
