@@ -270,6 +270,16 @@ class Quantizer(nn.Module):
             outs.append(fhat)
         return outs
 
+    def accumulate(self, k: int, fhat, idx_k):
+        """One step of `indices_to_fhat`: f_hat_k = f_hat_{k-1} + lift_k(E[idx_k]) (0-based k;
+        `fhat` may be 0.0 at k = 0). What autoregressive decoding runs after sampling scale k."""
+        return fhat + self.lift(k, self.embedding[idx_k])
+
+    def scale_input(self, k: int, fhat):
+        """The input of scale k + 1 (0-based k < K-1): AREA_{n_{k+1}}(f_hat_k) -> (B, n_{k+1}, C)."""
+        cfg = self.cfg
+        return _resample(spectral.area_matrix(cfg.scales[k + 1], cfg.latent_len), fhat)
+
     def next_scale_inputs(self, idx_list):
         """Teacher-forcing inputs for scales 2..K: AREA_{n_{k+1}}(f_hat_k), concatenated -> (B, sum n_2..n_K, C)."""
         cfg = self.cfg
@@ -340,6 +350,18 @@ class SDAT(nn.Module):
 
     def fhat_from_indices(self, idx_list):
         return self.quantizer.indices_to_fhat(idx_list)
+
+    def accumulate(self, k: int, fhat, idx_k):
+        """Autoregressive decoding, after scale k (0-based) is chosen: f_hat_k from f_hat_{k-1}."""
+        return self.quantizer.accumulate(k, fhat, idx_k)
+
+    def scale_input(self, k: int, fhat):
+        """Autoregressive decoding: the next scale's input (B, n_{k+1}, C) from f_hat_k."""
+        return self.quantizer.scale_input(k, fhat)
+
+    def codebook_vectors(self, idx):
+        """Codebook rows E[idx] (..., C)."""
+        return self.quantizer.embedding[idx]
 
     def __call__(self, a, train: bool = False, partials: bool = True):
         """Training forward. Returns dict: xhat (B, H, O) straight-through final reconstruction,

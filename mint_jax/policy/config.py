@@ -1,0 +1,150 @@
+"""Typed, frozen configuration of the next-scale policy (presets live in `configs/policy.py`).
+
+`PolicyConfig` is the architecture: the transformer (width, depth, heads, conditioning), the token
+vocabulary and scales (they must match the SDAT tokenizer the policy is trained on), and the context
+encoders (`ContextConfig`). Everything a checkpoint needs to rebuild the model is in here, and
+`to_dict` / `from_dict` round-trip it through the checkpoint's JSON assets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+from mint_jax.errors import ConfigError
+
+CONDITIONINGS = ("film", "adaln", "none")
+START_TOKENS = ("learned", "cond")
+VISION = ("small", "siglip", "dinov2", "siglip+dinov2", "none")
+TEXT = ("bytes", "bert", "none")
+INTENTS = ("codebook", "hidden")
+
+
+@dataclasses.dataclass(frozen=True)
+class ContextConfig:
+    """What the context prefix is made of.
+
+    vision:       'small'  a conv encoder trained from scratch (default: needs no downloaded weights),
+                  'siglip' / 'dinov2' / 'siglip+dinov2' frozen pretrained ViTs (weights from a checkpoint,
+                  features concatenated per patch for the pair), 'none' no images.
+    cameras:      camera names read from the observation's `images` dict, in this order.
+    image_size:   (H, W) the encoder takes; observations of another size are an error.
+    patch:        the small encoder's total stride (tokens per camera = (H/patch) * (W/patch)).
+    vision_width: channels of the small encoder's last stage.
+    text:         'bytes'  UTF-8 bytes with a learned embedding (trained from scratch, no weights),
+                  'bert'   a frozen BERT-family encoder (HF safetensors + tokenizer.json, e.g. MiniLM-L6),
+                  'none'   no language (MINT-Zero: the instruction is dropped).
+    max_text_len: language tokens kept in the context (longer prompts are an error, not truncated).
+    state_dim:    proprio state size (0: no state token); the loader's `state` is zero-padded to it.
+    """
+
+    vision: str = "small"
+    cameras: tuple[str, ...] = ("primary", "wrist")
+    image_size: tuple[int, int] = (224, 224)
+    patch: int = 16
+    vision_width: int = 256
+    text: str = "bytes"
+    max_text_len: int = 64
+    state_dim: int = 8
+    text_encoder_path: str | None = None   # folder with model.safetensors + tokenizer.json ('bert')
+    vision_encoder_path: str | None = None  # checkpoint of the frozen ViT(s)
+
+    def __post_init__(self):
+        if self.vision not in VISION:
+            raise ConfigError(f"ContextConfig.vision='{self.vision}' is not one of {VISION}")
+        if self.text not in TEXT:
+            raise ConfigError(f"ContextConfig.text='{self.text}' is not one of {TEXT}")
+        if self.vision != "none" and not self.cameras:
+            raise ConfigError("ContextConfig.cameras is empty but vision is on")
+        h, w = self.image_size
+        if self.vision == "small" and (h % self.patch or w % self.patch or self.patch & (self.patch - 1)):
+            raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}, "
+                              "a power of two")
+        if self.max_text_len < 1 or self.state_dim < 0:
+            raise ConfigError(f"max_text_len {self.max_text_len} must be >= 1 and state_dim "
+                              f"{self.state_dim} >= 0")
+
+    @property
+    def tokens_per_camera(self) -> int:
+        h, w = self.image_size
+        return (h // self.patch) * (w // self.patch)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """The next-scale transformer.
+
+    width/depth/num_heads/head_dim/mlp_dim: transformer size (attention inner width num_heads*head_dim
+                  may differ from `width`, as in the paper's 12 heads at width 256).
+    conditioning: 'film' (the paper: FiLM on every block's normed input from the pooled language/state
+                  condition), 'adaln' (the authors' release: AdaLN-Zero shift/scale/gate), 'none'.
+    scales / codebook_size / code_dim: the SDAT token layout (checked against the tokenizer).
+    start_token:  scale-1 input: 'learned' (one vector, MINT-4B) or 'cond' (an MLP of the condition,
+                  MINT-Light's `start_query`).
+    intent:       the ensembling intent vector: 'codebook' (E[s1], MINT-4B) or 'hidden' (the final
+                  hidden state at the scale-1 positions, MINT-Light).
+    label_smoothing: cross-entropy label smoothing.
+    """
+
+    context: ContextConfig = ContextConfig()
+    width: int = 256
+    depth: int = 8
+    num_heads: int = 12
+    head_dim: int = 32
+    mlp_dim: int = 1024
+    conditioning: str = "film"
+    dropout: float = 0.0
+    scales: tuple[int, ...] = (1, 2, 4)
+    codebook_size: int = 512
+    code_dim: int = 32
+    start_token: str = "cond"
+    intent: str = "hidden"
+    label_smoothing: float = 0.0
+    dtype: str = "float32"  # compute dtype ('bfloat16' on accelerators); params stay float32
+
+    def __post_init__(self):
+        if self.conditioning not in CONDITIONINGS:
+            raise ConfigError(f"PolicyConfig.conditioning='{self.conditioning}' is not one of {CONDITIONINGS}")
+        if self.start_token not in START_TOKENS:
+            raise ConfigError(f"PolicyConfig.start_token='{self.start_token}' is not one of {START_TOKENS}")
+        if self.intent not in INTENTS:
+            raise ConfigError(f"PolicyConfig.intent='{self.intent}' is not one of {INTENTS}")
+        if self.dtype not in ("float32", "bfloat16"):
+            raise ConfigError(f"PolicyConfig.dtype='{self.dtype}' is not float32 or bfloat16")
+        for name in ("width", "depth", "num_heads", "head_dim", "mlp_dim", "codebook_size", "code_dim"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"PolicyConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.scales or any(n < 1 for n in self.scales):
+            raise ConfigError(f"PolicyConfig.scales must be positive token counts, got {self.scales}")
+        if not 0.0 <= self.label_smoothing < 1.0:
+            raise ConfigError(f"label_smoothing must be in [0, 1), got {self.label_smoothing}")
+
+    @property
+    def num_scales(self) -> int:
+        return len(self.scales)
+
+    @property
+    def num_action_tokens(self) -> int:
+        return sum(self.scales)
+
+    def replace(self, **kw) -> "PolicyConfig":
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "PolicyConfig":
+        d = dict(d)
+        ctx = dict(d.pop("context", {}))
+        for k in ("cameras", "image_size"):
+            if k in ctx:
+                ctx[k] = tuple(ctx[k])
+        if "scales" in d:
+            d["scales"] = tuple(d["scales"])
+        known = {f.name for f in dataclasses.fields(PolicyConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"policy config has unknown keys {unknown}")
+        return PolicyConfig(context=ContextConfig(**ctx), **d)
