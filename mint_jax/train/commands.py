@@ -6,8 +6,13 @@
                          [--batch-size B] [--seed S] [--checkpoint-every K] [--log-every K]
                          [--eval-chunks N] [--no-progress]
 
-Presets are in `configs/tokenizer.py` (`sdat_libero`, `sdat_calvin`, `sdat_metaworld`,
-`sdat_bridge`, `sdat_dummy`).
+    mint train policy --config NAME --workdir DIR [--tokenizer CKPT] [--steps N] [--resume | --overwrite]
+                      [--dataset DIR ...] [--data-root DIR] [--batch-size B] [--seed S]
+                      [--checkpoint-every K] [--log-every K] [--eval-every K] [--no-progress]
+
+Tokenizer presets are in `configs/tokenizer.py` (`sdat_libero`, `sdat_calvin`, `sdat_metaworld`,
+`sdat_bridge`, `sdat_dummy`); policy presets in `configs/policy.py` (`mint30m_libero`,
+`mint30m_zero_libero`, `mint30m_dummy`, `mint30m_zero_dummy`).
 """
 
 from __future__ import annotations
@@ -50,6 +55,54 @@ def cmd_train_tokenizer(args) -> int:
     return 0
 
 
+def _policy_config(args):
+    from configs.policy import get_preset
+    from mint_jax.errors import ConfigError
+
+    cfg = get_preset(args.config, data_root=args.data_root)
+    if args.dataset:
+        cfg = cfg.with_datasets(args.dataset)
+    over = {k: getattr(args, k) for k in ("steps", "seed", "checkpoint_every", "log_every", "eval_every")
+            if getattr(args, k) is not None}
+    if args.batch_size is not None:
+        if args.batch_size < 1:
+            raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
+        over["data"] = cfg.data.replace(batch_size=args.batch_size)
+    return cfg.replace(**over) if over else cfg
+
+
+def cmd_train_policy(args) -> int:
+    from mint_jax.train.policy import train
+
+    cfg = _policy_config(args)
+    s = train(cfg, args.workdir, tokenizer=args.tokenizer, resume=args.resume, overwrite=args.overwrite,
+              progress=not args.no_progress)
+    if s["trained_steps"]:
+        last = s.get("last") or {}
+        tput = s.get("frames_per_s")
+        print(f"mint: trained {cfg.name} steps {s['start_step']}..{s['step']} in {s['seconds']:.1f}s"
+              + (f", loss {last['total']:.4f}, token acc {last['acc_all']:.3f}" if "total" in last else "")
+              + (f", {tput:,.0f} frames/s (after the first step)" if tput else "")
+              + f"; checkpoint {s['checkpoint']}")
+    return 0
+
+
+def _common(p):
+    p.add_argument("--workdir", required=True, help="run folder: checkpoints, config, logs, eval")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in WORKDIR")
+    mode.add_argument("--overwrite", action="store_true", help="delete WORKDIR's old run and start over")
+    p.add_argument("--steps", type=int, help="total training steps (default: the preset's)")
+    p.add_argument("--dataset", action="append", metavar="DIR",
+                   help="train on this RLDS dataset instead of the preset's (repeat for a mixture)")
+    p.add_argument("--data-root", metavar="DIR", help="root of the preset's dataset paths (default $MINT_DATA)")
+    p.add_argument("--batch-size", type=int, help="global batch size (default: the preset's)")
+    p.add_argument("--seed", type=int, help="init / dropout / data seed (default: the preset's)")
+    p.add_argument("--checkpoint-every", type=int, metavar="K", help="save every K steps (and at the end)")
+    p.add_argument("--log-every", type=int, metavar="K", help="log every K steps")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+
+
 def register(sub) -> None:
     """Add `mint train` subcommands to the argparse subparsers `sub`."""
     p = sub.add_parser("tokenizer", help="train an SDAT action tokenizer from a preset")
@@ -75,3 +128,11 @@ def register(sub) -> None:
     p.add_argument("--eval-chunks", type=int, metavar="N", help="chunks evaluated after training (0: skip)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     p.set_defaults(func=cmd_train_tokenizer)
+
+    p = sub.add_parser("policy", help="train a MINT next-scale policy on SDAT tokens from a preset")
+    p.add_argument("--config", required=True, help="preset name (configs/policy.py), e.g. mint30m_libero")
+    p.add_argument("--tokenizer", metavar="CKPT", help="frozen SDAT checkpoint or tokenizer workdir "
+                   "(default: the preset's)")
+    _common(p)
+    p.add_argument("--eval-every", type=int, metavar="K", help="held-batch greedy evaluation every K steps")
+    p.set_defaults(func=cmd_train_policy)

@@ -25,7 +25,7 @@ import jax
 import numpy as np
 
 # Keys printed in the one-line summary (when present), in this order; all keys go to TB/JSON.
-_SUMMARY_KEYS = ("total", "rec", "l2", "vq", "spectral", "grad_norm", "lr", "usage_all")
+_SUMMARY_KEYS = ("total", "rec", "l2", "vq", "spectral", "acc_all", "grad_norm", "lr", "usage_all")
 
 
 def _fmt(v: float) -> str:
@@ -79,6 +79,10 @@ class TrainLogger:
         if step % self.every == 0 or step == self.total:
             return self._flush(step)
         return None
+
+    def write(self, line: str) -> None:
+        """Print a line above the progress bar."""
+        self._bar.write(line, file=sys.stderr)
 
     def throughput(self) -> float | None:
         """Chunks per second since the end of the first step (None before two steps)."""

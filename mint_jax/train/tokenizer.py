@@ -36,22 +36,19 @@ import dataclasses
 import functools
 import json
 import pathlib
-import shutil
 import time
 
 import numpy as np
 
 from mint_jax.data.config import DataConfig, DatasetSpec
-from mint_jax.errors import ConfigError, MintError
+from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import SDATConfig
+from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put, prepare_workdir
+from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.optim import OptimConfig
 
 RECIPES = ("paper", "reference", "custom")
 ITEMS = ("params", "train_state", "assets")
-
-
-class TrainError(MintError):
-    pass
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,30 +165,6 @@ def _optimizer(sdat: SDATConfig, optim: OptimConfig, params_struct):
     if sdat.codebook_mode == "paper":
         frozen = codebook_frozen(params_struct.unflatten())
     return make_optimizer(optim, frozen=frozen)
-
-
-class _Struct:
-    """Hashable stand-in for a params tree structure (lru_cache keys)."""
-
-    def __init__(self, treedef, shapes):
-        self.treedef, self.shapes = treedef, shapes
-
-    def unflatten(self):
-        """The tree with placeholder leaves (for path-based labels)."""
-        return self.treedef.unflatten([0] * len(self.shapes))
-
-    def __hash__(self):
-        return hash((self.treedef, self.shapes))
-
-    def __eq__(self, other):
-        return isinstance(other, _Struct) and (self.treedef, self.shapes) == (other.treedef, other.shapes)
-
-
-def _struct(params) -> _Struct:
-    import jax
-
-    leaves, treedef = jax.tree_util.tree_flatten(params)
-    return _Struct(treedef, tuple(tuple(x.shape) for x in leaves))
 
 
 def _init_fn(sdat: SDATConfig, batch: int):
@@ -353,31 +326,6 @@ def _restore(mgr, cfg: TokenizerTrainConfig, step: int):
     return jax.device_put(state)
 
 
-# ------------------------------------------------------------------------------ workdir
-def prepare_workdir(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
-    """Check the --resume / --overwrite rules; delete the old run with --overwrite."""
-    wd = pathlib.Path(workdir).expanduser().resolve()
-    if resume and overwrite:
-        raise ConfigError("--resume and --overwrite exclude each other: continue the run or replace it")
-    if wd.exists() and not wd.is_dir():
-        raise ConfigError(f"workdir {wd} exists and is not a directory")
-    nonempty = wd.is_dir() and any(wd.iterdir())
-    if resume:
-        if not (wd / "checkpoints").is_dir():
-            raise ConfigError(f"--resume: {wd} has no checkpoints to continue from")
-        return wd
-    if nonempty:
-        if not overwrite:
-            raise ConfigError(f"workdir {wd} exists and is not empty: pass --resume to continue its "
-                              "training or --overwrite to delete it and start over")
-        if not ((wd / "config.json").exists() or (wd / "checkpoints").exists()):
-            raise ConfigError(f"--overwrite: refusing to delete {wd}: it does not look like a training "
-                              "workdir (no config.json or checkpoints/)")
-        shutil.rmtree(wd)
-    wd.mkdir(parents=True, exist_ok=True)
-    return wd
-
-
 def _check_resume_config(wd: pathlib.Path, cfg: TokenizerTrainConfig):
     p = wd / "config.json"
     if not p.exists():
@@ -396,22 +344,6 @@ def _data_config(cfg: TokenizerTrainConfig, start_step: int) -> DataConfig:
     # The stream is re-seeded from (seed, step) on resume: deterministic, but it does not continue the
     # exact data position of the interrupted run (restoring the tf.data iterator is a later issue).
     return cfg.data.replace(actions_only=True, seed=cfg.data.seed + cfg.seed * 1_000_003 + start_step)
-
-
-def _mesh_put():
-    """(put_state, put_batch): replicate the state / split the batch over local devices."""
-    import jax
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-
-    if jax.process_count() > 1:
-        raise TrainError("multi-host tokenizer training is not implemented yet: run on one host "
-                         f"(this is process {jax.process_index()} of {jax.process_count()})")
-    devices = jax.local_devices()
-    if len(devices) == 1:
-        return (lambda s: s), (lambda a: a)
-    mesh = Mesh(np.asarray(devices), ("data",))
-    rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
-    return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))
 
 
 def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
@@ -489,7 +421,7 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
     from mint_jax.train.logging import TrainLogger
 
     wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite)
-    put_state, put_batch = _mesh_put()
+    put_state, put_batch = mesh_put("tokenizer training")
     mgr = _checkpoint_manager(wd, cfg.keep_checkpoints)
     try:
         start = 0

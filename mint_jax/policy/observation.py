@@ -1,0 +1,123 @@
+"""Observations: a loader batch or a user's raw dict -> the checked arrays the policy takes.
+
+    obs = make_observation(cfg, images={'primary': img_HW3, ...}, state=s, prompt="pick up the bowl")
+    obs = observation_from_batch(cfg, loader_batch)          # training / evaluation
+
+The result (numpy, batch-leading) has exactly the keys `policy/context.py` reads: `images`,
+`image_masks` (per configured camera), `state` (zero-padded to `state_dim`), `text_ids` /
+`text_mask` (the prompt tokenised on the host). Checks name the key and shape: a configured camera
+missing from the observation, an image of another size than `image_size`, a state longer than
+`state_dim`, a prompt longer than `max_text_len` tokens.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from mint_jax.errors import MintError
+from mint_jax.policy.config import ContextConfig, PolicyConfig
+
+
+class ObservationError(MintError):
+    pass
+
+
+@functools.lru_cache(maxsize=4)
+def _wordpiece(path: str):
+    from mint_jax.models.wordpiece import WordPieceTokenizer
+
+    return WordPieceTokenizer.from_dir(path)
+
+
+def tokenize_prompts(ctx: ContextConfig, prompts) -> tuple[np.ndarray, np.ndarray]:
+    """Prompts -> (ids (B, max_text_len) int32, mask (B, max_text_len) bool) for the configured text encoder."""
+    if ctx.text == "bytes":
+        from mint_jax.models.byte_text import encode_texts
+
+        return encode_texts(list(prompts), ctx.max_text_len)
+    if ctx.text == "bert":
+        if not ctx.text_encoder_path:
+            raise ObservationError("text encoder 'bert' needs ContextConfig.text_encoder_path (a folder "
+                                   "with tokenizer.json and model.safetensors)")
+        return _wordpiece(ctx.text_encoder_path).encode_batch(list(prompts), ctx.max_text_len)
+    raise ObservationError(f"text encoder '{ctx.text}' takes no prompt")
+
+
+def _check_images(ctx: ContextConfig, images, masks, batch: int | None):
+    out_i, out_m = {}, {}
+    if ctx.vision == "none":
+        return out_i, out_m, batch
+    images = images or {}
+    h, w = ctx.image_size
+    for cam in ctx.cameras:
+        if cam not in images:
+            raise ObservationError(f"observation has no image for camera '{cam}' (images has "
+                                   f"{sorted(images)}; the policy reads {list(ctx.cameras)})")
+        img = np.asarray(images[cam])
+        if img.ndim != 4 or img.shape[1:] != (h, w, 3):
+            raise ObservationError(f"images['{cam}'] has shape {img.shape}, expected (B, {h}, {w}, 3) uint8 "
+                                   f"(the policy's image_size {ctx.image_size})")
+        if batch is not None and img.shape[0] != batch:
+            raise ObservationError(f"images['{cam}'] has batch {img.shape[0]}, other inputs {batch}")
+        batch = img.shape[0]
+        if img.dtype != np.uint8:
+            raise ObservationError(f"images['{cam}'] has dtype {img.dtype}, expected uint8 pixels 0..255")
+        out_i[cam] = img
+        m = np.ones(batch, bool) if masks is None or cam not in masks else np.asarray(masks[cam], bool).reshape(batch)
+        out_m[cam] = m
+    return out_i, out_m, batch
+
+
+def _check_state(ctx: ContextConfig, state, batch: int | None):
+    if not ctx.state_dim:
+        return None, batch
+    if state is None:
+        raise ObservationError(f"observation has no 'state' (the policy takes a {ctx.state_dim}-D state)")
+    s = np.asarray(state, np.float32)
+    if s.ndim != 2 or s.shape[1] > ctx.state_dim:
+        raise ObservationError(f"state has shape {s.shape}, expected (B, <= {ctx.state_dim})")
+    if batch is not None and s.shape[0] != batch:
+        raise ObservationError(f"state has batch {s.shape[0]}, images {batch}")
+    if not np.isfinite(s).all():
+        raise ObservationError("state contains NaN/inf")
+    if s.shape[1] < ctx.state_dim:
+        s = np.concatenate([s, np.zeros((s.shape[0], ctx.state_dim - s.shape[1]), np.float32)], axis=1)
+    return s, s.shape[0]
+
+
+def make_observation(cfg: PolicyConfig, *, images=None, image_masks=None, state=None, prompt=None) -> dict:
+    """Batched inputs (leading axis B; a single unbatched image (H, W, 3) / state (S,) / prompt str
+    is promoted to B = 1) -> the policy's observation dict."""
+    ctx = cfg.context
+    if images is not None:
+        images = {k: (np.asarray(v)[None] if np.ndim(v) == 3 else v) for k, v in images.items()}
+    if state is not None and np.ndim(state) == 1:
+        state = np.asarray(state)[None]
+    if isinstance(prompt, (str, bytes)):
+        prompt = [prompt]
+    imgs, masks, batch = _check_images(ctx, images, image_masks, None)
+    s, batch = _check_state(ctx, state, batch)
+    obs = {}
+    if imgs:
+        obs["images"], obs["image_masks"] = imgs, masks
+    if s is not None:
+        obs["state"] = s
+    if ctx.text != "none":
+        if prompt is None:
+            raise ObservationError("observation has no prompt (the policy is language-conditioned; "
+                                   "MINT-Zero presets take none)")
+        if batch is not None and len(prompt) != batch:
+            raise ObservationError(f"{len(prompt)} prompts for a batch of {batch}")
+        obs["text_ids"], obs["text_mask"] = tokenize_prompts(ctx, prompt)
+    if not obs:
+        raise ObservationError("empty observation")
+    return obs
+
+
+def observation_from_batch(cfg: PolicyConfig, batch: dict) -> dict:
+    """A `mint_jax.data.Loader` batch -> the policy's observation (language from `language`)."""
+    lang = batch.get("language") if cfg.context.text != "none" else None
+    return make_observation(cfg, images=batch.get("images"), image_masks=batch.get("image_masks"),
+                            state=batch.get("state"), prompt=lang)

@@ -1,0 +1,79 @@
+"""Pieces every training loop shares: the workdir rules, a hashable params-structure key, and the
+single-host data-parallel placement."""
+
+from __future__ import annotations
+
+import pathlib
+import shutil
+
+import numpy as np
+
+from mint_jax.errors import ConfigError, MintError
+
+
+class TrainError(MintError):
+    pass
+
+
+class Struct:
+    """Hashable stand-in for a params tree structure (lru_cache keys)."""
+
+    def __init__(self, treedef, shapes):
+        self.treedef, self.shapes = treedef, shapes
+
+    def unflatten(self):
+        """The tree with placeholder leaves (for path-based labels)."""
+        return self.treedef.unflatten([0] * len(self.shapes))
+
+    def __hash__(self):
+        return hash((self.treedef, self.shapes))
+
+    def __eq__(self, other):
+        return isinstance(other, Struct) and (self.treedef, self.shapes) == (other.treedef, other.shapes)
+
+
+def struct_of(params) -> Struct:
+    import jax
+
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    return Struct(treedef, tuple(tuple(x.shape) for x in leaves))
+
+
+def prepare_workdir(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
+    """Check the --resume / --overwrite rules; delete the old run with --overwrite."""
+    wd = pathlib.Path(workdir).expanduser().resolve()
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other: continue the run or replace it")
+    if wd.exists() and not wd.is_dir():
+        raise ConfigError(f"workdir {wd} exists and is not a directory")
+    nonempty = wd.is_dir() and any(wd.iterdir())
+    if resume:
+        if not (wd / "checkpoints").is_dir():
+            raise ConfigError(f"--resume: {wd} has no checkpoints to continue from")
+        return wd
+    if nonempty:
+        if not overwrite:
+            raise ConfigError(f"workdir {wd} exists and is not empty: pass --resume to continue its "
+                              "training or --overwrite to delete it and start over")
+        if not ((wd / "config.json").exists() or (wd / "checkpoints").exists()):
+            raise ConfigError(f"--overwrite: refusing to delete {wd}: it does not look like a training "
+                              "workdir (no config.json or checkpoints/)")
+        shutil.rmtree(wd)
+    wd.mkdir(parents=True, exist_ok=True)
+    return wd
+
+
+def mesh_put(what: str = "training"):
+    """(put_state, put_batch): replicate the state / split the batch over local devices."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+    if jax.process_count() > 1:
+        raise TrainError(f"multi-host {what} is not implemented yet: run on one host "
+                         f"(this is process {jax.process_index()} of {jax.process_count()})")
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return (lambda s: s), (lambda a: a)
+    mesh = Mesh(np.asarray(devices), ("data",))
+    rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+    return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))

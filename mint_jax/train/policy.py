@@ -1,0 +1,573 @@
+"""Policy training (`mint train policy`): SDAT-token cross-entropy, EMA params, orbax checkpoints.
+
+    cfg = configs.policy.get_preset("mint30m_libero")           # PolicyTrainConfig
+    summary = train(cfg, "runs/mint30m", tokenizer="runs/sdat_libero")
+
+One step (`make_train_step`), on a batch of observations + normalised action chunks a (B, H, 7):
+
+    idx_1..K = SDAT.encode(a)                 (frozen tokenizer, inside the step)
+    in_2..K  = SDAT.teacher_forcing_inputs(idx)
+    logits   = policy(augment(obs), in_2..K)  (B, L, V), one masked full pass
+    loss     = CE(logits, idx) (label smoothing optional), mean over the L tokens, then the batch
+    g -> clip -> AdamW(schedule) -> params;  p_ema <- d p_ema + (1 - d) p
+
+Logged: loss (`total`), teacher-forced token accuracy per scale (`acc_s1..K`, `acc_all`),
+grad norm, lr; every `eval_every` steps and at the end, on a fixed held batch with the EMA params and
+greedy scale-by-scale decoding: token accuracy per scale (`eval_acc_s*`) and the decoded action error
+(`eval_action_mse`, normalised units, continuous dims; `eval_gripper_acc`).
+
+Frozen parts (a BERT text encoder) are in the parameter tree but get no update and no optimizer state.
+
+Workdir layout:
+
+    WORKDIR/config.json           the full PolicyTrainConfig
+    WORKDIR/norm_stats.json       the statistics actions/state were normalised with (the tokenizer's)
+    WORKDIR/checkpoints/<step>/   orbax items: `params` (EMA policy params: what inference loads),
+                                  `tokenizer` (the frozen SDAT params), `train_state` (for --resume),
+                                  `assets` (policy_config, sdat_config, norm_stats, source)
+    WORKDIR/metrics.jsonl, tb/    logs;  WORKDIR/eval/  metrics.json + actions.png after training
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import pathlib
+import time
+
+import numpy as np
+
+from mint_jax.data.config import DataConfig, DatasetSpec
+from mint_jax.errors import ConfigError
+from mint_jax.policy.config import PolicyConfig
+from mint_jax.train.common import Struct, TrainError, mesh_put, prepare_workdir, struct_of
+from mint_jax.train.optim import OptimConfig
+
+ITEMS = ("params", "tokenizer", "train_state", "assets")
+FROZEN_MODULES = ("text_encoder", "vision_encoder")  # pretrained encoders: no gradient updates
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyTrainConfig:
+    """One policy training run (presets: `configs/policy.py`).
+
+    tokenizer:    SDAT checkpoint dir or tokenizer training workdir (CLI `--tokenizer` overrides).
+    augment:      random shift + brightness/contrast jitter of the images inside the step.
+    eval_every:   steps between held-batch evaluations (0: only at the end).
+    eval_batch:   chunks in the held evaluation batch (the first of an unshuffled pass).
+    """
+
+    name: str
+    policy: PolicyConfig
+    data: DataConfig
+    optim: OptimConfig
+    tokenizer: str | None = None
+    steps: int = 1000
+    log_every: int = 100
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3
+    eval_every: int = 0
+    eval_batch: int = 64
+    augment: bool = True
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("steps", "log_every", "checkpoint_every", "keep_checkpoints"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_every < 0 or self.eval_batch < 0:
+            raise ConfigError(f"eval_every {self.eval_every} / eval_batch {self.eval_batch} must be >= 0")
+        if self.data.actions_only:
+            raise ConfigError("policy training needs images: the data config is actions_only")
+        ctx = self.policy.context
+        if ctx.vision != "none" and tuple(self.data.image_size) != tuple(ctx.image_size):
+            raise ConfigError(f"data image_size {self.data.image_size} != policy image_size {ctx.image_size}")
+        missing = [c for c in ctx.cameras if ctx.vision != "none" and c not in self.data.cameras]
+        if missing:
+            raise ConfigError(f"the policy reads cameras {missing} that the data config does not load "
+                              f"(data cameras {list(self.data.cameras)})")
+
+    def replace(self, **kw) -> "PolicyTrainConfig":
+        return dataclasses.replace(self, **kw)
+
+    def with_datasets(self, paths) -> "PolicyTrainConfig":
+        paths = list(paths)
+        if not paths:
+            return self
+        specs = tuple(DatasetSpec(path=str(pathlib.Path(p).expanduser())) for p in paths)
+        return self.replace(data=self.data.replace(datasets=specs))
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        return json.loads(json.dumps(d, default=lambda o: dict(o) if hasattr(o, "items") else list(o)))
+
+
+# ------------------------------------------------------------------------------ tokenizer
+def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where: str = "tokenizer"):
+    """The policy's token layout must be the tokenizer's: name every field that differs."""
+    diffs = []
+    for name, a, b in (("scales", tuple(pcfg.scales), tuple(scfg.scales)),
+                       ("codebook_size", pcfg.codebook_size, scfg.codebook_size),
+                       ("code_dim", pcfg.code_dim, scfg.code_dim)):
+        if a != b:
+            diffs.append(f"{name}: policy {a} vs tokenizer {b}")
+    if horizon is not None and horizon != scfg.horizon:
+        diffs.append(f"horizon: data {horizon} vs tokenizer {scfg.horizon}")
+    if scfg.action_dim != 7:
+        diffs.append(f"action_dim: the data yields 7-D actions, tokenizer {scfg.action_dim}")
+    if diffs:
+        raise ConfigError(f"{where} does not match the policy config: " + "; ".join(diffs))
+
+
+def load_frozen_tokenizer(path, pcfg: PolicyConfig, horizon: int):
+    from mint_jax.tokenizer.checkpoint import load_tokenizer
+
+    if not path:
+        raise ConfigError("policy training needs a tokenizer: pass --tokenizer CKPT_DIR (a `mint train "
+                          "tokenizer` workdir or a `mint convert sdat-torch` checkpoint)")
+    params, scfg, assets = load_tokenizer(path)
+    check_tokenizer(pcfg, scfg, horizon, where=f"tokenizer {path}")
+    return params, scfg, assets
+
+
+def stats_from_asset(asset):
+    from mint_jax.data.normalize import NormStats, Stats
+
+    if not asset:
+        return None
+    ns = asset["norm_stats"]
+    return NormStats(Stats.from_json(ns["actions"], "tokenizer assets"),
+                     Stats.from_json(ns["state"], "tokenizer assets"), asset.get("metadata", {}))
+
+
+# ------------------------------------------------------------------------------ model pieces
+def frozen_labels(params) -> dict:
+    """Pytree of bools: True under a pretrained encoder (no update, no optimizer state)."""
+    import jax
+
+    def is_frozen(path, _):
+        keys = [getattr(k, "key", None) for k in path]
+        return any(k in FROZEN_MODULES for k in keys)
+
+    return jax.tree_util.tree_map_with_path(is_frozen, params)
+
+
+@functools.lru_cache(maxsize=8)
+def _optimizer(optim: OptimConfig, params_struct: Struct):
+    from mint_jax.train.optim import make_optimizer
+
+    labels = frozen_labels(params_struct.unflatten())
+    import jax
+
+    return make_optimizer(optim, frozen=labels if any(jax.tree.leaves(labels)) else None)
+
+
+def dummy_observation(pcfg: PolicyConfig, batch: int = 1) -> dict:
+    """Zeros with the observation's shapes (for init / eval_shape)."""
+    ctx = pcfg.context
+    obs = {}
+    if ctx.vision != "none":
+        h, w = ctx.image_size
+        obs["images"] = {c: np.zeros((batch, h, w, 3), np.uint8) for c in ctx.cameras}
+        obs["image_masks"] = {c: np.ones((batch,), bool) for c in ctx.cameras}
+    if ctx.state_dim:
+        obs["state"] = np.zeros((batch, ctx.state_dim), np.float32)
+    if ctx.text != "none":
+        obs["text_ids"] = np.zeros((batch, ctx.max_text_len), np.int32)
+        obs["text_mask"] = np.ones((batch, ctx.max_text_len), bool)
+    return obs
+
+
+def init_policy_params(pcfg: PolicyConfig, key):
+    import jax.numpy as jnp
+
+    from mint_jax.policy.model import MintPolicy
+
+    obs = dummy_observation(pcfg)
+    tf_in = jnp.zeros((1, max(pcfg.num_action_tokens - pcfg.scales[0], 1), pcfg.code_dim), jnp.float32)
+    params = MintPolicy(pcfg).init(key, obs, tf_in[:, :pcfg.num_action_tokens - pcfg.scales[0]])["params"]
+    if pcfg.context.text == "bert":
+        from mint_jax.models.bert import load_bert_params
+
+        params = dict(params)
+        ctx = dict(params["context"])
+        ctx["text_encoder"] = load_bert_params(pcfg.context.text_encoder_path, ctx["text_encoder"])
+        params["context"] = ctx
+    return params
+
+
+def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
+    import jax
+    import jax.numpy as jnp
+
+    def build():
+        init_key, train_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
+        return init_policy_params(cfg.policy, init_key), train_key
+
+    params, train_key = jax.eval_shape(build) if abstract else build()
+    tx = _optimizer(cfg.optim, struct_of(params))
+
+    def rest(params):
+        return {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": tx.init(params),
+                "ema_params": jax.tree_util.tree_map(jnp.array, params)}
+
+    state = jax.eval_shape(rest, params) if abstract else rest(params)
+    state["rng"] = train_key
+    return state
+
+
+def num_params(params, trainable_only: bool = True) -> int:
+    import jax
+
+    labels = frozen_labels(params)
+    return int(sum(x.size for x, f in zip(jax.tree.leaves(params), jax.tree.leaves(labels))
+                   if not (trainable_only and f)))
+
+
+# ------------------------------------------------------------------------------ augmentation
+def augment_images(images: dict, key, *, max_shift_frac: float = 1 / 16, jitter: float = 0.1):
+    """Per-example random shift (edge-padded crop, up to `max_shift_frac` of the size) and
+    brightness/contrast jitter (+-`jitter`), the same draw for every camera of an example."""
+    import jax
+    import jax.numpy as jnp
+
+    cams = sorted(images)
+    b, h, w, _ = images[cams[0]].shape
+    ph, pw = max(1, int(h * max_shift_frac)), max(1, int(w * max_shift_frac))
+    k1, k2, k3 = jax.random.split(key, 3)
+    dy = jax.random.randint(k1, (b,), 0, 2 * ph + 1)
+    dx = jax.random.randint(k2, (b,), 0, 2 * pw + 1)
+    bc = jax.random.uniform(k3, (b, 2), minval=-jitter, maxval=jitter)
+
+    def one(img, y, x, c):
+        p = jnp.pad(img.astype(jnp.float32), ((ph, ph), (pw, pw), (0, 0)), mode="edge")
+        p = jax.lax.dynamic_slice(p, (y, x, 0), (h, w, 3))
+        mean = p.mean()
+        p = (p - mean) * (1.0 + c[1]) + mean + 255.0 * c[0]
+        return jnp.clip(jnp.round(p), 0, 255).astype(jnp.uint8)
+
+    return {c: jax.vmap(one)(images[c], dy, dx, bc) for c in cams}
+
+
+# ------------------------------------------------------------------------------ step
+def token_targets(sdat, tok_params, actions):
+    """Frozen SDAT: (targets (B, L) int32, teacher-forcing inputs (B, L - n_1, Z))."""
+    import jax
+    import jax.numpy as jnp
+
+    from mint_jax.tokenizer.model import SDAT
+
+    tp = {"params": jax.lax.stop_gradient(tok_params)}
+    idx = sdat.apply(tp, actions, method=SDAT.encode)
+    if len(idx) > 1:
+        tf_in = sdat.apply(tp, idx, method=SDAT.teacher_forcing_inputs)
+    else:
+        tf_in = jnp.zeros((actions.shape[0], 0, sdat.cfg.code_dim), jnp.float32)
+    return jnp.concatenate(idx, axis=1), jax.lax.stop_gradient(tf_in)
+
+
+def cross_entropy(logits_BLV, targets_BL, label_smoothing: float = 0.0):
+    import jax
+    import jax.numpy as jnp
+
+    v = logits_BLV.shape[-1]
+    onehot = jax.nn.one_hot(targets_BL, v, dtype=jnp.float32)
+    if label_smoothing:
+        onehot = onehot * (1.0 - label_smoothing) + label_smoothing / v
+    logp = jax.nn.log_softmax(logits_BLV.astype(jnp.float32), axis=-1)
+    return -jnp.sum(onehot * logp, axis=-1).mean(axis=1).mean()
+
+
+def scale_accuracy(pred_BL, targets_BL, scales) -> dict:
+    import jax.numpy as jnp
+
+    out, off = {}, 0
+    hit = (pred_BL == targets_BL).astype(jnp.float32)
+    for k, n in enumerate(scales):
+        out[f"acc_s{k + 1}"] = hit[:, off:off + n].mean()
+        off += n
+    out["acc_all"] = hit.mean()
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool,
+                    donate: bool = False):
+    """Jitted (state, tok_params, obs, actions, total_steps) -> (state, metrics)."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from mint_jax.policy.model import MintPolicy
+    from mint_jax.tokenizer.model import SDAT
+    from mint_jax.train.optim import apply_updates, ema_update, learning_rate, model_ema_decay
+
+    policy, sdat = MintPolicy(pcfg), SDAT(scfg)
+    tx = _optimizer(optim, params_struct)
+
+    def step(state, tok_params, obs, actions, total_steps):
+        rng, drop_key, aug_key = jax.random.split(state["rng"], 3)
+        targets, tf_in = token_targets(sdat, tok_params, actions)
+        if augment and "images" in obs:
+            obs = {**obs, "images": augment_images(obs["images"], aug_key)}
+
+        def loss_fn(params):
+            logits, _ = policy.apply({"params": params}, obs, tf_in, train=True, rngs={"dropout": drop_key})
+            return cross_entropy(logits, targets, pcfg.label_smoothing), logits
+
+        (loss, logits), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        direction, opt_state = tx.update(grads, state["opt_state"], state["params"])
+        lr = learning_rate(optim, state["step"], total_steps)
+        params = apply_updates(state["params"], direction, lr)
+        decay = model_ema_decay(optim, state["step"])
+        new = {"step": state["step"] + 1, "params": params, "opt_state": opt_state, "rng": rng,
+               "ema_params": ema_update(state["ema_params"], params, decay)}
+        metrics = {"total": loss, "grad_norm": optax.global_norm(grads), "lr": lr}
+        metrics.update(scale_accuracy(jnp.argmax(logits, -1), targets, pcfg.scales))
+        return new, metrics
+
+    return jax.jit(step, donate_argnums=(0,) if donate else ())
+
+
+@functools.lru_cache(maxsize=8)
+def make_eval_fn(pcfg: PolicyConfig, scfg):
+    """Jitted (params, tok_params, obs, actions) -> metrics and predicted actions, greedy decoding."""
+    import jax
+    import jax.numpy as jnp
+
+    from mint_jax.policy.decode import GREEDY, generate
+    from mint_jax.policy.model import MintPolicy
+    from mint_jax.tokenizer.api import raw_to_actions
+    from mint_jax.tokenizer.model import SDAT
+
+    policy, sdat = MintPolicy(pcfg), SDAT(scfg)
+    lay = scfg.layout
+
+    def fn(params, tok_params, obs, actions):
+        targets, _ = token_targets(sdat, tok_params, actions)
+        out = generate(policy, sdat, {"policy": params, "tokenizer": tok_params}, obs, jax.random.PRNGKey(0),
+                       sampling=GREEDY)
+        pred = jnp.concatenate(out["idx"], axis=1)
+        m = {f"eval_{k}": v for k, v in scale_accuracy(pred, targets, pcfg.scales).items()}
+        cont = jnp.asarray(lay.continuous_dims)
+        # compare with the tokenizer's own reconstruction too: the policy cannot beat it
+        recon = raw_to_actions(scfg, sdat.apply({"params": tok_params}, [targets[:, a:b] for a, b in
+                                                _bounds(pcfg.scales)], method=SDAT.decode_indices))
+        m["eval_action_mse"] = jnp.mean(jnp.square(out["actions"][..., cont] - actions[..., cont]))
+        m["eval_tokenizer_mse"] = jnp.mean(jnp.square(recon[..., cont] - actions[..., cont]))
+        if lay.grippers:
+            g = jnp.asarray(lay.grippers)
+            thr = lay.gripper_threshold
+            m["eval_gripper_acc"] = jnp.mean((out["actions"][..., g] > thr) == (actions[..., g] > thr))
+        m["eval_confidence"] = out["confidence"].mean()
+        return m, out["actions"]
+
+    return jax.jit(fn)
+
+
+def _bounds(scales):
+    b = np.cumsum((0,) + tuple(scales))
+    return list(zip(b[:-1], b[1:]))
+
+
+# ------------------------------------------------------------------------------ checkpoints
+def _manager(workdir: pathlib.Path, keep: int, create: bool = True):
+    from mint_jax.tokenizer.checkpoint import manager
+
+    return manager(workdir / "checkpoints", max_to_keep=keep, create=create, item_names=ITEMS)
+
+
+def _save(mgr, state, tok_params, cfg: PolicyTrainConfig, scfg, stats_asset, tok_path, *, wait=False):
+    import jax
+    import orbax.checkpoint as ocp
+
+    step = int(jax.device_get(state["step"]))
+    train_state = {k: v for k, v in state.items() if k != "ema_params"}
+    assets = {"policy_config": cfg.policy.to_dict(), "sdat_config": scfg.to_dict(), "norm_stats": stats_asset,
+              "source": {"kind": "mint train policy", "preset": cfg.name, "step": step, "params": "EMA",
+                         "tokenizer": str(tok_path), "config": cfg.to_dict()}}
+    mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(state["ema_params"]),
+                                           tokenizer=ocp.args.StandardSave(tok_params),
+                                           train_state=ocp.args.StandardSave(train_state),
+                                           assets=ocp.args.JsonSave(assets)), force=True)
+    if wait:
+        mgr.wait_until_finished()
+    return step
+
+
+def _restore(mgr, cfg: PolicyTrainConfig, step: int):
+    import jax
+    import orbax.checkpoint as ocp
+
+    target = init_train_state(cfg, abstract=True)
+    ema_target = target.pop("ema_params")
+    np_like = lambda t: jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), t)  # noqa: E731
+    try:
+        r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(np_like(ema_target)),
+                                                      train_state=ocp.args.StandardRestore(np_like(target))))
+    except Exception as e:  # orbax raises many types for a mismatched or damaged checkpoint
+        raise TrainError(f"{mgr.directory}/{step}: cannot restore the train state for this config "
+                         f"({type(e).__name__}: {e})") from None
+    state = dict(r["train_state"])
+    state["ema_params"] = r["params"]
+    return jax.device_put(state)
+
+
+# ------------------------------------------------------------------------------ eval pieces
+def held_batch(cfg: PolicyTrainConfig, stats, n: int) -> dict:
+    """The first `n` frames of an unshuffled single pass (the fixed evaluation batch)."""
+    from mint_jax.data import Loader
+
+    dcfg = cfg.data.replace(shuffle=False, repeat=False, batch_size=n)
+    loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
+    for batch in loader:
+        return batch
+    raise TrainError("no frames for evaluation: the data stream is empty")
+
+
+def plot_actions(path, true_BHA, pred_BHA, n: int = 4):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = min(n, len(true_BHA))
+    a = true_BHA.shape[-1]
+    fig, axes = plt.subplots(n, a, figsize=(2.2 * a, 1.8 * n), squeeze=False)
+    for i in range(n):
+        for d in range(a):
+            ax = axes[i, d]
+            ax.plot(true_BHA[i, :, d], "k-", lw=1.2, label="data")
+            ax.plot(pred_BHA[i, :, d], "r--", lw=1.2, label="policy")
+            ax.tick_params(labelsize=6)
+            if i == 0:
+                ax.set_title(f"dim {d}", fontsize=8)
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle("held chunks: data (black) vs greedy policy decode (red), normalised units", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ the loop
+def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = False, overwrite: bool = False,
+          progress: bool = True) -> dict:
+    """Train (or continue) `cfg` in `workdir`; returns a summary dict."""
+    import jax
+
+    from mint_jax.data import Loader
+    from mint_jax.data.normalize import atomic_write_text
+    from mint_jax.policy.observation import observation_from_batch
+    from mint_jax.train.logging import TrainLogger
+
+    tok_path = tokenizer or cfg.tokenizer
+    tok_params, scfg, tok_assets = load_frozen_tokenizer(tok_path, cfg.policy, cfg.data.horizon)
+    stats_asset = tok_assets.get("norm_stats")
+    stats = stats_from_asset(stats_asset)
+    if stats is None and cfg.data.normalization != "none":
+        raise ConfigError(f"tokenizer {tok_path} was trained without normalisation statistics but the data "
+                          f"config normalises ({cfg.data.normalization}); train both the same way")
+    data = cfg.data
+    if stats_asset:
+        data = data.replace(normalization=stats_asset["normalization"],
+                            clip_normalized=stats_asset.get("clip_normalized", data.clip_normalized))
+    cfg = cfg.replace(data=data, tokenizer=str(tok_path))
+
+    wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite)
+    put_state, put_batch = mesh_put("policy training")
+    mgr = _manager(wd, cfg.keep_checkpoints)
+    try:
+        start = 0
+        if resume:
+            old = json.loads((wd / "config.json").read_text()).get("policy") if (wd / "config.json").exists() else None
+            if old is not None and old != cfg.policy.to_dict():
+                diff = sorted(k for k in set(old) | set(cfg.policy.to_dict()) if old.get(k) != cfg.policy.to_dict().get(k))
+                raise ConfigError(f"--resume: the policy config differs from the run in {wd} in {diff}")
+            latest = mgr.latest_step()
+            if latest is None:
+                raise ConfigError(f"--resume: {wd / 'checkpoints'} holds no complete checkpoint")
+            state = put_state(_restore(mgr, cfg, latest))
+            start = int(jax.device_get(state["step"]))
+            print(f"mint: resuming {wd} from step {start}")
+        atomic_write_text(wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None},
+                                                         indent=2))
+        if stats is not None:
+            stats.save(wd / "norm_stats.json")
+        if start >= cfg.steps:
+            print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
+            return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
+        if not resume:
+            state = put_state(init_train_state(cfg))
+        n_train = num_params(state["params"])
+        print(f"mint: policy {cfg.name}: {n_train:,} trainable parameters "
+              f"({num_params(state['params'], False):,} total)")
+
+        ev = None
+        if cfg.eval_batch:
+            hb = held_batch(cfg, stats, cfg.eval_batch)
+            ev = (observation_from_batch(cfg.policy, hb), hb["actions"])
+        eval_fn = make_eval_fn(cfg.policy, scfg)
+
+        def evaluate(params):
+            m, pred = eval_fn(params, tok_params, ev[0], ev[1])
+            return {k: float(v) for k, v in jax.device_get(m).items()}, np.asarray(pred)
+
+        dcfg = data.replace(seed=data.seed + cfg.seed * 1_000_003 + start)
+        n_local = len(jax.local_devices())
+        if dcfg.batch_size % n_local:
+            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_local} local devices")
+        loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
+        step_fn = make_train_step(cfg.policy, scfg, cfg.optim, struct_of(state["params"]), cfg.augment, donate=True)
+        total = np.int32(cfg.steps)
+        log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
+                          progress=progress, unit="frames")
+        step, last, saved, last_eval = start, None, None, None
+        t_start = time.perf_counter()
+        save = lambda wait=False: _save(mgr, state, tok_params, cfg, scfg, stats_asset, tok_path, wait=wait)  # noqa: E731
+        try:
+            batches = iter(loader)
+            while step < cfg.steps:
+                batch = next(batches, None)
+                if batch is None:
+                    raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
+                obs = put_batch(observation_from_batch(cfg.policy, batch))
+                state, metrics = step_fn(state, tok_params, obs, put_batch(batch["actions"]), total)
+                step += 1
+                rec = log.step(step, metrics, batch_size=len(batch["actions"]))
+                last = rec or last
+                if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
+                    last_eval, _ = evaluate(state["ema_params"])
+                    log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in last_eval.items()))
+                    with open(wd / "eval_metrics.jsonl", "a") as f:
+                        f.write(json.dumps({"step": step, **last_eval}) + "\n")
+                if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                    saved = save()
+        except KeyboardInterrupt:
+            if step > start and saved != step:
+                print(f"mint: interrupted at step {step}; saving a checkpoint")
+                try:
+                    save(wait=True)
+                except Exception as e:  # e.g. interrupted inside a step whose input was donated
+                    print(f"mint: could not save the interrupted state ({type(e).__name__}: {e})")
+            raise
+        finally:
+            tput = log.throughput()
+            log.close()
+            mgr.wait_until_finished()
+        summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
+                   "last": last, "frames_per_s": tput, "seconds": time.perf_counter() - t_start,
+                   "checkpoint": str(wd / "checkpoints" / str(step)), "trainable_params": n_train}
+        if ev is not None:
+            m, pred = evaluate(state["ema_params"])
+            out = wd / "eval"
+            out.mkdir(exist_ok=True)
+            atomic_write_text(out / "metrics.json", json.dumps({"step": step, "num_frames": int(len(ev[1])), **m},
+                                                               indent=2))
+            plot_actions(out / "actions.png", np.asarray(ev[1]), pred)
+            summary["eval"] = m
+            print("mint: eval (EMA params, greedy) on %d held frames: %s -> %s"
+                  % (len(ev[1]), " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items()), out))
+        return summary
+    finally:
+        mgr.close()
