@@ -1,16 +1,23 @@
 """RLDS data layer: readers, dataset layouts, normalisation, chunking, the tf.data pipeline.
 
-Importing this package imports TensorFlow (CPU only: GPUs are hidden from it).
+The pipeline modules import TensorFlow (CPU only: GPUs are hidden from it); they are loaded on first
+use, so `mint_jax.data.normalize` / `config` (numpy only) can be used at inference without TF.
 """
 
-from mint_jax.data.config import DataConfig, DatasetSpec
-from mint_jax.data.dataset import OpenedDataset, canonical_episodes, open_dataset
-from mint_jax.data.normalize import NormStats, Stats, normalize, unnormalize
-from mint_jax.data.pipeline import Loader
-from mint_jax.data.standardize import LAYOUTS, Layout, generic_layout, get_layout, to_dataset_actions
+import importlib
 
-__all__ = [
-    "DataConfig", "DatasetSpec", "OpenedDataset", "open_dataset", "canonical_episodes", "NormStats",
-    "Stats", "normalize", "unnormalize", "Loader", "LAYOUTS", "Layout",
-    "generic_layout", "get_layout", "to_dataset_actions",
-]
+_EXPORTS = {
+    "DataConfig": "config", "DatasetSpec": "config",
+    "OpenedDataset": "dataset", "open_dataset": "dataset", "canonical_episodes": "dataset",
+    "NormStats": "normalize", "Stats": "normalize", "normalize": "normalize", "unnormalize": "normalize",
+    "Loader": "pipeline",
+    "LAYOUTS": "standardize", "Layout": "standardize", "generic_layout": "standardize",
+    "get_layout": "standardize", "to_dataset_actions": "standardize",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"mint_jax.data.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'mint_jax.data' has no attribute '{name}'")

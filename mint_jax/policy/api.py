@@ -1,0 +1,207 @@
+"""Inference in three lines:
+
+    from mint_jax.policy.api import Policy
+    policy = Policy.load("runs/mint30m")                      # a `mint train policy` workdir / checkpoint
+    actions = policy.infer({"images": {"primary": img, "wrist": img2}, "state": s, "prompt": "open the drawer"})
+
+`infer` takes one observation in *dataset units* (raw state, uint8 images; leading batch axis optional)
+and returns the next `n_action_steps` actions (n, 7) in dataset units (the canonical layout: motion
+deltas + gripper in [0, 1], 1 = open). Every `n_action_steps` calls of the environment it runs the
+jitted generator (prefill + one forward per scale + SDAT decode), adds the chunk to the ensembler
+(intent-based by default: `EnsembleConfig`), and returns the blended actions.
+
+Lower-level: `Policy.sample(obs, forced=...)` returns the whole generator output (tokens per scale,
+normalised chunk, confidence, intent) for a batch; `Policy.demo_tokens(actions)` tokenises demonstration
+chunks for intent injection (`forced=[idx_1]`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mint_jax.errors import MintError
+from mint_jax.policy import ensemble as ens
+from mint_jax.policy.config import PolicyConfig
+from mint_jax.policy.decode import SamplingConfig, generate_fn
+from mint_jax.policy.model import MintPolicy
+from mint_jax.policy.observation import ObservationError, make_observation
+from mint_jax.tokenizer.config import SDATConfig
+from mint_jax.tokenizer.model import SDAT
+
+ITEMS = ("params", "tokenizer", "assets")
+
+
+class PolicyCheckpointError(MintError):
+    pass
+
+
+def load_policy(path, step: int | None = None):
+    """(policy params, tokenizer params, PolicyConfig, SDATConfig, assets) from a checkpoint dir or a
+    training workdir (latest step by default)."""
+    import orbax.checkpoint as ocp
+
+    from mint_jax.tokenizer.checkpoint import manager, resolve_checkpoint_dir
+
+    d = resolve_checkpoint_dir(path)
+    mgr = manager(d, create=False, item_names=ITEMS + ("train_state",))
+    try:
+        steps = mgr.all_steps()
+        if not steps:
+            raise PolicyCheckpointError(f"{d}: no checkpoint steps found")
+        step = mgr.latest_step() if step is None else step
+        if step not in steps:
+            raise PolicyCheckpointError(f"{d}: no step {step} (available: {sorted(steps)})")
+        try:
+            r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(),
+                                                          tokenizer=ocp.args.StandardRestore(),
+                                                          assets=ocp.args.JsonRestore()))
+        except Exception as e:  # orbax raises many types for damaged or foreign directories
+            raise PolicyCheckpointError(f"{d}/{step}: cannot restore params/tokenizer/assets "
+                                        f"({type(e).__name__}: {e}); is this a policy checkpoint?") from None
+    finally:
+        mgr.close()
+    assets = dict(r["assets"])
+    for key in ("policy_config", "sdat_config"):
+        if key not in assets:
+            raise PolicyCheckpointError(f"{d}/{step}/assets: no '{key}' (not a policy checkpoint?)")
+    return r["params"], r["tokenizer"], PolicyConfig.from_dict(assets["policy_config"]), \
+        SDATConfig.from_dict(assets["sdat_config"]), assets
+
+
+class Policy:
+    def __init__(self, params, tokenizer_params, cfg: PolicyConfig, sdat_cfg: SDATConfig, *,
+                 norm_stats: dict | None = None, sampling: SamplingConfig = SamplingConfig(),
+                 ensemble: ens.EnsembleConfig | None = ens.EnsembleConfig(), n_action_steps: int = 4,
+                 seed: int = 0):
+        from mint_jax.train.policy import check_tokenizer, stats_from_asset
+
+        check_tokenizer(cfg, sdat_cfg)
+        if not 1 <= n_action_steps <= sdat_cfg.horizon:
+            raise MintError(f"n_action_steps {n_action_steps} must be in 1..{sdat_cfg.horizon} (the horizon)")
+        self.cfg, self.sdat_cfg = cfg, sdat_cfg
+        self.params = {"policy": params, "tokenizer": tokenizer_params}
+        self.model, self.sdat = MintPolicy(cfg), SDAT(sdat_cfg)
+        self.sampling, self.n_action_steps = sampling, n_action_steps
+        self._norm = norm_stats
+        self._stats = stats_from_asset(norm_stats)
+        self._gen = generate_fn(self.model, self.sdat, sampling)
+        self._rng = jax.random.PRNGKey(seed)
+        self.ensemble_cfg = ensemble
+        self._ens = None
+        self._queue: list[np.ndarray] = []
+
+    @staticmethod
+    def load(path, step: int | None = None, **kw) -> "Policy":
+        params, tok, cfg, scfg, assets = load_policy(path, step)
+        return Policy(params, tok, cfg, scfg, norm_stats=assets.get("norm_stats"), **kw)
+
+    # ------------------------------------------------------------------ units
+    def _mode(self):
+        return self._norm["normalization"] if self._norm else "none"
+
+    def normalize_state(self, state):
+        from mint_jax.data.normalize import normalize
+
+        if self._stats is None or state is None:
+            return state
+        s = np.asarray(state, np.float32)
+        d = self._stats.state.dim
+        if s.shape[-1] != d:
+            raise ObservationError(f"state has {s.shape[-1]} dims, the policy's statistics have {d}")
+        return normalize(s, self._stats.state, self._mode(), clip=self._norm.get("clip_normalized", True))
+
+    def unnormalize_actions(self, actions):
+        from mint_jax.data.normalize import unnormalize
+        from mint_jax.data.standardize import GRIPPER_DIMS
+
+        if self._stats is None:
+            return np.asarray(actions)
+        return unnormalize(np.asarray(actions, np.float32), self._stats.actions, self._mode(),
+                           binary_dims=GRIPPER_DIMS)
+
+    def normalize_actions(self, actions):
+        from mint_jax.data.normalize import normalize
+        from mint_jax.data.standardize import GRIPPER_DIMS
+
+        if self._stats is None:
+            return np.asarray(actions, np.float32)
+        return normalize(np.asarray(actions, np.float32), self._stats.actions, self._mode(),
+                         binary_dims=GRIPPER_DIMS, clip=self._norm.get("clip_normalized", True))
+
+    # ------------------------------------------------------------------ batched core
+    def observation(self, raw: dict) -> dict:
+        """A raw observation dict (images, image_masks, state in dataset units, prompt) -> model input."""
+        unknown = sorted(set(raw) - {"images", "image_masks", "state", "prompt"})
+        if unknown:
+            raise ObservationError(f"observation has unknown keys {unknown} (expected images, image_masks, "
+                                   "state, prompt)")
+        state = raw.get("state")
+        if state is not None:
+            state = self.normalize_state(np.atleast_2d(np.asarray(state, np.float32)))
+        return make_observation(self.cfg, images=raw.get("images"), image_masks=raw.get("image_masks"),
+                                state=state, prompt=raw.get("prompt"))
+
+    def sample(self, obs: dict, *, forced=None, rng=None) -> dict:
+        """Generator output for a model-input batch (see `policy/decode.py`), as numpy; `actions`
+        and `raw` are normalised, `actions_raw_units` in dataset units."""
+        if rng is None:
+            self._rng, rng = jax.random.split(self._rng)
+        if forced is not None:
+            forced = [jnp.asarray(f, jnp.int32) for f in forced]
+        out = jax.device_get(self._gen(self.params, jax.tree.map(jnp.asarray, obs), rng, forced))
+        out["actions_raw_units"] = self.unnormalize_actions(out["actions"])
+        return out
+
+    def demo_tokens(self, actions_raw):
+        """Demonstration chunks (B, H, 7) in dataset units -> SDAT tokens [K x (B, n_k)] (intent
+        injection: pass `forced=[tokens[0]]`; `policy/injection.py` picks chunks per step)."""
+        return self.demo_tokens_normalized(self.normalize_actions(actions_raw))
+
+    def demo_tokens_normalized(self, chunks):
+        a = np.asarray(chunks, np.float32)
+        if a.ndim == 2:
+            a = a[None]
+        h, d = self.sdat_cfg.horizon, self.sdat_cfg.action_dim
+        if a.ndim != 3 or a.shape[1:] != (h, d):
+            raise ObservationError(f"demo chunks have shape {a.shape}, expected (B, {h}, {d})")
+        fn = self.__dict__.get("_encode")
+        if fn is None:
+            fn = self.__dict__["_encode"] = jax.jit(
+                lambda p, x: self.sdat.apply({"params": p}, x, method=SDAT.encode))
+        return [np.asarray(i) for i in jax.device_get(fn(self.params["tokenizer"], a))]
+
+    # ------------------------------------------------------------------ stateful control loop
+    def reset(self):
+        """Forget the ensembler's chunks and the pending actions (new episode)."""
+        self._ens = None
+        self._queue = []
+
+    def infer(self, raw: dict, *, forced=None) -> np.ndarray:
+        """One control step: the next action (7,) in dataset units. A new chunk is generated every
+        `n_action_steps` calls (and blended by the ensembler); `forced` injects scale tokens."""
+        if not self._queue:
+            chunk = self.infer_chunk(raw, forced=forced)
+            self._queue = list(chunk)
+        return self._queue.pop(0)
+
+    def infer_chunk(self, raw: dict, *, forced=None) -> np.ndarray:
+        """Generate a chunk now and return the next `n_action_steps` blended actions (n, 7), dataset units."""
+        obs = self.observation(raw)
+        b = len(next(iter(jax.tree.leaves(obs))))
+        if b != 1:
+            raise ObservationError(f"infer takes one observation (batch 1), got batch {b}; use sample() "
+                                   "for batches")
+        out = self.sample(obs, forced=forced)
+        chunk = out["actions"][0]
+        if self.ensemble_cfg is None:
+            acts = chunk[:self.n_action_steps]
+        else:
+            if self._ens is None:
+                cap = -(-self.sdat_cfg.horizon // self.n_action_steps) + 1
+                self._ens = ens.Ensembler(self.ensemble_cfg, capacity=cap, horizon=self.sdat_cfg.horizon,
+                                          action_dim=chunk.shape[-1], intent_dim=out["intent"].shape[-1])
+            self._ens.add(jnp.asarray(chunk), jnp.asarray(out["intent"][0]), float(out["confidence"][0]))
+            acts = np.asarray(self._ens.act(self.n_action_steps))
+        return self.unnormalize_actions(acts)
