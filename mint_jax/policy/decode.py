@@ -81,7 +81,7 @@ def decode_scales(policy: MintPolicy, sdat: SDAT, params, ctx, rng, sampling: Sa
     valid_BC, cond_BD, cache = ctx
     pp, tp = {"params": params["policy"]}, {"params": params["tokenizer"]}
     x = policy.apply(pp, cond_BD, method=MintPolicy.start_inputs)
-    fhat, idx_list, logits_list, hid1 = 0.0, [], [], None
+    fhat, idx_list, logits_list, z_list, hid1 = 0.0, [], [], [], None
     keys = jax.random.split(rng, cfg.num_scales)
     for k in range(cfg.num_scales):
         x = policy.apply(pp, k, x, method=MintPolicy.embed_scale)
@@ -95,6 +95,7 @@ def decode_scales(policy: MintPolicy, sdat: SDAT, params, ctx, rng, sampling: Sa
         fhat = sdat.apply(tp, k, fhat, idx, method=SDAT.accumulate)
         if k + 1 < cfg.num_scales:
             z = sdat.apply(tp, k, fhat, method=SDAT.scale_input)
+            z_list.append(z)
             x = policy.apply(pp, z, method=MintPolicy.code_inputs)
         idx_list.append(idx)
         logits_list.append(logits)
@@ -103,7 +104,10 @@ def decode_scales(policy: MintPolicy, sdat: SDAT, params, ctx, rng, sampling: Sa
         intent = sdat.apply(tp, idx_list[0], method=SDAT.codebook_vectors).mean(axis=1)
     else:
         intent = hid1.mean(axis=1)
+    b = valid_BC.shape[0]
+    next_inputs = jnp.concatenate(z_list, axis=1) if z_list else jnp.zeros((b, 0, sdat.cfg.code_dim))
     return {"idx": idx_list, "logits": logits_list, "confidence": smp.confidence(logits_list),
+            "next_inputs": next_inputs,
             "intent": intent.astype(jnp.float32), "fhat": fhat, "raw": raw,
             "actions": raw_to_actions(sdat.cfg, raw)}
 
@@ -121,7 +125,8 @@ def prefill_context(policy: MintPolicy, params, obs):
 def generate(policy: MintPolicy, sdat: SDAT, params, obs, rng, *, sampling: SamplingConfig = SamplingConfig(),
              forced=None):
     """Observation -> dict(idx [K x (B, n_k)], logits [K x (B, n_k, V)], confidence (B,), intent (B, D|Z),
-    fhat (B, L', Z), raw (B, H, O), actions (B, H, A)). `params = {'policy': ..., 'tokenizer': ...}`.
+    next_inputs (B, n_2+..+n_K, Z) (the autoregressive inputs of scales 2..K), fhat (B, L', Z),
+    raw (B, H, O), actions (B, H, A)). `params = {'policy': ..., 'tokenizer': ...}`.
     Jit it with `policy`, `sdat` and `sampling` static (`generate_fn` does)."""
     valid_BC, cond_BD, cache = prefill_context(policy, params, obs)
     b = valid_BC.shape[0]

@@ -179,15 +179,23 @@ def dummy_observation(pcfg: PolicyConfig, batch: int = 1) -> dict:
     return obs
 
 
-def init_policy_params(pcfg: PolicyConfig, key):
+@functools.lru_cache(maxsize=8)
+def _init_fn(pcfg: PolicyConfig):
+    import jax
     import jax.numpy as jnp
 
     from mint_jax.policy.model import MintPolicy
 
     obs = dummy_observation(pcfg)
-    tf_in = jnp.zeros((1, max(pcfg.num_action_tokens - pcfg.scales[0], 1), pcfg.code_dim), jnp.float32)
-    params = MintPolicy(pcfg).init(key, obs, tf_in[:, :pcfg.num_action_tokens - pcfg.scales[0]])["params"]
-    if pcfg.context.text == "bert":
+    tf_in = jnp.zeros((1, pcfg.num_action_tokens - pcfg.scales[0], pcfg.code_dim), jnp.float32)
+    return jax.jit(lambda key: MintPolicy(pcfg).init(key, obs, tf_in)["params"])
+
+
+def init_policy_params(pcfg: PolicyConfig, key, *, load_pretrained: bool = True):
+    """Fresh parameters (one jitted init); pretrained frozen encoders are then read from their
+    weight files (`load_pretrained`)."""
+    params = _init_fn(pcfg)(key)
+    if pcfg.context.text == "bert" and load_pretrained:
         from mint_jax.models.bert import load_bert_params
 
         params = dict(params)
@@ -201,11 +209,11 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
     import jax
     import jax.numpy as jnp
 
-    def build():
+    def build(load_pretrained=True):
         init_key, train_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
-        return init_policy_params(cfg.policy, init_key), train_key
+        return init_policy_params(cfg.policy, init_key, load_pretrained=load_pretrained), train_key
 
-    params, train_key = jax.eval_shape(build) if abstract else build()
+    params, train_key = jax.eval_shape(lambda: build(False)) if abstract else build()
     tx = _optimizer(cfg.optim, struct_of(params))
 
     def rest(params):
