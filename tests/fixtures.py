@@ -31,3 +31,17 @@ def fixture_path(*parts: str) -> pathlib.Path:
 def rlds_path(name: str) -> pathlib.Path:
     """An RLDS fixture: 'bridge_dataset', 'libero_10_no_noops' or 'libero_spatial_no_noops'."""
     return fixture_path("rlds", name)
+
+
+def require_module(name: str):
+    """Import a test-only package (e.g. the MiniLM weights); skips when absent, fails under
+    MINT_REQUIRE_FIXTURES=1 (CI installs it)."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        msg = f"package {name} not installed (make test installs it)"
+        if os.environ.get("MINT_REQUIRE_FIXTURES") == "1":
+            pytest.fail(msg)
+        pytest.skip(msg)

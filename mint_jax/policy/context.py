@@ -93,7 +93,9 @@ class ContextEncoder(nn.Module):
             else:
                 from mint_jax.models.bert import FrozenBert
 
-                hid = FrozenBert(name="text_encoder")(ids, mask)
+                if not cfg.text_encoder_path:
+                    raise ValueError("ContextConfig.text='bert' needs text_encoder_path (HF BERT folder)")
+                hid = FrozenBert(cfg.text_encoder_path, name="text_encoder")(ids, mask)
                 emb = nn.Dense(d, kernel_init=init, name="text_proj")(
                     nn.LayerNorm(epsilon=1e-6, name="text_norm")(jax.lax.stop_gradient(hid)))
             tpos = self.param("text_position_embedding", init, (cfg.max_text_len, d), jnp.float32)
