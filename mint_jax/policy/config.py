@@ -48,7 +48,8 @@ class ContextConfig:
     max_text_len: int = 64
     state_dim: int = 8
     text_encoder_path: str | None = None   # folder with model.safetensors + tokenizer.json ('bert')
-    vision_encoder_path: str | None = None  # checkpoint of the frozen ViT(s)
+    vision_encoder_path: str | None = None  # checkpoint of the frozen ViT: a π0.5/PaliGemma openpi checkpoint
+                                            # ('siglip'; `patch` 14 and image_size 224 must match it)
 
     def __post_init__(self):
         if self.vision not in VISION:
@@ -61,6 +62,13 @@ class ContextConfig:
         if self.vision == "small" and (h % self.patch or w % self.patch or self.patch & (self.patch - 1)):
             raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}, "
                               "a power of two")
+        if self.vision in ("siglip", "dinov2", "siglip+dinov2") and not self.vision_encoder_path:
+            raise ConfigError(f"vision '{self.vision}' needs vision_encoder_path (the checkpoint with its weights)")
+        if self.vision != "none" and (h % self.patch or w % self.patch):
+            raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}")
+        if self.text == "bert" and not self.text_encoder_path:
+            raise ConfigError("text 'bert' needs text_encoder_path (a folder with config.json, model.safetensors, "
+                              "tokenizer.json)")
         if self.max_text_len < 1 or self.state_dim < 0:
             raise ConfigError(f"max_text_len {self.max_text_len} must be >= 1 and state_dim "
                               f"{self.state_dim} >= 0")

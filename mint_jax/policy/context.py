@@ -11,6 +11,8 @@ Observation (device arrays; `policy/observation.py` builds it from a loader batc
 Context tokens, in this order (MINT-Light's layout):
 
     camera c:  Enc(image_c) -> LN -> Dense(D) -> SiLU -> Dense(D)  + patch position + camera emb + modality 0
+               (Enc: the small conv encoder, trained; or SigLIP's pre-logit patch features, frozen, loaded
+               from a π0.5 / PaliGemma checkpoint's `PaliGemma/img`)
     state:     Dense(128) -> SiLU -> Dense(D)                       + modality 1       (1 token)
     language:  Embed(bytes) or LN -> Dense(D) of a frozen BERT       + position + modality 2
 
@@ -51,6 +53,23 @@ class ContextEncoder(nn.Module):
     width: int
     dtype: Dtype = jnp.float32
 
+    def vision_features(self, imgs_BHWC):
+        """uint8 images -> (B, P, C) features: the small encoder (trained) or a frozen SigLIP."""
+        cfg = self.cfg
+        if cfg.vision == "small":
+            return SmallConvEncoder(cfg.patch, cfg.vision_width, self.dtype, name="vision")(imgs_BHWC)
+        if cfg.vision == "siglip":
+            from mint_jax.interop.openpi import siglip_config
+            from mint_jax.models.siglip import SigLIP, to_unit_range
+
+            scfg = siglip_config(cfg.vision_encoder_path)
+            if tuple(cfg.image_size) != (scfg.image_size, scfg.image_size) or cfg.patch != scfg.patch:
+                raise ValueError(f"ContextConfig image_size {cfg.image_size} / patch {cfg.patch} must be the SigLIP's "
+                                 f"({scfg.image_size}, patch {scfg.patch}) of {cfg.vision_encoder_path}")
+            tokens, _ = SigLIP(scfg, self.dtype, name="vision_encoder")(to_unit_range(imgs_BHWC))
+            return jax.lax.stop_gradient(tokens)
+        raise NotImplementedError(f"vision encoder '{cfg.vision}' is not built yet (built: small, siglip)")
+
     @nn.compact
     def __call__(self, obs: dict, train: bool = False):
         cfg, d = self.cfg, self.width
@@ -60,15 +79,11 @@ class ContextEncoder(nn.Module):
         b = None
 
         if cfg.vision != "none":
-            if cfg.vision != "small":
-                raise NotImplementedError(
-                    f"vision encoder '{cfg.vision}' (frozen pretrained ViT) is not built yet; use 'small'")
-            enc = SmallConvEncoder(cfg.patch, cfg.vision_width, self.dtype, name="vision")
             cam_emb = self.param("camera_embedding", init, (len(cfg.cameras), d), jnp.float32)
             pos_emb = self.param("patch_position_embedding", init, (cfg.tokens_per_camera, d), jnp.float32)
             imgs = jnp.concatenate([obs["images"][c] for c in cfg.cameras], axis=0)  # one encoder call
             b = obs["images"][cfg.cameras[0]].shape[0]
-            feats = enc(imgs).astype(jnp.float32)
+            feats = self.vision_features(imgs).astype(jnp.float32)
             feats = nn.LayerNorm(epsilon=1e-6, name="vision_norm")(feats)
             feats = _mlp(feats, d, d, "vision_proj", self.dtype).astype(jnp.float32)
             for i, c in enumerate(cfg.cameras):

@@ -195,14 +195,32 @@ def init_policy_params(pcfg: PolicyConfig, key, *, load_pretrained: bool = True)
     """Fresh parameters (one jitted init); pretrained frozen encoders are then read from their
     weight files (`load_pretrained`)."""
     params = _init_fn(pcfg)(key)
-    if pcfg.context.text == "bert" and load_pretrained:
+    if not load_pretrained:
+        return params
+    params, ctx = dict(params), dict(params["context"])
+    if pcfg.context.text == "bert":
         from mint_jax.models.bert import load_bert_params
 
-        params = dict(params)
-        ctx = dict(params["context"])
         ctx["text_encoder"] = load_bert_params(pcfg.context.text_encoder_path, ctx["text_encoder"])
-        params["context"] = ctx
+    if pcfg.context.vision == "siglip":
+        from mint_jax.interop.openpi import load_params
+
+        ctx["vision_encoder"] = _matching(load_params(pcfg.context.vision_encoder_path, subtree=("PaliGemma", "img")),
+                                          ctx["vision_encoder"], f"{pcfg.context.vision_encoder_path} PaliGemma/img")
+    params["context"] = ctx
     return params
+
+
+def _matching(loaded, like, where: str):
+    """`loaded` restricted to the keys of `like` (e.g. SigLIP without its unused head), shapes checked."""
+    if isinstance(like, dict):
+        missing = sorted(set(like) - set(loaded))
+        if missing:
+            raise ConfigError(f"{where}: missing {missing}")
+        return {k: _matching(loaded[k], like[k], f"{where}/{k}") for k in like}
+    if tuple(np.shape(loaded)) != tuple(like.shape):
+        raise ConfigError(f"{where}: shape {np.shape(loaded)}, the model needs {tuple(like.shape)}")
+    return np.asarray(loaded, np.float32)
 
 
 def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
