@@ -26,8 +26,9 @@ class ContextConfig:
     """What the context prefix is made of.
 
     vision:       'small'  a conv encoder trained from scratch (default: needs no downloaded weights),
-                  'siglip' / 'dinov2' / 'siglip+dinov2' frozen pretrained ViTs (weights from a checkpoint,
-                  features concatenated per patch for the pair), 'none' no images.
+                  'siglip' / 'dinov2' / 'siglip+dinov2' frozen pretrained ViTs (SigLIP from an openpi
+                  checkpoint, DINOv2 from HF safetensors; the pair's patch features are concatenated, as
+                  the paper and OpenVLA do), 'none' no images.
     cameras:      camera names read from the observation's `images` dict, in this order.
     image_size:   (H, W) the encoder takes; observations of another size are an error.
     patch:        the small encoder's total stride (tokens per camera = (H/patch) * (W/patch)).
@@ -48,8 +49,9 @@ class ContextConfig:
     max_text_len: int = 64
     state_dim: int = 8
     text_encoder_path: str | None = None   # folder with model.safetensors + tokenizer.json ('bert')
-    vision_encoder_path: str | None = None  # checkpoint of the frozen ViT: a π0.5/PaliGemma openpi checkpoint
-                                            # ('siglip'; `patch` 14 and image_size 224 must match it)
+    vision_encoder_path: str | None = None  # 'siglip': a π0.5 / PaliGemma openpi checkpoint (its PaliGemma/img);
+                                            # `patch` 14 and image_size 224 must match it
+    dinov2_path: str | None = None          # 'dinov2': a HF DINOv2 folder (config.json + model.safetensors)
 
     def __post_init__(self):
         if self.vision not in VISION:
@@ -62,8 +64,10 @@ class ContextConfig:
         if self.vision == "small" and (h % self.patch or w % self.patch or self.patch & (self.patch - 1)):
             raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}, "
                               "a power of two")
-        if self.vision in ("siglip", "dinov2", "siglip+dinov2") and not self.vision_encoder_path:
-            raise ConfigError(f"vision '{self.vision}' needs vision_encoder_path (the checkpoint with its weights)")
+        if "siglip" in self.vision and not self.vision_encoder_path:
+            raise ConfigError(f"vision '{self.vision}' needs vision_encoder_path (an openpi π0.5/PaliGemma checkpoint)")
+        if "dinov2" in self.vision and not self.dinov2_path:
+            raise ConfigError(f"vision '{self.vision}' needs dinov2_path (a HF DINOv2 folder)")
         if self.vision != "none" and (h % self.patch or w % self.patch):
             raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}")
         if self.text == "bert" and not self.text_encoder_path:

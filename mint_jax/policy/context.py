@@ -11,8 +11,9 @@ Observation (device arrays; `policy/observation.py` builds it from a loader batc
 Context tokens, in this order (MINT-Light's layout):
 
     camera c:  Enc(image_c) -> LN -> Dense(D) -> SiLU -> Dense(D)  + patch position + camera emb + modality 0
-               (Enc: the small conv encoder, trained; or SigLIP's pre-logit patch features, frozen, loaded
-               from a π0.5 / PaliGemma checkpoint's `PaliGemma/img`)
+               (Enc: the small conv encoder, trained; or frozen SigLIP pre-logit patch features loaded
+               from a π0.5 / PaliGemma checkpoint's `PaliGemma/img`, and/or frozen DINOv2 patch tokens from
+               HF safetensors, concatenated per patch)
     state:     Dense(128) -> SiLU -> Dense(D)                       + modality 1       (1 token)
     language:  Embed(bytes) or LN -> Dense(D) of a frozen BERT       + position + modality 2
 
@@ -58,7 +59,8 @@ class ContextEncoder(nn.Module):
         cfg = self.cfg
         if cfg.vision == "small":
             return SmallConvEncoder(cfg.patch, cfg.vision_width, self.dtype, name="vision")(imgs_BHWC)
-        if cfg.vision == "siglip":
+        feats = []
+        if "siglip" in cfg.vision:
             from mint_jax.interop.openpi import siglip_config
             from mint_jax.models.siglip import SigLIP, to_unit_range
 
@@ -66,8 +68,16 @@ class ContextEncoder(nn.Module):
             if tuple(cfg.image_size) != (scfg.image_size, scfg.image_size) or cfg.patch != scfg.patch:
                 raise ValueError(f"ContextConfig image_size {cfg.image_size} / patch {cfg.patch} must be the SigLIP's "
                                  f"({scfg.image_size}, patch {scfg.patch}) of {cfg.vision_encoder_path}")
-            tokens, _ = SigLIP(scfg, self.dtype, name="vision_encoder")(to_unit_range(imgs_BHWC))
-            return jax.lax.stop_gradient(tokens)
+            feats.append(SigLIP(scfg, self.dtype, name="vision_encoder")(to_unit_range(imgs_BHWC))[0])
+        if "dinov2" in cfg.vision:
+            from mint_jax.models.dinov2 import Dinov2Config, FrozenDinov2
+
+            dcfg = Dinov2Config.from_dir(cfg.dinov2_path)
+            if cfg.patch != dcfg.patch_size:
+                raise ValueError(f"ContextConfig patch {cfg.patch} must be DINOv2's patch {dcfg.patch_size}")
+            feats.append(FrozenDinov2(cfg.dinov2_path, name="dinov2_encoder")(imgs_BHWC))
+        if feats:
+            return jax.lax.stop_gradient(jnp.concatenate([f.astype(jnp.float32) for f in feats], axis=-1))
         raise NotImplementedError(f"vision encoder '{cfg.vision}' is not built yet (built: small, siglip)")
 
     @nn.compact

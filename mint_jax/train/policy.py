@@ -45,7 +45,7 @@ from mint_jax.train.common import Struct, TrainError, mesh_put, prepare_workdir,
 from mint_jax.train.optim import OptimConfig
 
 ITEMS = ("params", "tokenizer", "train_state", "assets")
-FROZEN_MODULES = ("text_encoder", "vision_encoder")  # pretrained encoders: no gradient updates
+FROZEN_MODULES = ("text_encoder", "vision_encoder", "dinov2_encoder")  # pretrained encoders: no gradient updates
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,7 +202,12 @@ def init_policy_params(pcfg: PolicyConfig, key, *, load_pretrained: bool = True)
         from mint_jax.models.bert import load_bert_params
 
         ctx["text_encoder"] = load_bert_params(pcfg.context.text_encoder_path, ctx["text_encoder"])
-    if pcfg.context.vision == "siglip":
+    if "dinov2" in pcfg.context.vision:
+        from mint_jax.models.dinov2 import load_dinov2_params
+
+        ctx["dinov2_encoder"] = {"dinov2": _matching(load_dinov2_params(pcfg.context.dinov2_path),
+                                                     ctx["dinov2_encoder"]["dinov2"], f"{pcfg.context.dinov2_path}")}
+    if "siglip" in pcfg.context.vision:
         from mint_jax.interop.openpi import load_params
 
         ctx["vision_encoder"] = _matching(load_params(pcfg.context.vision_encoder_path, subtree=("PaliGemma", "img")),
