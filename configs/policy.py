@@ -25,6 +25,7 @@ measured figures are in their docstrings.
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Callable
 
 from configs import data as data_presets
@@ -55,11 +56,28 @@ def mint30m_libero(data_root: str | None = None) -> PolicyTrainConfig:
     (train the tokenizer first; statistics come from the tokenizer's checkpoint). 100k steps at batch
     128 (the release trains LIBERO for 100k steps). Hardware: one accelerator; CPU is far too slow.
     Expected: not measured here (the paper reports 97.4% average LIBERO success for MINT-30M with its
-    frozen pretrained encoders)."""
+    frozen pretrained encoders: `mint30m_libero_paper`)."""
     data = data_presets.libero(data_root).replace(batch_size=128, image_size=(224, 224))
     return PolicyTrainConfig(name="mint30m_libero", policy=mint30m_policy(), data=data, optim=mint30m_optim(),
                              tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000,
                              eval_every=5_000, eval_batch=128)
+
+
+def _weights(name: str) -> str:
+    return os.path.join(os.path.expanduser(os.environ.get("MINT_WEIGHTS", "~/mint_weights")), name)
+
+
+def mint30m_libero_paper(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-30M with the paper's frozen encoders: SigLIP So400m/14 (from a π0.5 / PaliGemma openpi
+    checkpoint, `$MINT_WEIGHTS/pi05_base`) + DINOv2 ViT-L/14 (HF folder `$MINT_WEIGHTS/dinov2-large`)
+    patch features concatenated (OpenVLA's fused backbone), and a frozen BERT (HF folder
+    `$MINT_WEIGHTS/bert-base-uncased`; any BERT-family folder with tokenizer.json works, e.g. MiniLM).
+    Weights are not downloadable from here: put them there yourself. Expected: not measured here."""
+    base = mint30m_libero(data_root)
+    ctx = dataclasses.replace(base.policy.context, vision="siglip+dinov2", patch=14,
+                              vision_encoder_path=_weights("pi05_base"), dinov2_path=_weights("dinov2-large"),
+                              text="bert", text_encoder_path=_weights("bert-base-uncased"), max_text_len=64)
+    return base.replace(name="mint30m_libero_paper", policy=base.policy.replace(context=ctx))
 
 
 def mint30m_zero_libero(data_root: str | None = None) -> PolicyTrainConfig:
@@ -97,7 +115,8 @@ def mint30m_zero_dummy(data_root: str | None = None) -> PolicyTrainConfig:
 
 
 PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
-    "mint30m_libero": mint30m_libero, "mint30m_zero_libero": mint30m_zero_libero,
+    "mint30m_libero": mint30m_libero, "mint30m_libero_paper": mint30m_libero_paper,
+    "mint30m_zero_libero": mint30m_zero_libero,
     "mint30m_dummy": mint30m_dummy, "mint30m_zero_dummy": mint30m_zero_dummy,
 }
 

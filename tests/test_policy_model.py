@@ -235,3 +235,14 @@ def test_config_round_trip_and_errors():
     with pytest.raises(ConfigError, match="multiple of patch"):
         ContextConfig(image_size=(30, 32), patch=8)
     assert dummy_observation(cfg)["text_ids"].shape == (1, 24)
+
+
+def test_policy_presets_are_valid():
+    from configs.policy import PRESETS, get_preset
+
+    for name in PRESETS:
+        cfg = get_preset(name)
+        assert cfg.name == name and cfg.policy.codebook_size in (64, 512)
+        assert tuple(cfg.data.image_size) == tuple(cfg.policy.context.image_size)
+    with pytest.raises(ConfigError, match="unknown policy preset"):
+        get_preset("mint30m_nope")
