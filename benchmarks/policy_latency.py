@@ -101,8 +101,12 @@ def time_calls(fn, inputs, *, repeats: int, warmup: int, per_call: bool, min_tim
     ts = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        outs = [fn(*inputs[i % len(inputs)]) for i in range(n)]
-        jax.block_until_ready(outs)
+        out = None
+        for i in range(n):
+            # keep only the newest output alive (a KV cache per call adds up: holding all of them ran
+            # an H100 out of memory at batch 256); calls run in order, so the last one done = all done
+            out = fn(*inputs[i % len(inputs)])
+        jax.block_until_ready(out)
         ts.append((time.perf_counter() - t0) / n)
     return statistics.median(ts), ts
 

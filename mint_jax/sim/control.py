@@ -1,0 +1,64 @@
+"""Delta-EEF control that runs inside MJX: damped least-squares IK onto the arm's position servos.
+
+Action (7,) in the project's canonical convention (the RLDS data's): `[dx, dy, dz, droll, dpitch, dyaw,
+gripper]`, the first six an end-effector displacement per control step in the world frame (metres,
+radians), the gripper in [0, 1] with 1 = open. One control step = `SUBSTEPS` physics steps (20 Hz).
+
+    e = [dxyz ; drpy] (clipped to MAX_DPOS / MAX_DROT)
+    J = [jacp ; jacr] of the 'grip' site w.r.t. the 7 arm joints          (mjx.jac)
+    dq = J^T (J J^T + lambda^2 I)^-1 e ;   ctrl[:7] = q + dq ;   ctrl[7] = 255 * gripper
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+SUBSTEPS = 10          # 10 x 5 ms = 50 ms per action (20 Hz)
+MAX_DPOS = 0.03        # metres per control step
+MAX_DROT = 0.2         # radians per control step
+DAMPING = 0.05
+ARM = 7
+
+
+class Ids:
+    """Indices into the scene (`sim/scene.py`), read once from the compiled model."""
+
+    def __init__(self, m: mujoco.MjModel):
+        self.grip_site = m.site("grip").id
+        self.hand_body = m.body("hand").id
+        self.cube_a = m.body("cube_a").id
+        self.cube_b = m.body("cube_b").id
+        self.cube_a_qadr = m.jnt_qposadr[m.joint("cube_a_joint").id]
+        self.cube_b_qadr = m.jnt_qposadr[m.joint("cube_b_joint").id]
+        self.finger_qadr = m.jnt_qposadr[m.joint("finger_joint1").id]
+        self.target_mocap = m.body_mocapid[m.body("target").id]
+
+
+def grip_pose(ids: Ids, d):
+    return d.site_xpos[ids.grip_site], d.site_xmat[ids.grip_site]
+
+
+def arm_ctrl(m, d, ids: Ids, action):
+    """Position-servo targets (nu,) for a canonical action, from the current data `d` (kinematics
+    must be current: true after `mjx.forward` / `mjx.step`)."""
+    action = jnp.asarray(action, jnp.float32)
+    dpos = jnp.clip(action[:3], -MAX_DPOS, MAX_DPOS)
+    drot = jnp.clip(action[3:6], -MAX_DROT, MAX_DROT)
+    grip = jnp.clip(action[6], 0.0, 1.0)
+    point = d.site_xpos[ids.grip_site]
+    jacp, jacr = mjx.jac(m, d, point, ids.hand_body)    # (nv, 3) each
+    J = jnp.concatenate([jacp[:ARM].T, jacr[:ARM].T], axis=0)  # (6, 7)
+    e = jnp.concatenate([dpos, drot])
+    dq = J.T @ jnp.linalg.solve(J @ J.T + DAMPING ** 2 * jnp.eye(6), e)
+    q = d.qpos[:ARM] + dq
+    lo, hi = m.jnt_range[:ARM, 0], m.jnt_range[:ARM, 1]
+    return jnp.concatenate([jnp.clip(q, lo, hi), (255.0 * grip)[None]])
+
+
+def control_step(m, d, ids: Ids, action):
+    """Apply one canonical action for SUBSTEPS physics steps; returns the new data."""
+    d = d.replace(ctrl=arm_ctrl(m, d, ids, action))
+    return jax.lax.fori_loop(0, SUBSTEPS, lambda _, x: mjx.step(m, x), d)
