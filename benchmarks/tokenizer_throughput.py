@@ -16,7 +16,9 @@ What it measures
     HIGHEST.
 
     FLOPs per chunk are read from XLA: `compiled.cost_analysis()['flops']` of the very program
-    that is timed, divided by the batch. They are what that program executes (e.g. a multiply by
+    that is timed, divided by the batch. On a GPU that count leaves out the cuDNN convolutions, so
+    there (`--cpu-flops auto`) each program is also compiled for the CPU on 64 chunks and that count
+    is reported (the backend's own stays in `backend_flops_per_chunk`). They are what that program executes (e.g. a multiply by
     an inserted zero counts, a reassociated product counts at its own cost), not an independent
     model count; achieved TFLOP/s = those FLOPs / measured time.
 
@@ -130,12 +132,31 @@ def compiled_flops(compiled) -> float | None:
     return float(cost["flops"]) if cost and "flops" in cost else None
 
 
-def time_program(fn, params, inputs, *, warmup: int, repeats: int, min_time: float, label: str) -> dict:
+def cpu_flops_per_chunk(fn, params, x, batch: int, n: int = 64) -> float | None:
+    """FLOPs per chunk of fn compiled for the CPU on the first min(batch, n) chunks. On GPU, XLA's
+    cost analysis leaves out cuDNN convolution custom calls (measured on an H100: 1.6 MFLOP per
+    round-trip chunk instead of ~105), so GPU runs report this complete count instead."""
+    cpu = jax.devices("cpu")[0]
+    n = min(batch, n)
+    xs = jax.tree.map(lambda a: jax.device_put(np.asarray(a)[:n], cpu), x)
+    with jax.default_device(cpu):
+        compiled = jax.jit(fn).lower(jax.device_put(params, cpu), xs).compile()
+    f = compiled_flops(compiled)
+    return f / n if f else None
+
+
+def time_program(fn, params, inputs, *, warmup: int, repeats: int, min_time: float, label: str,
+                 cpu_flops: bool = False) -> dict:
     """Compile fn(params, x) for inputs[0]'s shapes, then time it; see the module docstring."""
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(params, inputs[0]).compile()
     compile_s = time.perf_counter() - t0
     flops = compiled_flops(compiled)
+    backend_flops = flops
+    if cpu_flops:
+        b = jax.tree.leaves(inputs[0])[0].shape[0]
+        fpc = cpu_flops_per_chunk(fn, params, inputs[0], b)
+        flops = fpc * b if fpc else None
     for i in range(warmup):
         jax.block_until_ready(compiled(params, inputs[i % len(inputs)]))
     t0 = time.perf_counter()
@@ -154,7 +175,7 @@ def time_program(fn, params, inputs, *, warmup: int, repeats: int, min_time: flo
     log(f"[{label}] {sec * 1e3:9.4f} ms/call  (compile {compile_s:5.1f}s, {n} calls x {repeats} repeats, "
         f"spread {min(runs) * 1e3:.4f}-{max(runs) * 1e3:.4f} ms)")
     return {"sec": sec, "runs_ms": [round(r * 1e3, 5) for r in runs], "calls_per_repeat": n,
-            "compile_s": round(compile_s, 2), "flops": flops, "compiled": compiled}
+            "compile_s": round(compile_s, 2), "flops": flops, "backend_flops": backend_flops, "compiled": compiled}
 
 
 def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int = 25) -> dict:
@@ -213,6 +234,8 @@ def main(argv=None) -> int:
     p.add_argument("--detail-dtypes", default="fp32,bf16", help="dtypes that --breakdown / --profile cover")
     p.add_argument("--budget-s", type=float, default=None,
                    help="skip the cases still to run once this many seconds have passed (listed in 'skipped')")
+    p.add_argument("--cpu-flops", choices=("auto", "on", "off"), default="auto",
+                   help="count FLOPs on a CPU compile of each program (auto: when the device is not a CPU)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
@@ -231,6 +254,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     cfg = SDATConfig()
     dev = jax.devices()[0]
+    cpu_count = args.cpu_flops == "on" or (args.cpu_flops == "auto" and dev.platform != "cpu")
     log(f"[setup] {dev.platform} {dev.device_kind}; jax {jax.__version__}; batches {batches}; dtypes {dtypes}")
     init_a = jnp.asarray(random_actions(cfg, 2, args.seed))
     params = jax.jit(lambda r, a: SDAT(cfg).init(r, a)["params"])(jax.random.PRNGKey(args.seed), init_a)
@@ -260,7 +284,7 @@ def main(argv=None) -> int:
                 else:
                     inputs = actions[b]
                 r = time_program(getattr(progs, mode), params, inputs, warmup=args.warmup, repeats=repeats,
-                                 min_time=min_time, label=f"{mode:9s} {dname} B={b}")
+                                 min_time=min_time, label=f"{mode:9s} {dname} B={b}", cpu_flops=cpu_count)
                 if mode == "encode":
                     encoders[dname, b] = r["compiled"]
                 if mode == "roundtrip" and b == big:
@@ -271,6 +295,7 @@ def main(argv=None) -> int:
                     "chunks_per_s": round(b / r["sec"], 1), "ms_per_call": round(r["sec"] * 1e3, 5),
                     "runs_ms": r["runs_ms"], "calls_per_repeat": r["calls_per_repeat"],
                     "flops_per_chunk": round(fpc) if fpc else None,
+                    "backend_flops_per_chunk": round(r["backend_flops"] / b) if r["backend_flops"] else None,
                     "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None,
                     "compile_s": r["compile_s"]})
 
@@ -281,7 +306,7 @@ def main(argv=None) -> int:
             pieces, inputs = {}, actions[big]
             for name in ("latent", "quantize", "dequantize", "decode_latent"):
                 r = time_program(getattr(progs, name), params, inputs, warmup=args.warmup, repeats=repeats,
-                                 min_time=min_time, label=f"{name:13s} {dname} B={big}")
+                                 min_time=min_time, label=f"{name:13s} {dname} B={big}", cpu_flops=cpu_count)
                 pieces[name] = {"ms_per_call": round(r["sec"] * 1e3, 5),
                                 "flops_per_chunk": round(r["flops"] / big) if r["flops"] else None,
                                 "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None}
@@ -316,7 +341,9 @@ def main(argv=None) -> int:
         "config": {"horizon": cfg.horizon, "action_dim": cfg.action_dim, "ch": cfg.ch, "ch_mult": list(cfg.ch_mult),
                    "codebook": [cfg.codebook_size, cfg.code_dim], "scales": list(cfg.scales),
                    "latent_len": cfg.latent_len, "params": int(n_params), "weights": "random init"},
-        "flops_source": "XLA compiled.cost_analysis()['flops'] of each timed program / batch",
+        "flops_source": ("XLA cost_analysis()['flops'] of each program compiled for the CPU on 64 chunks (the GPU "
+                         "count omits cuDNN convolutions; it is kept as backend_flops_per_chunk)") if cpu_count else
+                        "XLA compiled.cost_analysis()['flops'] of each timed program / batch",
         "timing": {"repeats": repeats, "warmup": args.warmup, "min_time_s": min_time,
                    "statistic": "median over repeats of (elapsed / calls) after block_until_ready",
                    "input_sets": N_INPUT_SETS},
