@@ -1,6 +1,11 @@
-"""Next-scale autoregressive policy pieces: attention masks, token sampling, intent-based ensembling.
+"""The next-scale autoregressive policy (MINT-30M; the machinery MINT-4B reuses).
 
-`masks` builds the hybrid context/scale attention masks (level form and openpi cumsum form),
-`sampling` draws codebook tokens and scores chunks by confidence, `ensemble` blends overlapping
-action chunks with a fixed-size ring buffer. Importing this package imports nothing heavy.
+    config.py       PolicyConfig / ContextConfig              transformer.py  blocks, nn.scan stack, KV cache
+    context.py      context prefix (cameras, state, language)  model.py        MintPolicy: full / prefill / cached passes
+    decode.py       scale-by-scale generation in one jit       masks.py        hybrid attention masks
+    sampling.py     token sampling, confidence, best-of-N      ensemble.py     intent / temporal ensembling
+    observation.py  checked model inputs                       api.py          Policy.load(...).infer(obs)
+    injection.py    one-shot intent injection
+
+Importing this package imports nothing heavy.
 """
