@@ -156,24 +156,10 @@ def load_bert_params(path, like=None) -> dict:
     """HF `model.safetensors` in `path` -> the `Bert` tree (float32). With `like` (an initialised
     tree, e.g. from `FrozenBert`), every key and shape must match: missing/unexpected/mis-shaped keys
     are named."""
-    from safetensors.numpy import load_file
+    from mint_jax.models.hf import load_nested
 
     f = pathlib.Path(path) / "model.safetensors"
-    if not f.exists():
-        raise BertWeightsError(f"{f}: no such file (a HF BERT folder needs model.safetensors + config.json)")
-    tensors = load_file(str(f))
-    tree: dict = {}
-    for key, arr in tensors.items():
-        p = hf_key_to_path(key)
-        if p is None:
-            continue
-        a = np.asarray(arr, np.float32)
-        if p[-1] == "kernel":
-            a = a.T
-        node = tree
-        for k in p[:-1]:
-            node = node.setdefault(k, {})
-        node[p[-1]] = a
+    tree = load_nested(path, hf_key_to_path, BertWeightsError, "BERT")
     if like is not None:
         target = like["bert"] if "bert" in like else like
         want = {"/".join(k.key for k in kp): v.shape for kp, v in jax.tree_util.tree_flatten_with_path(target)[0]}

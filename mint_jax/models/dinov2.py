@@ -176,21 +176,6 @@ def hf_key_to_path(key: str):
 
 def load_dinov2_params(path) -> dict:
     """HF `model.safetensors` in `path` -> the `Dinov2` tree (float32)."""
-    from safetensors.numpy import load_file
+    from mint_jax.models.hf import load_nested
 
-    f = pathlib.Path(path) / "model.safetensors"
-    if not f.exists():
-        raise Dinov2WeightsError(f"{f}: no such file (a HF DINOv2 folder needs model.safetensors + config.json)")
-    tree: dict = {}
-    for key, arr in load_file(str(f)).items():
-        p = hf_key_to_path(key)
-        if p is None:
-            continue
-        a = np.asarray(arr, np.float32)
-        if p[-1] == "kernel":
-            a = a.transpose(2, 3, 1, 0) if a.ndim == 4 else a.T
-        node = tree
-        for k in p[:-1]:
-            node = node.setdefault(k, {})
-        node[p[-1]] = a
-    return tree
+    return load_nested(path, hf_key_to_path, Dinov2WeightsError, "DINOv2")

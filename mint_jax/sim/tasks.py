@@ -139,5 +139,4 @@ def expert_action(task: Task, state, phase, t):
     wait = (p == 2) | (p == 6)
     done_here = jnp.where(wait, t >= 6, (err < tol) | (t >= PHASE_TIMEOUT))
     nxt = jnp.where((p < last) & done_here, phase + 1, phase)
-    label = jnp.array([0, 1, 2, 3, 4, 5, 6, 7])[p]
-    return act, nxt, label
+    return act, nxt, p  # the phase is its own label (PHASES[0:8])

@@ -18,25 +18,31 @@ Tokenizer presets are in `configs/tokenizer.py` (`sdat_libero`, `sdat_calvin`, `
 from __future__ import annotations
 
 
+def _overrides(args, cfg, keys) -> dict:
+    """The flags given on the command line, as `cfg.replace` keywords (`--batch-size` into `data`)."""
+    from mint_jax.errors import ConfigError
+
+    over = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
+    if args.batch_size is not None:
+        if args.batch_size < 1:
+            raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
+        over["data"] = cfg.data.replace(batch_size=args.batch_size)
+    return over
+
+
 def _tokenizer_config(args):
     from configs.tokenizer import get_preset
-    from mint_jax.errors import ConfigError
 
     cfg = get_preset(args.config, data_root=args.data_root, recipe=args.recipe)
     if args.dataset:
         cfg = cfg.with_datasets(args.dataset)
     if args.norm_stats:
         cfg = cfg.with_norm_stats(args.norm_stats)
-    over = {k: getattr(args, k) for k in ("steps", "seed", "checkpoint_every", "log_every", "eval_chunks")
-            if getattr(args, k) is not None}
+    over = _overrides(args, cfg, ("steps", "seed", "checkpoint_every", "log_every", "eval_chunks"))
     if args.codebook_mode is not None:
         import dataclasses
 
         over["sdat"] = dataclasses.replace(cfg.sdat, codebook_mode=args.codebook_mode)
-    if args.batch_size is not None:
-        if args.batch_size < 1:
-            raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
-        over["data"] = cfg.data.replace(batch_size=args.batch_size)
     return cfg.replace(**over) if over else cfg
 
 
@@ -57,17 +63,11 @@ def cmd_train_tokenizer(args) -> int:
 
 def _policy_config(args):
     from configs.policy import get_preset
-    from mint_jax.errors import ConfigError
 
     cfg = get_preset(args.config, data_root=args.data_root)
     if args.dataset:
         cfg = cfg.with_datasets(args.dataset)
-    over = {k: getattr(args, k) for k in ("steps", "seed", "checkpoint_every", "log_every", "eval_every")
-            if getattr(args, k) is not None}
-    if args.batch_size is not None:
-        if args.batch_size < 1:
-            raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
-        over["data"] = cfg.data.replace(batch_size=args.batch_size)
+    over = _overrides(args, cfg, ("steps", "seed", "checkpoint_every", "log_every", "eval_every"))
     return cfg.replace(**over) if over else cfg
 
 
@@ -107,26 +107,14 @@ def register(sub) -> None:
     """Add `mint train` subcommands to the argparse subparsers `sub`."""
     p = sub.add_parser("tokenizer", help="train an SDAT action tokenizer from a preset")
     p.add_argument("--config", required=True, help="preset name (configs/tokenizer.py), e.g. sdat_libero")
-    p.add_argument("--workdir", required=True, help="run folder: checkpoints, config, logs, eval")
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in WORKDIR")
-    mode.add_argument("--overwrite", action="store_true", help="delete WORKDIR's old run and start over")
-    p.add_argument("--steps", type=int, help="total training steps (default: the preset's)")
-    p.add_argument("--dataset", action="append", metavar="DIR",
-                   help="train on this RLDS dataset instead of the preset's (repeat for a mixture)")
+    _common(p)
     p.add_argument("--norm-stats", metavar="FILE", help="norm_stats.json for all datasets (default: the "
                    "preset's, or computed at start)")
-    p.add_argument("--data-root", metavar="DIR", help="root of the preset's dataset paths (default $MINT_DATA)")
     p.add_argument("--recipe", choices=("paper", "reference", "custom"),
                    help="optimizer/codebook recipe (default: the preset's; see configs/tokenizer.py)")
     p.add_argument("--codebook-mode", choices=("reference", "paper"),
                    help="codebook learning: by gradient (reference) or EMA (paper); default: the recipe's")
-    p.add_argument("--batch-size", type=int, help="global batch size (default: the preset's)")
-    p.add_argument("--seed", type=int, help="init / dropout / data seed (default: the preset's)")
-    p.add_argument("--checkpoint-every", type=int, metavar="K", help="save every K steps (and at the end)")
-    p.add_argument("--log-every", type=int, metavar="K", help="log every K steps")
     p.add_argument("--eval-chunks", type=int, metavar="N", help="chunks evaluated after training (0: skip)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     p.set_defaults(func=cmd_train_tokenizer)
 
     p = sub.add_parser("policy", help="train a MINT next-scale policy on SDAT tokens from a preset")

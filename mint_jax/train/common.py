@@ -77,3 +77,39 @@ def mesh_put(what: str = "training"):
     mesh = Mesh(np.asarray(devices), ("data",))
     rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
     return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))
+
+
+def save_train_state(mgr, state, assets: dict, *, extra: dict | None = None, wait: bool = False) -> int:
+    """Save `state` as one checkpoint step: item `params` = its EMA params (what inference loads),
+    `train_state` = the rest (for --resume), `assets` (JSON), plus `extra` named param trees."""
+    import jax
+    import orbax.checkpoint as ocp
+
+    step = int(jax.device_get(state["step"]))
+    train_state = {k: v for k, v in state.items() if k != "ema_params"}
+    items = {"params": ocp.args.StandardSave(state["ema_params"]),
+             "train_state": ocp.args.StandardSave(train_state), "assets": ocp.args.JsonSave(assets)}
+    items.update({k: ocp.args.StandardSave(v) for k, v in (extra or {}).items()})
+    mgr.save(step, args=ocp.args.Composite(**items), force=True)
+    if wait:
+        mgr.wait_until_finished()
+    return step
+
+
+def restore_train_state(mgr, target: dict, step: int):
+    """The inverse of `save_train_state` for an abstract (`jax.eval_shape`) state `target`."""
+    import jax
+    import orbax.checkpoint as ocp
+
+    target = dict(target)
+    ema_target = target.pop("ema_params")
+    np_like = lambda t: jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), t)  # noqa: E731
+    try:
+        r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(np_like(ema_target)),
+                                                      train_state=ocp.args.StandardRestore(np_like(target))))
+    except Exception as e:  # orbax raises many types for a mismatched or damaged checkpoint
+        raise TrainError(f"{mgr.directory}/{step}: cannot restore the train state for this config "
+                         f"({type(e).__name__}: {e})") from None
+    state = dict(r["train_state"])
+    state["ema_params"] = r["params"]
+    return jax.device_put(state)

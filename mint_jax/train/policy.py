@@ -42,6 +42,7 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.train.common import Struct, TrainError, mesh_put, prepare_workdir, struct_of
+from mint_jax.train.common import restore_train_state, save_train_state
 from mint_jax.train.optim import OptimConfig
 
 ITEMS = ("params", "tokenizer", "train_state", "assets")
@@ -411,38 +412,16 @@ def _manager(workdir: pathlib.Path, keep: int, create: bool = True):
 
 def _save(mgr, state, tok_params, cfg: PolicyTrainConfig, scfg, stats_asset, tok_path, *, wait=False):
     import jax
-    import orbax.checkpoint as ocp
 
     step = int(jax.device_get(state["step"]))
-    train_state = {k: v for k, v in state.items() if k != "ema_params"}
     assets = {"policy_config": cfg.policy.to_dict(), "sdat_config": scfg.to_dict(), "norm_stats": stats_asset,
               "source": {"kind": "mint train policy", "preset": cfg.name, "step": step, "params": "EMA",
                          "tokenizer": str(tok_path), "config": cfg.to_dict()}}
-    mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(state["ema_params"]),
-                                           tokenizer=ocp.args.StandardSave(tok_params),
-                                           train_state=ocp.args.StandardSave(train_state),
-                                           assets=ocp.args.JsonSave(assets)), force=True)
-    if wait:
-        mgr.wait_until_finished()
-    return step
+    return save_train_state(mgr, state, assets, extra={"tokenizer": tok_params}, wait=wait)
 
 
 def _restore(mgr, cfg: PolicyTrainConfig, step: int):
-    import jax
-    import orbax.checkpoint as ocp
-
-    target = init_train_state(cfg, abstract=True)
-    ema_target = target.pop("ema_params")
-    np_like = lambda t: jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), t)  # noqa: E731
-    try:
-        r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(np_like(ema_target)),
-                                                      train_state=ocp.args.StandardRestore(np_like(target))))
-    except Exception as e:  # orbax raises many types for a mismatched or damaged checkpoint
-        raise TrainError(f"{mgr.directory}/{step}: cannot restore the train state for this config "
-                         f"({type(e).__name__}: {e})") from None
-    state = dict(r["train_state"])
-    state["ema_params"] = r["params"]
-    return jax.device_put(state)
+    return restore_train_state(mgr, init_train_state(cfg, abstract=True), step)
 
 
 # ------------------------------------------------------------------------------ eval pieces

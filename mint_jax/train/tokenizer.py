@@ -44,6 +44,7 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put, prepare_workdir
+from mint_jax.train.common import restore_train_state, save_train_state
 from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.optim import OptimConfig
 
@@ -292,38 +293,16 @@ def _checkpoint_manager(workdir: pathlib.Path, keep: int, create: bool = True):
 
 def _save(mgr, state, cfg: TokenizerTrainConfig, stats_asset, *, wait: bool = False):
     import jax
-    import orbax.checkpoint as ocp
 
     step = int(jax.device_get(state["step"]))
-    train_state = {k: v for k, v in state.items() if k != "ema_params"}
     assets = {"sdat_config": cfg.sdat.to_dict(), "norm_stats": stats_asset,
               "source": {"kind": "mint train tokenizer", "preset": cfg.name, "step": step,
                          "params": "model EMA", "config": cfg.to_dict()}}
-    mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(state["ema_params"]),
-                                           train_state=ocp.args.StandardSave(train_state),
-                                           assets=ocp.args.JsonSave(assets)), force=True)
-    if wait:
-        mgr.wait_until_finished()
-    return step
+    return save_train_state(mgr, state, assets, wait=wait)
 
 
 def _restore(mgr, cfg: TokenizerTrainConfig, step: int):
-    import jax
-    import orbax.checkpoint as ocp
-
-    target = init_train_state(cfg, abstract=True)
-    ema_target = target.pop("ema_params")
-    target_np = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), target)
-    try:
-        r = mgr.restore(step, args=ocp.args.Composite(
-            params=ocp.args.StandardRestore(jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), ema_target)),
-            train_state=ocp.args.StandardRestore(target_np)))
-    except Exception as e:  # orbax raises many types for a mismatched or damaged checkpoint
-        raise TrainError(f"{mgr.directory}/{step}: cannot restore the train state for this config "
-                         f"({type(e).__name__}: {e})") from None
-    state = dict(r["train_state"])
-    state["ema_params"] = r["params"]
-    return jax.device_put(state)
+    return restore_train_state(mgr, init_train_state(cfg, abstract=True), step)
 
 
 def _check_resume_config(wd: pathlib.Path, cfg: TokenizerTrainConfig):
