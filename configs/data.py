@@ -54,6 +54,15 @@ def libero(data_root: str | None = None) -> DataConfig:
         horizon=16, batch_size=64, cameras=("primary", "wrist"))
 
 
+def sim(data_root: str | None = None) -> DataConfig:
+    """Demonstrations from `mint sim demos` (`$MINT_DATA/mint_sim` by default): the 16-D sim state,
+    language, no cameras (the quickstart's data). Episodes end just after success, so short ones are
+    'hold'-padded like any other chunk past an episode's end."""
+    r = _root(data_root)
+    return DataConfig(datasets=(DatasetSpec(f"{r}/mint_sim"),), horizon=16, batch_size=64, cameras=(),
+                      short_episodes="pad", shuffle_buffer=20_000, parallel_reads=4)
+
+
 def libero_actions(data_root: str | None = None) -> DataConfig:
     """LIBERO, actions only: the SDAT tokenizer's training stream (no image decoding)."""
     return libero(data_root).replace(actions_only=True, batch_size=256)
@@ -70,7 +79,7 @@ def dummy(data_root: str | None = None) -> DataConfig:
 
 
 PRESETS: dict[str, Callable[..., DataConfig]] = {
-    "bridge": bridge, "libero": libero, "libero_actions": libero_actions, "dummy": dummy,
+    "bridge": bridge, "libero": libero, "libero_actions": libero_actions, "sim": sim, "dummy": dummy,
 }
 
 

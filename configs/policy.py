@@ -114,7 +114,38 @@ def mint30m_zero_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     return mint30m_dummy(data_root).replace(name="mint30m_zero_dummy", policy=_dummy_policy(text="none"))
 
 
+def _sim_policy(width: int, depth: int, heads: int, mlp: int, codebook: int, code_dim: int) -> PolicyConfig:
+    # the instruction conditions through FiLM only (`text_tokens=False`): the context is one state token
+    ctx = ContextConfig(vision="none", text="bytes", max_text_len=64, text_tokens=False, state_dim=16)
+    return PolicyConfig(context=ctx, width=width, depth=depth, num_heads=heads, head_dim=width // heads,
+                        mlp_dim=mlp, conditioning="film", scales=(1, 2, 4), codebook_size=codebook,
+                        code_dim=code_dim, start_token="cond", intent="hidden")
+
+
+def mint30m_sim(data_root: str | None = None, steps: int = 1500) -> PolicyTrainConfig:
+    """The quickstart's policy: MINT-30M's architecture at width 128 / 4 layers (~1M parameters, to
+    train on 2 CPU cores in minutes) on MJX demonstrations (`mint sim demos`), 16-D state + byte-level
+    instruction, no cameras (`configs/data.py:sim`), SDAT `sdat_sim` (codebook 128 x 16, H = 16).
+    Run: `mint train policy --config mint30m_sim --workdir runs/mint_sim --tokenizer runs/sdat_sim
+    --dataset DEMOS_DIR`, then `mint eval mjx --checkpoint runs/mint_sim --out runs/eval`.
+    Expected: `make quickstart` measures and reports the MJX success rate (README)."""
+    data = data_presets.sim(data_root).replace(batch_size=64)
+    optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=2.0, schedule="warmup_cosine",
+                        warmup_steps=50, warmup_start_factor=0.0, final_lr_factor=0.1,
+                        model_ema=0.99, model_ema_warmup=True)
+    return PolicyTrainConfig(name="mint30m_sim", policy=_sim_policy(128, 4, 4, 512, 128, 16), data=data,
+                             optim=optim, tokenizer=None, steps=steps, log_every=100, checkpoint_every=steps,
+                             keep_checkpoints=1, eval_every=0, eval_batch=128, augment=False)
+
+
+def mint30m_sim_dummy(data_root: str | None = None) -> PolicyTrainConfig:
+    """`mint30m_sim` at test size (width 32, 1 layer, 20 steps; tests/test_quickstart.py)."""
+    return mint30m_sim(data_root, steps=20).replace(name="mint30m_sim_dummy",
+                                                    policy=_sim_policy(32, 1, 2, 64, 128, 16), eval_batch=32)
+
+
 PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
+    "mint30m_sim": mint30m_sim, "mint30m_sim_dummy": mint30m_sim_dummy,
     "mint30m_libero": mint30m_libero, "mint30m_libero_paper": mint30m_libero_paper,
     "mint30m_zero_libero": mint30m_zero_libero,
     "mint30m_dummy": mint30m_dummy, "mint30m_zero_dummy": mint30m_zero_dummy,

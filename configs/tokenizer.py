@@ -179,9 +179,30 @@ def sdat_dummy(data_root: str | None = None, recipe: str = "custom") -> Tokenize
                                 eval_chunks=128)
 
 
+def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 1200) -> TokenizerTrainConfig:
+    """The quickstart's tokenizer: MJX demonstrations from `mint sim demos` (`configs/data.py:sim`),
+    H = 16, scales [1, 2, 4], ch 24, ch_mult (1, 2, 4), one res block, codebook 128 x 16, batch 128,
+    `steps` steps with the 'custom' recipe of `sdat_dummy`.
+    Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
+    Expected: the quickstart's report gives the measured per-scale reconstruction error."""
+    sdat = SDATConfig(horizon=16, layout=LAYOUT, ch=24, ch_mult=(1, 2, 4), num_res_blocks=1,
+                      codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper")
+    optim = OptimConfig(lr=2e-3, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
+                        schedule="warmup_cosine", warmup_steps=20, final_lr_factor=0.1)
+    data = data_presets.sim(data_root).replace(actions_only=True, batch_size=128)
+    return TokenizerTrainConfig(name="sdat_sim", recipe=recipe, sdat=sdat, data=data, optim=optim,
+                                steps=steps, log_every=50, checkpoint_every=steps, keep_checkpoints=1,
+                                eval_chunks=512)
+
+
+def sdat_sim_dummy(data_root: str | None = None, recipe: str = "custom") -> TokenizerTrainConfig:
+    """`sdat_sim` at test size: 20 steps (tests/test_quickstart.py)."""
+    return sdat_sim(data_root, recipe, steps=20).replace(name="sdat_sim_dummy", eval_chunks=64)
+
+
 PRESETS: dict[str, Callable[..., TokenizerTrainConfig]] = {
     "sdat_libero": sdat_libero, "sdat_calvin": sdat_calvin, "sdat_metaworld": sdat_metaworld,
-    "sdat_bridge": sdat_bridge, "sdat_dummy": sdat_dummy,
+    "sdat_bridge": sdat_bridge, "sdat_dummy": sdat_dummy, "sdat_sim": sdat_sim, "sdat_sim_dummy": sdat_sim_dummy,
 }
 
 

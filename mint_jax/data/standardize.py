@@ -124,7 +124,17 @@ LIBERO = Layout(
     detect=_is_libero,
 )
 
-LAYOUTS: dict[str, Layout] = {"bridge": BRIDGE, "libero": LIBERO}
+def _is_sim(step_features, top_features, with_images: bool) -> bool:
+    return "phase" in step_features and _has(step_features, "observation/image") == with_images
+
+
+# demonstrations written by `mint sim demos` (mint_jax/sim/demos.py): canonical actions, 16-D state,
+# a per-step `phase` label, with or without rendered cameras
+SIM = Layout(name="mint_sim", detect=lambda s, t: _is_sim(s, t, False))
+SIM_RGB = Layout(name="mint_sim_rgb", cameras={"primary": "observation/image", "wrist": "observation/wrist_image"},
+                 detect=lambda s, t: _is_sim(s, t, True))
+
+LAYOUTS: dict[str, Layout] = {"bridge": BRIDGE, "libero": LIBERO, "mint_sim": SIM, "mint_sim_rgb": SIM_RGB}
 
 
 def generic_layout(keys: Mapping[str, str], *, gripper_open: float = 1.0, gripper_closed: float = 0.0,

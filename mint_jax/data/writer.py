@@ -17,13 +17,15 @@ from mint_jax.data._tf import tf, tfds
 
 
 def episode_features(*, action_dim: int = 7, state_dim: int = 8, cameras=("image", "wrist_image"),
-                     image_shape=(256, 256, 3)):
-    """A LIBERO-style RLDS feature tree: steps{observation{cameras..., state}, action, language, ...}."""
+                     image_shape=(256, 256, 3), step_extras=None, metadata_extras=None):
+    """A LIBERO-style RLDS feature tree: steps{observation{cameras..., state}, action, language, ...}.
+    `step_extras` / `metadata_extras`: more {name: tfds feature} per step / in `episode_metadata`."""
     F = tfds.features
     obs = {cam: F.Image(shape=image_shape, dtype=np.uint8, encoding_format="jpeg") for cam in cameras}
     obs["state"] = F.Tensor(shape=(state_dim,), dtype=np.float32)
     return F.FeaturesDict({
         "steps": F.Dataset({
+            **(step_extras or {}),
             "observation": F.FeaturesDict(obs),
             "action": F.Tensor(shape=(action_dim,), dtype=np.float32),
             "language_instruction": F.Text(),
@@ -33,7 +35,7 @@ def episode_features(*, action_dim: int = 7, state_dim: int = 8, cameras=("image
             "is_last": F.Scalar(dtype=np.bool_),
             "is_terminal": F.Scalar(dtype=np.bool_),
         }),
-        "episode_metadata": F.FeaturesDict({"file_path": F.Text()}),
+        "episode_metadata": F.FeaturesDict({"file_path": F.Text(), **(metadata_extras or {})}),
     })
 
 

@@ -37,6 +37,8 @@ class ContextConfig:
                   'bert'   a frozen BERT-family encoder (HF safetensors + tokenizer.json, e.g. MiniLM-L6),
                   'none'   no language (MINT-Zero: the instruction is dropped).
     max_text_len: language tokens kept in the context (longer prompts are an error, not truncated).
+    text_tokens:  language tokens join the context prefix (default); False: the instruction enters only
+                  through the pooled FiLM/AdaLN condition, a much shorter context (small CPU models).
     state_dim:    proprio state size (0: no state token); the loader's `state` is zero-padded to it.
     """
 
@@ -47,6 +49,7 @@ class ContextConfig:
     vision_width: int = 256
     text: str = "bytes"
     max_text_len: int = 64
+    text_tokens: bool = True
     state_dim: int = 8
     text_encoder_path: str | None = None   # folder with model.safetensors + tokenizer.json ('bert')
     vision_encoder_path: str | None = None  # 'siglip': a π0.5 / PaliGemma openpi checkpoint (its PaliGemma/img);

@@ -125,8 +125,9 @@ class ContextEncoder(nn.Module):
                     nn.LayerNorm(epsilon=1e-6, name="text_norm")(jax.lax.stop_gradient(hid)))
             tpos = self.param("text_position_embedding", init, (cfg.max_text_len, d), jnp.float32)
             emb = emb.astype(jnp.float32) + tpos[:ids.shape[1]] + modality[2]
-            toks.append(emb)
-            valid.append(mask)
+            if cfg.text_tokens:
+                toks.append(emb)
+                valid.append(mask)
             pooled = nn.LayerNorm(epsilon=1e-6, name="cond_text_norm")(masked_mean(emb, mask))
             cond_parts.append(nn.Dense(d, kernel_init=init, name="cond_text")(pooled))
 

@@ -64,8 +64,9 @@ def build_model() -> mujoco.MjModel:
     t = world.add_body(name="target", mocap=True, pos=[0.6, -0.2, 0.0])
     t.add_geom(name="target_disc", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.035, 0.001, 0], contype=0,
                conaffinity=0, rgba=[0.2, 0.4, 1.0, 0.6])
-    cam = world.add_camera(name="front", pos=[1.35, 0.0, 0.75], xyaxes=[0, 1, 0, -0.45, 0, 0.9])
-    del cam
+    world.add_camera(name="front", pos=[1.05, 0.0, 0.55], xyaxes=[0, 1, 0, -0.67, 0, 0.74])
+    # wrist camera on the hand, behind the fingers, looking along them (the hand's +z)
+    hand.add_camera(name="wrist", pos=[0.08, 0.0, 0.02], xyaxes=[0, 1, 0, 1, 0, 0], fovy=75)
     return spec.compile()
 
 

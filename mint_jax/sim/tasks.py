@@ -6,25 +6,30 @@ Tasks (the default suite) and held-out variants:
     place         "put the red cube on the blue target"     cube_a resting within 3 cm of the target
     push          "push the red cube to the blue target"    cube_a within 4 cm of the target (never grasped)
     stack         "stack the red cube on the green cube"    cube_a resting on cube_b (xy within 2 cm)
-    *_far         the same with layouts outside the training range (x 0.62-0.70 m)
+    *_far         lift / place / stack with layouts outside the training range (x 0.62-0.70 m)
+    place_green, stack_green  new object/target combinations (the green cube is the object)
     lift_then_place  two tasks in sequence (extended horizon)
+
+Every function takes the task *kind* as an index into KINDS that may be traced, so one jitted
+program (`TaskTable` indexed by a per-environment task id) runs a whole suite.
 
 State vector (`STATE_DIM` = 16, world frame, metres): grip site position (3), finger opening (1),
 cube_a (3), cube_b (3), target (3), cube_a - grip (3).
 
-Experts are phase machines: `expert_action(task, state, phase, t_in_phase) -> (action, phase')`. A
+Experts are phase machines: `expert_action(kind, state, phase, t_in_phase) -> (action, phase')`. A
 phase label per step goes into the demonstrations.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from mint_jax.errors import ConfigError
+from mint_jax.sim.control import MAX_DPOS
 from mint_jax.sim.scene import CUBE_HALF
 
 STATE_DIM = 16
@@ -34,14 +39,23 @@ GAIN = 1.0           # fraction of the remaining error commanded per step (clipp
 PHASES = ("approach", "descend", "grasp", "lift", "carry", "lower", "release", "retreat", "push")
 
 
+KINDS = ("lift", "place", "push", "stack")
+LIFT, PLACE, PUSH, STACK = range(len(KINDS))
+
+
 @dataclasses.dataclass(frozen=True)
 class Task:
     name: str
     instruction: str
-    kind: str                 # lift | place | push | stack | lift_then_place
+    kind: str                 # one of KINDS
     x_range: tuple[float, float] = (0.45, 0.60)
     y_range: tuple[float, float] = (-0.15, 0.15)
     horizon: int = 100        # control steps per episode (5 s at 20 Hz)
+    swap_cubes: bool = False  # the green cube (cube_b) is the object, the red one the other
+
+    @property
+    def kind_id(self) -> int:
+        return KINDS.index(self.kind)
 
 
 TASKS = {t.name: t for t in (
@@ -51,22 +65,48 @@ TASKS = {t.name: t for t in (
     Task("stack", "stack the red cube on the green cube", "stack", horizon=110),
     Task("lift_far", "lift the red cube", "lift", x_range=(0.62, 0.70), horizon=60),
     Task("place_far", "put the red cube on the blue target", "place", x_range=(0.62, 0.70), horizon=110),
+    Task("stack_far", "stack the red cube on the green cube", "stack", x_range=(0.62, 0.70), horizon=110),
+    # new object/target combinations: the green cube is never the manipulated object in training
+    Task("place_green", "put the green cube on the blue target", "place", swap_cubes=True, horizon=110),
+    Task("stack_green", "stack the green cube on the red cube", "stack", swap_cubes=True, horizon=110),
     Task("lift_then_place", "lift the red cube, then put it on the blue target", "place", horizon=160),
 )}
 DEFAULT_SUITE = ("lift", "place", "push", "stack")
 
 
-def get_task(name: str) -> Task:
+def get_task(name) -> Task:
+    if isinstance(name, Task):
+        return name
     if name not in TASKS:
         raise ConfigError(f"unknown task '{name}' (known: {', '.join(TASKS)})")
     return TASKS[name]
 
 
-def sample_layout(task: Task, rng):
-    """(cube_a xy, cube_b xy, target xy): objects at least 12 cm apart."""
-    k1, k2 = jax.random.split(rng)
-    lo = jnp.array([task.x_range[0], task.y_range[0]])
-    hi = jnp.array([task.x_range[1], task.y_range[1]])
+class TaskTable(NamedTuple):
+    """Per-task parameters as arrays, indexed by a (traced) task id: one compiled program serves every
+    task of a suite."""
+
+    kind: jax.Array      # (T,) int32 index into KINDS
+    lo: jax.Array        # (T, 2) layout lower corner (x, y)
+    hi: jax.Array        # (T, 2)
+    horizon: jax.Array   # (T,) int32
+    swap: jax.Array      # (T,) bool: the task manipulates cube_b
+
+    @staticmethod
+    def of(tasks) -> "TaskTable":
+        ts = [get_task(t) for t in tasks]
+        if not ts:
+            raise ConfigError("no tasks given")
+        return TaskTable(kind=jnp.array([t.kind_id for t in ts], jnp.int32),
+                         lo=jnp.array([[t.x_range[0], t.y_range[0]] for t in ts], jnp.float32),
+                         hi=jnp.array([[t.x_range[1], t.y_range[1]] for t in ts], jnp.float32),
+                         horizon=jnp.array([t.horizon for t in ts], jnp.int32),
+                         swap=jnp.array([t.swap_cubes for t in ts], bool))
+
+
+def sample_layout(lo, hi, rng):
+    """(cube_a xy, cube_b xy, target xy) uniform in the box [lo, hi]: objects at least 12 cm apart."""
+    k1, _ = jax.random.split(rng)
     cand = jax.random.uniform(k1, (8, 3, 2), minval=lo, maxval=hi)
     d = lambda a, b: jnp.linalg.norm(cand[:, a] - cand[:, b], axis=-1)  # noqa: E731
     ok = (d(0, 1) > 0.12) & (d(0, 2) > 0.12) & (d(1, 2) > 0.08)
@@ -75,57 +115,58 @@ def sample_layout(task: Task, rng):
 
 
 # ------------------------------------------------------------------------------ state pieces
-def unpack(state):
-    return {"grip": state[0:3], "open": state[3], "a": state[4:7], "b": state[7:10], "target": state[10:13]}
+def unpack(state, swap=False):
+    """Named pieces of the state; with `swap` 'a' is the task's object (cube_b) and 'b' the other."""
+    a, b = state[4:7], state[7:10]
+    a, b = jnp.where(swap, b, a), jnp.where(swap, a, b)
+    return {"grip": state[0:3], "open": state[3], "a": a, "b": b, "target": state[10:13]}
 
 
-def success(task: Task, state):
-    s = unpack(state)
+def success(kind, state, swap=False):
+    """Success of a task of kind `kind` (int index into KINDS, may be traced) in state (16,)."""
+    s = unpack(state, swap)
     a, b, t = s["a"], s["b"], s["target"]
     resting = a[2] < CUBE_HALF + 0.01
-    if task.kind == "lift":
-        return a[2] > 0.10
-    if task.kind == "place":
-        return (jnp.linalg.norm(a[:2] - t[:2]) < 0.03) & resting & (s["grip"][2] > a[2] + 0.03)
-    if task.kind == "push":
-        return jnp.linalg.norm(a[:2] - t[:2]) < 0.04
-    if task.kind == "stack":
-        on_top = (jnp.abs(a[2] - (b[2] + 2 * CUBE_HALF)) < 0.012) & (jnp.linalg.norm(a[:2] - b[:2]) < 0.02)
-        return on_top & (s["open"] > 0.05)
-    raise ConfigError(f"unknown task kind {task.kind}")
+    lift = a[2] > 0.10
+    place = (jnp.linalg.norm(a[:2] - t[:2]) < 0.03) & resting & (s["grip"][2] > a[2] + 0.03)
+    push = jnp.linalg.norm(a[:2] - t[:2]) < 0.04
+    on_top = (jnp.abs(a[2] - (b[2] + 2 * CUBE_HALF)) < 0.012) & (jnp.linalg.norm(a[:2] - b[:2]) < 0.02)
+    stack = on_top & (s["open"] > 0.05)
+    return jnp.stack([lift, place, push, stack])[kind]
 
 
 # ------------------------------------------------------------------------------ experts
 def _toward(grip, goal, gripper):
-    d = (goal - grip) * GAIN
+    # clipped as the controller clips, so a demonstration's action is exactly what was executed
+    d = jnp.clip((goal - grip) * GAIN, -MAX_DPOS, MAX_DPOS)
     return jnp.concatenate([d, jnp.zeros(3), jnp.asarray(gripper, jnp.float32)[None]]), jnp.linalg.norm(goal - grip)
 
 
-def expert_action(task: Task, state, phase, t):
-    """-> (action (7,), next phase, phase label id). Pick-and-place style for lift/place/stack; push
-    approaches from behind the cube, closed, and pushes along the cube->target line."""
-    s = unpack(state)
+def _push_expert(s, phase, t):
     grip, a = s["grip"], s["a"]
-    if task.kind == "push":
-        u = s["target"][:2] - a[:2]
-        u = u / jnp.maximum(jnp.linalg.norm(u), 1e-6)
-        behind = jnp.concatenate([a[:2] - u * 0.065, jnp.array([CUBE_HALF])])
-        # closed loop: stay on the cube->target line just behind the cube and advance along it, so a
-        # cube that slides sideways is steered back
-        dist = jnp.linalg.norm(s["target"][:2] - a[:2])
-        rel = a[:2] - grip[:2]
-        lateral = rel - jnp.dot(rel, u) * u  # off the push line: steer back onto it
-        goal_push = jnp.concatenate([grip[:2] + u * jnp.minimum(dist, 0.01) + 0.5 * lateral, jnp.array([CUBE_HALF])])
-        retreat = jnp.concatenate([grip[:2] - u * 0.02, jnp.array([HOVER])])
-        goals = jnp.stack([behind + jnp.array([0, 0, HOVER]), behind, goal_push, retreat])
-        g = jnp.clip(phase, 0, 3)
-        act, err = _toward(grip, goals[g], 0.0)
-        advance = jnp.where(g < 2, (err < 0.012) | (t >= PHASE_TIMEOUT), jnp.where(g == 2, dist < 0.02, False))
-        lost = (g == 2) & (jnp.linalg.norm(rel) > 0.07)  # the cube slid off the fingers: approach again
-        nxt = jnp.where(lost, 0, jnp.where(advance, phase + 1, phase))
-        label = jnp.array([0, 1, 8, 7])[g]
-        return act, nxt, label
-    place_at = jnp.where(task.kind == "stack", s["b"] + jnp.array([0, 0, 2 * CUBE_HALF + 0.005]),
+    u = s["target"][:2] - a[:2]
+    u = u / jnp.maximum(jnp.linalg.norm(u), 1e-6)
+    behind = jnp.concatenate([a[:2] - u * 0.065, jnp.array([CUBE_HALF])])
+    # closed loop: stay on the cube->target line just behind the cube and advance along it, so a
+    # cube that slides sideways is steered back
+    dist = jnp.linalg.norm(s["target"][:2] - a[:2])
+    rel = a[:2] - grip[:2]
+    lateral = rel - jnp.dot(rel, u) * u  # off the push line: steer back onto it
+    goal_push = jnp.concatenate([grip[:2] + u * jnp.minimum(dist, 0.01) + 0.5 * lateral, jnp.array([CUBE_HALF])])
+    retreat = jnp.concatenate([grip[:2] - u * 0.02, jnp.array([HOVER])])
+    goals = jnp.stack([behind + jnp.array([0, 0, HOVER]), behind, goal_push, retreat])
+    g = jnp.clip(phase, 0, 3)
+    act, err = _toward(grip, goals[g], 0.0)
+    advance = jnp.where(g < 2, (err < 0.012) | (t >= PHASE_TIMEOUT), jnp.where(g == 2, dist < 0.02, False))
+    lost = (g == 2) & (jnp.linalg.norm(rel) > 0.07)  # the cube slid off the fingers: approach again
+    nxt = jnp.where(lost, 0, jnp.where(advance, phase + 1, phase))
+    label = jnp.array([0, 1, 8, 7])[g]
+    return act, nxt, label
+
+
+def _pick_expert(kind, s, phase, t):
+    grip, a = s["grip"], s["a"]
+    place_at = jnp.where(kind == STACK, s["b"] + jnp.array([0, 0, 2 * CUBE_HALF + 0.005]),
                          s["target"] + jnp.array([0, 0, CUBE_HALF + 0.005]))
     up = jnp.array([0, 0, HOVER])
     # phase: 0 approach, 1 descend, 2 grasp, 3 lift, 4 carry, 5 lower, 6 release, 7 retreat
@@ -134,9 +175,19 @@ def expert_action(task: Task, state, phase, t):
     grippers = jnp.array([1, 1, 0, 0, 0, 0, 1, 1], jnp.float32)
     p = jnp.clip(phase, 0, 7)
     act, err = _toward(grip, goals[p], grippers[p])
-    last = 3 if task.kind == "lift" else 7
+    last = jnp.where(kind == LIFT, 3, 7)
     tol = jnp.where(p == 1, 0.008, 0.015)
     wait = (p == 2) | (p == 6)
     done_here = jnp.where(wait, t >= 6, (err < tol) | (t >= PHASE_TIMEOUT))
     nxt = jnp.where((p < last) & done_here, phase + 1, phase)
     return act, nxt, p  # the phase is its own label (PHASES[0:8])
+
+
+def expert_action(kind, state, phase, t, swap=False):
+    """-> (action (7,), next phase, phase label id) for a task of kind `kind` (may be traced).
+    Pick-and-place style for lift/place/stack; push approaches from behind the cube, closed, and pushes
+    along the cube->target line."""
+    s = unpack(state, swap)
+    push = _push_expert(s, phase, t)
+    pick = _pick_expert(kind, s, phase, t)
+    return jax.tree.map(lambda x, y: jnp.where(kind == PUSH, x, y), push, pick)

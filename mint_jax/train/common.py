@@ -73,7 +73,9 @@ def mesh_put(what: str = "training"):
                          f"(this is process {jax.process_index()} of {jax.process_count()})")
     devices = jax.local_devices()
     if len(devices) == 1:
-        return (lambda s: s), (lambda a: a)
+        # commit the state to the device as the step's outputs are: an uncommitted first state makes
+        # the second step compile the whole program again
+        return (lambda s: jax.device_put(s, devices[0])), (lambda a: a)
     mesh = Mesh(np.asarray(devices), ("data",))
     rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
     return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))

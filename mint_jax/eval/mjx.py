@@ -1,0 +1,270 @@
+"""Batched closed-loop evaluation of a MINT policy in MJX (`mint eval mjx`).
+
+    policy = Policy.load(ckpt)
+    res = evaluate(policy, EvalConfig(tasks=("lift", "place"), num_envs=64, episodes_per_task=50))
+
+Everything per control step is one jitted, `vmap`ped function over N environments:
+
+    state (N, 16) -> normalise -> policy (context + K scales, one `generate`) -> chunk (N, H, 7)
+      -> every `replan_every` steps of an episode the chunk enters that env's ensembler ring buffer
+      -> blended action at the episode step (intent ensemble by default) -> unnormalise -> MJX step
+      -> success / horizon ends the episode: its result is recorded, the env and its buffer reset
+
+and `lax.scan` runs `segment` such steps per call (XLA:CPU deadlocks on very long MJX scans of many
+envs, SIM-NOTES; segments also give progress). Environments are split evenly over the tasks (one
+compiled program for all of them, `TaskTable`). Each env runs episodes back to back (auto-reset);
+only its first K = ceil(tasks * episodes_per_task / N) episodes count, so the tally does not favour
+short (successful) episodes. With `inject`, the s1 (intent) tokens of one expert demonstration per
+task are forced, time-aligned with the episode step (one-shot intent injection).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mint_jax.errors import ConfigError
+from mint_jax.policy import ensemble as ens
+from mint_jax.policy.decode import SamplingConfig, generate
+from mint_jax.sim import tasks as sim_tasks
+from mint_jax.sim.env import TabletopEnv
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    tasks: tuple[str, ...] = sim_tasks.DEFAULT_SUITE
+    num_envs: int = 64
+    episodes_per_task: int = 50
+    replan_every: int = 1          # a new chunk enters the ensembler every this many episode steps
+    ensemble: str = "intent"       # intent | temporal | none
+    sampling: SamplingConfig = SamplingConfig(method="greedy")
+    inject: bool = False           # force the s1 tokens of one expert demo per task
+    segment: int = 20              # control steps per jitted call
+    record_envs: int = 4           # envs whose first episode is kept for the GIF
+    seed: int = 0
+
+    def __post_init__(self):
+        if not self.tasks:
+            raise ConfigError("EvalConfig.tasks is empty")
+        for t in self.tasks:
+            sim_tasks.get_task(t)
+        if self.num_envs < 1 or self.episodes_per_task < 1 or self.replan_every < 1 or self.segment < 1:
+            raise ConfigError(f"num_envs {self.num_envs}, episodes_per_task {self.episodes_per_task}, "
+                              f"replan_every {self.replan_every} and segment {self.segment} must be >= 1")
+        if self.ensemble not in ("intent", "temporal", "none"):
+            raise ConfigError(f"ensemble must be intent | temporal | none, got {self.ensemble!r}")
+
+    @property
+    def episodes_per_env(self) -> int:
+        return math.ceil(len(self.tasks) * self.episodes_per_task / self.num_envs)
+
+
+def _ensemble_cfg(name: str) -> ens.EnsembleConfig:
+    return {"intent": ens.EnsembleConfig.light, "temporal": ens.EnsembleConfig.temporal,
+            "none": ens.EnsembleConfig.none}[name]()
+
+
+def _check_policy(policy):
+    ctx = policy.cfg.context
+    if ctx.vision != "none":
+        raise ConfigError(f"policy context vision='{ctx.vision}': `mint eval mjx` feeds the 16-D sim state and "
+                          "no camera images (no in-loop MJX renderer is fast enough yet, see "
+                          "benchmarks/mjx_render.py); train the policy with vision='none'")
+    if ctx.state_dim < sim_tasks.STATE_DIM:
+        raise ConfigError(f"policy state_dim {ctx.state_dim} < the sim state's {sim_tasks.STATE_DIM}")
+    if policy._stats is not None and policy._stats.state.dim != sim_tasks.STATE_DIM:
+        raise ConfigError(f"the policy's norm stats have a {policy._stats.state.dim}-D state, the sim's is "
+                          f"{sim_tasks.STATE_DIM}-D: was it trained on `mint sim demos` data?")
+
+
+class Evaluator:
+    """Builds the jitted segment function once for (policy, env suite, config)."""
+
+    def __init__(self, policy, cfg: EvalConfig, *, demos=None):
+        from mint_jax.data.normalize import normalize, unnormalize
+        from mint_jax.data.standardize import GRIPPER_DIMS
+        from mint_jax.policy.observation import tokenize_prompts
+
+        _check_policy(policy)
+        self.policy, self.cfg = policy, cfg
+        self.env = env = TabletopEnv(cfg.tasks)
+        self.ens_cfg = _ensemble_cfg(cfg.ensemble)
+        pcfg, h = policy.cfg, policy.sdat_cfg.horizon
+        self.horizon = h
+        n_tasks = len(env.tasks)
+        self.task_of_env = np.arange(cfg.num_envs) % n_tasks
+        text = None
+        if pcfg.context.text != "none":
+            ids, mask = tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks])
+            text = (jnp.asarray(ids), jnp.asarray(mask))
+        stats, mode = policy._stats, policy._mode()
+        clip = (policy._norm or {}).get("clip_normalized", True)
+        state_pad = pcfg.context.state_dim - sim_tasks.STATE_DIM
+        inject = None
+        if cfg.inject:
+            inject = jnp.asarray(self._demo_intents(demos))          # (tasks, T_demo, n_1)
+        capacity = -(-h // cfg.replan_every) + 1
+        sampling = cfg.sampling
+        model, sdat = policy.model, policy.sdat
+        ens_cfg = self.ens_cfg
+        k_eps = cfg.episodes_per_env
+        g = min(cfg.record_envs, cfg.num_envs)
+        nq = env.mj_model.nq
+
+        def policy_obs(s_NS, tid_N):
+            s = normalize(s_NS, stats.state, mode, clip=clip, xp=jnp) if stats is not None else s_NS
+            if state_pad:
+                s = jnp.concatenate([s, jnp.zeros((s.shape[0], state_pad), s.dtype)], axis=1)
+            obs = {"state": s.astype(jnp.float32)}
+            if text is not None:
+                obs["text_ids"], obs["text_mask"] = text[0][tid_N], text[1][tid_N]
+            return obs
+
+        def unnorm(a):
+            if stats is None:
+                return a
+            return unnormalize(a, stats.actions, mode, binary_dims=GRIPPER_DIMS, xp=jnp)
+
+        def fresh_ens(out_intent_dim):
+            return ens.init(capacity, h, 7, out_intent_dim)
+
+        self._intent_dim = pcfg.width if pcfg.intent == "hidden" else pcfg.code_dim
+
+        def reset_env(rng, tid):
+            return env.reset(rng, tid)
+
+        def step(params, carry, _):
+            s, e, rng, ep, succ_NK, len_NK, frames, target = carry
+            rng, k_pol, k_reset = jax.random.split(rng, 3)
+            tid = s.info["task"]
+            t_ep = s.info["t"]
+            forced = None
+            if inject is not None:
+                t_idx = jnp.minimum(t_ep, inject.shape[1] - 1)
+                forced = [inject[tid, t_idx]]
+            out = generate(model, sdat, params, policy_obs(s.obs, tid), k_pol, sampling=sampling,
+                           forced=forced)
+            add = jax.vmap(ens.add)(e, out["actions"], out["intent"], out["confidence"], t_ep)
+            new_chunk = (t_ep % cfg.replan_every) == 0
+            e = jax.tree.map(lambda a, b: jnp.where(new_chunk.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), add, e)
+            act_N7 = jax.vmap(lambda st, t: ens.action_at(st, t, ens_cfg)[0])(e, t_ep)
+            qpos = s.pipeline_state.qpos
+            # the GIF's envs: their first episode's qpos per step
+            rec = (ep[:g] == 0) & (t_ep[:g] < frames.shape[1])
+            frames = frames.at[jnp.arange(g), jnp.minimum(t_ep[:g], frames.shape[1] - 1)].set(
+                jnp.where(rec[:, None], qpos[:g], frames[jnp.arange(g), jnp.minimum(t_ep[:g], frames.shape[1] - 1)]))
+            s = jax.vmap(env.step)(s, unnorm(act_N7))
+            done = s.done > 0
+            # record finished episodes (only the first k_eps of each env count)
+            slot = jnp.minimum(ep, k_eps - 1)
+            write = done & (ep < k_eps)
+            n_idx = jnp.arange(ep.shape[0])
+            succ_NK = succ_NK.at[n_idx, slot].set(jnp.where(write, s.info["success"], succ_NK[n_idx, slot]))
+            len_NK = len_NK.at[n_idx, slot].set(jnp.where(write, s.info["t"], len_NK[n_idx, slot]))
+            ep = ep + done.astype(jnp.int32)
+            # auto-reset: finished envs start their next episode (same task) with an empty buffer
+            r = jax.vmap(reset_env)(jax.random.split(k_reset, ep.shape[0]), tid)
+            s = jax.tree.map(lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), r, s)
+            e0 = jax.vmap(lambda _: fresh_ens(self._intent_dim))(n_idx)
+            e = jax.tree.map(lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), e0, e)
+            return (s, e, rng, ep, succ_NK, len_NK, frames, target), None
+
+        def segment(params, carry):
+            return jax.lax.scan(lambda c, x: step(params, c, x), carry, None, length=cfg.segment)[0]
+
+        def init(rng):
+            k_env, k_loop = jax.random.split(rng)
+            tid = jnp.asarray(self.task_of_env, jnp.int32)
+            s = jax.vmap(reset_env)(jax.random.split(k_env, cfg.num_envs), tid)
+            e = jax.vmap(lambda _: fresh_ens(self._intent_dim))(jnp.arange(cfg.num_envs))
+            n = cfg.num_envs
+            frames = jnp.zeros((g, env.max_horizon, nq), jnp.float32)
+            target = s.pipeline_state.mocap_pos[:g, env.ids.target_mocap]
+            return (s, e, k_loop, jnp.zeros((n,), jnp.int32), jnp.zeros((n, k_eps), bool),
+                    jnp.zeros((n, k_eps), jnp.int32), frames, target)
+
+        self._init = jax.jit(init)
+        self._segment = jax.jit(segment, donate_argnums=1)
+
+    def _demo_intents(self, demos):
+        """(tasks, T, n_1) s1 tokens per demo step: one expert demonstration per task (from `demos`, a
+        {task: (T, 7) actions} dict, else rolled out here with a seed the evaluation never uses)."""
+        from mint_jax.policy.injection import IntentInjector
+        from mint_jax.sim.demos import collect
+
+        if demos is None:
+            eps, _ = collect(self.cfg.tasks, 1, seed=self.cfg.seed + 10_007, progress=False)
+            demos = {}
+            for e in eps:
+                demos.setdefault(e.task, e.action)
+        missing = [t for t in self.cfg.tasks if t not in demos]
+        if missing:
+            raise ConfigError(f"intent injection: no demonstration for task(s) {missing}")
+        toks = [IntentInjector.from_demo(self.policy, demos[t]).tokens[0] for t in self.cfg.tasks]
+        t_max = max(len(x) for x in toks)
+        return np.stack([np.concatenate([x, np.repeat(x[-1:], t_max - len(x), 0)]) for x in toks])
+
+    def run(self, progress: bool = True) -> dict:
+        cfg = self.cfg
+        t0 = time.time()
+        # committed like the segment's outputs: else the second call compiles the program again
+        carry = jax.device_put(self._init(jax.random.PRNGKey(cfg.seed)), jax.devices()[0])
+        n_seg = math.ceil(cfg.episodes_per_env * self.env.max_horizon / cfg.segment)
+        compile_s, seg_done = None, 0
+        for i in range(n_seg):
+            carry = self._segment(self.policy.params, carry)
+            ep = np.asarray(carry[3])
+            seg_done += 1
+            if compile_s is None:
+                compile_s = time.time() - t0  # first call: compile + one segment
+                t1 = time.time()
+            if progress:
+                done = int(np.minimum(ep, cfg.episodes_per_env).sum())
+                sys.stderr.write(f"\r[eval] step {seg_done * cfg.segment}/{n_seg * cfg.segment}: "
+                                 f"{done}/{cfg.num_envs * cfg.episodes_per_env} episodes done")
+                sys.stderr.flush()
+            if (ep >= cfg.episodes_per_env).all():
+                break
+        if progress:
+            sys.stderr.write("\n")
+        steps = seg_done * cfg.segment
+        run_s = time.time() - t1 if seg_done > 1 else 0.0
+        _, _, _, ep, succ, lens, frames, target = jax.device_get(carry)
+        return self._summarize(ep, succ, lens, frames, target, steps, compile_s, run_s)
+
+    def _summarize(self, ep, succ, lens, frames, target, steps, compile_s, run_s):
+        from mint_jax.eval.report import wilson
+
+        cfg, k = self.cfg, self.cfg.episodes_per_env
+        per_task = {}
+        counted = np.arange(k)[None, :] < np.minimum(ep, k)[:, None]      # (N, K) finished episodes
+        for i, task in enumerate(self.env.tasks):
+            m = counted & (self.task_of_env == i)[:, None]
+            s = succ[m]
+            lo, hi = wilson(int(s.sum()), int(len(s)))
+            per_task[task.name] = {
+                "instruction": task.instruction, "episodes": int(len(s)), "successes": int(s.sum()),
+                "success_rate": float(s.mean()) if len(s) else float("nan"), "ci95": [lo, hi],
+                "mean_length": float(lens[m].mean()) if len(s) else float("nan"),
+                "mean_length_success": float(lens[m][s].mean()) if s.any() else None,
+                "horizon": task.horizon}
+        rates = [v["success_rate"] for v in per_task.values()]
+        env_steps = steps * cfg.num_envs
+        return {
+            "tasks": per_task, "average_success": float(np.mean(rates)),
+            "config": {**dataclasses.asdict(cfg), "sampling": dataclasses.asdict(cfg.sampling)},
+            "timing": {"compile_and_first_segment_s": compile_s, "run_s": run_s, "control_steps": steps,
+                       "env_steps_per_s": (env_steps - cfg.segment * cfg.num_envs) / run_s if run_s else None},
+            "_frames": frames, "_target": target, "_frame_lengths": lens[:len(frames), 0],
+            "_frame_tasks": [self.env.tasks[i].name for i in self.task_of_env[:len(frames)]],
+        }
+
+
+def evaluate(policy, cfg: EvalConfig, *, demos=None, progress: bool = True) -> dict:
+    return Evaluator(policy, cfg, demos=demos).run(progress)

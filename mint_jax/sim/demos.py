@@ -1,0 +1,181 @@
+"""Scripted demonstrations in MJX, written as an RLDS dataset the data layer reads (`mint sim demos`).
+
+    eps = collect(["lift", "place"], episodes_per_task=50, seed=0)      # jitted, vmapped expert rollouts
+    write_demos(eps, "demos/mint_sim")                                  # RLDS (TFDS on-disk format)
+
+One compiled program rolls out every task of the suite (`TabletopEnv` over a `TaskTable`): `lax.scan`
+over segments of `segment` steps, `vmap` over episodes, in batches of `batch_envs`. An episode is
+kept when its expert succeeds; it ends `settle` steps after the first success (failures are counted
+and dropped). Each step stores the 16-D state, the canonical action that was executed, the expert's
+phase label (`tasks.PHASES`), and the qpos / target position for rendering.
+
+Schema (LIBERO-style; `data/standardize.py` detects it as layout `mint_sim` / `mint_sim_rgb`):
+    steps/observation/state (16,) float32, [steps/observation/image, wrist_image (S, S, 3) uint8 jpeg]
+    steps/action (7,) float32, steps/phase int32, steps/language_instruction, reward, discount,
+    is_first, is_last, is_terminal;  episode_metadata/{file_path, task}
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mint_jax.errors import ConfigError
+from mint_jax.sim import tasks
+from mint_jax.sim.env import TabletopEnv
+
+
+@dataclasses.dataclass
+class Episode:
+    task: str
+    instruction: str
+    state: np.ndarray     # (T, 16)
+    action: np.ndarray    # (T, 7)
+    phase: np.ndarray     # (T,) int32
+    qpos: np.ndarray      # (T, nq) before each action (for rendering)
+    target: np.ndarray    # (T, 3) target (mocap) position
+
+    def __len__(self):
+        return len(self.action)
+
+
+def segment_fn(env: TabletopEnv, length: int):
+    """Jitted `(states (B,)) -> (states, per-step records (B, length, ...))`: `length` expert steps."""
+
+    def one(s):
+        def body(s, _):
+            a, info, label = env.expert(s)
+            d = s.pipeline_state
+            rec = {"state": s.obs, "action": a, "phase": label, "qpos": d.qpos,
+                   "target": d.mocap_pos[env.ids.target_mocap]}
+            s = env.step(s.replace(info=info), a)
+            rec["success"] = s.metrics["success"] > 0
+            return s, rec
+
+        return jax.lax.scan(body, s, None, length=length)
+
+    return jax.jit(jax.vmap(one))
+
+
+def _progress(done: int, total: int, t0: float, kept: int):
+    rate = done / max(time.time() - t0, 1e-9)
+    sys.stderr.write(f"\r[demos] {done}/{total} episodes ({kept} successful)  {rate:.1f} ep/s")
+    sys.stderr.flush()
+
+
+def collect(task_names, episodes_per_task: int, *, seed: int = 0, batch_envs: int = 64, settle: int = 2,
+            segment: int = 20, progress: bool = True) -> tuple[list[Episode], dict]:
+    """Expert episodes for each task -> (successful episodes, {task: {'attempts', 'successes'}}).
+
+    Batches hold one task each where possible (episodes in task order), and a batch stops as soon as
+    all its episodes have ended (success + `settle` steps, or the horizon): short tasks cost little."""
+    if episodes_per_task < 1:
+        raise ConfigError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
+    env = TabletopEnv(task_names)
+    n_tasks = len(env.tasks)
+    total = n_tasks * episodes_per_task
+    task_ids = np.repeat(np.arange(n_tasks), episodes_per_task)
+    keys = jax.random.split(jax.random.PRNGKey(seed), total)
+    batch = min(batch_envs, total)
+    reset = jax.jit(jax.vmap(env.reset))
+    seg = segment_fn(env, segment)
+    horizons = np.array([t.horizon for t in env.tasks])
+    episodes, stats = [], {t.name: {"attempts": 0, "successes": 0} for t in env.tasks}
+    t0 = time.time()
+    for lo in range(0, total, batch):
+        ids = task_ids[lo:lo + batch]
+        pad = batch - len(ids)  # keep one compiled shape: pad the last batch, drop the padding after
+        ks, pids = keys[lo:lo + batch], ids
+        if pad:
+            ks, pids = jnp.concatenate([ks, ks[:1].repeat(pad, 0)]), np.concatenate([ids, ids[:1].repeat(pad)])
+        # committed like the segment's outputs, so the second segment call does not compile again
+        s = jax.device_put(reset(ks, jnp.asarray(pids, jnp.int32)), jax.devices()[0])
+        recs, t, limit = [], 0, int(horizons[ids].max())
+        first_ok = np.full(len(ids), -1)
+        while t < limit:
+            s, rec = seg(s)
+            rec = jax.device_get(rec)
+            recs.append(rec)
+            ok = rec["success"][:len(ids)]
+            hit = (first_ok < 0) & ok.any(1)
+            first_ok[hit] = t + ok[hit].argmax(1)
+            t += segment
+            ends = np.where(first_ok >= 0, first_ok + 1 + settle, horizons[ids])
+            if (ends <= t).all():
+                break
+        rec = {k: np.concatenate([r[k] for r in recs], axis=1) for k in recs[0]}
+        for i, tid in enumerate(ids):
+            task = env.tasks[tid]
+            st = stats[task.name]
+            st["attempts"] += 1
+            if first_ok[i] < 0 or first_ok[i] >= task.horizon:
+                continue
+            st["successes"] += 1
+            end = min(int(first_ok[i]) + 1 + settle, task.horizon)
+            episodes.append(Episode(task.name, task.instruction, rec["state"][i, :end], rec["action"][i, :end],
+                                    rec["phase"][i, :end].astype(np.int32), rec["qpos"][i, :end],
+                                    rec["target"][i, :end]))
+        if progress:
+            _progress(min(lo + batch, total), total, t0, len(episodes))
+    if progress:
+        sys.stderr.write("\n")
+    return episodes, stats
+
+
+def _images(ep: Episode, size: int):
+    from mint_jax.sim.render import render_frames
+
+    mocap = ep.target[:, None, :]
+    return {"image": render_frames(ep.qpos, mocap_pos=mocap, camera="front", size=(size, size)),
+            "wrist_image": render_frames(ep.qpos, mocap_pos=mocap, camera="wrist", size=(size, size))}
+
+
+def to_rlds_episode(ep: Episode, index: int, image_size: int = 0) -> dict:
+    t = len(ep)
+    obs = {"state": ep.state.astype(np.float32)}
+    if image_size:
+        obs.update(_images(ep, image_size))
+    last = np.arange(t) == t - 1
+    return {
+        "steps": {
+            "observation": obs,
+            "action": ep.action.astype(np.float32),
+            "phase": ep.phase.astype(np.int32),
+            "language_instruction": [ep.instruction] * t,
+            "reward": last.astype(np.float32),
+            "discount": np.ones(t, np.float32),
+            "is_first": np.arange(t) == 0,
+            "is_last": last,
+            "is_terminal": last,
+        },
+        "episode_metadata": {"file_path": f"mint_sim/{ep.task}/{index:06d}", "task": ep.task},
+    }
+
+
+def write_demos(episodes: list[Episode], out, *, image_size: int = 0, name: str = "mint_sim",
+                num_shards: int = 4, overwrite: bool = False, progress: bool = True) -> pathlib.Path:
+    """Write episodes as an RLDS dataset under `out` (folder `out/1.0.0`); returns that folder."""
+    from mint_jax.data._tf import tfds
+    from mint_jax.data.writer import episode_features, write_rlds
+
+    if not episodes:
+        raise ConfigError("no successful demonstrations to write")
+    F = tfds.features
+    cams = ("image", "wrist_image") if image_size else ()
+    feats = episode_features(state_dim=tasks.STATE_DIM, cameras=cams, image_shape=(image_size, image_size, 3),
+                             step_extras={"phase": F.Scalar(dtype=np.int32)},
+                             metadata_extras={"task": F.Text()})
+    rlds = []
+    for i, ep in enumerate(episodes):
+        rlds.append(to_rlds_episode(ep, i, image_size))
+        if progress and image_size:
+            sys.stderr.write(f"\r[demos] rendered {i + 1}/{len(episodes)} episodes")
+    if progress and image_size:
+        sys.stderr.write("\n")
+    return write_rlds(out, name, feats, {"train": rlds}, num_shards=num_shards, overwrite=overwrite)
