@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: test venv bench clean
+.PHONY: test venv bench quickstart clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,11 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 venv: $(STAMP)
+
+## make quickstart: the main job on this machine: MJX demos -> SDAT -> MINT policy -> MJX evaluation
+## -> runs/quickstart/report.md (about 15 minutes on 2 CPU cores; stages already done are skipped).
+quickstart: $(STAMP)
+	$(BIN)/mint quickstart --out runs/quickstart
 
 ## make test: the CPU test suite (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures).
 test: $(STAMP)

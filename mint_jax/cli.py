@@ -6,6 +6,10 @@
     mint tokenizer encode --checkpoint CKPT_DIR --actions IN.npy --out OUT.npz
     mint tokenizer decode --checkpoint CKPT_DIR --tokens IN.npz --out OUT.npz
     mint train tokenizer --config NAME --workdir DIR [--steps N] [--resume | --overwrite]
+    mint train policy --config NAME --workdir DIR [--tokenizer CKPT] [--steps N] [...]
+    mint sim demos --task NAME [--task ...] --episodes N --out DIR
+    mint eval mjx --checkpoint CKPT [--task NAME ...] --num-envs N --episodes-per-task M --out DIR
+    mint quickstart [--out runs/quickstart]
 
 Bad input ends with one `mint: error: ...` line naming the file/key/episode, exit status 2, and no
 traceback (set MINT_DEBUG=1 for one).
@@ -116,10 +120,37 @@ def build_parser() -> argparse.ArgumentParser:
     tokenizer_commands.register_tokenizer(tok.add_subparsers(dest="tokenizer_command", required=True))
     train = sub.add_parser("train", help="train the tokenizer or a policy")
     train_commands.register(train.add_subparsers(dest="train_command", required=True))
+
+    from mint_jax import quickstart
+    from mint_jax.eval import commands as eval_commands
+    from mint_jax.sim import commands as sim_commands
+
+    sim = sub.add_parser("sim", help="MJX simulation: scripted demonstrations")
+    sim_commands.register(sim.add_subparsers(dest="sim_command", required=True))
+    ev = sub.add_parser("eval", help="closed-loop policy evaluation")
+    eval_commands.register(ev.add_subparsers(dest="eval_command", required=True))
+    quickstart.register(sub)
     return parser
 
 
+MJX_COMMANDS = ("sim", "eval", "quickstart")
+
+
+def cpu_mjx_flags() -> None:
+    """XLA:CPU compiles MJX ~500x slower with its fusion emitters (SIM-NOTES): turn them off before
+    jax is imported (the flag only concerns the CPU backend)."""
+    flag = "--xla_cpu_use_fusion_emitters=false"
+    if "jax" in sys.modules:
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in MJX_COMMANDS:
+        cpu_mjx_flags()
     args = build_parser().parse_args(argv)
     if isinstance(getattr(args, "dataset", None), str):
         args.dataset = [args.dataset]

@@ -9,24 +9,23 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def expert_rollouts(name: str, n: int, seed: int):
-    from mint_jax.sim.env import TabletopEnv
+def experts(n: int, seed: int, names: list, out: str):
+    """Expert episodes of every task in one program (sim/demos.py); the first two successful episodes
+    of each task are also written as RLDS to `out` (plus their arrays in `out/episodes.npz`)."""
+    from mint_jax.sim import demos
 
-    env = TabletopEnv(name)
-
-    def rollout(rng):
-        s = env.reset(rng)
-
-        def body(s, _):
-            a, info, lab = env.expert(s)
-            s = env.step(s.replace(info=info), a)
-            return s, lab
-
-        s, labels = jax.lax.scan(body, s, None, length=env.task.horizon)
-        return s.info["success"], labels
-
-    succ, labels = jax.jit(jax.vmap(rollout))(jax.random.split(jax.random.PRNGKey(seed), n))
-    return {"success": np.asarray(succ).tolist(), "phases_seen": sorted(set(np.asarray(labels).ravel().tolist()))}
+    eps, stats = demos.collect(names, n, seed=seed, batch_envs=max(8, min(64, n * len(names))), progress=False)
+    phases = {}
+    for e in eps:
+        phases.setdefault(e.task, set()).update(np.unique(e.phase).tolist())
+    keep = []
+    for name in names:
+        keep += [e for e in eps if e.task == name][:2]
+    demos.write_demos(keep, out, num_shards=2)
+    np.savez(f"{out}/episodes.npz", **{f"{i}_{k}": getattr(e, k) for i, e in enumerate(keep)
+                                       for k in ("state", "action", "phase")},
+             tasks=np.array([e.task for e in keep]))
+    return {"stats": stats, "phases_seen": {k: sorted(v) for k, v in phases.items()}, "written": len(keep)}
 
 
 def mjx_vs_c(steps: int = 12):
@@ -65,7 +64,7 @@ def mjx_vs_c(steps: int = 12):
 if __name__ == "__main__":
     what = sys.argv[1]
     if what == "experts":
-        out = {t: expert_rollouts(t, int(sys.argv[2]), int(sys.argv[3])) for t in sys.argv[4].split(",")}
+        out = experts(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), sys.argv[5])
     elif what == "agreement":
         out = mjx_vs_c()
     else:

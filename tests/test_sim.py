@@ -30,12 +30,54 @@ def test_mjx_matches_mujoco_c():
     assert out["cube_diff"] < 1e-3, out  # resting cubes: box-plane contacts
 
 
-def test_experts_solve_every_task():
-    out = _worker("experts", "16", "7", ",".join(tasks.DEFAULT_SUITE))
-    for name, r in out.items():
-        rate = np.mean(r["success"])
-        assert rate >= 0.9, (name, rate, r["success"])
-    assert 8 in out["push"]["phases_seen"] and 6 in out["place"]["phases_seen"]
+@pytest.fixture(scope="module")
+def expert_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    return _worker("experts", "10", "7", ",".join(tasks.TASKS), str(out)), out
+
+
+def test_experts_solve_every_task(expert_run):
+    res, _ = expert_run
+    assert set(res["stats"]) == set(tasks.TASKS)
+    for name, st in res["stats"].items():
+        assert st["attempts"] == 10
+        assert st["successes"] >= 9, (name, st)
+    assert 8 in res["phases_seen"]["push"] and 6 in res["phases_seen"]["place"]
+
+
+def test_demos_round_trip_through_the_data_layer(expert_run):
+    from mint_jax.data.config import DatasetSpec
+    from mint_jax.data.dataset import open_dataset
+    from mint_jax.data._tf import tfds
+
+    res, out = expert_run
+    ds = open_dataset(DatasetSpec(str(out)))
+    assert ds.layout.name == "mint_sim"
+    ref = np.load(out / "episodes.npz")
+    builder = tfds.builder_from_directory(str(out / "1.0.0"))
+    read = list(tfds.as_numpy(builder.as_dataset(split="train")))
+    assert len(read) == res["written"] == 2 * len(tasks.TASKS)
+    by_path = {e["episode_metadata"]["file_path"].decode(): e for e in read}
+    for i, task in enumerate(ref["tasks"]):
+        ep = by_path[f"mint_sim/{task}/{i:06d}"]
+        st = ep["steps"]
+        assert ep["episode_metadata"]["task"].decode() == task
+        np.testing.assert_array_equal(st["observation"]["state"], ref[f"{i}_state"])
+        np.testing.assert_array_equal(st["action"], ref[f"{i}_action"])
+        np.testing.assert_array_equal(st["phase"], ref[f"{i}_phase"])
+        assert st["is_last"][-1] and not st["is_last"][:-1].any()
+        assert st["language_instruction"][0].decode() == tasks.get_task(task).instruction
+    # the training loader: canonical actions (gripper in [0, 1]), the 16-D state, chunks of H
+    from mint_jax.data.config import DataConfig
+    from mint_jax.data.pipeline import Loader
+
+    cfg = DataConfig(datasets=(DatasetSpec(str(out)),), horizon=8, batch_size=8, cameras=(), shuffle=False,
+                     repeat=False, short_episodes="pad", normalization="none")
+    batch = next(iter(Loader(cfg)))
+    assert batch["state"].shape == (8, tasks.STATE_DIM) and batch["actions"].shape == (8, 8, 7)
+    s0, n = int(batch["step"][0]), len(ref["tasks"])
+    assert any(np.allclose(batch["actions"][0], ref[f"{i}_action"][s0:s0 + 8], atol=1e-6)
+               for i in range(n) if len(ref[f"{i}_action"]) >= s0 + 8)
 
 
 def _state(grip, opening, a, b, target):
@@ -47,7 +89,10 @@ def test_success_detection_on_hand_set_states():
     h = tasks.CUBE_HALF
     t = [0.6, -0.1, 0.0]
     far = [0.4, 0.2, h]
-    ok = lambda name, s: bool(tasks.success(tasks.get_task(name), s))  # noqa: E731
+    def ok(name, s):
+        t = tasks.get_task(name)
+        return bool(tasks.success(t.kind_id, s, t.swap_cubes))
+
     assert ok("lift", _state([0.5, 0, 0.15], 0.04, [0.5, 0, 0.13], far, t))
     assert not ok("lift", _state([0.5, 0, 0.15], 0.04, [0.5, 0, h], far, t))
     assert ok("place", _state([0.6, -0.1, 0.12], 0.08, [0.61, -0.09, h], far, t))
@@ -59,5 +104,8 @@ def test_success_detection_on_hand_set_states():
     assert ok("stack", _state([0.5, 0.1, 0.15], 0.08, [0.505, 0.1, 3 * h], b, t))
     assert not ok("stack", _state([0.5, 0.1, 0.15], 0.08, [0.53, 0.1, 3 * h], b, t))       # 3 cm off
     assert not ok("stack", _state([0.5, 0.1, 3 * h], 0.03, [0.5, 0.1, 3 * h], b, t))       # not released
+    # a new combination: the green cube on the target
+    assert ok("place_green", _state([0.6, -0.1, 0.12], 0.08, far, [0.61, -0.09, h], t))
+    assert not ok("place_green", _state([0.6, -0.1, 0.12], 0.08, [0.61, -0.09, h], far, t))
     with pytest.raises(Exception, match="unknown task"):
         tasks.get_task("juggle")

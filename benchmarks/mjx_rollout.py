@@ -1,0 +1,180 @@
+"""MJX rollout throughput: physics alone, and with a MINT-30M policy in the loop, vs plain MuJoCo C.
+
+What it measures (one env-step = one 20 Hz control step = 10 physics steps of 5 ms)
+    physics     `vmap(env.step)` over N environments of the default suite (lift/place/push/stack),
+                `lax.scan` over `--segment` steps per call, a fixed action; no policy
+    policy      the evaluation loop of `mint eval mjx` (`eval/mjx.py`): every step the policy
+                generates a chunk for all N envs (context prefill + 3 cached scale steps + SDAT
+                decode), the intent ensembler blends, the env steps, finished episodes auto-reset
+    mujoco_c    plain MuJoCo C `mj_step` of the same model, one thread, same control rate
+
+The policy is MINT-30M's transformer (8 layers, width 256, 12 heads x 32, MLP 1024, FiLM, scales
+1/2/4, codebook 512 x 32) on the sim's observation: the 16-D state and the instruction as byte
+tokens in the context (no cameras: MJX renders none in the loop), with the released SDAT (H = 16);
+random weights (speed does not depend on them), fp32 or `--dtype bfloat16` matmuls. Compilation is
+timed separately and excluded; each figure is the median over `--repeats` timed calls after one
+warm-up call. Progress on stderr, one JSON line on stdout.
+
+On CPU run it with XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (set here when jax is not yet
+imported) and small N: XLA:CPU deadlocked on MJX rollouts of 1,024 envs x 100 steps (SIM-NOTES).
+
+Run
+    python benchmarks/mjx_rollout.py                      # N = 1, 64, 1024, 4096, 8192 (a GPU)
+    python benchmarks/mjx_rollout.py --quick              # CPU: N = 1, 16, 64, small segments
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+if "jax" not in sys.modules and "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def policy_for(quick: bool, dtype: str):
+    from mint_jax.policy.api import Policy
+    from mint_jax.policy.config import ContextConfig, PolicyConfig
+    from mint_jax.tokenizer.config import SDATConfig
+    from mint_jax.tokenizer.model import SDAT
+    from mint_jax.train.policy import init_policy_params
+
+    ctx = ContextConfig(vision="none", text="bytes", max_text_len=48, state_dim=16)
+    if quick:
+        pcfg = PolicyConfig(context=ctx, width=64, depth=2, num_heads=4, head_dim=16, mlp_dim=128, dtype=dtype)
+    else:
+        from configs.policy import mint30m_policy
+
+        pcfg = mint30m_policy(context=ctx, dtype=dtype)
+    scfg = SDATConfig()
+    pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)
+    tp = jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, scfg.action_dim)))["params"]
+    n = sum(x.size for x in jax.tree.leaves(pp))
+    return Policy(pp, tp, pcfg, scfg), n
+
+
+def timed(fn, carry, repeats: int):
+    """(compile + first call s, median s per call, carry)."""
+    t0 = time.perf_counter()
+    carry = jax.block_until_ready(fn(carry))
+    first = time.perf_counter() - t0
+    carry = jax.block_until_ready(fn(carry))  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        carry = jax.block_until_ready(fn(carry))
+        ts.append(time.perf_counter() - t0)
+    return first, statistics.median(ts), carry
+
+
+def physics(env, n: int, segment: int, repeats: int):
+    act = jnp.zeros((n, 7)).at[:, 6].set(1.0)
+
+    def seg(s):
+        return jax.lax.scan(lambda s, _: (jax.vmap(env.step)(s, act), None), s, None, length=segment)[0]
+
+    fn = jax.jit(seg, donate_argnums=0)
+    tid = jnp.arange(n, dtype=jnp.int32) % len(env.tasks)
+    s = jax.device_put(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n), tid),
+                       jax.devices()[0])
+    first, sec, _ = timed(fn, s, repeats)
+    return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": n * segment / sec}
+
+
+def with_policy(policy, n: int, segment: int, repeats: int):
+    from mint_jax.eval.mjx import EvalConfig, Evaluator
+
+    ev = Evaluator(policy, EvalConfig(num_envs=n, episodes_per_task=max(1, n // 4), segment=segment,
+                                      record_envs=1))
+    c = jax.device_put(ev._init(jax.random.PRNGKey(0)), jax.devices()[0])
+    first, sec, _ = timed(lambda c: ev._segment(policy.params, c), c, repeats)
+    return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": n * segment / sec,
+            "policy_calls_per_s": n * segment / sec}
+
+
+def mujoco_c(env, seconds: float):
+    from mint_jax.sim import control
+
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(jax.device_get(env._home))
+    d.ctrl[:control.ARM] = d.qpos[:control.ARM]
+    mujoco.mj_forward(m, d)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(control.SUBSTEPS):
+            mujoco.mj_step(m, d)
+        n += 1
+    dt = time.perf_counter() - t0
+    return {"env_steps_per_s": n / dt, "physics_steps_per_s": n * control.SUBSTEPS / dt, "threads": 1}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default=None, help="comma-separated N (default 1,64,1024,4096,8192; quick 1,16,64)")
+    ap.add_argument("--segment", type=int, default=None, help="control steps per jitted call (default 20; quick 10)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
+    ap.add_argument("--skip-policy", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="CPU smoke sizes and a tiny policy")
+    args = ap.parse_args()
+    from mint_jax.sim.env import TabletopEnv
+    from mint_jax.sim.tasks import DEFAULT_SUITE
+
+    sizes = [int(x) for x in (args.sizes or ("1,16,64" if args.quick else "1,64,1024,4096,8192")).split(",")]
+    segment = args.segment or (10 if args.quick else 20)
+    env = TabletopEnv(DEFAULT_SUITE)
+    dev = jax.devices()[0]
+    out = {"benchmark": "mjx_rollout", "device": dev.device_kind, "platform": dev.platform,
+           "jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version(),
+           "segment": segment, "dtype": args.dtype, "substeps_per_env_step": 10, "quick": args.quick}
+    log(f"[mjx_rollout] {dev.device_kind}: MuJoCo C baseline ...")
+    out["mujoco_c"] = mujoco_c(env, 2.0 if args.quick else 5.0)
+    log(f"[mujoco_c] {out['mujoco_c']['env_steps_per_s']:,.0f} env-steps/s")
+    policy = None
+    if not args.skip_policy:
+        policy, n_params = policy_for(args.quick, args.dtype)
+        out["policy_params"] = n_params
+    out["physics"], out["policy"] = {}, {}
+    for n in sizes:
+        try:
+            r = physics(env, n, segment, args.repeats)
+            out["physics"][str(n)] = r
+            log(f"[physics N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
+        except Exception as e:  # e.g. out of memory at the largest N: keep the other figures
+            out["physics"][str(n)] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+            log(f"[physics N={n}] failed: {e}")
+        if policy is None:
+            continue
+        try:
+            r = with_policy(policy, n, segment, args.repeats)
+            out["policy"][str(n)] = r
+            log(f"[policy  N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
+        except Exception as e:
+            out["policy"][str(n)] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+            log(f"[policy  N={n}] failed: {e}")
+        print(json.dumps(out), file=sys.stderr, flush=True)  # partial results survive a timeout
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
