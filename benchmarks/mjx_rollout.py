@@ -103,7 +103,7 @@ def physics(env, n: int, segment: int, repeats: int):
 def with_policy(policy, n: int, segment: int, repeats: int):
     from mint_jax.eval.mjx import EvalConfig, Evaluator
 
-    ev = Evaluator(policy, EvalConfig(num_envs=n, episodes_per_task=max(1, n // 4), segment=segment,
+    ev = Evaluator(policy, EvalConfig(num_envs=n, env_batch=n, episodes_per_task=max(1, n // 4), segment=segment,
                                       record_envs=1))
     c = jax.device_put(ev._init(jax.random.PRNGKey(0)), jax.devices()[0])
     first, sec, _ = timed(lambda c: ev._segment(policy.params, c), c, repeats)

@@ -142,6 +142,9 @@ def cpu_mjx_flags() -> None:
     flag = "--xla_cpu_use_fusion_emitters=false"
     if "jax" in sys.modules:
         return
+    # MuJoCo picks its GL backend at import: headless EGL for rollout GIFs (sim/render.py falls back
+    # to a schematic where no GL context can be made)
+    os.environ.setdefault("MUJOCO_GL", "egl")
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()

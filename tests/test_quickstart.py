@@ -22,7 +22,7 @@ def test_quickstart_dummy_end_to_end(tmp_path):
         assert 0 < t["mean_length"] <= t["horizon"]
         lo, hi = t["ci95"]
         assert 0.0 <= lo <= t["success_rate"] <= hi <= 1.0
-    assert res["timing"]["control_steps"] > 0
+    assert res["timing"]["timed_control_steps"] > 0
     report = (out / "report.md").read_text()
     assert "| lift |" in report and "| push |" in report and "Dummy run" in report
     for f in ("eval/success.png", "sdat/eval/reconstructions.png", "sdat/eval/band_energy.png",

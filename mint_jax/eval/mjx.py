@@ -47,6 +47,7 @@ class EvalConfig:
     inject: bool = False           # force the s1 tokens of one expert demo per task
     segment: int = 20              # control steps per jitted call
     record_envs: int = 4           # envs whose first episode is kept for the GIF
+    env_batch: int | None = None   # envs per compiled call: all on accelerators, 16 on CPU (below)
     seed: int = 0
 
     def __post_init__(self):
@@ -60,9 +61,22 @@ class EvalConfig:
         if self.ensemble not in ("intent", "temporal", "none"):
             raise ConfigError(f"ensemble must be intent | temporal | none, got {self.ensemble!r}")
 
+    def batch(self) -> int:
+        """Envs per compiled call. XLA:CPU deadlocked here on this loop at N = 100 (and on plain MJX
+        rollouts of 1,024 envs, SIM-NOTES), so CPU runs groups of 16 one after another."""
+        if self.env_batch is not None:
+            return min(self.env_batch, self.num_envs)
+        return min(self.num_envs, 16) if jax.default_backend() == "cpu" else self.num_envs
+
+    @property
+    def total_envs(self) -> int:
+        """num_envs rounded up to whole groups of `batch()`."""
+        b = self.batch()
+        return -(-self.num_envs // b) * b
+
     @property
     def episodes_per_env(self) -> int:
-        return math.ceil(len(self.tasks) * self.episodes_per_task / self.num_envs)
+        return math.ceil(len(self.tasks) * self.episodes_per_task / self.total_envs)
 
 
 def _ensemble_cfg(name: str) -> ens.EnsembleConfig:
@@ -98,7 +112,8 @@ class Evaluator:
         pcfg, h = policy.cfg, policy.sdat_cfg.horizon
         self.horizon = h
         n_tasks = len(env.tasks)
-        self.task_of_env = np.arange(cfg.num_envs) % n_tasks
+        nb = self.nb = cfg.batch()
+        self.task_of_env = np.arange(cfg.total_envs) % n_tasks
         text = None
         if pcfg.context.text != "none":
             ids, mask = tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks])
@@ -113,8 +128,8 @@ class Evaluator:
         sampling = cfg.sampling
         model, sdat = policy.model, policy.sdat
         ens_cfg = self.ens_cfg
-        k_eps = cfg.episodes_per_env
-        g = min(cfg.record_envs, cfg.num_envs)
+        k_eps = self.episodes_per_env = cfg.episodes_per_env
+        g = min(cfg.record_envs, nb)
         nq = env.mj_model.nq
 
         def policy_obs(s_NS, tid_N):
@@ -178,12 +193,11 @@ class Evaluator:
         def segment(params, carry):
             return jax.lax.scan(lambda c, x: step(params, c, x), carry, None, length=cfg.segment)[0]
 
-        def init(rng):
+        def init(rng, tid):
             k_env, k_loop = jax.random.split(rng)
-            tid = jnp.asarray(self.task_of_env, jnp.int32)
-            s = jax.vmap(reset_env)(jax.random.split(k_env, cfg.num_envs), tid)
-            e = jax.vmap(lambda _: fresh_ens(self._intent_dim))(jnp.arange(cfg.num_envs))
-            n = cfg.num_envs
+            s = jax.vmap(reset_env)(jax.random.split(k_env, nb), tid)
+            e = jax.vmap(lambda _: fresh_ens(self._intent_dim))(jnp.arange(nb))
+            n = nb
             frames = jnp.zeros((g, env.max_horizon, nq), jnp.float32)
             target = s.pipeline_state.mocap_pos[:g, env.ids.target_mocap]
             return (s, e, k_loop, jnp.zeros((n,), jnp.int32), jnp.zeros((n, k_eps), bool),
@@ -211,37 +225,43 @@ class Evaluator:
         return np.stack([np.concatenate([x, np.repeat(x[-1:], t_max - len(x), 0)]) for x in toks])
 
     def run(self, progress: bool = True) -> dict:
-        cfg = self.cfg
+        cfg, nb, k = self.cfg, self.nb, self.episodes_per_env
+        n_groups = cfg.total_envs // nb
+        n_seg = math.ceil(k * self.env.max_horizon / cfg.segment)
         t0 = time.time()
-        # committed like the segment's outputs: else the second call compiles the program again
-        carry = jax.device_put(self._init(jax.random.PRNGKey(cfg.seed)), jax.devices()[0])
-        n_seg = math.ceil(cfg.episodes_per_env * self.env.max_horizon / cfg.segment)
-        compile_s, seg_done = None, 0
-        for i in range(n_seg):
-            carry = self._segment(self.policy.params, carry)
-            ep = np.asarray(carry[3])
-            seg_done += 1
-            if compile_s is None:
-                compile_s = time.time() - t0  # first call: compile + one segment
-                t1 = time.time()
-            if progress:
-                done = int(np.minimum(ep, cfg.episodes_per_env).sum())
-                sys.stderr.write(f"\r[eval] step {seg_done * cfg.segment}/{n_seg * cfg.segment}: "
-                                 f"{done}/{cfg.num_envs * cfg.episodes_per_env} episodes done")
-                sys.stderr.flush()
-            if (ep >= cfg.episodes_per_env).all():
-                break
+        compile_s, run_s, steps, outs = None, 0.0, 0, []
+        for grp in range(n_groups):
+            tid = jnp.asarray(self.task_of_env[grp * nb:(grp + 1) * nb], jnp.int32)
+            key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), grp)
+            # committed like the segment's outputs: else the second call compiles the program again
+            carry = jax.device_put(self._init(key, tid), jax.devices()[0])
+            for i in range(n_seg):
+                t_seg = time.time()
+                carry = self._segment(self.policy.params, carry)
+                ep = np.asarray(carry[3])
+                if compile_s is None:
+                    compile_s = time.time() - t0  # the first call: compile + one segment
+                else:
+                    run_s += time.time() - t_seg
+                    steps += cfg.segment
+                if progress:
+                    sys.stderr.write(f"\r[eval] envs {grp * nb + 1}-{(grp + 1) * nb}/{cfg.total_envs}: step "
+                                     f"{(i + 1) * cfg.segment}/{n_seg * cfg.segment}, "
+                                     f"{int(np.minimum(ep, k).sum())}/{nb * k} episodes done")
+                    sys.stderr.flush()
+                if (ep >= k).all():
+                    break
+            outs.append(jax.device_get(carry))
         if progress:
             sys.stderr.write("\n")
-        steps = seg_done * cfg.segment
-        run_s = time.time() - t1 if seg_done > 1 else 0.0
-        _, _, _, ep, succ, lens, frames, target = jax.device_get(carry)
-        return self._summarize(ep, succ, lens, frames, target, steps, compile_s, run_s)
+        cat = lambda i: np.concatenate([o[i] for o in outs])  # noqa: E731
+        frames, target = outs[0][6], outs[0][7]
+        return self._summarize(cat(3), cat(4), cat(5), frames, target, steps, compile_s, run_s)
 
     def _summarize(self, ep, succ, lens, frames, target, steps, compile_s, run_s):
         from mint_jax.eval.report import wilson
 
-        cfg, k = self.cfg, self.cfg.episodes_per_env
+        cfg, k = self.cfg, self.episodes_per_env
         per_task = {}
         counted = np.arange(k)[None, :] < np.minimum(ep, k)[:, None]      # (N, K) finished episodes
         for i, task in enumerate(self.env.tasks):
@@ -255,12 +275,13 @@ class Evaluator:
                 "mean_length_success": float(lens[m][s].mean()) if s.any() else None,
                 "horizon": task.horizon}
         rates = [v["success_rate"] for v in per_task.values()]
-        env_steps = steps * cfg.num_envs
+        env_steps = steps * self.nb
         return {
             "tasks": per_task, "average_success": float(np.mean(rates)),
             "config": {**dataclasses.asdict(cfg), "sampling": dataclasses.asdict(cfg.sampling)},
-            "timing": {"compile_and_first_segment_s": compile_s, "run_s": run_s, "control_steps": steps,
-                       "env_steps_per_s": (env_steps - cfg.segment * cfg.num_envs) / run_s if run_s else None},
+            "timing": {"compile_and_first_segment_s": compile_s, "run_s": run_s, "timed_control_steps": steps,
+                       "envs": int(cfg.total_envs), "envs_per_call": int(self.nb),
+                       "env_steps_per_s": env_steps / run_s if run_s else None},
             "_frames": frames, "_target": target, "_frame_lengths": lens[:len(frames), 0],
             "_frame_tasks": [self.env.tasks[i].name for i in self.task_of_env[:len(frames)]],
         }
