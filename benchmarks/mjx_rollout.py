@@ -15,8 +15,8 @@ random weights (speed does not depend on them), fp32 or `--dtype bfloat16` matmu
 timed separately and excluded; each figure is the median over `--repeats` timed calls after one
 warm-up call. Progress on stderr, one JSON line on stdout.
 
-On CPU run it with XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (set here when jax is not yet
-imported) and small N: XLA:CPU deadlocked on MJX rollouts of 1,024 envs x 100 steps (SIM-NOTES).
+On CPU (jax 0.10) MJX needs XLA_FLAGS=--xla_cpu_use_fusion_emitters=false, set here (`sim/flags.py`),
+and small N: XLA:CPU deadlocked on MJX rollouts of 1,024 envs x 100 steps (SIM-NOTES).
 
 Run
     python benchmarks/mjx_rollout.py                      # N = 1, 64, 1024, 4096, 8192 (a GPU)
@@ -25,21 +25,21 @@ Run
 
 from __future__ import annotations
 
-import os
+import pathlib
 import sys
-
-if "jax" not in sys.modules and "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import pathlib  # noqa: E402
-import platform  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
+
+from mint_jax.sim.flags import cpu_mjx_flags  # noqa: E402  (imports no jax)
+
+cpu_mjx_flags()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

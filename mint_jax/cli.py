@@ -137,17 +137,10 @@ MJX_COMMANDS = ("sim", "eval", "quickstart")
 
 
 def cpu_mjx_flags() -> None:
-    """XLA:CPU compiles MJX ~500x slower with its fusion emitters (SIM-NOTES): turn them off before
-    jax is imported (the flag only concerns the CPU backend)."""
-    flag = "--xla_cpu_use_fusion_emitters=false"
-    if "jax" in sys.modules:
-        return
-    # MuJoCo picks its GL backend at import: headless EGL for rollout GIFs (sim/render.py falls back
-    # to a schematic where no GL context can be made)
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
+    """MJX on CPU needs an XLA flag before jax is imported (`sim/flags.py`)."""
+    from mint_jax.sim.flags import cpu_mjx_flags as set_flags
+
+    set_flags()
 
 
 def main(argv=None) -> int:

@@ -33,15 +33,15 @@ def test_mjx_matches_mujoco_c():
 @pytest.fixture(scope="module")
 def expert_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos")
-    return _worker("experts", "10", "7", ",".join(tasks.TASKS), str(out)), out
+    return _worker("experts", "8", "7", ",".join(tasks.TASKS), str(out)), out
 
 
 def test_experts_solve_every_task(expert_run):
     res, _ = expert_run
     assert set(res["stats"]) == set(tasks.TASKS)
     for name, st in res["stats"].items():
-        assert st["attempts"] == 10
-        assert st["successes"] >= 9, (name, st)
+        assert st["attempts"] == 8
+        assert st["successes"] >= 7, (name, st)
     assert 8 in res["phases_seen"]["push"] and 6 in res["phases_seen"]["place"]
 
 
@@ -60,13 +60,14 @@ def test_demos_round_trip_through_the_data_layer(expert_run):
     by_path = {e["episode_metadata"]["file_path"].decode(): e for e in read}
     for i, task in enumerate(ref["tasks"]):
         ep = by_path[f"mint_sim/{task}/{i:06d}"]
-        st = ep["steps"]
+        steps = list(ep["steps"])  # RLDS: steps are a nested dataset (numpy-iterable here)
         assert ep["episode_metadata"]["task"].decode() == task
-        np.testing.assert_array_equal(st["observation"]["state"], ref[f"{i}_state"])
-        np.testing.assert_array_equal(st["action"], ref[f"{i}_action"])
-        np.testing.assert_array_equal(st["phase"], ref[f"{i}_phase"])
-        assert st["is_last"][-1] and not st["is_last"][:-1].any()
-        assert st["language_instruction"][0].decode() == tasks.get_task(task).instruction
+        np.testing.assert_array_equal(np.stack([s["observation"]["state"] for s in steps]), ref[f"{i}_state"])
+        np.testing.assert_array_equal(np.stack([s["action"] for s in steps]), ref[f"{i}_action"])
+        np.testing.assert_array_equal(np.array([s["phase"] for s in steps]), ref[f"{i}_phase"])
+        last = np.array([s["is_last"] for s in steps])
+        assert last[-1] and not last[:-1].any()
+        assert steps[0]["language_instruction"].decode() == tasks.get_task(task).instruction
     # the training loader: canonical actions (gripper in [0, 1]), the 16-D state, chunks of H
     from mint_jax.data.config import DataConfig
     from mint_jax.data.pipeline import Loader

@@ -55,30 +55,64 @@ def plot_success(results: dict, path) -> pathlib.Path:
     return path
 
 
+_GIF_WORKER = """
+import sys, numpy as np
+from mint_jax.sim import render
+z = np.load(sys.argv[1])
+clips = [render.render_frames(z[f"q{i}"], mocap_pos=z[f"m{i}"], camera="front", size=(int(z["h"]), int(z["w"])))
+         for i in range(int(z["n"]))]
+render.write_gif(sys.argv[2], clips, fps=int(z["fps"]))
+print(render.backend())
+"""
+
+
 def write_gif(results: dict, env, path, size=(128, 128), fps: int = 10):
-    """A GIF of the recorded first episodes (side by side); returns (path, render backend)."""
-    from mint_jax.sim import render
+    """A GIF of the recorded first episodes (side by side); returns (path, render backend).
+
+    Frames are rendered in a fresh subprocess with MUJOCO_GL=egl (MuJoCo picks its GL backend at
+    import, and EGL rendering crashed inside a process that had run the XLA:CPU evaluation); if that
+    fails, here with whatever GL this process has, else as top-down schematics (`sim/render.py`)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
 
     frames, target, lens = results["_frames"], results["_target"], results["_frame_lengths"]
-    clips = []
+    arrays = {"n": len(frames), "h": size[0], "w": size[1], "fps": fps}
     for i in range(len(frames)):
         n = int(lens[i]) if lens[i] > 0 else frames.shape[1]
-        q = frames[i, :max(n, 1)]
-        mocap = np.repeat(np.asarray(target[i])[None, None], len(q), axis=0)
-        clips.append(render.render_frames(q, mocap_pos=mocap, camera="front", size=size))
+        q = np.asarray(frames[i, :max(n, 1)])
+        arrays[f"q{i}"] = q
+        arrays[f"m{i}"] = np.repeat(np.asarray(target[i])[None, None], len(q), axis=0)
+    path = pathlib.Path(path)
+    with tempfile.TemporaryDirectory() as tmp:
+        npz = os.path.join(tmp, "frames.npz")
+        np.savez(npz, **arrays)
+        env_vars = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        r = subprocess.run([sys.executable, "-c", _GIF_WORKER, npz, str(path)], env=env_vars,
+                           capture_output=True, text=True, timeout=600)
+        if r.returncode == 0 and path.exists():
+            return path, r.stdout.strip().splitlines()[-1]
+    from mint_jax.sim import render
+
+    clips = [render.render_frames(arrays[f"q{i}"], mocap_pos=arrays[f"m{i}"], camera="front", size=size)
+             for i in range(arrays["n"])]
     render.write_gif(path, clips, fps=fps)
-    return pathlib.Path(path), render.backend()
+    return path, render.backend()
 
 
 def write_all(results: dict, env, out) -> dict:
-    """results.json, success.png and rollouts.gif under `out`; returns their paths."""
+    """success.png, rollouts.gif, then results.json (last: it marks a finished evaluation) under
+    `out`; returns their paths."""
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"results": out / "results.json", "plot": plot_success(results, out / "success.png")}
-    paths["results"].write_text(json.dumps(public(results), indent=2))
+    pub = public(results)
     try:
         gif, backend = write_gif(results, env, out / "rollouts.gif")
         paths["gif"], paths["gif_backend"] = gif, backend
+        pub["gif_renderer"] = backend
     except Exception as e:  # a GIF is a nicety: never lose the results for it
-        paths["gif_error"] = f"{type(e).__name__}: {e}"
+        paths["gif_error"] = pub["gif_error"] = f"{type(e).__name__}: {e}"
+    paths["results"].write_text(json.dumps(pub, indent=2))
     return paths

@@ -1,0 +1,34 @@
+"""XLA flags for MJX on CPU, set before jax is imported (this module imports no jax).
+
+With jax 0.10.x, XLA:CPU's fusion emitters compile MJX into code ~500x slower
+(`--xla_cpu_use_fusion_emitters=false` fixes it, ../shared/SIM-NOTES.md). jaxlib 0.11 no longer knows
+the flag and aborts on it ("Unknown flag in XLA_FLAGS"), so it is only added for jaxlib < 0.11.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _jaxlib_below(major: int, minor: int) -> bool:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        parts = version("jaxlib").split(".")
+        return (int(parts[0]), int(parts[1])) < (major, minor)
+    except (PackageNotFoundError, ValueError, IndexError):
+        return False
+
+
+def cpu_mjx_flags() -> bool:
+    """Add the flag to XLA_FLAGS when it helps and jax is not imported yet; returns whether it is set."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" in flags:
+        return True
+    if "jax" in sys.modules or not _jaxlib_below(0, 11):
+        return False
+    os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
+    return True
