@@ -12,7 +12,7 @@
 
 Tokenizer presets are in `configs/tokenizer.py` (`sdat_libero`, `sdat_calvin`, `sdat_metaworld`,
 `sdat_bridge`, `sdat_dummy`); policy presets in `configs/policy.py` (`mint30m_libero`,
-`mint30m_zero_libero`, `mint30m_dummy`, `mint30m_zero_dummy`).
+`mint30m_zero_libero`, `mint30m_sim`, `mint30m_dummy`, `mint30m_zero_dummy`, `mint30m_sim_dummy`).
 """
 
 from __future__ import annotations
