@@ -51,7 +51,7 @@ def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-def policy_for(quick: bool, dtype: str):
+def policy_for(quick: bool, dtype: str, which: str = "mint30m"):
     from mint_jax.policy.api import Policy
     from mint_jax.policy.config import ContextConfig, PolicyConfig
     from mint_jax.tokenizer.config import SDATConfig
@@ -59,17 +59,29 @@ def policy_for(quick: bool, dtype: str):
     from mint_jax.train.policy import init_policy_params
 
     ctx = ContextConfig(vision="none", text="bytes", max_text_len=48, state_dim=16)
+    scfg = SDATConfig()
     if quick:
         pcfg = PolicyConfig(context=ctx, width=64, depth=2, num_heads=4, head_dim=16, mlp_dim=128, dtype=dtype)
+    elif which == "mint30m_sim":  # the quickstart's policy and tokenizer
+        import dataclasses
+
+        from configs.policy import mint30m_sim
+        from configs.tokenizer import sdat_sim
+
+        pcfg = dataclasses.replace(mint30m_sim().policy, dtype=dtype)
+        scfg = sdat_sim().sdat
     else:
         from configs.policy import mint30m_policy
 
         pcfg = mint30m_policy(context=ctx, dtype=dtype)
-    scfg = SDATConfig()
     pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)
     tp = jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, scfg.action_dim)))["params"]
     n = sum(x.size for x in jax.tree.leaves(pp))
     return Policy(pp, tp, pcfg, scfg), n
+
+
+class _Skipped(Exception):
+    pass
 
 
 def timed(fn, carry, repeats: int):
@@ -105,8 +117,7 @@ def with_policy(policy, n: int, segment: int, repeats: int):
 
     ev = Evaluator(policy, EvalConfig(num_envs=n, env_batch=n, episodes_per_task=max(1, n // 4), segment=segment,
                                       record_envs=1))
-    c = jax.device_put(ev._init(jax.random.PRNGKey(0)), jax.devices()[0])
-    first, sec, _ = timed(lambda c: ev._segment(policy.params, c), c, repeats)
+    first, sec, _ = timed(ev.segment, ev.init_carry(0), repeats)
     return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": n * segment / sec,
             "policy_calls_per_s": n * segment / sec}
 
@@ -135,6 +146,10 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     ap.add_argument("--skip-policy", action="store_true")
+    ap.add_argument("--skip-physics", action="store_true")
+    ap.add_argument("--policy", default="mint30m", choices=("mint30m", "mint30m_sim"),
+                    help="mint30m: MINT-30M with the instruction as context tokens; mint30m_sim: the "
+                         "quickstart's 1M-parameter policy (instruction as FiLM only) and its SDAT")
     ap.add_argument("--quick", action="store_true", help="CPU smoke sizes and a tiny policy")
     args = ap.parse_args()
     from mint_jax.sim.env import TabletopEnv
@@ -146,20 +161,24 @@ def main():
     dev = jax.devices()[0]
     out = {"benchmark": "mjx_rollout", "device": dev.device_kind, "platform": dev.platform,
            "jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version(),
-           "segment": segment, "dtype": args.dtype, "substeps_per_env_step": 10, "quick": args.quick}
+           "segment": segment, "dtype": args.dtype, "policy_preset": args.policy, "substeps_per_env_step": 10, "quick": args.quick}
     log(f"[mjx_rollout] {dev.device_kind}: MuJoCo C baseline ...")
     out["mujoco_c"] = mujoco_c(env, 2.0 if args.quick else 5.0)
     log(f"[mujoco_c] {out['mujoco_c']['env_steps_per_s']:,.0f} env-steps/s")
     policy = None
     if not args.skip_policy:
-        policy, n_params = policy_for(args.quick, args.dtype)
+        policy, n_params = policy_for(args.quick, args.dtype, args.policy)
         out["policy_params"] = n_params
     out["physics"], out["policy"] = {}, {}
     for n in sizes:
         try:
+            if args.skip_physics:
+                raise _Skipped
             r = physics(env, n, segment, args.repeats)
             out["physics"][str(n)] = r
             log(f"[physics N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
+        except _Skipped:
+            pass
         except Exception as e:  # e.g. out of memory at the largest N: keep the other figures
             out["physics"][str(n)] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
             log(f"[physics N={n}] failed: {e}")

@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+
 from tests.fixtures import REPO_ROOT
 
 
@@ -39,3 +41,25 @@ def test_quickstart_dummy_end_to_end(tmp_path):
                          "--task", "lift", "--task", "push", "--no-progress"],
                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
     assert r2.returncode == 0 and r2.stdout.count("skipped") == 4, r2.stdout[-2000:]
+
+    # one-shot intent injection as an eval mode: the quickstart's policy, its own demo of `lift`
+    inj = tmp_path / "inject"
+    r3 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "eval", "mjx", "--checkpoint", str(out / "policy"),
+                         "--task", "lift", "--num-envs", "2", "--episodes-per-task", "1", "--inject",
+                         "--inject-demos", str(out / "demos"), "--out", str(inj), "--no-progress"],
+                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
+    assert r3.returncode == 0, r3.stdout[-2000:] + r3.stderr[-4000:]
+    res = json.loads((inj / "results.json").read_text())
+    assert res["config"]["inject"] and res["tasks"]["lift"]["episodes"] == 2
+    from mint_jax.policy.api import Policy
+    from mint_jax.policy.injection import IntentInjector
+    from mint_jax.sim.demos import read_demos
+
+    policy = Policy.load(out / "policy")
+    demo = read_demos(out / "demos", ["lift"])["lift"]
+    want = np.asarray(IntentInjector.from_demo(policy, demo).tokens[0])       # (T, n_1) per demo step
+    for rec in res["recorded"]:
+        got = np.asarray(rec["intent_tokens"])
+        assert rec["task"] == "lift" and len(got) == rec["length"] > 0
+        # the planned s1 tokens are the demo's, time-aligned (held at its last step past its end)
+        np.testing.assert_array_equal(got, want[np.minimum(np.arange(len(got)), len(want) - 1)])

@@ -2,7 +2,7 @@
 
     mint eval mjx --checkpoint CKPT --task NAME [--task ...] --num-envs N --episodes-per-task M
                   --out DIR [--replan-every K] [--ensemble intent|temporal|none]
-                  [--sampling greedy|top_k] [--inject] [--seed S]
+                  [--sampling greedy|top_k] [--inject [--inject-demos DEMOS_DIR]] [--seed S]
 
 Writes DIR/results.json (success per task with 95% Wilson intervals, episode lengths, timing),
 DIR/success.png and DIR/rollouts.gif (`eval/mjx.py`, `eval/report.py`).
@@ -16,14 +16,22 @@ def cmd_mjx(args) -> int:
     from mint_jax.eval.report import write_all
     from mint_jax.policy.api import Policy
     from mint_jax.policy.decode import SamplingConfig
+    from mint_jax.errors import ConfigError
     from mint_jax.sim import tasks
 
+    if args.inject_demos and not args.inject:
+        raise ConfigError("--inject-demos needs --inject")
     policy = Policy.load(args.checkpoint)
     cfg = EvalConfig(tasks=tuple(args.task or tasks.DEFAULT_SUITE), num_envs=args.num_envs,
                      episodes_per_task=args.episodes_per_task, replan_every=args.replan_every,
                      ensemble=args.ensemble, sampling=SamplingConfig(method=args.sampling),
                      inject=args.inject, seed=args.seed)
-    ev = Evaluator(policy, cfg)
+    demos = None
+    if args.inject_demos:
+        from mint_jax.sim.demos import read_demos
+
+        demos = read_demos(args.inject_demos, cfg.tasks)
+    ev = Evaluator(policy, cfg, demos=demos)
     res = ev.run(progress=not args.no_progress)
     paths = write_all(res, ev.env, args.out)
     for name, t in res["tasks"].items():
@@ -45,6 +53,9 @@ def register(sub) -> None:
     p.add_argument("--sampling", default="greedy", help="greedy | top_k | top_p | temperature")
     p.add_argument("--inject", action="store_true",
                    help="one-shot intent injection: force the s1 tokens of one expert demo per task")
+    p.add_argument("--inject-demos", default=None,
+                   help="a `mint sim demos` dataset whose first episode per task is injected "
+                        "(default: one expert episode rolled out here)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_mjx)

@@ -146,16 +146,17 @@ class Evaluator:
                 return a
             return unnormalize(a, stats.actions, mode, binary_dims=GRIPPER_DIMS, xp=jnp)
 
-        def fresh_ens(out_intent_dim):
-            return ens.init(capacity, h, 7, out_intent_dim)
+        intent_dim = pcfg.width if pcfg.intent == "hidden" else pcfg.code_dim
 
-        self._intent_dim = pcfg.width if pcfg.intent == "hidden" else pcfg.code_dim
+        def empty_ens(n):
+            one = ens.init(capacity, h, 7, intent_dim)
+            return jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), one)
 
         def reset_env(rng, tid):
             return env.reset(rng, tid)
 
         def step(params, carry, _):
-            s, e, rng, ep, succ_NK, len_NK, frames, target = carry
+            s, e, rng, ep, succ_NK, len_NK, frames, target, tok1 = carry
             rng, k_pol, k_reset = jax.random.split(rng, 3)
             tid = s.info["task"]
             t_ep = s.info["t"]
@@ -172,8 +173,10 @@ class Evaluator:
             qpos = s.pipeline_state.qpos
             # the GIF's envs: their first episode's qpos per step
             rec = (ep[:g] == 0) & (t_ep[:g] < frames.shape[1])
-            frames = frames.at[jnp.arange(g), jnp.minimum(t_ep[:g], frames.shape[1] - 1)].set(
-                jnp.where(rec[:, None], qpos[:g], frames[jnp.arange(g), jnp.minimum(t_ep[:g], frames.shape[1] - 1)]))
+            t_rec = jnp.minimum(t_ep[:g], frames.shape[1] - 1)
+            frames = frames.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], qpos[:g], frames[jnp.arange(g), t_rec]))
+            # ... and the s1 (intent) tokens they planned with (the forced ones under `inject`)
+            tok1 = tok1.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], out["idx"][0][:g], tok1[jnp.arange(g), t_rec]))
             s = jax.vmap(env.step)(s, unnorm(act_N7))
             done = s.done > 0
             # record finished episodes (only the first k_eps of each env count)
@@ -183,12 +186,15 @@ class Evaluator:
             succ_NK = succ_NK.at[n_idx, slot].set(jnp.where(write, s.info["success"], succ_NK[n_idx, slot]))
             len_NK = len_NK.at[n_idx, slot].set(jnp.where(write, s.info["t"], len_NK[n_idx, slot]))
             ep = ep + done.astype(jnp.int32)
-            # auto-reset: finished envs start their next episode (same task) with an empty buffer
-            r = jax.vmap(reset_env)(jax.random.split(k_reset, ep.shape[0]), tid)
-            s = jax.tree.map(lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), r, s)
-            e0 = jax.vmap(lambda _: fresh_ens(self._intent_dim))(n_idx)
-            e = jax.tree.map(lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), e0, e)
-            return (s, e, rng, ep, succ_NK, len_NK, frames, target), None
+            # auto-reset: finished envs start their next episode (same task) with an empty buffer; the
+            # reset (an mjx.forward for every env) runs only on steps where some episode ended
+            sel = lambda new, old: jax.tree.map(  # noqa: E731
+                lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+            s = jax.lax.cond(done.any(),
+                             lambda s: sel(jax.vmap(reset_env)(jax.random.split(k_reset, ep.shape[0]), tid), s),
+                             lambda s: s, s)
+            e = sel(empty_ens(ep.shape[0]), e)
+            return (s, e, rng, ep, succ_NK, len_NK, frames, target, tok1), None
 
         def segment(params, carry):
             return jax.lax.scan(lambda c, x: step(params, c, x), carry, None, length=cfg.segment)[0]
@@ -196,15 +202,28 @@ class Evaluator:
         def init(rng, tid):
             k_env, k_loop = jax.random.split(rng)
             s = jax.vmap(reset_env)(jax.random.split(k_env, nb), tid)
-            e = jax.vmap(lambda _: fresh_ens(self._intent_dim))(jnp.arange(nb))
+            e = empty_ens(nb)
             n = nb
             frames = jnp.zeros((g, env.max_horizon, nq), jnp.float32)
             target = s.pipeline_state.mocap_pos[:g, env.ids.target_mocap]
+            tok1 = jnp.full((g, env.max_horizon, pcfg.scales[0]), -1, jnp.int32)
             return (s, e, k_loop, jnp.zeros((n,), jnp.int32), jnp.zeros((n, k_eps), bool),
-                    jnp.zeros((n, k_eps), jnp.int32), frames, target)
+                    jnp.zeros((n, k_eps), jnp.int32), frames, target, tok1)
 
         self._init = jax.jit(init)
         self._segment = jax.jit(segment, donate_argnums=1)
+
+    def init_carry(self, group: int = 0):
+        """The loop state of env group `group` (envs group*nb ... (group+1)*nb - 1), on the device."""
+        nb = self.nb
+        tid = jnp.asarray(self.task_of_env[group * nb:(group + 1) * nb], jnp.int32)
+        key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), group)
+        # committed like the segment's outputs: else the second call compiles the program again
+        return jax.device_put(self._init(key, tid), jax.devices()[0])
+
+    def segment(self, carry):
+        """`cfg.segment` control steps of every env in the group (the carry is donated)."""
+        return self._segment(self.policy.params, carry)
 
     def _demo_intents(self, demos):
         """(tasks, T, n_1) s1 tokens per demo step: one expert demonstration per task (from `demos`, a
@@ -231,13 +250,10 @@ class Evaluator:
         t0 = time.time()
         compile_s, run_s, steps, outs = None, 0.0, 0, []
         for grp in range(n_groups):
-            tid = jnp.asarray(self.task_of_env[grp * nb:(grp + 1) * nb], jnp.int32)
-            key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), grp)
-            # committed like the segment's outputs: else the second call compiles the program again
-            carry = jax.device_put(self._init(key, tid), jax.devices()[0])
+            carry = self.init_carry(grp)
             for i in range(n_seg):
                 t_seg = time.time()
-                carry = self._segment(self.policy.params, carry)
+                carry = self.segment(carry)
                 ep = np.asarray(carry[3])
                 if compile_s is None:
                     compile_s = time.time() - t0  # the first call: compile + one segment
@@ -255,10 +271,10 @@ class Evaluator:
         if progress:
             sys.stderr.write("\n")
         cat = lambda i: np.concatenate([o[i] for o in outs])  # noqa: E731
-        frames, target = outs[0][6], outs[0][7]
-        return self._summarize(cat(3), cat(4), cat(5), frames, target, steps, compile_s, run_s)
+        frames, target, tok1 = outs[0][6], outs[0][7], outs[0][8]
+        return self._summarize(cat(3), cat(4), cat(5), frames, target, tok1, steps, compile_s, run_s)
 
-    def _summarize(self, ep, succ, lens, frames, target, steps, compile_s, run_s):
+    def _summarize(self, ep, succ, lens, frames, target, tok1, steps, compile_s, run_s):
         from mint_jax.eval.report import wilson
 
         cfg, k = self.cfg, self.episodes_per_env
@@ -282,8 +298,10 @@ class Evaluator:
             "timing": {"compile_and_first_segment_s": compile_s, "run_s": run_s, "timed_control_steps": steps,
                        "envs": int(cfg.total_envs), "envs_per_call": int(self.nb),
                        "env_steps_per_s": env_steps / run_s if run_s else None},
+            # the GIF envs' first episodes: task, length, s1 tokens per step (-1 after the episode)
+            "recorded": [{"env": i, "task": self.env.tasks[self.task_of_env[i]].name, "length": int(lens[i, 0]),
+                          "intent_tokens": tok1[i, :max(int(lens[i, 0]), 0)].tolist()} for i in range(len(frames))],
             "_frames": frames, "_target": target, "_frame_lengths": lens[:len(frames), 0],
-            "_frame_tasks": [self.env.tasks[i].name for i in self.task_of_env[:len(frames)]],
         }
 
 
