@@ -26,7 +26,7 @@ quickstart: $(STAMP)
 
 ## make test: the CPU test suite (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q --durations=25 tests
 
 ## make bench: data-loader throughput against a hand-written tf.data pipeline (prints one JSON line).
 bench: $(STAMP)

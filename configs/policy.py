@@ -125,7 +125,7 @@ def _sim_policy(width: int, depth: int, heads: int, mlp: int, codebook: int, cod
 def mint30m_sim(data_root: str | None = None, steps: int = 1500) -> PolicyTrainConfig:
     """The quickstart's policy: MINT-30M's architecture at width 128 / 4 layers (~1M parameters, to
     train on 2 CPU cores in minutes) on MJX demonstrations (`mint sim demos`), 16-D state + byte-level
-    instruction, no cameras (`configs/data.py:sim`), SDAT `sdat_sim` (codebook 128 x 16, H = 16).
+    instruction, no cameras (`configs/data.py:sim`), SDAT `sdat_sim` (codebook 128 x 16, H = 8).
     Run: `mint train policy --config mint30m_sim --workdir runs/mint_sim --tokenizer runs/sdat_sim
     --dataset DEMOS_DIR`, then `mint eval mjx --checkpoint runs/mint_sim --out runs/eval`.
     Expected: `make quickstart` measures and reports the MJX success rate (README)."""

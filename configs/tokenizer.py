@@ -179,19 +179,26 @@ def sdat_dummy(data_root: str | None = None, recipe: str = "custom") -> Tokenize
                                 eval_chunks=128)
 
 
-def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 1200) -> TokenizerTrainConfig:
+def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 4000) -> TokenizerTrainConfig:
     """The quickstart's tokenizer: MJX demonstrations from `mint sim demos` (`configs/data.py:sim`),
-    H = 16, scales [1, 2, 4], ch 24, ch_mult (1, 2, 4), one res block, codebook 128 x 16, batch 128,
-    `steps` steps with the 'custom' recipe of `sdat_dummy`.
+    H = 8, scales [1, 2, 4], ch 24, ch_mult (1, 2), one res block, codebook 128 x 16 (EMA, dead codes
+    restarted), batch 64, `steps` steps with the 'custom' recipe of `sdat_dummy`.
+    Why these (2-core CPU, 40 demos per default task, all at the same wall-clock budget):
+      H = 16 / ch_mult (1, 2, 4), batch 128, 800 steps: 26 of 128 codes used, MSE 0.095 / 0.056 / 0.054
+      (x̂_1 / x̂_2 / x̂_3, normalised); the quickstart policy on it reached 3% success.
+      + dead-code restart (codes whose EMA count < 1 move onto batch queries): all 128 codes in use.
+      H = 8 (4 latent steps for 8 actions instead of 16) and batch 64 for 4,000 steps (≈1,150 chunks/s):
+      MSE 0.074 / 0.034 / 0.027.
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
-    Expected: the quickstart's report gives the measured per-scale reconstruction error."""
-    sdat = SDATConfig(horizon=16, layout=LAYOUT, ch=24, ch_mult=(1, 2, 4), num_res_blocks=1,
-                      codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper")
+    Expected: ≈ 0.03 MSE at the last scale after ≈ 4 minutes on 2 CPU cores."""
+    sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
+                      codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper",
+                      dead_code_threshold=1.0)
     optim = OptimConfig(lr=2e-3, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
                         schedule="warmup_cosine", warmup_steps=20, final_lr_factor=0.1)
-    data = data_presets.sim(data_root).replace(actions_only=True, batch_size=128)
+    data = data_presets.sim(data_root).replace(actions_only=True, batch_size=64)
     return TokenizerTrainConfig(name="sdat_sim", recipe=recipe, sdat=sdat, data=data, optim=optim,
-                                steps=steps, log_every=50, checkpoint_every=steps, keep_checkpoints=1,
+                                steps=steps, log_every=100, checkpoint_every=steps, keep_checkpoints=1,
                                 eval_chunks=512)
 
 

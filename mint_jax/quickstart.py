@@ -17,7 +17,7 @@ import pathlib
 import shutil
 import time
 
-DEFAULTS = dict(episodes=40, tokenizer_steps=800, policy_steps=1500, num_envs=96, episodes_per_task=24)
+DEFAULTS = dict(episodes=40, tokenizer_steps=4000, policy_steps=1500, num_envs=96, episodes_per_task=24)
 DUMMY = dict(episodes=2, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
 
 

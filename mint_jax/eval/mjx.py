@@ -298,7 +298,7 @@ class Evaluator:
             "timing": {"compile_and_first_segment_s": compile_s, "run_s": run_s, "timed_control_steps": steps,
                        "envs": int(cfg.total_envs), "envs_per_call": int(self.nb),
                        "env_steps_per_s": env_steps / run_s if run_s else None},
-            # the GIF envs' first episodes: task, length, s1 tokens per step (-1 after the episode)
+            # the GIF envs' first episodes: task, length, the s1 tokens planned at each step
             "recorded": [{"env": i, "task": self.env.tasks[self.task_of_env[i]].name, "length": int(lens[i, 0]),
                           "intent_tokens": tok1[i, :max(int(lens[i, 0]), 0)].tolist()} for i in range(len(frames))],
             "_frames": frames, "_target": target, "_frame_lengths": lens[:len(frames), 0],
