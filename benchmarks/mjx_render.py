@@ -32,9 +32,9 @@ Measurement
     `--budget-s` skips the cases still to run once that many seconds have passed (listed in
     'skipped').
 
-    On the CPU, MJX needs XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (SIM-NOTES: otherwise XLA:CPU
-    compiles it ~500x slower). If JAX's backend is the CPU and the flag is missing, the script
-    re-executes itself with the flag added (--no-reexec to stop that).
+    On the CPU with jax 0.10, MJX needs XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (SIM-NOTES:
+    otherwise XLA:CPU compiles it ~500x slower); `mint_jax/sim/flags.py` adds it before jax is
+    imported, and only for jaxlib < 0.11 (which rejects the flag).
 
     Progress goes to stderr; stdout gets exactly one JSON line. Imports nothing from `mint_jax.data`
     (no TensorFlow).
@@ -63,7 +63,10 @@ import time
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
-CPU_FLAG = "--xla_cpu_use_fusion_emitters=false"
+from mint_jax.sim.flags import cpu_mjx_flags  # noqa: E402  (imports no jax)
+
+cpu_mjx_flags()
+
 K_STATES = 4
 
 
@@ -95,21 +98,8 @@ def parse(argv):
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--min-time", type=float, default=None, help="seconds per timed repeat (default 0.5; 0.1 quick)")
     p.add_argument("--budget-s", type=float, default=None, help="skip remaining cases after this many seconds")
-    p.add_argument("--no-reexec", action="store_true", help="do not re-run with the XLA:CPU flag")
     p.add_argument("--seed", type=int, default=0)
     return p.parse_args(argv)
-
-
-def maybe_reexec(args) -> None:
-    """On the CPU backend without the fusion-emitter flag, run this script again with it."""
-    import jax
-
-    if args.no_reexec or CPU_FLAG in os.environ.get("XLA_FLAGS", "") or jax.default_backend() != "cpu":
-        return
-    env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + CPU_FLAG).strip())
-    log(f"[setup] CPU backend: re-running with XLA_FLAGS={env['XLA_FLAGS']!r}")
-    sys.stdout.flush()
-    os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *sys.argv[1:]], env)
 
 
 def timed(fn, args_, *, warmup: int, repeats: int, min_time: float, label: str) -> dict:
@@ -307,7 +297,6 @@ def bench_warp(args, m, q, mocap, env_counts, results, skipped, out_of_time, ext
 
 def main(argv=None) -> int:
     args = parse(argv)
-    maybe_reexec(args)
     # libraries print to stdout (mjx: "Failed to import warp", Warp's banner): keep stdout for the JSON
     with contextlib.redirect_stdout(sys.stderr):
         result = run(args)
