@@ -40,7 +40,7 @@ def mjx_vs_c(steps: int = 12):
     from mint_jax.sim.env import TabletopEnv, mujoco_c_rollout
 
     env = TabletopEnv("lift")
-    s = env.reset(jax.random.PRNGKey(0))
+    s = jax.jit(env.reset)(jax.random.PRNGKey(0))  # eager, mjx.forward dispatches (and compiles) op by op
     q0 = np.asarray(s.pipeline_state.qpos)
     rng = np.random.default_rng(0)
     ctrls = np.concatenate([q0[:7] + np.cumsum(rng.normal(scale=0.002, size=(steps, 7)), 0),
