@@ -56,8 +56,8 @@ def libero(data_root: str | None = None) -> DataConfig:
 
 def sim(data_root: str | None = None) -> DataConfig:
     """Demonstrations from `mint sim demos` (`$MINT_DATA/mint_sim` by default): the 16-D sim state,
-    language, no cameras (the quickstart's data), chunks of H = 8 (`sdat_sim`). Episodes end just after success, so short ones are
-    'hold'-padded like any other chunk past an episode's end."""
+    language, no cameras (the quickstart's data), chunks of H = 8 (`sdat_sim`). Episodes end just
+    after success, so short ones are 'hold'-padded like any other chunk past an episode's end."""
     r = _root(data_root)
     return DataConfig(datasets=(DatasetSpec(f"{r}/mint_sim"),), horizon=8, batch_size=64, cameras=(),
                       short_episodes="pad", shuffle_buffer=20_000, parallel_reads=4)

@@ -186,9 +186,9 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
     Why these (2-core CPU, 40 demos per default task, all at the same wall-clock budget):
       H = 16 / ch_mult (1, 2, 4), batch 128, 800 steps: 26 of 128 codes used, MSE 0.095 / 0.056 / 0.054
       (x̂_1 / x̂_2 / x̂_3, normalised); the quickstart policy on it reached 3% success.
-      + dead-code restart (codes whose EMA count < 1 move onto batch queries): all 128 codes in use.
+      + dead-code restart (codes whose EMA count < 1 move onto batch queries): 104 codes in use.
       H = 8 (4 latent steps for 8 actions instead of 16) and batch 64 for 4,000 steps (≈1,150 chunks/s):
-      MSE 0.074 / 0.034 / 0.027.
+      MSE 0.074 / 0.034 / 0.027 (0.055 / 0.032 / 0.025 in the measured quickstart, 7.3% success).
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
     Expected: ≈ 0.03 MSE at the last scale after ≈ 4 minutes on 2 CPU cores."""
     sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
