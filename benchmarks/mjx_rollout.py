@@ -80,10 +80,6 @@ def policy_for(quick: bool, dtype: str, which: str = "mint30m"):
     return Policy(pp, tp, pcfg, scfg), n
 
 
-class _Skipped(Exception):
-    pass
-
-
 def timed(fn, carry, repeats: int):
     """(compile + first call s, median s per call, carry)."""
     t0 = time.perf_counter()
@@ -171,17 +167,14 @@ def main():
         out["policy_params"] = n_params
     out["physics"], out["policy"] = {}, {}
     for n in sizes:
-        try:
-            if args.skip_physics:
-                raise _Skipped
-            r = physics(env, n, segment, args.repeats)
-            out["physics"][str(n)] = r
-            log(f"[physics N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
-        except _Skipped:
-            pass
-        except Exception as e:  # e.g. out of memory at the largest N: keep the other figures
-            out["physics"][str(n)] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
-            log(f"[physics N={n}] failed: {e}")
+        if not args.skip_physics:
+            try:
+                r = physics(env, n, segment, args.repeats)
+                out["physics"][str(n)] = r
+                log(f"[physics N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
+            except Exception as e:  # e.g. out of memory at the largest N: keep the other figures
+                out["physics"][str(n)] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+                log(f"[physics N={n}] failed: {e}")
         if policy is None:
             continue
         try:

@@ -185,17 +185,14 @@ def read_demos(path, task_names) -> dict[str, np.ndarray]:
     """{task: (T, 7) actions} of the first episode of each task in a `mint sim demos` dataset (the
     demonstrations `mint eval mjx --inject` injects). Accepts the dataset folder or its `1.0.0`."""
     from mint_jax.data._tf import tfds
+    from mint_jax.data.rlds import open_rlds
 
-    root = pathlib.Path(path)
-    if not (root / "dataset_info.json").exists():
-        root = root / "1.0.0"
-    if not (root / "dataset_info.json").exists():
-        raise ConfigError(f"{path}: no dataset_info.json (expected the output of `mint sim demos`)")
-    builder = tfds.builder_from_directory(str(root))
-    if "task" not in builder.info.features["episode_metadata"]:
+    src = open_rlds(path)  # resolves the version folder, names what is missing or malformed
+    root = src.directory
+    if "task" not in src.features["episode_metadata"]:
         raise ConfigError(f"{root}: episodes carry no episode_metadata/task (not written by `mint sim demos`)")
     want, found = set(task_names), {}
-    for ep in tfds.as_numpy(builder.as_dataset(split="train")):
+    for ep in tfds.as_numpy(src.builder.as_dataset(split=src.split)):
         task = ep["episode_metadata"]["task"].decode()
         if task in want and task not in found:
             found[task] = np.stack([s["action"] for s in ep["steps"]]).astype(np.float32)
