@@ -119,3 +119,41 @@ def siglip_config(path, head: bool = False):
     return SigLIPConfig(width=width, depth=depth, mlp_dim=blk["MlpBlock_0"]["Dense_0"]["kernel"][-1],
                         num_heads=heads, patch=kp, image_size=side * kp,
                         head_dim=img["head"]["kernel"][-1] if head else 0)
+
+
+# ------------------------------------------------------------------------------ MINT-4B init
+def _lookup(tree, keys, root: str):
+    node = tree
+    for i, k in enumerate(keys):
+        if not isinstance(node, dict) or k not in node:
+            raise OpenpiCheckpointError(f"{root}: the checkpoint has no '{'/'.join(keys[:i + 1])}' "
+                                        f"(the model needs '{'/'.join(keys)}')")
+        node = node[k]
+    if isinstance(node, dict):
+        raise OpenpiCheckpointError(f"{root}: '{'/'.join(keys)}' is a subtree in the checkpoint, an array in the model")
+    return node
+
+
+def init_from_openpi(params, path, *, expert: bool = False) -> dict:
+    """MINT-4B params with `PaliGemma/img` and the PaliGemma LLM (expert 0) replaced by a π0.5 / π0
+    checkpoint's, bit for bit (kept in the dtype the checkpoint stores: float32 for π0.5's). With
+    `expert=True` the `_1` action-expert leaves come from the checkpoint too (the expert must then have
+    π0.5's shapes: gemma_300m with adaRMS norms). Everything else (sos, level/code projections) keeps
+    `params`. A missing leaf or a shape mismatch names the path and both shapes."""
+    import jax
+
+    root = f"{params_dir(path)}"
+    src = load_params(path, subtree=("PaliGemma",), dtype=None)
+    flat, treedef = jax.tree_util.tree_flatten_with_path(params["PaliGemma"])
+    leaves = []
+    for kp, old in flat:
+        keys = [str(getattr(k, "key", k)) for k in kp]
+        if keys[0] == "llm" and any(k.endswith("_1") for k in keys[1:]) and not expert:
+            leaves.append(old)
+            continue
+        new = _lookup(src, keys, root + ": PaliGemma")
+        if tuple(np.shape(new)) != tuple(old.shape):
+            raise OpenpiCheckpointError(f"{root}: PaliGemma/{'/'.join(keys)} has shape {tuple(np.shape(new))} in the "
+                                        f"checkpoint, the model needs {tuple(old.shape)}")
+        leaves.append(np.asarray(new))
+    return {**params, "PaliGemma": jax.tree_util.tree_unflatten(treedef, leaves)}

@@ -25,7 +25,7 @@ from mint_jax.errors import MintError
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.decode import SamplingConfig, generate_fn
-from mint_jax.policy.model import MintPolicy
+from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import ObservationError, make_observation
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.tokenizer.model import SDAT
@@ -82,7 +82,7 @@ class Policy:
             raise MintError(f"n_action_steps {n_action_steps} must be in 1..{sdat_cfg.horizon} (the horizon)")
         self.cfg, self.sdat_cfg = cfg, sdat_cfg
         self.params = {"policy": params, "tokenizer": tokenizer_params}
-        self.model, self.sdat = MintPolicy(cfg), SDAT(sdat_cfg)
+        self.model, self.sdat = build_policy(cfg), SDAT(sdat_cfg)
         self.sampling, self.n_action_steps = sampling, n_action_steps
         self._norm = norm_stats
         self._stats = stats_from_asset(norm_stats)

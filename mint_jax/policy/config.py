@@ -16,8 +16,11 @@ from mint_jax.errors import ConfigError
 
 CONDITIONINGS = ("film", "adaln", "none")
 START_TOKENS = ("learned", "cond")
-VISION = ("small", "siglip", "dinov2", "siglip+dinov2", "none")
-TEXT = ("bytes", "bert", "none")
+VISION = ("small", "siglip", "dinov2", "siglip+dinov2", "paligemma", "none")
+TEXT = ("bytes", "bert", "paligemma", "none")
+PROMPT_FORMATS = ("plain", "pi05")
+BACKBONES = ("mint", "paligemma")
+FREEZE = ("none", "vision", "backbone")
 INTENTS = ("codebook", "hidden")
 
 
@@ -28,14 +31,19 @@ class ContextConfig:
     vision:       'small'  a conv encoder trained from scratch (default: needs no downloaded weights),
                   'siglip' / 'dinov2' / 'siglip+dinov2' frozen pretrained ViTs (SigLIP from an openpi
                   checkpoint, DINOv2 from HF safetensors; the pair's patch features are concatenated, as
-                  the paper and OpenVLA do), 'none' no images.
+                  the paper and OpenVLA do), 'paligemma' the MINT-4B backbone's own SigLIP (its tokens
+                  join the Gemma prefix), 'none' no images.
     cameras:      camera names read from the observation's `images` dict, in this order.
     image_size:   (H, W) the encoder takes; observations of another size are an error.
     patch:        the small encoder's total stride (tokens per camera = (H/patch) * (W/patch)).
     vision_width: channels of the small encoder's last stage.
     text:         'bytes'  UTF-8 bytes with a learned embedding (trained from scratch, no weights),
                   'bert'   a frozen BERT-family encoder (HF safetensors + tokenizer.json, e.g. MiniLM-L6),
+                  'paligemma' PaliGemma's SentencePiece tokenizer (text_encoder_path = the .model file;
+                           MINT-4B: the ids go through the Gemma embedder),
                   'none'   no language (MINT-Zero: the instruction is dropped).
+    prompt_format: 'plain' the instruction alone; 'pi05' π0.5's "Task: ..., State: <256-bin state>;\nAction: "
+                  (the normalised state, zero-padded to state_dim, enters as text: MINT-4B / π0.5).
     max_text_len: language tokens kept in the context (longer prompts are an error, not truncated).
     text_tokens:  language tokens join the context prefix (default); False: the instruction enters only
                   through the pooled FiLM/AdaLN condition, a much shorter context (small CPU models).
@@ -51,7 +59,9 @@ class ContextConfig:
     max_text_len: int = 64
     text_tokens: bool = True
     state_dim: int = 8
-    text_encoder_path: str | None = None   # folder with model.safetensors + tokenizer.json ('bert')
+    prompt_format: str = "plain"
+    text_encoder_path: str | None = None   # folder with model.safetensors + tokenizer.json ('bert'), or
+                                            # PaliGemma's tokenizer.model ('paligemma')
     vision_encoder_path: str | None = None  # 'siglip': a π0.5 / PaliGemma openpi checkpoint (its PaliGemma/img);
                                             # `patch` 14 and image_size 224 must match it
     dinov2_path: str | None = None          # 'dinov2': a HF DINOv2 folder (config.json + model.safetensors)
@@ -61,6 +71,10 @@ class ContextConfig:
             raise ConfigError(f"ContextConfig.vision='{self.vision}' is not one of {VISION}")
         if self.text not in TEXT:
             raise ConfigError(f"ContextConfig.text='{self.text}' is not one of {TEXT}")
+        if self.prompt_format not in PROMPT_FORMATS:
+            raise ConfigError(f"ContextConfig.prompt_format='{self.prompt_format}' is not one of {PROMPT_FORMATS}")
+        if self.prompt_format == "pi05" and self.text == "none":
+            raise ConfigError("prompt_format 'pi05' puts the state into the prompt: it needs a text tokenizer")
         if self.vision != "none" and not self.cameras:
             raise ConfigError("ContextConfig.cameras is empty but vision is on")
         h, w = self.image_size
@@ -73,6 +87,8 @@ class ContextConfig:
             raise ConfigError(f"vision '{self.vision}' needs dinov2_path (a HF DINOv2 folder)")
         if self.vision != "none" and (h % self.patch or w % self.patch):
             raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}")
+        if self.text == "paligemma" and not self.text_encoder_path:
+            raise ConfigError("text 'paligemma' needs text_encoder_path (PaliGemma's SentencePiece tokenizer.model)")
         if self.text == "bert" and not self.text_encoder_path:
             raise ConfigError("text 'bert' needs text_encoder_path (a folder with config.json, model.safetensors, "
                               "tokenizer.json)")
@@ -100,6 +116,16 @@ class PolicyConfig:
     intent:       the ensembling intent vector: 'codebook' (E[s1], MINT-4B) or 'hidden' (the final
                   hidden state at the scale-1 positions, MINT-Light).
     label_smoothing: cross-entropy label smoothing.
+    backbone:     'mint' the transformer above (MINT-30M); 'paligemma' MINT-4B (`policy/mint4b.py`): PaliGemma
+                  prefix + a Gemma action expert; width/depth/heads/mlp_dim/conditioning/start_token are then
+                  set by `paligemma` / `expert` and ignored.
+    paligemma:    'pi05' (SigLIP So400m/14 + Gemma-2B, π0.5's sizes) or 'dummy' (the π0.5 tiny fixture's sizes).
+    expert:       the action expert's Gemma variant ('gemma_300m'; 'dummy' with paligemma 'dummy').
+    expert_adarms: the expert uses π0.5's adaRMS norms (one learned condition), so π0.5's own expert
+                  weights load; default plain RMSNorm (a fresh expert, as the paper).
+    remat:        Gemma layer rematerialisation policy (`models/gemma.REMAT_POLICIES`).
+    freeze:       'none' | 'vision' (SigLIP gets no update) | 'backbone' (SigLIP + the PaliGemma LLM; only
+                  the expert and MINT's heads train).
     """
 
     context: ContextConfig = ContextConfig()
@@ -117,8 +143,34 @@ class PolicyConfig:
     intent: str = "hidden"
     label_smoothing: float = 0.0
     dtype: str = "float32"  # compute dtype ('bfloat16' on accelerators); params stay float32
+    backbone: str = "mint"
+    paligemma: str = "pi05"
+    expert: str = "gemma_300m"
+    expert_adarms: bool = False
+    remat: str = "nothing_saveable"
+    freeze: str = "none"
 
     def __post_init__(self):
+        if self.backbone not in BACKBONES:
+            raise ConfigError(f"PolicyConfig.backbone='{self.backbone}' is not one of {BACKBONES}")
+        if self.freeze not in FREEZE:
+            raise ConfigError(f"PolicyConfig.freeze='{self.freeze}' is not one of {FREEZE}")
+        if self.paligemma not in ("pi05", "dummy"):
+            raise ConfigError(f"PolicyConfig.paligemma='{self.paligemma}' is not 'pi05' or 'dummy'")
+        ctx = self.context
+        if self.backbone == "paligemma":
+            if ctx.vision != "paligemma" or ctx.text not in ("paligemma", "bytes"):
+                raise ConfigError(f"backbone 'paligemma' reads images through its own SigLIP and the prompt through "
+                                  f"Gemma: context vision must be 'paligemma' (got '{ctx.vision}') and text "
+                                  f"'paligemma' or 'bytes' (got '{ctx.text}')")
+            if tuple(ctx.image_size) != (224, 224) or ctx.patch != 14:
+                raise ConfigError(f"PaliGemma's SigLIP takes 224x224 images in 14-pixel patches, got image_size "
+                                  f"{ctx.image_size} patch {ctx.patch}")
+        elif ctx.vision == "paligemma" or ctx.text == "paligemma":
+            raise ConfigError("context vision/text 'paligemma' belong to backbone 'paligemma' (MINT-4B)")
+        elif self.freeze != "none":
+            raise ConfigError("freeze 'vision' / 'backbone' applies to backbone 'paligemma' (MINT-30M's "
+                              "pretrained encoders are always frozen)")
         if self.conditioning not in CONDITIONINGS:
             raise ConfigError(f"PolicyConfig.conditioning='{self.conditioning}' is not one of {CONDITIONINGS}")
         if self.start_token not in START_TOKENS:

@@ -31,7 +31,9 @@ import jax.numpy as jnp
 
 from mint_jax.errors import ConfigError
 from mint_jax.policy import sampling as smp
-from mint_jax.policy.model import MintPolicy, init_cache
+from flax import linen as nn
+
+from mint_jax.policy.model import initial_cache
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
 
@@ -75,17 +77,17 @@ def _repeat(tree, n: int):
     return jax.tree.map(lambda x: jnp.repeat(x, n, axis=0), tree)
 
 
-def decode_scales(policy: MintPolicy, sdat: SDAT, params, ctx, rng, sampling: SamplingConfig, forced):
+def decode_scales(policy: nn.Module, sdat: SDAT, params, ctx, rng, sampling: SamplingConfig, forced):
     """Steps 2-3 above from a prefilled context `ctx = (valid_BC, cond_BD, cache)`."""
-    cfg = policy.cfg
+    cfg, m = policy.cfg, type(policy)  # MintPolicy or Mint4BPolicy: the same method names
     valid_BC, cond_BD, cache = ctx
     pp, tp = {"params": params["policy"]}, {"params": params["tokenizer"]}
-    x = policy.apply(pp, cond_BD, method=MintPolicy.start_inputs)
+    x = policy.apply(pp, cond_BD, method=m.start_inputs)
     fhat, idx_list, logits_list, z_list, hid1 = 0.0, [], [], [], None
     keys = jax.random.split(rng, cfg.num_scales)
     for k in range(cfg.num_scales):
-        x = policy.apply(pp, k, x, method=MintPolicy.embed_scale)
-        logits, h, cache = policy.apply(pp, k, x, valid_BC, cond_BD, cache, method=MintPolicy.decode_scale)
+        x = policy.apply(pp, k, x, method=m.embed_scale)
+        logits, h, cache = policy.apply(pp, k, x, valid_BC, cond_BD, cache, method=m.decode_scale)
         idx = smp.sample_tokens(logits, keys[k], method=sampling.method, temperature=sampling.temperature,
                                 top_k=sampling.top_k, top_p=sampling.top_p)
         if k < len(forced):
@@ -96,7 +98,7 @@ def decode_scales(policy: MintPolicy, sdat: SDAT, params, ctx, rng, sampling: Sa
         if k + 1 < cfg.num_scales:
             z = sdat.apply(tp, k, fhat, method=SDAT.scale_input)
             z_list.append(z)
-            x = policy.apply(pp, z, method=MintPolicy.code_inputs)
+            x = policy.apply(pp, z, method=m.code_inputs)
         idx_list.append(idx)
         logits_list.append(logits)
     raw = sdat.apply(tp, fhat, method=SDAT.decode_latent)
@@ -112,17 +114,16 @@ def decode_scales(policy: MintPolicy, sdat: SDAT, params, ctx, rng, sampling: Sa
             "actions": raw_to_actions(sdat.cfg, raw)}
 
 
-def prefill_context(policy: MintPolicy, params, obs):
+def prefill_context(policy: nn.Module, params, obs):
     """Encode the observation and write its keys/values: -> (valid_BC, cond_BD, cache)."""
-    pp = {"params": params["policy"]}
-    ctx_BCD, valid_BC, cond_BD = policy.apply(pp, obs, method=MintPolicy.encode_context)
+    pp, m = {"params": params["policy"]}, type(policy)
+    ctx_BCD, valid_BC, cond_BD = policy.apply(pp, obs, method=m.encode_context)
     b, c = valid_BC.shape
-    cache = init_cache(policy.cfg, b, c)
-    cache = policy.apply(pp, ctx_BCD, valid_BC, cond_BD, cache, method=MintPolicy.prefill)
+    cache = policy.apply(pp, ctx_BCD, valid_BC, cond_BD, initial_cache(policy, b, c), method=m.prefill)
     return valid_BC, cond_BD, cache
 
 
-def generate(policy: MintPolicy, sdat: SDAT, params, obs, rng, *, sampling: SamplingConfig = SamplingConfig(),
+def generate(policy: nn.Module, sdat: SDAT, params, obs, rng, *, sampling: SamplingConfig = SamplingConfig(),
              forced=None):
     """Observation -> dict(idx [K x (B, n_k)], logits [K x (B, n_k, V)], confidence (B,), intent (B, D|Z),
     next_inputs (B, n_2+..+n_K, Z) (the autoregressive inputs of scales 2..K), fhat (B, L', Z),
@@ -145,7 +146,7 @@ def generate(policy: MintPolicy, sdat: SDAT, params, obs, rng, *, sampling: Samp
 
 
 @functools.lru_cache(maxsize=16)
-def generate_fn(policy: MintPolicy, sdat: SDAT, sampling: SamplingConfig = SamplingConfig()):
+def generate_fn(policy: nn.Module, sdat: SDAT, sampling: SamplingConfig = SamplingConfig()):
     """Jitted `(params, obs, rng, forced) -> generate(...)` for one (policy, tokenizer, sampling)."""
     return jax.jit(lambda params, obs, rng, forced=None: generate(policy, sdat, params, obs, rng,
                                                                   sampling=sampling, forced=forced))

@@ -25,7 +25,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from mint_jax.errors import ConfigError
-from mint_jax.policy.model import MintPolicy
 
 STRATEGIES = ("time", "state", "embedding")
 
@@ -104,7 +103,7 @@ def context_embedding(policy, raw_obs) -> np.ndarray:
     fn = policy.__dict__.get("_ctx_embed")
     if fn is None:
         def embed(params, obs):
-            ctx, valid, _ = policy.model.apply({"params": params}, obs, method=MintPolicy.encode_context)
+            ctx, valid, _ = policy.model.apply({"params": params}, obs, method=type(policy.model).encode_context)
             m = valid.astype(jnp.float32)[..., None]
             return jnp.sum(ctx * m, 1) / jnp.maximum(jnp.sum(m, 1), 1.0)
         fn = policy.__dict__["_ctx_embed"] = jax.jit(embed)

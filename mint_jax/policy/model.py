@@ -44,6 +44,23 @@ def init_cache(cfg: PolicyConfig, batch: int, num_context: int):
     return (z, z)
 
 
+def build_policy(cfg: PolicyConfig) -> nn.Module:
+    """The policy module of `cfg.backbone`: MintPolicy ('mint', MINT-30M) or Mint4BPolicy ('paligemma').
+    Both expose the methods `decode.py` and training use (encode_context, start_inputs, embed_scale,
+    code_inputs, head, prefill, decode_scale, __call__)."""
+    if cfg.backbone == "paligemma":
+        from mint_jax.policy.mint4b import Mint4BPolicy
+
+        return Mint4BPolicy(cfg)
+    return MintPolicy(cfg)
+
+
+def initial_cache(policy: nn.Module, batch: int, num_context: int):
+    """What `prefill` takes as its cache: MintPolicy's preallocated buffer, or None for MINT-4B (whose
+    cache is the prefix's keys/values, grown per scale)."""
+    return init_cache(policy.cfg, batch, num_context) if isinstance(policy, MintPolicy) else None
+
+
 class MintPolicy(nn.Module):
     cfg: PolicyConfig
 

@@ -31,12 +31,36 @@ def _wordpiece(path: str):
     return WordPieceTokenizer.from_dir(path)
 
 
-def tokenize_prompts(ctx: ContextConfig, prompts) -> tuple[np.ndarray, np.ndarray]:
-    """Prompts -> (ids (B, max_text_len) int32, mask (B, max_text_len) bool) for the configured text encoder."""
+@functools.lru_cache(maxsize=4)
+def _sentencepiece(path: str, max_len: int):
+    from mint_jax.models.paligemma_prompt import PaligemmaTokenizer
+
+    return PaligemmaTokenizer(path, max_len=max_len)
+
+
+def format_prompts(ctx: ContextConfig, prompts, states=None) -> list[str]:
+    """'plain': the prompts; 'pi05': π0.5's "Task: ..., State: <bins>;\nAction: " (needs the normalised states)."""
+    if ctx.prompt_format == "plain":
+        return list(prompts)
+    from mint_jax.models.paligemma_prompt import sentencepiece_calls
+
+    if states is None:
+        raise ObservationError("prompt_format 'pi05' writes the state into the prompt: the observation has no state")
+    return [sentencepiece_calls(p, s)[0][0] for p, s in zip(prompts, np.asarray(states))]
+
+
+def tokenize_prompts(ctx: ContextConfig, prompts, states=None) -> tuple[np.ndarray, np.ndarray]:
+    """Prompts (and, for prompt_format 'pi05', the normalised states) -> (ids (B, max_text_len) int32,
+    mask (B, max_text_len) bool) for the configured text encoder."""
+    if ctx.text == "paligemma":
+        if not ctx.text_encoder_path:
+            raise ObservationError("text 'paligemma' needs ContextConfig.text_encoder_path (tokenizer.model)")
+        tok = _sentencepiece(ctx.text_encoder_path, ctx.max_text_len)
+        return tok.tokenize_batch(list(prompts), None if ctx.prompt_format == "plain" else np.asarray(states))
     if ctx.text == "bytes":
         from mint_jax.models.byte_text import encode_texts
 
-        return encode_texts(list(prompts), ctx.max_text_len)
+        return encode_texts(format_prompts(ctx, prompts, states), ctx.max_text_len)
     if ctx.text == "bert":
         if not ctx.text_encoder_path:
             raise ObservationError("text encoder 'bert' needs ContextConfig.text_encoder_path (a folder "
@@ -110,7 +134,7 @@ def make_observation(cfg: PolicyConfig, *, images=None, image_masks=None, state=
                                    "MINT-Zero presets take none)")
         if batch is not None and len(prompt) != batch:
             raise ObservationError(f"{len(prompt)} prompts for a batch of {batch}")
-        obs["text_ids"], obs["text_mask"] = tokenize_prompts(ctx, prompt)
+        obs["text_ids"], obs["text_mask"] = tokenize_prompts(ctx, prompt, s)
     if not obs:
         raise ObservationError("empty observation")
     return obs

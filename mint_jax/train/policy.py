@@ -143,22 +143,30 @@ def stats_from_asset(asset):
 
 
 # ------------------------------------------------------------------------------ model pieces
-def frozen_labels(params) -> dict:
-    """Pytree of bools: True under a pretrained encoder (no update, no optimizer state)."""
+def frozen_labels(params, freeze: str = "none") -> dict:
+    """Pytree of bools: True where a parameter gets no update and no optimizer state: MINT-30M's pretrained
+    encoders always; MINT-4B's SigLIP (`freeze='vision'`) or SigLIP + the PaliGemma LLM, i.e. every
+    `PaliGemma/llm` leaf of expert 0 (`freeze='backbone'`: only the `_1` expert and MINT's heads train)."""
     import jax
 
     def is_frozen(path, _):
         keys = [getattr(k, "key", None) for k in path]
-        return any(k in FROZEN_MODULES for k in keys)
+        if any(k in FROZEN_MODULES for k in keys):
+            return True
+        if keys[:1] != ["PaliGemma"] or freeze == "none":
+            return False
+        if keys[1:2] == ["img"]:
+            return True
+        return freeze == "backbone" and not any(str(k).endswith("_1") for k in keys[2:])
 
     return jax.tree_util.tree_map_with_path(is_frozen, params)
 
 
 @functools.lru_cache(maxsize=8)
-def _optimizer(optim: OptimConfig, params_struct: Struct):
+def _optimizer(optim: OptimConfig, params_struct: Struct, freeze: str = "none"):
     from mint_jax.train.optim import make_optimizer
 
-    labels = frozen_labels(params_struct.unflatten())
+    labels = frozen_labels(params_struct.unflatten(), freeze)
     import jax
 
     return make_optimizer(optim, frozen=labels if any(jax.tree.leaves(labels)) else None)
@@ -185,18 +193,18 @@ def _init_fn(pcfg: PolicyConfig):
     import jax
     import jax.numpy as jnp
 
-    from mint_jax.policy.model import MintPolicy
+    from mint_jax.policy.model import build_policy
 
     obs = dummy_observation(pcfg)
     tf_in = jnp.zeros((1, pcfg.num_action_tokens - pcfg.scales[0], pcfg.code_dim), jnp.float32)
-    return jax.jit(lambda key: MintPolicy(pcfg).init(key, obs, tf_in)["params"])
+    return jax.jit(lambda key: build_policy(pcfg).init(key, obs, tf_in)["params"])
 
 
 def init_policy_params(pcfg: PolicyConfig, key, *, load_pretrained: bool = True):
     """Fresh parameters (one jitted init); pretrained frozen encoders are then read from their
     weight files (`load_pretrained`)."""
     params = _init_fn(pcfg)(key)
-    if not load_pretrained:
+    if not load_pretrained or pcfg.backbone == "paligemma":  # MINT-4B: `interop.openpi.init_from_openpi`
         return params
     params, ctx = dict(params), dict(params["context"])
     if pcfg.context.text == "bert":
@@ -238,7 +246,7 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
         return init_policy_params(cfg.policy, init_key, load_pretrained=load_pretrained), train_key
 
     params, train_key = jax.eval_shape(lambda: build(False)) if abstract else build()
-    tx = _optimizer(cfg.optim, struct_of(params))
+    tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
 
     def rest(params):
         return {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": tx.init(params),
@@ -249,10 +257,10 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
     return state
 
 
-def num_params(params, trainable_only: bool = True) -> int:
+def num_params(params, trainable_only: bool = True, freeze: str = "none") -> int:
     import jax
 
-    labels = frozen_labels(params)
+    labels = frozen_labels(params, freeze)
     return int(sum(x.size for x, f in zip(jax.tree.leaves(params), jax.tree.leaves(labels))
                    if not (trainable_only and f)))
 
@@ -331,12 +339,12 @@ def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct:
     import jax.numpy as jnp
     import optax
 
-    from mint_jax.policy.model import MintPolicy
+    from mint_jax.policy.model import build_policy
     from mint_jax.tokenizer.model import SDAT
     from mint_jax.train.optim import apply_updates, ema_update, learning_rate, model_ema_decay
 
-    policy, sdat = MintPolicy(pcfg), SDAT(scfg)
-    tx = _optimizer(optim, params_struct)
+    policy, sdat = build_policy(pcfg), SDAT(scfg)
+    tx = _optimizer(optim, params_struct, pcfg.freeze)
 
     def step(state, tok_params, obs, actions, total_steps):
         rng, drop_key, aug_key = jax.random.split(state["rng"], 3)
@@ -369,11 +377,11 @@ def make_eval_fn(pcfg: PolicyConfig, scfg):
     import jax.numpy as jnp
 
     from mint_jax.policy.decode import GREEDY, generate
-    from mint_jax.policy.model import MintPolicy
+    from mint_jax.policy.model import build_policy
     from mint_jax.tokenizer.api import raw_to_actions
     from mint_jax.tokenizer.model import SDAT
 
-    policy, sdat = MintPolicy(pcfg), SDAT(scfg)
+    policy, sdat = build_policy(pcfg), SDAT(scfg)
     lay = scfg.layout
 
     def fn(params, tok_params, obs, actions):
@@ -509,7 +517,7 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
             return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
         if not resume:
             state = put_state(init_train_state(cfg))
-        n_train = num_params(state["params"])
+        n_train = num_params(state["params"], freeze=cfg.policy.freeze)
         print(f"mint: policy {cfg.name}: {n_train:,} trainable parameters "
               f"({num_params(state['params'], False):,} total)")
 
