@@ -82,14 +82,15 @@ def mesh_put(what: str = "training"):
 
 
 def save_train_state(mgr, state, assets: dict, *, extra: dict | None = None, wait: bool = False) -> int:
-    """Save `state` as one checkpoint step: item `params` = its EMA params (what inference loads),
-    `train_state` = the rest (for --resume), `assets` (JSON), plus `extra` named param trees."""
+    """Save `state` as one checkpoint step: item `params` = its EMA params (what inference loads; the
+    params themselves for a run without EMA), `train_state` = the rest (for --resume), `assets` (JSON),
+    plus `extra` named param trees."""
     import jax
     import orbax.checkpoint as ocp
 
     step = int(jax.device_get(state["step"]))
     train_state = {k: v for k, v in state.items() if k != "ema_params"}
-    items = {"params": ocp.args.StandardSave(state["ema_params"]),
+    items = {"params": ocp.args.StandardSave(state.get("ema_params", state["params"])),
              "train_state": ocp.args.StandardSave(train_state), "assets": ocp.args.JsonSave(assets)}
     items.update({k: ocp.args.StandardSave(v) for k, v in (extra or {}).items()})
     mgr.save(step, args=ocp.args.Composite(**items), force=True)
@@ -104,14 +105,17 @@ def restore_train_state(mgr, target: dict, step: int):
     import orbax.checkpoint as ocp
 
     target = dict(target)
-    ema_target = target.pop("ema_params")
+    ema_target = target.pop("ema_params", None)
     np_like = lambda t: jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), t)  # noqa: E731
+    items = {"train_state": ocp.args.StandardRestore(np_like(target))}
+    if ema_target is not None:
+        items["params"] = ocp.args.StandardRestore(np_like(ema_target))
     try:
-        r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(np_like(ema_target)),
-                                                      train_state=ocp.args.StandardRestore(np_like(target))))
+        r = mgr.restore(step, args=ocp.args.Composite(**items))
     except Exception as e:  # orbax raises many types for a mismatched or damaged checkpoint
         raise TrainError(f"{mgr.directory}/{step}: cannot restore the train state for this config "
                          f"({type(e).__name__}: {e})") from None
     state = dict(r["train_state"])
-    state["ema_params"] = r["params"]
+    if ema_target is not None:
+        state["ema_params"] = r["params"]
     return jax.device_put(state)

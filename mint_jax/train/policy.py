@@ -249,8 +249,10 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
     tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
 
     def rest(params):
-        return {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": tx.init(params),
-                "ema_params": jax.tree_util.tree_map(jnp.array, params)}
+        state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": tx.init(params)}
+        if cfg.optim.model_ema > 0:  # model_ema 0: no EMA copy (MINT-4B: 13 GB of float32 saved)
+            state["ema_params"] = jax.tree_util.tree_map(jnp.array, params)
+        return state
 
     state = jax.eval_shape(rest, params) if abstract else rest(params)
     state["rng"] = train_key
@@ -336,6 +338,15 @@ def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct:
                     donate: bool = False):
     """Jitted (state, tok_params, obs, actions, total_steps) -> (state, metrics)."""
     import jax
+
+    step = train_step_fn(pcfg, scfg, optim, params_struct, augment)
+    return jax.jit(step, donate_argnums=(0,) if donate else ())
+
+
+def train_step_fn(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool):
+    """The pure step (state, tok_params, obs, actions, total_steps) -> (state, metrics), to jit with
+    explicit shardings (`train/sharding.jit_train_step`) or plainly (`make_train_step`)."""
+    import jax
     import jax.numpy as jnp
     import optax
 
@@ -361,13 +372,14 @@ def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct:
         lr = learning_rate(optim, state["step"], total_steps)
         params = apply_updates(state["params"], direction, lr)
         decay = model_ema_decay(optim, state["step"])
-        new = {"step": state["step"] + 1, "params": params, "opt_state": opt_state, "rng": rng,
-               "ema_params": ema_update(state["ema_params"], params, decay)}
+        new = {"step": state["step"] + 1, "params": params, "opt_state": opt_state, "rng": rng}
+        if "ema_params" in state:
+            new["ema_params"] = ema_update(state["ema_params"], params, decay)
         metrics = {"total": loss, "grad_norm": optax.global_norm(grads), "lr": lr}
         metrics.update(scale_accuracy(jnp.argmax(logits, -1), targets, pcfg.scales))
         return new, metrics
 
-    return jax.jit(step, donate_argnums=(0,) if donate else ())
+    return step
 
 
 @functools.lru_cache(maxsize=8)
@@ -555,7 +567,7 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                 rec = log.step(step, metrics, batch_size=len(batch["actions"]))
                 last = rec or last
                 if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
-                    last_eval, _ = evaluate(state["ema_params"])
+                    last_eval, _ = evaluate(state.get("ema_params", state["params"]))
                     log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in last_eval.items()))
                     with open(wd / "eval_metrics.jsonl", "a") as f:
                         f.write(json.dumps({"step": step, **last_eval}) + "\n")
@@ -577,7 +589,7 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                    "last": last, "frames_per_s": tput, "seconds": time.perf_counter() - t_start,
                    "checkpoint": str(wd / "checkpoints" / str(step)), "trainable_params": n_train}
         if ev is not None:
-            m, pred = evaluate(state["ema_params"])
+            m, pred = evaluate(state.get("ema_params", state["params"]))
             out = wd / "eval"
             out.mkdir(exist_ok=True)
             atomic_write_text(out / "metrics.json", json.dumps({"step": step, "num_frames": int(len(ev[1])), **m},

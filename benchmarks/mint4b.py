@@ -1,0 +1,246 @@
+"""MINT-4B speed: inference latency at batch 1 (vision / prefix / per-scale decode / end to end) and the
+training step (time, samples/s, tokens/s, MFU) at the largest batch that fits.
+
+What it measures (random weights: speed does not depend on them; bf16 compute)
+    MINT-4B = SigLIP So400m/14 + Gemma-2B prefix + Gemma-300M action expert (`policy/mint4b.py`), SDAT
+    H = 16, codebook 512 x 32, scales [1, 2, 4] (7 action tokens). Settings:
+        a   openpi's pi05_libero observation: three 224^2 camera slots, the third masked, a 200-token prompt
+        b   two cameras, a 48-token prompt
+    Inference (params cast to bf16, as openpi serves): each program compiled first (never timed), warmed
+    up, then called `--repeats` times one by one with `block_until_ready`; medians:
+        vision      SigLIP on every camera slot
+        prefix      vision + the prompt embedding + the LLM over the prefix (-> KV cache)
+        llm_prefix  the LLM over ready prefix embeddings alone
+        scale_k     one cached decode step of scale k (expert on n_k tokens vs the cache, head, greedy)
+        total       observation -> action chunk (`decode.generate`, greedy, SDAT decoder included)
+    Training (fp32 master params, bf16 compute, AdamW, no EMA copy, Gemma remat `nothing_saveable`,
+    the frozen SDAT encode inside the step, setting b's shapes unless --train-setting): the jitted
+    train step with the state donated, for each batch in --train-batches until one does not fit;
+    model FLOPs from `mint_jax/train/flops.py` (3x forward), MFU against the H100 datasheet peak
+    (989.4 TFLOP/s dense bf16) and against a bf16 matmul measured in the same run.
+
+Run
+    python benchmarks/mint4b.py --what latency              # on the GPU
+    python benchmarks/mint4b.py --what train --train-batches 8,16,32
+    python benchmarks/mint4b.py --quick                     # CPU smoke run at the π0.5 fixture's sizes
+Progress on stderr; stdout gets one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import statistics
+import sys
+import time
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mint_jax.models.paligemma import PaliGemma, prefix_attention, prefix_positions  # noqa: E402
+from mint_jax.policy import decode  # noqa: E402
+from mint_jax.policy.config import ContextConfig, PolicyConfig  # noqa: E402
+from mint_jax.policy.mint4b import Mint4BPolicy, paligemma_config  # noqa: E402
+from mint_jax.tokenizer.config import SDATConfig  # noqa: E402
+from mint_jax.tokenizer.model import SDAT  # noqa: E402
+from mint_jax.train import flops as fl  # noqa: E402
+
+CAMS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
+SETTINGS = {"a": (3, 200, True), "b": (2, 48, False)}  # cameras, prompt tokens, third camera masked
+
+
+def log(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def policy_config(setting: str, quick: bool, dtype: str = "bfloat16", remat: str = "nothing_saveable") -> PolicyConfig:
+    n_cam, n_tok, _ = SETTINGS[setting]
+    ctx = ContextConfig(vision="paligemma", cameras=CAMS[:n_cam], image_size=(224, 224), patch=14, text="bytes",
+                        max_text_len=n_tok, state_dim=32)
+    return PolicyConfig(context=ctx, backbone="paligemma", paligemma="dummy" if quick else "pi05",
+                        expert="dummy" if quick else "gemma_300m", scales=(1, 2, 4), codebook_size=512, code_dim=32,
+                        intent="codebook", dtype=dtype, remat=remat)
+
+
+def observation(cfg: PolicyConfig, setting: str, batch: int, seed: int):
+    rng = np.random.default_rng(seed)
+    ctx = cfg.context
+    masked = SETTINGS[setting][2]
+    vocab = 2048 if cfg.paligemma == "dummy" else 257_152
+    obs = {"images": {c: rng.integers(0, 256, (batch, 224, 224, 3), dtype=np.uint8) for c in ctx.cameras},
+           "image_masks": {c: np.full((batch,), not (masked and i == 2)) for i, c in enumerate(ctx.cameras)},
+           "text_ids": rng.integers(1, vocab, (batch, ctx.max_text_len)).astype(np.int32),
+           "text_mask": np.ones((batch, ctx.max_text_len), bool)}
+    return jax.device_put(obs)
+
+
+def timed(fn, args_list, repeats: int, warmup: int = 3):
+    for i in range(warmup):
+        jax.block_until_ready(fn(*args_list[i % len(args_list)]))
+    ts = []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args_list[i % len(args_list)]))
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def compile_s(fn, *args):
+    t0 = time.perf_counter()
+    fn.lower(*args).compile()
+    return time.perf_counter() - t0
+
+
+def matmul_peak(quick: bool) -> float:
+    n = 1024 if quick else 8192
+    a = jnp.ones((n, n), jnp.bfloat16)
+    f = jax.jit(lambda x: x @ x)
+    t = timed(f, [(a,)], repeats=5 if quick else 20)
+    return 2 * n ** 3 / t
+
+
+def init_params(cfg: PolicyConfig, setting: str):
+    policy = Mint4BPolicy(cfg)
+    obs = observation(cfg, setting, 1, 0)
+    tf_in = jnp.zeros((1, cfg.num_action_tokens - cfg.scales[0], cfg.code_dim), jnp.float32)
+    t0 = time.perf_counter()
+    params = jax.jit(lambda k: policy.init(k, obs, tf_in)["params"])(jax.random.PRNGKey(0))
+    jax.block_until_ready(params)
+    n = sum(x.size for x in jax.tree.leaves(params))
+    log(f"  init {n / 1e9:.3f}B params in {time.perf_counter() - t0:.1f}s")
+    return policy, params, n
+
+
+def latency(setting: str, quick: bool, repeats: int) -> dict:
+    cfg = policy_config(setting, quick)
+    policy, params, n = init_params(cfg, setting)
+    params = jax.tree.map(lambda x: x.astype(jnp.bfloat16), params)  # openpi's serving dtype
+    sdat = SDAT(SDATConfig())
+    tok = jax.jit(sdat.init)(jax.random.PRNGKey(1), jnp.zeros((1, 16, 7)))["params"]
+    full = {"policy": params, "tokenizer": tok}
+    obs = [observation(cfg, setting, 1, s) for s in range(3)]
+    pg = paligemma_config(cfg)
+    pgm = PaliGemma(pg, jnp.bfloat16, cfg.remat)
+    pgp = {"params": params["PaliGemma"]}
+
+    vision = jax.jit(lambda p, o: [pgm.apply(p, jax.numpy.asarray(o["images"][c], jnp.float32) / 127.5 - 1.0,
+                                             method=PaliGemma.embed_images) for c in cfg.context.cameras])
+    prefix = jax.jit(lambda p, o: decode.prefill_context(policy, p, o))
+    ctx0 = policy.apply({"params": params}, obs[0], method=Mint4BPolicy.encode_context)
+    llm_prefix = jax.jit(lambda p, x, v: pgm.apply(p, [x, None], prefix_positions(v), prefix_attention(v),
+                                                   method=PaliGemma.llm_call)[1])
+    total = jax.jit(lambda p, o: decode.generate(policy, sdat, p, o, jax.random.PRNGKey(0), sampling=decode.GREEDY)["actions"])
+    res = {"setting": setting, "params": n, "prefix_tokens": int(ctx0[1].shape[1]),
+           "compile_s": {}, "ms": {}}
+    res["compile_s"]["total"] = compile_s(total, full, obs[0])
+    res["ms"]["total"] = 1e3 * timed(total, [(full, o) for o in obs], repeats)
+    log(f"  [{setting}] total {res['ms']['total']:.2f} ms (compile {res['compile_s']['total']:.0f}s)")
+    res["ms"]["vision"] = 1e3 * timed(vision, [(pgp, o) for o in obs], repeats)
+    res["ms"]["prefix"] = 1e3 * timed(prefix, [(full, o) for o in obs], repeats)
+    res["ms"]["llm_prefix"] = 1e3 * timed(llm_prefix, [(pgp, ctx0[0], ctx0[1])], repeats)
+    valid, cond, cache = prefix(full, obs[0])
+    x = policy.apply({"params": params}, cond, method=Mint4BPolicy.start_inputs)
+    for k in range(cfg.num_scales):
+        xk = policy.apply({"params": params}, k, x if k == 0 else
+                          jnp.zeros((1, cfg.scales[k], x.shape[-1]), x.dtype), method=Mint4BPolicy.embed_scale)
+        step = jax.jit(lambda p, xk, v, c, cache, k=k: jnp.argmax(policy.apply(
+            {"params": p}, k, xk, v, c, cache, method=Mint4BPolicy.decode_scale)[0], -1))
+        res["ms"][f"scale_{k + 1}"] = 1e3 * timed(step, [(params, xk, valid, cond, cache)], repeats)
+        cache = policy.apply({"params": params}, k, xk, valid, cond, cache, method=Mint4BPolicy.decode_scale)[2]
+    log(f"  [{setting}] " + " ".join(f"{k} {v:.2f}" for k, v in res["ms"].items()))
+    prefix_flops = fl.siglip_forward_flops(pg.siglip, len(cfg.context.cameras)) + fl.gemma_forward_flops(
+        pg.experts[:1], (res["prefix_tokens"],))
+    res["prefix_tflops"] = prefix_flops / 1e12
+    res["prefix_tflop_per_s"] = prefix_flops / (res["ms"]["prefix"] / 1e3) / 1e12
+    return res
+
+
+def train(setting: str, quick: bool, batches, repeats: int, budget_s: float) -> list:
+    from mint_jax.train.common import struct_of
+    from mint_jax.train.optim import OptimConfig
+    from mint_jax.train.policy import _optimizer, train_step_fn
+
+    cfg = policy_config(setting, quick, remat="nothing_saveable")
+    pg = paligemma_config(cfg)
+    policy, params, n = init_params(cfg, setting)
+    scfg = SDATConfig()
+    tok = jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, 16, 7)))["params"]
+    optim = OptimConfig(lr=2.5e-4, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=1.0, schedule="warmup_cosine",
+                        warmup_steps=1000, final_lr_factor=0.01, model_ema=0.0)
+    struct = struct_of(params)
+    tx = _optimizer(optim, struct)
+    state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": jax.jit(tx.init)(params),
+             "rng": jax.random.PRNGKey(0)}
+    step = jax.jit(train_step_fn(cfg, scfg, optim, struct, False), donate_argnums=(0,))
+    out, t_start = [], time.perf_counter()
+    n_cam, n_tok, _ = SETTINGS[setting]
+    for b in batches:
+        if time.perf_counter() - t_start > budget_s:
+            log(f"  train: time budget spent before batch {b}")
+            break
+        obs = observation(cfg, setting, b, 0)
+        actions = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (b, 16, 7)), jnp.float32)
+        try:
+            t0 = time.perf_counter()
+            state, m = step(state, tok, obs, actions, np.int32(30_000))
+            jax.block_until_ready(m)
+            first = time.perf_counter() - t0
+            ts = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                state, m = step(state, tok, obs, actions, np.int32(30_000))
+                jax.block_until_ready(m)
+                ts.append(time.perf_counter() - t0)
+        except Exception as e:  # XlaRuntimeError RESOURCE_EXHAUSTED: the batch does not fit
+            log(f"  train batch {b}: {type(e).__name__}: {str(e)[:200]}")
+            out.append({"batch": b, "fits": False, "error": str(e)[:300]})
+            break
+        t = statistics.median(ts)
+        f = fl.train_step_flops(fl.mint4b_forward_flops(pg, n_cam, n_tok, cfg.num_action_tokens, 512, 32, b))
+        mem = jax.local_devices()[0].memory_stats() or {}
+        rec = {"batch": b, "fits": True, "step_s": t, "first_call_s": first, "samples_per_s": b / t,
+               "tokens_per_s": b * (n_cam * 256 + n_tok + cfg.num_action_tokens) / t, "model_tflops": f / 1e12,
+               "mfu_datasheet": fl.mfu(f, t), "peak_bytes": mem.get("peak_bytes_in_use"),
+               "loss": float(m["total"])}
+        log(f"  train batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
+            f"MFU {rec['mfu_datasheet']:.3f}, peak {(rec['peak_bytes'] or 0) / 2**30:.1f} GiB")
+        out.append(rec)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--what", default="latency,train")
+    ap.add_argument("--settings", default="a,b")
+    ap.add_argument("--train-setting", default="b")
+    ap.add_argument("--train-batches", default="8,16,32")
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--train-budget-s", type=float, default=400.0)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    what = args.what.split(",")
+    res = {"benchmark": "mint4b", "device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
+           "jax": jax.__version__, "python": platform.python_version(), "quick": args.quick}
+    res["matmul_bf16_tflop_per_s"] = matmul_peak(args.quick) / 1e12
+    log(f"bf16 matmul: {res['matmul_bf16_tflop_per_s']:.0f} TFLOP/s")
+    if "latency" in what:
+        res["latency"] = {s: latency(s, args.quick, 5 if args.quick else args.repeats) for s in args.settings.split(",")}
+        for s, r in res["latency"].items():
+            r["prefix_mfu_measured_peak"] = r["prefix_tflop_per_s"] / res["matmul_bf16_tflop_per_s"]
+    if "train" in what:
+        batches = [int(b) for b in args.train_batches.split(",")]
+        res["train"] = train(args.train_setting, args.quick, batches, 2 if args.quick else 5, args.train_budget_s)
+        for r in res["train"]:
+            if r.get("fits"):
+                r["mfu_measured_peak"] = r["model_tflops"] / r["step_s"] / res["matmul_bf16_tflop_per_s"]
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
