@@ -144,7 +144,74 @@ def mint30m_sim_dummy(data_root: str | None = None) -> PolicyTrainConfig:
                                                     policy=_sim_policy(32, 1, 2, 64, 128, 16), eval_batch=32)
 
 
+# ------------------------------------------------------------------------------ MINT-4B
+def mint4b_optim(steps: int) -> OptimConfig:
+    """REF's 4B optimiser: AdamW lr 2.5e-4, betas (0.9, 0.95), wd 0.01, clip 1.0, 1000 warm-up steps, cosine
+    to 2.5e-6 (final factor 0.01). No parameter EMA copy (13 GB of float32 at 4B; REF keeps none)."""
+    return OptimConfig(lr=2.5e-4, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=1.0, schedule="warmup_cosine",
+                       warmup_steps=min(1000, steps // 10), warmup_start_factor=0.0, final_lr_factor=0.01,
+                       model_ema=0.0)
+
+
+def mint4b_policy(paligemma: str = "pi05", *, cameras=("primary", "wrist"), tokenizer_model: str | None = None,
+                  **kw) -> PolicyConfig:
+    """PaliGemma (SigLIP So400m/14 + Gemma-2B) + Gemma-300M expert, π0.5's prompt with the 256-bin state
+    (state padded to 32, as openpi), up to 200 prompt tokens, SDAT codebook 512 x 32, scales 1/2/4,
+    greedy decoding and codebook intent (REF's 4B), bf16 compute with float32 params."""
+    text = "paligemma" if tokenizer_model else "bytes"
+    ctx = ContextConfig(vision="paligemma", cameras=tuple(cameras), image_size=(224, 224), patch=14, text=text,
+                        text_encoder_path=tokenizer_model, max_text_len=200, state_dim=32, prompt_format="pi05")
+    return PolicyConfig(context=ctx, backbone="paligemma", paligemma=paligemma,
+                        expert="gemma_300m" if paligemma == "pi05" else "dummy", scales=(1, 2, 4),
+                        codebook_size=512, code_dim=32, intent="codebook", start_token="learned",
+                        dtype="bfloat16", **kw)
+
+
+def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-4B pretraining on BridgeData V2 (SDAT `sdat_bridge` must match: its codebook 1024 x 64 -> set the
+    tokenizer preset to 512 x 32 or retrain; the policy checks and names any mismatch).
+
+    Run: `mint train policy --config mint4b_bridge --workdir runs/mint4b_bridge --tokenizer runs/sdat_bridge
+    --init-from-openpi $MINT_WEIGHTS/pi05_base` (PaliGemma's tokenizer at
+    `$MINT_WEIGHTS/paligemma_tokenizer.model`). Batch 256, 100k steps. Hardware: a multi-GPU host or a pod
+    (FSDP over `train/sharding.py`'s mesh; 4B params + AdamW = 54 GB of float32 state before activations).
+    Expected: not measured here (the paper pretrains on Bridge and reports downstream success, no loss target)."""
+    data = data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224))
+    pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
+    return PolicyTrainConfig(name="mint4b_bridge", policy=pol, data=data, optim=mint4b_optim(100_000),
+                             tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000, eval_every=5_000,
+                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"))
+
+
+def mint4b_libero(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-4B fine-tuning on the four LIBERO suites from π0.5 (REF's README run: 100k steps, batch 16 x 2
+    GPUs = 32, from pi05_base). Run: `mint train policy --config mint4b_libero --workdir runs/mint4b_libero
+    --tokenizer runs/sdat_libero --init-from-openpi $MINT_WEIGHTS/pi05_base`. Hardware: >= 2 x 80 GB GPUs.
+    Expected: not measured here (the paper reports 98.7% average LIBERO success for MINT-4B)."""
+    data = data_presets.libero(data_root).replace(batch_size=32, image_size=(224, 224))
+    pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
+    return PolicyTrainConfig(name="mint4b_libero", policy=pol, data=data, optim=mint4b_optim(100_000),
+                             tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000, eval_every=5_000,
+                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"))
+
+
+def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-4B at Gemma `dummy` widths (the π0.5 tiny fixture's sizes: SigLIP width 32 x 2 layers, Gemma 64 x 4
+    layers for both experts, vocab 2048; byte-level prompt ids, π0.5's prompt format), the LIBERO fixture at
+    224^2, H = 8 with `sdat_dummy` (codebook 64 x 8), batch 4, 20 steps; runs on CPU.
+    Run: `mint train tokenizer --config sdat_dummy --workdir /tmp/sdat_dummy` then `mint train policy --config
+    mint4b_dummy --workdir /tmp/mint4b_dummy --tokenizer /tmp/sdat_dummy [--init-from-openpi
+    ../shared/fixtures/openpi_pi05_tiny/pi05_tiny_base]`. Expected: the loss falls (tests/test_mint4b_train.py)."""
+    data = data_presets.dummy(data_root).replace(batch_size=4, image_size=(224, 224))
+    pol = mint4b_policy("dummy").replace(codebook_size=64, code_dim=8, dtype="float32")
+    pol = pol.replace(context=dataclasses.replace(pol.context, max_text_len=160, state_dim=8))
+    optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.0, grad_clip=1.0, schedule="constant", model_ema=0.0)
+    return PolicyTrainConfig(name="mint4b_dummy", policy=pol, data=data, optim=optim, tokenizer=None, steps=20,
+                             log_every=5, checkpoint_every=20, eval_every=0, eval_batch=8, augment=False)
+
+
 PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
+    "mint4b_bridge": mint4b_bridge, "mint4b_libero": mint4b_libero, "mint4b_dummy": mint4b_dummy,
     "mint30m_sim": mint30m_sim, "mint30m_sim_dummy": mint30m_sim_dummy,
     "mint30m_libero": mint30m_libero, "mint30m_libero_paper": mint30m_libero_paper,
     "mint30m_zero_libero": mint30m_zero_libero,

@@ -160,3 +160,29 @@ def test_bad_tokenizer_and_flags(tmp_path, tokenizer_dir, capsys):
     assert not (tmp_path / "w").exists()
     assert main(["train", "policy", "--config", "nope", "--workdir", str(tmp_path / "x")]) == 2
     assert "unknown policy preset 'nope'" in capsys.readouterr().err
+
+
+def test_mint4b_dummy_cli_from_openpi(tmp_path, tokenizer_dir):
+    """`mint train policy --config mint4b_dummy --init-from-openpi ... --freeze vision`: trains, the frozen
+    SigLIP stays bit-identical to the π0.5 checkpoint, and the inference API loads the result."""
+    from mint_jax.cli import main
+    from mint_jax.interop.openpi import load_params
+    from mint_jax.policy.api import Policy
+    from tests.fixtures import fixture_path
+
+    pi05 = fixture_path("openpi_pi05_tiny", "pi05_tiny_base")
+    wd = tmp_path / "m4b"
+    assert main(["train", "policy", "--config", "mint4b_dummy", "--workdir", str(wd), "--tokenizer", str(tokenizer_dir),
+                 "--data-root", _root(), "--steps", "3", "--log-every", "1", "--no-progress",
+                 "--init-from-openpi", str(pi05), "--freeze", "vision"]) == 0
+    recs = [json.loads(x) for x in (wd / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in recs] == [1, 2, 3] and all(np.isfinite(r["total"]) for r in recs)
+    p = Policy.load(wd)
+    src = load_params(pi05, subtree=("PaliGemma", "img"), dtype=None)
+    got = p.params["policy"]["PaliGemma"]["img"]
+    np.testing.assert_array_equal(np.asarray(got["embedding"]["kernel"]), src["embedding"]["kernel"])
+    rng = np.random.default_rng(0)
+    img = lambda: rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)  # noqa: E731
+    a = p.infer({"images": {"primary": img(), "wrist": img()}, "state": rng.normal(size=8).astype(np.float32),
+                 "prompt": "put the bowl on the plate"})
+    assert a.shape == (7,) and np.isfinite(a).all()

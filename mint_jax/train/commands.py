@@ -68,7 +68,17 @@ def _policy_config(args):
     if args.dataset:
         cfg = cfg.with_datasets(args.dataset)
     over = _overrides(args, cfg, ("steps", "seed", "checkpoint_every", "log_every", "eval_every"))
-    return cfg.replace(**over) if over else cfg
+    cfg = cfg.replace(**over) if over else cfg
+    if getattr(args, "init_from_openpi", None):
+        cfg = cfg.replace(init_from_openpi=args.init_from_openpi)
+    if getattr(args, "no_openpi_init", False):
+        cfg = cfg.replace(init_from_openpi=None, expert_from_openpi=False)
+    if getattr(args, "expert_from_openpi", False):
+        pol = cfg.policy if cfg.policy.expert_adarms else cfg.policy.replace(expert_adarms=True)
+        cfg = cfg.replace(policy=pol, expert_from_openpi=True)
+    if getattr(args, "freeze", None):
+        cfg = cfg.replace(policy=cfg.policy.replace(freeze=args.freeze))
+    return cfg
 
 
 def cmd_train_policy(args) -> int:
@@ -123,4 +133,12 @@ def register(sub) -> None:
                    "(default: the preset's)")
     _common(p)
     p.add_argument("--eval-every", type=int, metavar="K", help="held-batch greedy evaluation every K steps")
+    g = p.add_argument_group("MINT-4B (presets mint4b_*)")
+    g.add_argument("--init-from-openpi", metavar="DIR", help="π0.5 / π0 openpi checkpoint (released `<dir>/params` "
+                   "or training `<step>/params`) for SigLIP + the PaliGemma LLM")
+    g.add_argument("--no-openpi-init", action="store_true", help="random backbone (ignore the preset's checkpoint)")
+    g.add_argument("--expert-from-openpi", action="store_true",
+                   help="also initialise the action expert from the checkpoint (π0.5's adaRMS expert)")
+    g.add_argument("--freeze", choices=("none", "vision", "backbone"),
+                   help="freeze SigLIP ('vision') or SigLIP + the PaliGemma LLM ('backbone')")
     p.set_defaults(func=cmd_train_policy)

@@ -57,6 +57,9 @@ class PolicyTrainConfig:
     augment:      random shift + brightness/contrast jitter of the images inside the step.
     eval_every:   steps between held-batch evaluations (0: only at the end).
     eval_batch:   chunks in the held evaluation batch (the first of an unshuffled pass).
+    init_from_openpi: MINT-4B: a π0.5 / π0 openpi checkpoint whose SigLIP + PaliGemma LLM initialise the
+                  backbone (`interop/openpi.init_from_openpi`; CLI `--init-from-openpi`, `--no-openpi-init`).
+    expert_from_openpi: also take the action expert from it (needs `expert_adarms`, π0.5's expert shapes).
     """
 
     name: str
@@ -72,8 +75,14 @@ class PolicyTrainConfig:
     eval_batch: int = 64
     augment: bool = True
     seed: int = 0
+    init_from_openpi: str | None = None
+    expert_from_openpi: bool = False
 
     def __post_init__(self):
+        if (self.init_from_openpi or self.expert_from_openpi) and self.policy.backbone != "paligemma":
+            raise ConfigError("init_from_openpi / expert_from_openpi initialise MINT-4B (backbone 'paligemma')")
+        if self.expert_from_openpi and not self.init_from_openpi:
+            raise ConfigError("expert_from_openpi needs init_from_openpi (the checkpoint to read)")
         for name in ("steps", "log_every", "checkpoint_every", "keep_checkpoints"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -243,7 +252,14 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
 
     def build(load_pretrained=True):
         init_key, train_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
-        return init_policy_params(cfg.policy, init_key, load_pretrained=load_pretrained), train_key
+        params = init_policy_params(cfg.policy, init_key, load_pretrained=load_pretrained)
+        if load_pretrained and cfg.init_from_openpi:
+            from mint_jax.interop.openpi import init_from_openpi
+
+            params = init_from_openpi(params, cfg.init_from_openpi, expert=cfg.expert_from_openpi)
+            print(f"mint: backbone initialised from {cfg.init_from_openpi}"
+                  + (" (and the action expert)" if cfg.expert_from_openpi else ""))
+        return params, train_key
 
     params, train_key = jax.eval_shape(lambda: build(False)) if abstract else build()
     tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
