@@ -3,6 +3,7 @@
     mint data inspect --dataset DIR [--json] [--plot PNG]
     mint data stats   --dataset DIR [--dataset DIR ...] --out norm_stats.json
     mint convert sdat-torch --state-dict PATH --config PATH.json --out CKPT_DIR
+    mint convert openpi --checkpoint DIR --out CKPT_DIR [--config mint4b_libero] [--expert-from-checkpoint]
     mint tokenizer encode --checkpoint CKPT_DIR --actions IN.npy --out OUT.npz
     mint tokenizer decode --checkpoint CKPT_DIR --tokens IN.npz --out OUT.npz
     mint train tokenizer --config NAME --workdir DIR [--steps N] [--resume | --overwrite]
@@ -115,7 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
     from mint_jax.train import commands as train_commands
 
     convert = sub.add_parser("convert", help="convert checkpoints of other implementations")
-    tokenizer_commands.register_convert(convert.add_subparsers(dest="convert_command", required=True))
+    convert_sub = convert.add_subparsers(dest="convert_command", required=True)
+    tokenizer_commands.register_convert(convert_sub)
+    from mint_jax.interop import commands as interop_commands
+
+    interop_commands.register_convert(convert_sub)
     tok = sub.add_parser("tokenizer", help="encode action chunks to SDAT tokens, decode tokens to actions")
     tokenizer_commands.register_tokenizer(tok.add_subparsers(dest="tokenizer_command", required=True))
     train = sub.add_parser("train", help="train the tokenizer or a policy")

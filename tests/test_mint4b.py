@@ -183,3 +183,34 @@ def test_train_steps_reduce_loss(tok_params):
     assert np.isfinite(losses).all() and losses[-1] < losses[0] * 0.7, losses
     np.testing.assert_array_equal(state["params"]["PaliGemma"]["img"]["embedding"]["kernel"],
                                   params["PaliGemma"]["img"]["embedding"]["kernel"])  # frozen
+
+
+def test_convert_openpi_cli(fx, tmp_path):
+    """`mint convert openpi`: backbone leaves bit-identical, readable by load_params / --init-from-openpi,
+    existing output refused, a non-openpi folder named."""
+    import json
+
+    from mint_jax.cli import main
+
+    out = tmp_path / "m4b_init"
+    args = ["convert", "openpi", "--checkpoint", str(fx / "checkpoints/pi05_tiny_fixture/fixture/0"), "--out",
+            str(out), "--config", "mint4b_dummy"]
+    assert main(args) == 0
+    got = load_params(out, dtype=None)
+    src = load_params(fx / "pi05_tiny_base", dtype=None)["PaliGemma"]
+    for kp, leaf in jax.tree_util.tree_flatten_with_path(src)[0]:
+        keys = [k.key for k in kp]
+        if keys[0] == "llm" and any(k.endswith("_1") for k in keys[1:]):
+            continue  # the expert is fresh
+        mine = got["PaliGemma"]
+        for k in keys[:-1]:
+            mine = mine[k]
+        np.testing.assert_array_equal(mine[keys[-1]], leaf)
+        assert mine[keys[-1]].dtype == leaf.dtype
+    assert {"sos", "level_embedding", "code_in_proj", "code_out_proj"} <= set(got)
+    meta = json.loads((out / "mint_config.json").read_text())
+    assert meta["policy_config"]["backbone"] == "paligemma" and meta["params_from_checkpoint"] > 0
+    assert (out / "assets").is_dir()
+    assert main(args) == 2  # exists: refused with a one-line error
+    assert main(["convert", "openpi", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "x"),
+                 "--config", "mint4b_dummy"]) == 2
