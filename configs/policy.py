@@ -180,7 +180,7 @@ def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
     return PolicyTrainConfig(name="mint4b_bridge", policy=pol, data=data, optim=mint4b_optim(100_000),
                              tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000, eval_every=5_000,
-                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"))
+                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"), fsdp=-1)
 
 
 def mint4b_libero(data_root: str | None = None) -> PolicyTrainConfig:
@@ -192,7 +192,7 @@ def mint4b_libero(data_root: str | None = None) -> PolicyTrainConfig:
     pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
     return PolicyTrainConfig(name="mint4b_libero", policy=pol, data=data, optim=mint4b_optim(100_000),
                              tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000, eval_every=5_000,
-                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"))
+                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"), fsdp=-1)
 
 
 def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:

@@ -33,3 +33,39 @@ def test_dummy_losses_on_2x4_mesh_equal_one_device():
     r = _run("--check-losses", "--mesh", "2x4", "--steps", "3")
     assert r["2x4"]["sharded_param_leaves"] > 20 and r["one_device"]["sharded_param_leaves"] == 0
     assert r["max_rel_diff"] < 1e-5, r
+
+
+def test_mint_train_policy_fsdp_equals_data_parallel(tmp_path):
+    """`mint train policy --config mint4b_dummy --fsdp 4` on 4 fake devices: the state is sharded and the
+    per-step losses equal the data-parallel run's (`--fsdp 1`, replicated state)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from configs.tokenizer import get_preset as tokenizer_preset
+    from mint_jax.data import open_dataset
+    from mint_jax.data.stats import compute_norm_stats
+    from mint_jax.tokenizer.checkpoint import save_tokenizer
+    from mint_jax.tokenizer.model import SDAT
+    from mint_jax.train.tokenizer import norm_stats_asset
+    from tests.fixtures import fixtures_root, rlds_path
+
+    rlds_path("libero_10_no_noops")
+    root = str(fixtures_root() / "rlds")
+    tcfg = tokenizer_preset("sdat_dummy", data_root=root)
+    stats = compute_norm_stats([open_dataset(s) for s in tcfg.data.datasets], progress=False)
+    tok = tmp_path / "sdat"
+    save_tokenizer(tok, jax.jit(SDAT(tcfg.sdat).init)(jax.random.PRNGKey(0), jnp.zeros((1, 8, 7)))["params"],
+                   tcfg.sdat, norm_stats=norm_stats_asset(tcfg, stats), source={"kind": "test"})
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "CUDA_VISIBLE_DEVICES": ""}
+    losses = {}
+    for n in (1, 4):
+        wd = tmp_path / f"fsdp{n}"
+        cmd = [sys.executable, "-c", "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))",
+               "train", "policy", "--config", "mint4b_dummy", "--workdir", str(wd), "--tokenizer", str(tok),
+               "--data-root", root, "--steps", "2", "--log-every", "1", "--no-progress", "--fsdp", str(n)]
+        p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, cwd=REPO_ROOT)
+        assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+        assert ("FSDP mesh {'data': 1, 'fsdp': 4}" in p.stdout) == (n == 4)
+        losses[n] = [json.loads(x)["total"] for x in (wd / "metrics.jsonl").read_text().splitlines()]
+    np.testing.assert_allclose(losses[4], losses[1], rtol=1e-5)

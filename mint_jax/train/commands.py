@@ -76,6 +76,8 @@ def _policy_config(args):
     if getattr(args, "expert_from_openpi", False):
         pol = cfg.policy if cfg.policy.expert_adarms else cfg.policy.replace(expert_adarms=True)
         cfg = cfg.replace(policy=pol, expert_from_openpi=True)
+    if getattr(args, "fsdp", None) is not None:
+        cfg = cfg.replace(fsdp=args.fsdp)
     if getattr(args, "freeze", None):
         cfg = cfg.replace(policy=cfg.policy.replace(freeze=args.freeze))
     return cfg
@@ -139,6 +141,8 @@ def register(sub) -> None:
     g.add_argument("--no-openpi-init", action="store_true", help="random backbone (ignore the preset's checkpoint)")
     g.add_argument("--expert-from-openpi", action="store_true",
                    help="also initialise the action expert from the checkpoint (π0.5's adaRMS expert)")
+    p.add_argument("--fsdp", type=int, metavar="N", help="shard params + optimizer state over N local devices "
+                   "(-1: all; 1: data parallel, replicated state); default: the preset's")
     g.add_argument("--freeze", choices=("none", "vision", "backbone"),
                    help="freeze SigLIP ('vision') or SigLIP + the PaliGemma LLM ('backbone')")
     p.set_defaults(func=cmd_train_policy)

@@ -60,6 +60,9 @@ class PolicyTrainConfig:
     init_from_openpi: MINT-4B: a π0.5 / π0 openpi checkpoint whose SigLIP + PaliGemma LLM initialise the
                   backbone (`interop/openpi.init_from_openpi`; CLI `--init-from-openpi`, `--no-openpi-init`).
     expert_from_openpi: also take the action expert from it (needs `expert_adarms`, π0.5's expert shapes).
+    fsdp:         1: data parallel (state replicated on every local device, batch split); N > 1 or -1 (all local
+                  devices): a (data, fsdp) mesh (`train/sharding.py`), parameters and optimizer state sharded over
+                  `fsdp`, created sharded (never whole on one device), the step jitted with explicit shardings.
     """
 
     name: str
@@ -77,8 +80,11 @@ class PolicyTrainConfig:
     seed: int = 0
     init_from_openpi: str | None = None
     expert_from_openpi: bool = False
+    fsdp: int = 1
 
     def __post_init__(self):
+        if self.fsdp == 0 or self.fsdp < -1:
+            raise ConfigError(f"fsdp must be -1 (all local devices) or >= 1, got {self.fsdp}")
         if (self.init_from_openpi or self.expert_from_openpi) and self.policy.backbone != "paligemma":
             raise ConfigError("init_from_openpi / expert_from_openpi initialise MINT-4B (backbone 'paligemma')")
         if self.expert_from_openpi and not self.init_from_openpi:
@@ -200,12 +206,12 @@ def dummy_observation(pcfg: PolicyConfig, batch: int = 1) -> dict:
 @functools.lru_cache(maxsize=8)
 def _init_fn(pcfg: PolicyConfig):
     import jax
-    import jax.numpy as jnp
 
     from mint_jax.policy.model import build_policy
 
     obs = dummy_observation(pcfg)
-    tf_in = jnp.zeros((1, pcfg.num_action_tokens - pcfg.scales[0], pcfg.code_dim), jnp.float32)
+    # numpy, not jnp: this cached closure may first be built under a trace (eval_shape / an outer jit)
+    tf_in = np.zeros((1, pcfg.num_action_tokens - pcfg.scales[0], pcfg.code_dim), np.float32)
     return jax.jit(lambda key: build_policy(pcfg).init(key, obs, tf_in)["params"])
 
 
@@ -496,6 +502,75 @@ def plot_actions(path, true_BHA, pred_BHA, n: int = 4):
     plt.close(fig)
 
 
+# ------------------------------------------------------------------------------ FSDP placement
+class FsdpPlacement:
+    """The (data, fsdp) mesh over the local devices and everything placed on it: state shardings from the
+    abstract train state, batches split over both axes, the sharded init and the sharded train step."""
+
+    def __init__(self, cfg: PolicyTrainConfig):
+        import jax
+
+        from mint_jax.train import sharding as sh
+
+        if jax.process_count() > 1:
+            raise TrainError("multi-host FSDP training is not implemented yet (issue: cluster training)")
+        devices = jax.local_devices()
+        self.mesh = sh.make_mesh(data=-1, fsdp=len(devices) if cfg.fsdp == -1 else cfg.fsdp, devices=devices)
+        self.abstract = init_train_state(cfg, abstract=True)
+        self.shardings = sh.param_shardings(self.abstract, self.mesh)
+        self.batch = sh.batch_sharding(self.mesh)
+        self.cfg, self.sh = cfg, sh
+
+    def put_state(self, state):
+        import jax
+
+        return jax.device_put(state, self.shardings)
+
+    def put_batch(self, tree):
+        import jax
+
+        return jax.device_put(tree, self.batch)
+
+    def init_state(self):
+        """The fresh train state, created sharded: the params by a jitted init with out_shardings (or read
+        from the openpi checkpoint on the host and placed shard by shard), the optimizer state likewise."""
+        import jax
+        import jax.numpy as jnp
+
+        cfg, sh = self.cfg, self.sh
+        init_key, train_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
+        p_sh = self.shardings["params"]
+        if cfg.init_from_openpi:
+            from mint_jax.interop.openpi import mint4b_params_from_openpi
+
+            params = jax.device_put(mint4b_params_from_openpi(cfg.policy, cfg.init_from_openpi, init_key,
+                                                              expert=cfg.expert_from_openpi), p_sh)
+            print(f"mint: backbone initialised from {cfg.init_from_openpi}"
+                  + (" (and the action expert)" if cfg.expert_from_openpi else ""))
+        else:
+            with sh.use_mesh(self.mesh):
+                params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False),
+                                 out_shardings=p_sh)(init_key)
+        tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
+        state = {"step": jax.device_put(jnp.zeros((), jnp.int32), self.shardings["step"]), "params": params,
+                 "opt_state": jax.jit(tx.init, out_shardings=self.shardings["opt_state"])(params),
+                 "rng": jax.device_put(train_key, self.shardings["rng"])}
+        if "ema_params" in self.abstract:
+            state["ema_params"] = jax.jit(lambda p: jax.tree.map(jnp.array, p),
+                                          out_shardings=self.shardings["ema_params"])(params)
+        return state
+
+    def train_step(self, scfg, params_struct: Struct):
+        """(state, tok_params, obs, actions, total_steps) -> (state, metrics), sharded, state donated;
+        `total_steps` is fixed to the config's (it sets the schedule)."""
+        cfg, sh = self.cfg, self.sh
+        raw = train_step_fn(cfg.policy, scfg, cfg.optim, params_struct, cfg.augment)
+        total = np.int32(cfg.steps)
+        fn = sh.jit_train_step(lambda st, b: raw(st, b["tok"], b["obs"], b["actions"], total), self.shardings,
+                               {"tok": sh.replicated(self.mesh), "obs": self.batch, "actions": self.batch}, self.mesh)
+        return lambda state, tok, obs, actions, _total: fn(state, {"tok": tok, "obs": obs, "actions": actions})
+
+
 # ------------------------------------------------------------------------------ the loop
 def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = False, overwrite: bool = False,
           progress: bool = True) -> dict:
@@ -521,7 +596,8 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
     cfg = cfg.replace(data=data, tokenizer=str(tok_path))
 
     wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite)
-    put_state, put_batch = mesh_put("policy training")
+    fsdp = FsdpPlacement(cfg) if cfg.fsdp != 1 else None
+    put_state, put_batch = (fsdp.put_state, fsdp.put_batch) if fsdp else mesh_put("policy training")
     mgr = _manager(wd, cfg.keep_checkpoints)
     try:
         start = 0
@@ -544,7 +620,7 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
             print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
             return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
         if not resume:
-            state = put_state(init_train_state(cfg))
+            state = fsdp.init_state() if fsdp else put_state(init_train_state(cfg))
         n_train = num_params(state["params"], freeze=cfg.policy.freeze)
         print(f"mint: policy {cfg.name}: {n_train:,} trainable parameters "
               f"({num_params(state['params'], False):,} total)")
@@ -564,7 +640,12 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
         if dcfg.batch_size % n_local:
             raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_local} local devices")
         loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
-        step_fn = make_train_step(cfg.policy, scfg, cfg.optim, struct_of(state["params"]), cfg.augment, donate=True)
+        if fsdp:
+            step_fn = fsdp.train_step(scfg, struct_of(state["params"]))
+            print(f"mint: FSDP mesh {dict(fsdp.mesh.shape)}")
+        else:
+            step_fn = make_train_step(cfg.policy, scfg, cfg.optim, struct_of(state["params"]), cfg.augment,
+                                      donate=True)
         total = np.int32(cfg.steps)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
                           progress=progress, unit="frames")
