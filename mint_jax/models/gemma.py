@@ -34,6 +34,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 
 from mint_jax.errors import ConfigError
+from mint_jax.train.sharding import constrain
 
 Dtype = Any
 PALIGEMMA_VOCAB_SIZE = 257_152
@@ -215,6 +216,8 @@ class Block(nn.Module):
     @nn.compact
     def __call__(self, xs, kv_cache, positions_BT, mask_BTS, conds):
         drop = nn.Dropout(self.dropout, broadcast_dims=(1,), deterministic=self.deterministic)
+        # the residual stream: batch over (data, fsdp), the rest whole (a no-op outside `sharding.use_mesh`)
+        xs = [None if x is None else constrain(x, ("batch", "seq", "embed")) for x in xs]
         normed, gates = [], []
         for i, x in enumerate(xs):
             y, g = (None, None) if x is None else RMSNorm(name=_name("pre_attention_norm", i))(x, conds[i])

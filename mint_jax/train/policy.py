@@ -548,9 +548,8 @@ class FsdpPlacement:
             print(f"mint: backbone initialised from {cfg.init_from_openpi}"
                   + (" (and the action expert)" if cfg.expert_from_openpi else ""))
         else:
-            with sh.use_mesh(self.mesh):
-                params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False),
-                                 out_shardings=p_sh)(init_key)
+            params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False),
+                             out_shardings=p_sh)(init_key)
         tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
         state = {"step": jax.device_put(jnp.zeros((), jnp.int32), self.shardings["step"]), "params": params,
                  "opt_state": jax.jit(tx.init, out_shardings=self.shardings["opt_state"])(params),

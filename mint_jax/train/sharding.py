@@ -311,8 +311,9 @@ def init_sharded(init_fn: Callable, *args, mesh: Mesh, min_size_mb: float = 4.0,
     """
     abstract = jax.eval_shape(init_fn, *args)
     shardings = param_shardings(abstract, mesh, min_size_mb=min_size_mb, rules=rules, scanned=scanned)
-    with use_mesh(mesh):
-        state = jax.jit(init_fn, in_shardings=replicated(mesh), out_shardings=shardings)(*args)
+    # not traced under `use_mesh`: init runs the model on a batch-1 dummy input that the "batch"
+    # constraint could not split; the out_shardings alone place the state
+    state = jax.jit(init_fn, in_shardings=replicated(mesh), out_shardings=shardings)(*args)
     return state, shardings
 
 
