@@ -78,3 +78,21 @@ def test_policy_with_frozen_siglip(fx):
     out = decode.generate_fn(MintPolicy(cfg), SDAT(scfg), decode.GREEDY)(
         {"policy": params, "tokenizer": tok}, jax.tree.map(jnp.asarray, obs), jax.random.PRNGKey(0))
     assert out["actions"].shape == (2, 8, 7) and np.isfinite(np.asarray(out["actions"])).all()
+
+
+def test_variants():
+    assert SigLIPConfig.variant("So400m/14", head_dim=2048) == SigLIPConfig.so400m()
+    b = SigLIPConfig.variant("B/16")
+    assert (b.width, b.depth, b.num_heads, b.num_patches) == (768, 12, 12, 196)
+    with pytest.raises(ValueError, match="unknown SigLIP variant 'H/14'"):
+        SigLIPConfig.variant("H/14")
+
+
+def test_damaged_metadata_is_named(fx, tmp_path):
+    import shutil
+
+    dst = tmp_path / "ckpt"
+    shutil.copytree(fx / "pi05_tiny_base", dst)
+    (dst / "params" / "_METADATA").write_text("{not json")
+    with pytest.raises(OpenpiCheckpointError, match="cannot read the orbax metadata"):
+        load_params(dst)

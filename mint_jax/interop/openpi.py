@@ -37,10 +37,22 @@ def params_dir(path) -> pathlib.Path:
 
 
 def _metadata_tree(ckptr, p: pathlib.Path):
-    meta = ckptr.metadata(str(p))
-    tree = meta.item_metadata.tree if hasattr(meta, "item_metadata") else meta  # orbax >= 0.12 | 0.11
-    if hasattr(tree, "tree"):
+    def unreadable(why: str):
+        import orbax.checkpoint as ocp
+
+        return OpenpiCheckpointError(f"{p}: cannot read the orbax metadata with orbax-checkpoint "
+                                     f"{getattr(ocp, '__version__', '?')} ({why}); openpi writes it with orbax "
+                                     "0.11, which this reader supports, as it does >= 0.12")
+
+    try:
+        meta = ckptr.metadata(str(p))
+    except Exception as e:  # a damaged or foreign _METADATA (orbax raises many types)
+        raise unreadable(f"{type(e).__name__}: {str(e)[:200]}") from None
+    tree = meta.item_metadata if hasattr(meta, "item_metadata") else meta  # orbax >= 0.12 | 0.11
+    if tree is not None and hasattr(tree, "tree"):
         tree = tree.tree
+    if tree is None or not hasattr(tree, "keys"):  # orbax >= 0.12 logs and returns None for a damaged file
+        raise unreadable(f"no item metadata, got {type(tree).__name__}")
     if "params" not in tree:
         raise OpenpiCheckpointError(f"{p}: the item has no top-level 'params' (keys {sorted(tree)[:5]})")
     return tree

@@ -41,6 +41,18 @@ class SigLIPConfig:
     head_dim: int = 2048  # output projection width ('head'); 0: no head (pre-logits are the tokens)
 
     @staticmethod
+    def variant(name: str, image_size: int = 224, head_dim: int = 0) -> "SigLIPConfig":
+        """big_vision ViT sizes: 'S/16', 'B/16', 'L/16', 'So400m/14' (also '/14' and '/16' patches of each)."""
+        sizes = {"S": (384, 12, 1536, 6), "B": (768, 12, 3072, 12), "L": (1024, 24, 4096, 16),
+                 "So400m": (1152, 27, 4304, 16)}
+        size, _, patch = name.partition("/")
+        if size not in sizes or patch not in ("14", "16"):
+            raise ValueError(f"unknown SigLIP variant {name!r}: one of {sorted(sizes)} with /14 or /16 patches")
+        w, d, m, h = sizes[size]
+        return SigLIPConfig(width=w, depth=d, mlp_dim=m, num_heads=h, patch=int(patch), image_size=image_size,
+                            head_dim=head_dim)
+
+    @staticmethod
     def so400m(head_dim: int = 2048) -> "SigLIPConfig":
         """So400m/14 at 224 (PaliGemma / π0.5): 27 layers, width 1152, MLP 4304, 16 heads, 256 patches."""
         return SigLIPConfig(head_dim=head_dim)
