@@ -47,8 +47,10 @@ def _tokenizer_config(args):
 
 
 def cmd_train_tokenizer(args) -> int:
+    from mint_jax.train.distributed import initialize_from_args
     from mint_jax.train.tokenizer import train
 
+    initialize_from_args(args)
     cfg = _tokenizer_config(args)
     s = train(cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
     if s["trained_steps"]:
@@ -84,8 +86,10 @@ def _policy_config(args):
 
 
 def cmd_train_policy(args) -> int:
+    from mint_jax.train.distributed import initialize_from_args
     from mint_jax.train.policy import train
 
+    initialize_from_args(args)
     cfg = _policy_config(args)
     s = train(cfg, args.workdir, tokenizer=args.tokenizer, resume=args.resume, overwrite=args.overwrite,
               progress=not args.no_progress)
@@ -100,6 +104,9 @@ def cmd_train_policy(args) -> int:
 
 
 def _common(p):
+    from mint_jax.train.distributed import add_arguments
+
+    add_arguments(p)
     p.add_argument("--workdir", required=True, help="run folder: checkpoints, config, logs, eval")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in WORKDIR")
