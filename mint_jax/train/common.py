@@ -119,3 +119,59 @@ def restore_train_state(mgr, target: dict, step: int):
     if ema_target is not None:
         state["ema_params"] = r["params"]
     return jax.device_put(state)
+
+
+# ------------------------------------------------------------------------------ step guards
+def keep_if_finite(old: dict, new: dict, loss, grad_norm):
+    """`new` where the loss and the gradient norm are finite, else `old` with only `step` and `rng` advanced:
+    a NaN/inf step never reaches the parameters, optimizer or EMA state (an elementwise select that XLA
+    fuses into the update). Returns (state, nonfinite: 1.0 for a dropped step, else 0.0)."""
+    import jax
+    import jax.numpy as jnp
+
+    ok = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
+    kept = {k: (v if k in ("step", "rng") else jax.tree.map(lambda n, o: jnp.where(ok, n, o), v, old[k]))
+            for k, v in new.items()}
+    return kept, 1.0 - ok.astype(jnp.float32)
+
+
+def check_finite(rec: dict | None, step: int, on_nonfinite: str, last_saved: int | None) -> None:
+    """At a log line: stop (`on_nonfinite='stop'`) or warn ('skip') when steps of the interval were dropped."""
+    if not rec or not rec.get("nonfinite"):
+        return
+    if on_nonfinite == "skip":
+        print(f"mint: warning: non-finite loss/gradients in {rec['nonfinite']:.0%} of the steps before {step}: "
+              "those updates were skipped")
+        return
+    raise TrainError(f"non-finite loss or gradients in the steps up to {step} (their updates were dropped); stopping. "
+                     f"The last checkpoint is step {last_saved}" + (" (none yet)" if last_saved is None else "") +
+                     ". Lower the learning rate, check the data (`mint data inspect`), or set the optimiser's "
+                     "on_nonfinite='skip'")
+
+
+class Preemption:
+    """SIGTERM (preemption, a SLURM time limit, `kill`) -> `requested`: the loop finishes its step, writes a
+    checkpoint and returns normally (exit status 0); `--resume` continues. Installed only in the main thread."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.requested, self._old = False, {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM,):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame):
+        import signal
+
+        self.requested = True
+        print(f"mint: {signal.Signals(signum).name} received: finishing the step, then checkpointing", flush=True)
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, h in self._old.items():
+            signal.signal(sig, h)
+        return False

@@ -46,6 +46,7 @@ class OptimConfig:
     final_lr_factor: float = 0.3
     model_ema: float = 0.99
     model_ema_warmup: bool = True
+    on_nonfinite: str = "stop"  # a non-finite loss / gradient: 'stop' the run at the next log line, or 'skip'
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -54,6 +55,8 @@ class OptimConfig:
             raise ConfigError(f"OptimConfig.lr must be > 0, got {self.lr}")
         if self.warmup_steps < 0:
             raise ConfigError(f"OptimConfig.warmup_steps must be >= 0, got {self.warmup_steps}")
+        if self.on_nonfinite not in ("stop", "skip"):
+            raise ConfigError(f"OptimConfig.on_nonfinite='{self.on_nonfinite}' is not 'stop' or 'skip'")
         if not 0.0 <= self.model_ema < 1.0:
             raise ConfigError(f"OptimConfig.model_ema must be in [0, 1), got {self.model_ema}")
         for name in ("b1", "b2"):

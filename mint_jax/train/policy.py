@@ -42,7 +42,7 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.train.common import Struct, TrainError, mesh_put, prepare_workdir, struct_of
-from mint_jax.train.common import restore_train_state, save_train_state
+from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
 from mint_jax.train.optim import OptimConfig
 
 ITEMS = ("params", "tokenizer", "train_state", "assets")
@@ -398,6 +398,7 @@ def train_step_fn(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: S
         if "ema_params" in state:
             new["ema_params"] = ema_update(state["ema_params"], params, decay)
         metrics = {"total": loss, "grad_norm": optax.global_norm(grads), "lr": lr}
+        new, metrics["nonfinite"] = keep_if_finite(state, new, loss, metrics["grad_norm"])
         metrics.update(scale_accuracy(jnp.argmax(logits, -1), targets, pcfg.scales))
         return new, metrics
 
@@ -648,27 +649,35 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
         total = np.int32(cfg.steps)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
                           progress=progress, unit="frames")
-        step, last, saved, last_eval = start, None, None, None
+        step, last, saved, last_eval, preempted = start, None, None, None, False
         t_start = time.perf_counter()
         save = lambda wait=False: _save(mgr, state, tok_params, cfg, scfg, stats_asset, tok_path, wait=wait)  # noqa: E731
         try:
             batches = iter(loader)
-            while step < cfg.steps:
-                batch = next(batches, None)
-                if batch is None:
-                    raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
-                obs = put_batch(observation_from_batch(cfg.policy, batch))
-                state, metrics = step_fn(state, tok_params, obs, put_batch(batch["actions"]), total)
-                step += 1
-                rec = log.step(step, metrics, batch_size=len(batch["actions"]))
-                last = rec or last
-                if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
-                    last_eval, _ = evaluate(state.get("ema_params", state["params"]))
-                    log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in last_eval.items()))
-                    with open(wd / "eval_metrics.jsonl", "a") as f:
-                        f.write(json.dumps({"step": step, **last_eval}) + "\n")
-                if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                    saved = save()
+            with Preemption() as pre:
+                while step < cfg.steps:
+                    batch = next(batches, None)
+                    if batch is None:
+                        raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
+                    obs = put_batch(observation_from_batch(cfg.policy, batch))
+                    state, metrics = step_fn(state, tok_params, obs, put_batch(batch["actions"]), total)
+                    step += 1
+                    rec = log.step(step, metrics, batch_size=len(batch["actions"]))
+                    last = rec or last
+                    check_finite(rec, step, cfg.optim.on_nonfinite, saved)
+                    if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
+                        last_eval, _ = evaluate(state.get("ema_params", state["params"]))
+                        log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in last_eval.items()))
+                        with open(wd / "eval_metrics.jsonl", "a") as f:
+                            f.write(json.dumps({"step": step, **last_eval}) + "\n")
+                    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                        saved = save()
+                    if pre.requested:
+                        if saved != step:
+                            saved = save(wait=True)
+                        print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
+                        preempted = True
+                        break
         except KeyboardInterrupt:
             if step > start and saved != step:
                 print(f"mint: interrupted at step {step}; saving a checkpoint")
@@ -683,8 +692,9 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
             mgr.wait_until_finished()
         summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
                    "last": last, "frames_per_s": tput, "seconds": time.perf_counter() - t_start,
-                   "checkpoint": str(wd / "checkpoints" / str(step)), "trainable_params": n_train}
-        if ev is not None:
+                   "checkpoint": str(wd / "checkpoints" / str(step)), "trainable_params": n_train,
+                   "preempted": preempted}
+        if ev is not None and not preempted:
             m, pred = evaluate(state.get("ema_params", state["params"]))
             out = wd / "eval"
             out.mkdir(exist_ok=True)

@@ -44,7 +44,7 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put, prepare_workdir
-from mint_jax.train.common import restore_train_state, save_train_state
+from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
 from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.optim import OptimConfig
 
@@ -276,6 +276,7 @@ def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct
         new["ema_params"] = ema_update(state["ema_params"], params, decay)
         metrics = {k: v.astype(jnp.float32) for k, v in terms.items()}
         metrics["grad_norm"] = optax.global_norm(grads)
+        new, metrics["nonfinite"] = keep_if_finite(state, new, metrics["total"], metrics["grad_norm"])
         metrics["lr"] = lr
         metrics["model_ema"] = decay
         metrics.update(_usage(sdat, out["idx"]))
@@ -435,20 +436,28 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         total = np.int32(cfg.steps)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
                           progress=progress)
-        step, last, saved = start, None, None
+        step, last, saved, preempted = start, None, None, False
         t_start = time.perf_counter()
         try:
             batches = iter(loader)
-            while step < cfg.steps:
-                batch = next(batches, None)
-                if batch is None:
-                    raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
-                state, metrics = step_fn(state, put_batch(batch["actions"]), total)
-                step += 1
-                rec = log.step(step, metrics, batch_size=len(batch["actions"]))
-                last = rec or last
-                if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                    saved = _save(mgr, state, cfg, stats_asset)
+            with Preemption() as pre:
+                while step < cfg.steps:
+                    batch = next(batches, None)
+                    if batch is None:
+                        raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
+                    state, metrics = step_fn(state, put_batch(batch["actions"]), total)
+                    step += 1
+                    rec = log.step(step, metrics, batch_size=len(batch["actions"]))
+                    last = rec or last
+                    check_finite(rec, step, cfg.optim.on_nonfinite, saved)
+                    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                        saved = _save(mgr, state, cfg, stats_asset)
+                    if pre.requested:
+                        if saved != step:
+                            saved = _save(mgr, state, cfg, stats_asset, wait=True)
+                        print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
+                        preempted = True
+                        break
         except KeyboardInterrupt:
             if step > start and saved != step:
                 print(f"mint: interrupted at step {step}; saving a checkpoint")
@@ -465,8 +474,8 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         elapsed = time.perf_counter() - t_start
         summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
                    "last": last, "chunks_per_s": tput, "seconds": elapsed,
-                   "checkpoint": str(wd / "checkpoints" / str(step))}
-        if cfg.eval_chunks:
+                   "checkpoint": str(wd / "checkpoints" / str(step)), "preempted": preempted}
+        if cfg.eval_chunks and not preempted:
             m = evaluate_run(cfg, jax.device_get(state["ema_params"]), stats, wd)
             if m is not None:
                 mse = m["reconstruction"]["mse"]
