@@ -29,7 +29,7 @@ from mint_jax.data import rlds, standardize
 from mint_jax.data._tf import tf
 from mint_jax.data.chunking import chunk_actions
 from mint_jax.data.config import DataConfig
-from mint_jax.data.dataset import OpenedDataset, iterate_numpy, open_dataset
+from mint_jax.data.dataset import OpenedDataset, iterate_numpy, open_dataset, translate_tf_error
 from mint_jax.data.normalize import NormStats, normalize
 from mint_jax.errors import ConfigError, DataError
 
@@ -307,9 +307,63 @@ class Loader:
         for batch in iterate_numpy(self.dataset, self.files):
             yield self._unpack(batch)
 
+    def checkpointable(self) -> "DataIterator":
+        """The batches as an iterator whose position can be saved and restored (exact resume)."""
+        return DataIterator(self)
+
     def global_batches(self, sharding):
         """Yield batches as global `jax.Array`s laid out by `sharding` (see `multihost.py`)."""
         from mint_jax.data.multihost import to_global_batch
 
         for batch in self:
             yield to_global_batch(batch, sharding)
+
+
+class DataIterator:
+    """A Loader's batches with a savable position: a tf.data iterator checkpoint holds every reader's offset,
+    the shuffle buffers' contents and the random state, so a run restored at step k sees exactly the batches
+    k+1, k+2, ... the uninterrupted run saw. The checkpoint size is dominated by the shuffle buffer
+    (`shuffle_buffer` encoded frames: JPEG bytes for image streams).
+
+        it = loader.checkpointable(); batch = next(it); it.save(dir); it.restore(dir)
+    """
+
+    def __init__(self, loader: Loader):
+        self._loader = loader
+        self._it = iter(loader.dataset)
+        self._ckpt = tf.train.Checkpoint(iterator=self._it)
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> dict:
+        try:
+            batch = self._it.get_next()
+        except tf.errors.OutOfRangeError:
+            raise StopIteration from None
+        except tf.errors.OpError as e:
+            raise translate_tf_error(e, self._loader.files, None) from None
+        return self._loader._unpack(tf.nest.map_structure(lambda t: t.numpy(), batch))
+
+    def save(self, directory) -> pathlib.Path:
+        """Write the position to `directory` (complete or absent: written to a sibling, then renamed)."""
+        import shutil
+
+        d = pathlib.Path(directory)
+        tmp = d.with_name(d.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        self._ckpt.write(str(tmp / "iterator"))
+        shutil.rmtree(d, ignore_errors=True)
+        tmp.rename(d)
+        return d
+
+    def restore(self, directory) -> None:
+        d = pathlib.Path(directory)
+        if not (d / "iterator.index").exists():
+            raise DataError(f"{d}: no saved data position (iterator.index)")
+        try:
+            self._ckpt.read(str(d / "iterator")).assert_consumed()
+        except (tf.errors.OpError, AssertionError, ValueError) as e:
+            raise DataError(f"{d}: the saved data position does not fit this data config ({type(e).__name__}: "
+                            f"{str(e)[:200]})") from None

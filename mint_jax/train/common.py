@@ -175,3 +175,37 @@ class Preemption:
         for sig, h in self._old.items():
             signal.signal(sig, h)
         return False
+
+
+# ------------------------------------------------------------------------------ data position
+DATA_STATE = "data_state"
+
+
+def data_position_dir(workdir: pathlib.Path, step: int) -> pathlib.Path:
+    return pathlib.Path(workdir) / DATA_STATE / str(step)
+
+
+def save_data_position(workdir: pathlib.Path, step: int, it, keep_steps) -> None:
+    """The data iterator's position at `step`, written *before* that step's checkpoint (so a complete
+    checkpoint always has one); positions of steps no longer checkpointed are removed."""
+    import shutil
+
+    it.save(data_position_dir(workdir, step))
+    kept = [int(s) for s in keep_steps]
+    if not kept:
+        return
+    # only positions older than the oldest complete checkpoint go: a newer step's async save may still be
+    # in flight and become the checkpoint a resume starts from
+    for d in (pathlib.Path(workdir) / DATA_STATE).iterdir():
+        if d.name.isdigit() and int(d.name) < min(kept):
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def resume_data_position(workdir: pathlib.Path, start: int, it) -> bool:
+    """Restore the position saved with checkpoint `start`; False (and a note) when there is none."""
+    d = data_position_dir(workdir, start)
+    if not d.exists():
+        print(f"mint: no saved data position for step {start} ({d}): the stream is re-seeded, not continued")
+        return False
+    it.restore(d)
+    return True

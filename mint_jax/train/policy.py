@@ -43,6 +43,7 @@ from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.train.common import Struct, TrainError, mesh_put, prepare_workdir, struct_of
 from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
+from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
 from mint_jax.train.optim import OptimConfig
 
 ITEMS = ("params", "tokenizer", "train_state", "assets")
@@ -607,11 +608,13 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                 diff = sorted(k for k in set(old) | set(cfg.policy.to_dict()) if old.get(k) != cfg.policy.to_dict().get(k))
                 raise ConfigError(f"--resume: the policy config differs from the run in {wd} in {diff}")
             latest = mgr.latest_step()
-            if latest is None:
-                raise ConfigError(f"--resume: {wd / 'checkpoints'} holds no complete checkpoint")
-            state = put_state(_restore(mgr, cfg, latest))
-            start = int(jax.device_get(state["step"]))
-            print(f"mint: resuming {wd} from step {start}")
+            if latest is None:  # e.g. killed before its first checkpoint completed: a requeued job starts over
+                print(f"mint: --resume: {wd / 'checkpoints'} holds no complete checkpoint yet; starting at step 0")
+                resume = False
+            else:
+                state = put_state(_restore(mgr, cfg, latest))
+                start = int(jax.device_get(state["step"]))
+                print(f"mint: resuming {wd} from step {start}")
         atomic_write_text(wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None},
                                                          indent=2))
         if stats is not None:
@@ -635,7 +638,10 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
             m, pred = eval_fn(params, tok_params, ev[0], ev[1])
             return {k: float(v) for k, v in jax.device_get(m).items()}, np.asarray(pred)
 
-        dcfg = data.replace(seed=data.seed + cfg.seed * 1_000_003 + start)
+        # one stream per (data seed, run seed); its position is saved with each checkpoint and restored on
+        # resume (exact); a checkpoint without one (older runs) re-seeds from the step instead
+        exact = start == 0 or data_position_dir(wd, start).exists()
+        dcfg = data.replace(seed=data.seed + cfg.seed * 1_000_003 + (0 if exact else start))
         n_local = len(jax.local_devices())
         if dcfg.batch_size % n_local:
             raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_local} local devices")
@@ -651,9 +657,15 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                           progress=progress, unit="frames")
         step, last, saved, last_eval, preempted = start, None, None, None, False
         t_start = time.perf_counter()
-        save = lambda wait=False: _save(mgr, state, tok_params, cfg, scfg, stats_asset, tok_path, wait=wait)  # noqa: E731
+        batches = loader.checkpointable()
+        if start:
+            resume_data_position(wd, start, batches)
+
+        def save(wait=False):
+            save_data_position(wd, step, batches, mgr.all_steps())
+            return _save(mgr, state, tok_params, cfg, scfg, stats_asset, tok_path, wait=wait)
+
         try:
-            batches = iter(loader)
             with Preemption() as pre:
                 while step < cfg.steps:
                     batch = next(batches, None)

@@ -45,6 +45,7 @@ from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put, prepare_workdir
 from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
+from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
 from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.optim import OptimConfig
 
@@ -320,10 +321,10 @@ def _check_resume_config(wd: pathlib.Path, cfg: TokenizerTrainConfig):
 
 
 # ------------------------------------------------------------------------------ data
-def _data_config(cfg: TokenizerTrainConfig, start_step: int) -> DataConfig:
-    # The stream is re-seeded from (seed, step) on resume: deterministic, but it does not continue the
-    # exact data position of the interrupted run (restoring the tf.data iterator is a later issue).
-    return cfg.data.replace(actions_only=True, seed=cfg.data.seed + cfg.seed * 1_000_003 + start_step)
+def _data_config(cfg: TokenizerTrainConfig, reseed_step: int = 0) -> DataConfig:
+    # One stream per (data seed, run seed); its position is saved with every checkpoint and restored on
+    # resume (exact). `reseed_step` > 0 only for a checkpoint without a saved position (older runs).
+    return cfg.data.replace(actions_only=True, seed=cfg.data.seed + cfg.seed * 1_000_003 + reseed_step)
 
 
 def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
@@ -408,8 +409,10 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         if resume:
             _check_resume_config(wd, cfg)
             latest = mgr.latest_step()
-            if latest is None:
-                raise ConfigError(f"--resume: {wd / 'checkpoints'} holds no complete checkpoint")
+            if latest is None:  # e.g. killed before its first checkpoint completed: a requeued job starts over
+                print(f"mint: --resume: {wd / 'checkpoints'} holds no complete checkpoint yet; starting at step 0")
+                resume = False
+        if resume:
             stats = resolve_norm_stats(cfg, wd, progress=progress)
             state = put_state(_restore(mgr, cfg, latest))
             start = int(jax.device_get(state["step"]))
@@ -427,19 +430,27 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         if not resume:
             state = put_state(init_train_state(cfg))
 
-        dcfg = _data_config(cfg, start)
+        exact = start == 0 or data_position_dir(wd, start).exists()
+        dcfg = _data_config(cfg, 0 if exact else start)
         n_local = len(jax.local_devices())
         if dcfg.batch_size % n_local:
             raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_local} local devices")
         loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
+        batches = loader.checkpointable()
+        if start:
+            resume_data_position(wd, start, batches)
         step_fn = make_train_step(cfg.sdat, cfg.optim, _struct(state["params"]), donate=True)
         total = np.int32(cfg.steps)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
                           progress=progress)
         step, last, saved, preempted = start, None, None, False
         t_start = time.perf_counter()
+
+        def save(wait=False):
+            save_data_position(wd, step, batches, mgr.all_steps())
+            return _save(mgr, state, cfg, stats_asset, wait=wait)
+
         try:
-            batches = iter(loader)
             with Preemption() as pre:
                 while step < cfg.steps:
                     batch = next(batches, None)
@@ -451,10 +462,10 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
                     last = rec or last
                     check_finite(rec, step, cfg.optim.on_nonfinite, saved)
                     if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                        saved = _save(mgr, state, cfg, stats_asset)
+                        saved = save()
                     if pre.requested:
                         if saved != step:
-                            saved = _save(mgr, state, cfg, stats_asset, wait=True)
+                            saved = save(wait=True)
                         print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
                         preempted = True
                         break
@@ -462,7 +473,7 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
             if step > start and saved != step:
                 print(f"mint: interrupted at step {step}; saving a checkpoint")
                 try:
-                    _save(mgr, state, cfg, stats_asset, wait=True)
+                    save(wait=True)
                 except Exception as e:  # e.g. interrupted inside a step whose input was donated
                     print(f"mint: could not save the interrupted state ({type(e).__name__}: {e}); "
                           f"the latest checkpoint is step {saved}")
