@@ -100,7 +100,9 @@ def save_train_state(mgr, state, assets: dict, *, extra: dict | None = None, wai
 
 
 def restore_train_state(mgr, target: dict, step: int):
-    """The inverse of `save_train_state` for an abstract (`jax.eval_shape`) state `target`."""
+    """The inverse of `save_train_state` for an abstract (`jax.eval_shape`) state `target`, as host numpy
+    arrays: the caller places them (`put_state`: one device, replicated, or FSDP shards, so a 4B state is
+    never put whole on one device first)."""
     import jax
     import orbax.checkpoint as ocp
 
@@ -118,7 +120,7 @@ def restore_train_state(mgr, target: dict, step: int):
     state = dict(r["train_state"])
     if ema_target is not None:
         state["ema_params"] = r["params"]
-    return jax.device_put(state)
+    return state
 
 
 # ------------------------------------------------------------------------------ step guards
