@@ -265,3 +265,20 @@ def test_loader_rejects_unknown_layout_and_generic_without_keys():
         _loader(_spec(ref.LIBERO_10, layout="droid"), actions_only=True)
     with pytest.raises(ConfigError, match="generic"):
         _loader(_spec(ref.LIBERO_10, layout="generic"), actions_only=True)
+
+
+def test_streams_make_batches_independent_of_the_host_count():
+    """With a fixed number of streams, host 0 + host 1 of 2 yield exactly the rows one host yields."""
+    spec = _spec("libero_10_no_noops")
+    kw = dict(batch_size=8, horizon=4, actions_only=True, streams=2, shuffle_buffer=64, seed=3)
+    one = Loader(DataConfig(datasets=(spec,), **kw), process_index=0, process_count=1)
+    two = [Loader(DataConfig(datasets=(spec,), **kw), process_index=i, process_count=2) for i in range(2)]
+    for b1, b2a, b2b in itertools.islice(zip(one, *two), 5):
+        assert len(b2a["actions"]) == len(b2b["actions"]) == 4
+        np.testing.assert_array_equal(b1["actions"], np.concatenate([b2a["actions"], b2b["actions"]]))
+        assert list(b1["episode_id"]) == list(b2a["episode_id"]) + list(b2b["episode_id"])
+    # the default (one stream per host) is the per-host share reading
+    with pytest.raises(ConfigError, match="streams=3 must be >= 1 and divide batch_size 8"):
+        DataConfig(datasets=(spec,), batch_size=8, streams=3)
+    with pytest.raises(ConfigError, match="streams=2 is not divisible by the 4 processes"):
+        Loader(DataConfig(datasets=(spec,), **{**kw, "streams": 2}), process_index=0, process_count=4)

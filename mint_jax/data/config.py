@@ -50,6 +50,11 @@ class DataConfig:
                     state sizes differ); None keeps the dataset's own size.
     shuffle:        shuffle files and frames (seeded). Off for evaluation / inspection.
     repeat:         loop forever (training). Off: one pass, last partial batch kept.
+    streams:        independent sub-streams the global stream is made of (None: one per host). Stream j
+                    reads share j of S of the data with its own seed and yields batch_size / S rows of
+                    every global batch; host i of n runs streams [i*S/n, (i+1)*S/n). With a fixed S the
+                    global batches are the same for any host count dividing S (1 host x 8 devices and
+                    2 hosts x 4 devices train on identical batches).
     """
 
     datasets: tuple[DatasetSpec, ...]
@@ -69,6 +74,7 @@ class DataConfig:
     seed: int = 0
     parallel_reads: int = 16
     prefetch: int = 2
+    streams: int | None = None
 
     def __post_init__(self):
         if not self.datasets:
@@ -88,6 +94,9 @@ class DataConfig:
             raise ConfigError(f"DataConfig.image_size must be (height, width) >= 1, got {self.image_size}")
         if self.shuffle_buffer < 1:
             raise ConfigError(f"DataConfig.shuffle_buffer must be >= 1, got {self.shuffle_buffer}")
+        if self.streams is not None and (self.streams < 1 or self.batch_size % self.streams):
+            raise ConfigError(f"DataConfig.streams={self.streams} must be >= 1 and divide batch_size "
+                              f"{self.batch_size}")
         if any(d.weight <= 0 for d in self.datasets):
             raise ConfigError(f"dataset weights must be > 0, got {[d.weight for d in self.datasets]}")
 

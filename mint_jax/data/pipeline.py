@@ -259,12 +259,31 @@ class Loader:
 
     def _build(self) -> tf.data.Dataset:
         cfg = self.cfg
-        seed = cfg.seed + 7919 * self.process_index
+        n_streams = cfg.streams or self.process_count
+        if n_streams % self.process_count:
+            raise ConfigError(f"DataConfig.streams={n_streams} is not divisible by the {self.process_count} processes")
+        per_host = n_streams // self.process_count
+        mine = range(self.process_index * per_host, (self.process_index + 1) * per_host)
+        parts = [self._stream(j, n_streams, self.local_batch_size // per_host) for j in mine]
+        if len(parts) == 1:
+            ds = parts[0]
+        else:  # this host's rows of the global batch: its streams' sub-batches, in stream order
+            ds = tf.data.Dataset.zip(tuple(parts)).map(
+                lambda *bs: tf.nest.map_structure(lambda *xs: tf.concat(xs, axis=0), *bs))
+        options = tf.data.Options()
+        options.deterministic = True
+        opt = options.experimental_optimization
+        opt.map_parallelization = True
+        return ds.with_options(options).prefetch(cfg.prefetch)
+
+    def _stream(self, index: int, count: int, batch: int) -> tf.data.Dataset:
+        """Sub-stream `index` of `count`: its share of every dataset, mixed, shuffled, decoded, batched."""
+        cfg = self.cfg
+        seed = cfg.seed + 7919 * index
         streams, offset = [], 0
         for i, (d, st) in enumerate(zip(self.datasets, self.norm_stats)):
             records = rlds.read_records(d.source, shuffle=cfg.shuffle, seed=seed + i,
-                                        process_index=self.process_index,
-                                        process_count=self.process_count,
+                                        process_index=index, process_count=count,
                                         parallel_reads=cfg.parallel_reads, repeat=cfg.repeat)
             fn = _episode_frames_fn(d, st, cfg, self.state_dim, offset)
             streams.append(records.map(fn, num_parallel_calls=tf.data.AUTOTUNE,
@@ -282,12 +301,7 @@ class Loader:
         if not cfg.actions_only:
             decode = _decode_fn(cfg, camera_sources(self.datasets, cfg.cameras))
             ds = ds.map(decode, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
-        ds = ds.batch(self.local_batch_size, drop_remainder=cfg.repeat)
-        options = tf.data.Options()
-        options.deterministic = True
-        opt = options.experimental_optimization
-        opt.map_parallelization = True
-        return ds.with_options(options).prefetch(cfg.prefetch)
+        return ds.batch(batch, drop_remainder=cfg.repeat)
 
     def _unpack(self, batch):
         """Packed tf.data fields (`_frames_fn`) -> the documented batch; ids -> strings."""
