@@ -27,6 +27,8 @@ def _overrides(args, cfg, keys) -> dict:
         if args.batch_size < 1:
             raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
         over["data"] = cfg.data.replace(batch_size=args.batch_size)
+    if getattr(args, "data_streams", None) is not None:
+        over["data"] = over.get("data", cfg.data).replace(streams=args.data_streams)
     return over
 
 
@@ -116,6 +118,8 @@ def _common(p):
                    help="train on this RLDS dataset instead of the preset's (repeat for a mixture)")
     p.add_argument("--data-root", metavar="DIR", help="root of the preset's dataset paths (default $MINT_DATA)")
     p.add_argument("--batch-size", type=int, help="global batch size (default: the preset's)")
+    p.add_argument("--data-streams", type=int, metavar="S", help="data sub-streams (fixed S: the same batches for "
+                   "any process count dividing S; default one per process)")
     p.add_argument("--seed", type=int, help="init / dropout / data seed (default: the preset's)")
     p.add_argument("--checkpoint-every", type=int, metavar="K", help="save every K steps (and at the end)")
     p.add_argument("--log-every", type=int, metavar="K", help="log every K steps")

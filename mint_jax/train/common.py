@@ -63,22 +63,58 @@ def prepare_workdir(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
     return wd
 
 
+def is_primary() -> bool:
+    """Process 0: the one that writes config, logs and other workdir files (orbax coordinates checkpoints)."""
+    import jax
+
+    return jax.process_index() == 0
+
+
+def barrier(name: str) -> None:
+    """Wait for every process (no-op for one)."""
+    import jax
+
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
+def prepare_workdir_all(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
+    """`prepare_workdir` on process 0, the others wait and use its result (a shared filesystem)."""
+    wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite) if is_primary() else \
+        pathlib.Path(workdir).expanduser().resolve()
+    barrier("prepare_workdir")
+    return wd
+
+
 def mesh_put(what: str = "training"):
-    """(put_state, put_batch): replicate the state / split the batch over local devices."""
+    """(put_state, put_batch) for data parallel training over every device of every process: the state
+    replicated (host values must be equal on all processes: same seed, same checkpoint), the batch split
+    along its leading axis (each process gives its local rows: `make_array_from_process_local_data`)."""
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-    if jax.process_count() > 1:
-        raise TrainError(f"multi-host {what} is not implemented yet: run on one host "
-                         f"(this is process {jax.process_index()} of {jax.process_count()})")
     devices = jax.local_devices()
-    if len(devices) == 1:
+    if jax.process_count() == 1 and len(devices) == 1:
         # commit the state to the device as the step's outputs are: an uncommitted first state makes
         # the second step compile the whole program again
         return (lambda s: jax.device_put(s, devices[0])), (lambda a: a)
-    mesh = Mesh(np.asarray(devices), ("data",))
+    mesh = Mesh(np.asarray(jax.devices()), ("data",))
     rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
-    return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))
+    if jax.process_count() == 1:
+        return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))
+
+    def put_state(tree):
+        def leaf(x):
+            x = np.asarray(jax.device_get(x))
+            return jax.make_array_from_callback(x.shape, rep, lambda idx: x[idx])
+        return jax.tree.map(leaf, tree)
+
+    def put_batch(tree):
+        return jax.tree.map(lambda x: jax.make_array_from_process_local_data(split, np.asarray(x)), tree)
+
+    return put_state, put_batch
 
 
 def save_train_state(mgr, state, assets: dict, *, extra: dict | None = None, wait: bool = False) -> int:
@@ -184,7 +220,10 @@ DATA_STATE = "data_state"
 
 
 def data_position_dir(workdir: pathlib.Path, step: int) -> pathlib.Path:
-    return pathlib.Path(workdir) / DATA_STATE / str(step)
+    """This process's saved data position at `step` (every process has its own streams)."""
+    import jax
+
+    return pathlib.Path(workdir) / DATA_STATE / str(step) / f"process_{jax.process_index()}"
 
 
 def save_data_position(workdir: pathlib.Path, step: int, it, keep_steps) -> None:
@@ -194,7 +233,7 @@ def save_data_position(workdir: pathlib.Path, step: int, it, keep_steps) -> None
 
     it.save(data_position_dir(workdir, step))
     kept = [int(s) for s in keep_steps]
-    if not kept:
+    if not kept or not is_primary():
         return
     # only positions older than the oldest complete checkpoint go: a newer step's async save may still be
     # in flight and become the checkpoint a resume starts from

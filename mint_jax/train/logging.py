@@ -39,9 +39,15 @@ def _hms(seconds: float) -> str:
 
 
 class TrainLogger:
+    """`writes=False` (every process but 0 of a multi-process run): the same averages are computed and
+    returned, nothing is written or printed."""
+
     def __init__(self, workdir, *, total_steps: int, start_step: int = 0, log_every: int = 100,
-                 progress: bool = True, tensorboard: bool = True, unit: str = "chunks"):
+                 progress: bool = True, tensorboard: bool = True, unit: str = "chunks", writes: bool = True):
         from tqdm.auto import tqdm
+
+        self.writes = writes
+        progress, tensorboard = progress and writes, tensorboard and writes
 
         self.workdir = pathlib.Path(workdir)
         self.total, self.start, self.every, self.unit = total_steps, start_step, max(1, log_every), unit
@@ -50,7 +56,7 @@ class TrainLogger:
         self._t0 = None            # timer start: end of the first (compiling) step
         self._timed_from = None    # step at which the timer started
         self._last_line = None
-        self._json = open(self.workdir / "metrics.jsonl", "a")
+        self._json = open(self.workdir / "metrics.jsonl", "a") if writes else None
         self._writer = None
         if tensorboard:
             from mint_jax.data._tf import tf
@@ -82,7 +88,8 @@ class TrainLogger:
 
     def write(self, line: str) -> None:
         """Print a line above the progress bar."""
-        self._bar.write(line, file=sys.stderr)
+        if self.writes:
+            self._bar.write(line, file=sys.stderr)
 
     def throughput(self) -> float | None:
         """Chunks per second since the end of the first step (None before two steps)."""
@@ -99,8 +106,9 @@ class TrainLogger:
         rec = {"step": int(step), **avg}
         if tput is not None:
             rec["chunks_per_s"] = tput
-        self._json.write(json.dumps(rec) + "\n")
-        self._json.flush()
+        if self._json is not None:
+            self._json.write(json.dumps(rec) + "\n")
+            self._json.flush()
         if self._writer is not None:
             with self._writer.as_default():
                 for k, v in rec.items():
@@ -116,7 +124,8 @@ class TrainLogger:
             parts += [f"{tput:,.0f} {self.unit}/s", f"ETA {_hms(left)}"]
         line = " | ".join(parts)
         self._last_line = line
-        self._bar.write(line, file=sys.stderr)
+        if self.writes:
+            self._bar.write(line, file=sys.stderr)
         if tput is not None:
             self._bar.set_postfix_str(f"{tput:,.0f} {self.unit}/s, loss {_fmt(avg.get('total', float('nan')))}")
         return rec
@@ -125,6 +134,7 @@ class TrainLogger:
         if self._pending:
             self._flush(self._bar.n)
         self._bar.close()
-        self._json.close()
+        if self._json is not None:
+            self._json.close()
         if self._writer is not None:
             self._writer.close()

@@ -41,9 +41,10 @@ import numpy as np
 from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
-from mint_jax.train.common import Struct, TrainError, mesh_put, prepare_workdir, struct_of
+from mint_jax.train.common import Struct, TrainError, mesh_put, struct_of
 from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
 from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
+from mint_jax.train.common import is_primary, prepare_workdir_all
 from mint_jax.train.optim import OptimConfig
 
 ITEMS = ("params", "tokenizer", "train_state", "assets")
@@ -474,6 +475,7 @@ def held_batch(cfg: PolicyTrainConfig, stats, n: int) -> dict:
     from mint_jax.data import Loader
 
     dcfg = cfg.data.replace(shuffle=False, repeat=False, batch_size=n)
+    # every process reads the same whole pass (the evaluation is the same everywhere)
     loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
     for batch in loader:
         return batch
@@ -596,7 +598,7 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                             clip_normalized=stats_asset.get("clip_normalized", data.clip_normalized))
     cfg = cfg.replace(data=data, tokenizer=str(tok_path))
 
-    wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite)
+    wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
     fsdp = FsdpPlacement(cfg) if cfg.fsdp != 1 else None
     put_state, put_batch = (fsdp.put_state, fsdp.put_batch) if fsdp else mesh_put("policy training")
     mgr = _manager(wd, cfg.keep_checkpoints)
@@ -615,10 +617,11 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                 state = put_state(_restore(mgr, cfg, latest))
                 start = int(jax.device_get(state["step"]))
                 print(f"mint: resuming {wd} from step {start}")
-        atomic_write_text(wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None},
-                                                         indent=2))
-        if stats is not None:
-            stats.save(wd / "norm_stats.json")
+        if is_primary():
+            atomic_write_text(wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None},
+                                                             indent=2))
+            if stats is not None:
+                stats.save(wd / "norm_stats.json")
         if start >= cfg.steps:
             print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
             return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
@@ -642,10 +645,11 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
         # resume (exact); a checkpoint without one (older runs) re-seeds from the step instead
         exact = start == 0 or data_position_dir(wd, start).exists()
         dcfg = data.replace(seed=data.seed + cfg.seed * 1_000_003 + (0 if exact else start))
-        n_local = len(jax.local_devices())
-        if dcfg.batch_size % n_local:
-            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_local} local devices")
-        loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
+        n_dev = jax.device_count()
+        if dcfg.batch_size % n_dev:
+            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_dev} devices")
+        loader = Loader(dcfg, process_index=jax.process_index(), process_count=jax.process_count(),
+                        norm_stats=[stats] * len(dcfg.datasets))
         if fsdp:
             step_fn = fsdp.train_step(scfg, struct_of(state["params"]))
             print(f"mint: FSDP mesh {dict(fsdp.mesh.shape)}")
@@ -654,7 +658,7 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                                       donate=True)
         total = np.int32(cfg.steps)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
-                          progress=progress, unit="frames")
+                          progress=progress, unit="frames", writes=is_primary())
         step, last, saved, last_eval, preempted = start, None, None, None, False
         t_start = time.perf_counter()
         batches = loader.checkpointable()
@@ -680,8 +684,9 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                     if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
                         last_eval, _ = evaluate(state.get("ema_params", state["params"]))
                         log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in last_eval.items()))
-                        with open(wd / "eval_metrics.jsonl", "a") as f:
-                            f.write(json.dumps({"step": step, **last_eval}) + "\n")
+                        if is_primary():
+                            with open(wd / "eval_metrics.jsonl", "a") as f:
+                                f.write(json.dumps({"step": step, **last_eval}) + "\n")
                     if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                         saved = save()
                     if pre.requested:
@@ -707,13 +712,14 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                    "checkpoint": str(wd / "checkpoints" / str(step)), "trainable_params": n_train,
                    "preempted": preempted}
         if ev is not None and not preempted:
-            m, pred = evaluate(state.get("ema_params", state["params"]))
+            m, pred = evaluate(state.get("ema_params", state["params"]))  # every process: one program
+            summary["eval"] = m
+        if ev is not None and not preempted and is_primary():
             out = wd / "eval"
             out.mkdir(exist_ok=True)
             atomic_write_text(out / "metrics.json", json.dumps({"step": step, "num_frames": int(len(ev[1])), **m},
                                                                indent=2))
             plot_actions(out / "actions.png", np.asarray(ev[1]), pred)
-            summary["eval"] = m
             print("mint: eval (EMA params, greedy) on %d held frames: %s -> %s"
                   % (len(ev[1]), " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items()), out))
         return summary

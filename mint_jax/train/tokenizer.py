@@ -43,9 +43,10 @@ import numpy as np
 from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import SDATConfig
-from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put, prepare_workdir
+from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put
 from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
 from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
+from mint_jax.train.common import is_primary, prepare_workdir_all
 from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.optim import OptimConfig
 
@@ -332,6 +333,7 @@ def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
     from mint_jax.data import Loader
 
     dcfg = cfg.data.replace(actions_only=True, shuffle=False, repeat=False, batch_size=min(n, 256))
+    # every process reads the same whole pass (the evaluation is the same everywhere)
     loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
     out, have = [], 0
     for batch in loader:
@@ -401,7 +403,7 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
     from mint_jax.data.normalize import atomic_write_text
     from mint_jax.train.logging import TrainLogger
 
-    wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite)
+    wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
     put_state, put_batch = mesh_put("tokenizer training")
     mgr = _checkpoint_manager(wd, cfg.keep_checkpoints)
     try:
@@ -420,9 +422,10 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         else:
             stats = resolve_norm_stats(cfg, None, progress=progress)
         conf = {**cfg.to_dict(), "resumed_from_step": start if resume else None}
-        atomic_write_text(wd / "config.json", json.dumps(conf, indent=2))
-        if stats is not None:
-            stats.save(wd / "norm_stats.json")
+        if is_primary():
+            atomic_write_text(wd / "config.json", json.dumps(conf, indent=2))
+            if stats is not None:
+                stats.save(wd / "norm_stats.json")
         stats_asset = norm_stats_asset(cfg, stats)
         if start >= cfg.steps:
             print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
@@ -432,17 +435,18 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
 
         exact = start == 0 or data_position_dir(wd, start).exists()
         dcfg = _data_config(cfg, 0 if exact else start)
-        n_local = len(jax.local_devices())
-        if dcfg.batch_size % n_local:
-            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_local} local devices")
-        loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
+        n_dev = jax.device_count()
+        if dcfg.batch_size % n_dev:
+            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_dev} devices")
+        loader = Loader(dcfg, process_index=jax.process_index(), process_count=jax.process_count(),
+                        norm_stats=[stats] * len(dcfg.datasets))
         batches = loader.checkpointable()
         if start:
             resume_data_position(wd, start, batches)
         step_fn = make_train_step(cfg.sdat, cfg.optim, _struct(state["params"]), donate=True)
         total = np.int32(cfg.steps)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
-                          progress=progress)
+                          progress=progress, writes=is_primary())
         step, last, saved, preempted = start, None, None, False
         t_start = time.perf_counter()
 
@@ -486,7 +490,7 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
                    "last": last, "chunks_per_s": tput, "seconds": elapsed,
                    "checkpoint": str(wd / "checkpoints" / str(step)), "preempted": preempted}
-        if cfg.eval_chunks and not preempted:
+        if cfg.eval_chunks and not preempted and is_primary():
             m = evaluate_run(cfg, jax.device_get(state["ema_params"]), stats, wd)
             if m is not None:
                 mse = m["reconstruction"]["mse"]
