@@ -134,12 +134,17 @@ def _w(module: nn.Module, name: str, shape, init):
 
 
 class _Einsum(nn.Module):
+    """One projection weight `w`; LeCun-normal init with the fan-in over `in_axis` and leading
+    per-head axes treated as a batch (as Gemma's q / kv / attn_vec initialisers)."""
+
     shape: tuple[int, ...]
+    in_axis: int | tuple[int, ...] = -2
+    batch_axis: tuple[int, ...] = ()
 
     @nn.compact
     def __call__(self, eqn: str, x):
-        w = self.param("w", nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=()),
-                       self.shape, jnp.float32)
+        init = nn.initializers.lecun_normal(in_axis=self.in_axis, out_axis=-1, batch_axis=self.batch_axis)
+        w = self.param("w", init, self.shape, jnp.float32)
         return jnp.einsum(eqn, x, w.astype(x.dtype))
 
 
@@ -158,10 +163,12 @@ class Attention(nn.Module):
             if x is None:
                 continue
             if n == kh:
-                q, k, v = _Einsum((3, n, c.width, h), name=_name("qkv_einsum", i))("BTD,SNDH->SBTNH", x)
+                q, k, v = _Einsum((3, n, c.width, h), batch_axis=(0, 1), name=_name("qkv_einsum", i))(
+                    "BTD,SNDH->SBTNH", x)
             else:
-                q = _Einsum((n, c.width, h), name=_name("q_einsum", i))("BTD,NDH->BTNH", x)
-                k, v = _Einsum((2, kh, c.width, h), name=_name("kv_einsum", i))("BSD,CKDH->CBSKH", x)
+                q = _Einsum((n, c.width, h), batch_axis=(0,), name=_name("q_einsum", i))("BTD,NDH->BTNH", x)
+                k, v = _Einsum((2, kh, c.width, h), batch_axis=(0, 1), name=_name("kv_einsum", i))(
+                    "BSD,CKDH->CBSKH", x)
             qs.append(q), ks.append(k), vs.append(v)
         q, k, v = (jnp.concatenate(a, axis=1) for a in (qs, ks, vs))
         dtype = q.dtype
@@ -185,7 +192,8 @@ class Attention(nn.Module):
                 outs.append(None)
                 continue
             end = start + x.shape[1]
-            outs.append(_Einsum((n, h, c.width), name=_name("attn_vec_einsum", i))("BTNH,NHD->BTD", enc[:, start:end]))
+            outs.append(_Einsum((n, h, c.width), in_axis=(0, 1), name=_name("attn_vec_einsum", i))(
+                "BTNH,NHD->BTD", enc[:, start:end]))
             start = end
         return outs, (k, v)
 

@@ -28,11 +28,10 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from flax import linen as nn
 
 from mint_jax.errors import ConfigError
 from mint_jax.policy import sampling as smp
-from flax import linen as nn
-
 from mint_jax.policy.model import initial_cache
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
