@@ -63,6 +63,20 @@ def mint30m_libero(data_root: str | None = None) -> PolicyTrainConfig:
                              eval_every=5_000, eval_batch=128)
 
 
+def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-30M pretraining on BridgeData V2 (`bridge_dataset` 1.0.0; SDAT `sdat_bridge` retrained at
+    codebook 512 x 32 to match, or pass a tokenizer whose layout the policy checks).
+
+    Run: `mint train policy --config mint30m_bridge --workdir runs/mint30m_bridge --tokenizer runs/sdat_bridge
+    --resume` (on a cluster: `launch/slurm.sh --nodes N -- ...`; the batch is global). Batch 256, 200k
+    steps. Hardware: one 80 GB GPU trains it; several hosts shorten it (data parallel). Expected: not
+    measured here (the paper reports downstream success after Bridge pretraining, no loss target)."""
+    data = data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224))
+    return PolicyTrainConfig(name="mint30m_bridge", policy=mint30m_policy(), data=data, optim=mint30m_optim(),
+                             tokenizer=None, steps=200_000, log_every=100, checkpoint_every=5_000,
+                             eval_every=10_000, eval_batch=128)
+
+
 def _weights(name: str) -> str:
     return os.path.join(os.path.expanduser(os.environ.get("MINT_WEIGHTS", "~/mint_weights")), name)
 
@@ -213,7 +227,7 @@ def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:
 PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
     "mint4b_bridge": mint4b_bridge, "mint4b_libero": mint4b_libero, "mint4b_dummy": mint4b_dummy,
     "mint30m_sim": mint30m_sim, "mint30m_sim_dummy": mint30m_sim_dummy,
-    "mint30m_libero": mint30m_libero, "mint30m_libero_paper": mint30m_libero_paper,
+    "mint30m_libero": mint30m_libero, "mint30m_libero_paper": mint30m_libero_paper, "mint30m_bridge": mint30m_bridge,
     "mint30m_zero_libero": mint30m_zero_libero,
     "mint30m_dummy": mint30m_dummy, "mint30m_zero_dummy": mint30m_zero_dummy,
 }
