@@ -41,3 +41,29 @@ def test_siglip_flops_match_xla():
 def test_mfu_and_train_factor():
     assert flops.train_step_flops(2.0) == 6.0
     assert flops.mfu(flops.H100_BF16_PEAK, 2.0) == pytest.approx(0.5)
+
+
+def test_device_peaks_and_policy_flops():
+    from configs.policy import get_preset
+
+    assert flops.device_peak("NVIDIA H100 80GB HBM3") == flops.H100_BF16_PEAK
+    assert flops.device_peak("cpu") is None
+    assert flops.policy_train_flops_per_frame(get_preset("mint30m_dummy").policy) is None
+    f4b = flops.policy_train_flops_per_frame(get_preset("mint4b_libero").policy)
+    # 3 x (2 x ~2.9B backbone params x ~712 prefix tokens + SigLIP), i.e. ~1e13 per frame
+    assert 5e12 < f4b < 3e13
+
+
+def test_logger_reports_mfu(tmp_path):
+    import json
+
+    from mint_jax.train.logging import TrainLogger
+
+    log = TrainLogger(tmp_path, total_steps=4, log_every=2, progress=False, tensorboard=False,
+                      flops_per_item=1e9, peak_flops=1e12)
+    for step in range(1, 5):
+        log.step(step, {"total": jnp.float32(1.0)}, batch_size=8)
+    log.close()
+    recs = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    last = recs[-1]
+    assert last["mfu"] == pytest.approx(last["chunks_per_s"] * 1e9 / 1e12)

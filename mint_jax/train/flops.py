@@ -65,3 +65,27 @@ def train_step_flops(forward_flops: float) -> float:
 
 def mfu(flops: float, seconds: float, peak: float = H100_BF16_PEAK) -> float:
     return flops / seconds / peak
+
+
+# dense bf16 peak FLOP/s per device (datasheets), by `jax.Device.device_kind` prefix
+PEAKS = {"NVIDIA H100": H100_BF16_PEAK, "NVIDIA H200": H100_BF16_PEAK, "NVIDIA A100": 312e12,
+         "TPU v4": 275e12, "TPU v5p": 459e12, "TPU v5 lite": 197e12, "TPU v6 lite": 918e12}
+
+
+def device_peak(device_kind: str) -> float | None:
+    """Peak of one device of this kind, or None (CPUs, unknown accelerators: no MFU is reported)."""
+    for prefix, peak in PEAKS.items():
+        if device_kind.startswith(prefix):
+            return peak
+    return None
+
+
+def policy_train_flops_per_frame(pcfg) -> float | None:
+    """Model FLOPs of one training frame of a policy config (MINT-4B; None for MINT-30M, no formula yet)."""
+    if pcfg.backbone != "paligemma":
+        return None
+    from mint_jax.policy.mint4b import paligemma_config
+
+    ctx = pcfg.context
+    return train_step_flops(mint4b_forward_flops(paligemma_config(pcfg), len(ctx.cameras), ctx.max_text_len,
+                                                 pcfg.num_action_tokens, pcfg.codebook_size, pcfg.code_dim))

@@ -25,7 +25,7 @@ import jax
 import numpy as np
 
 # Keys printed in the one-line summary (when present), in this order; all keys go to TB/JSON.
-_SUMMARY_KEYS = ("total", "rec", "l2", "vq", "spectral", "acc_all", "grad_norm", "lr", "usage_all")
+_SUMMARY_KEYS = ("total", "rec", "l2", "vq", "spectral", "acc_all", "grad_norm", "lr", "usage_all", "mfu")
 
 
 def _fmt(v: float) -> str:
@@ -43,10 +43,13 @@ class TrainLogger:
     returned, nothing is written or printed."""
 
     def __init__(self, workdir, *, total_steps: int, start_step: int = 0, log_every: int = 100,
-                 progress: bool = True, tensorboard: bool = True, unit: str = "chunks", writes: bool = True):
+                 progress: bool = True, tensorboard: bool = True, unit: str = "chunks", writes: bool = True,
+                 flops_per_item: float | None = None, peak_flops: float | None = None):
         from tqdm.auto import tqdm
 
         self.writes = writes
+        # model FLOPs of one training item (train/flops.py) and the devices' total peak: `mfu` in the records
+        self.flops_per_item, self.peak_flops = flops_per_item, peak_flops
         progress, tensorboard = progress and writes, tensorboard and writes
 
         self.workdir = pathlib.Path(workdir)
@@ -106,6 +109,8 @@ class TrainLogger:
         rec = {"step": int(step), **avg}
         if tput is not None:
             rec["chunks_per_s"] = tput
+            if self.flops_per_item and self.peak_flops:
+                rec["mfu"] = tput * self.flops_per_item / self.peak_flops
         if self._json is not None:
             self._json.write(json.dumps(rec) + "\n")
             self._json.flush()

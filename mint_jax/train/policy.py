@@ -657,8 +657,13 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
             step_fn = make_train_step(cfg.policy, scfg, cfg.optim, struct_of(state["params"]), cfg.augment,
                                       donate=True)
         total = np.int32(cfg.steps)
+        from mint_jax.train import flops as fl
+
+        peak = fl.device_peak(jax.devices()[0].device_kind)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
-                          progress=progress, unit="frames", writes=is_primary())
+                          progress=progress, unit="frames", writes=is_primary(),
+                          flops_per_item=fl.policy_train_flops_per_frame(cfg.policy),
+                          peak_flops=peak * jax.device_count() if peak else None)
         step, last, saved, last_eval, preempted = start, None, None, None, False
         t_start = time.perf_counter()
         batches = loader.checkpointable()
