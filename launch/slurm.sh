@@ -3,7 +3,7 @@
 #
 #   launch/slurm.sh --nodes 4 --gpus-per-node 8 [--per-host] [--partition P] [--account A] [--time 48:00:00]
 #       [--job-name mint] [--cpus-per-gpu 12] [--output DIR/%j.log] [--dry-run] -- \
-#       .venv/bin/mint train policy --config mint4b_bridge --workdir /shared/runs/mint4b --resume
+#       .venv/bin/mint train policy --config mint30m_bridge --workdir /shared/runs/mint30m --resume
 #
 # Expects: a shared filesystem holding this checkout, its .venv and the workdir; the data under
 # $MINT_DATA on every node. jax.distributed finds the coordinator, process count and id from SLURM's
@@ -48,9 +48,9 @@ SCRIPT=$(cat <<EOS
 #SBATCH --cpus-per-task=$CPUS
 #SBATCH --time=$TIME
 #SBATCH --output=$OUTPUT
-#SBATCH --requeue
-${PART:+#SBATCH --partition=$PART}
-${ACCOUNT:+#SBATCH --account=$ACCOUNT}
+#SBATCH --requeue${PART:+
+#SBATCH --partition=$PART}${ACCOUNT:+
+#SBATCH --account=$ACCOUNT}
 set -euo pipefail
 cd $REPO
 # SIGTERM reaches every task on preemption / time limit: mint finishes its step, checkpoints, exits 0

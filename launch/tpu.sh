@@ -2,7 +2,7 @@
 # Run one mint command on every worker of a TPU VM (a single host or a pod slice), as TPU pods need.
 #
 #   launch/tpu.sh --tpu NAME --zone ZONE [--project P] [--workdir DIR] [--dry-run] -- \
-#       .venv/bin/mint train policy --config mint4b_bridge --workdir gs-fuse/runs/mint4b --resume
+#       .venv/bin/mint train policy --config mint30m_bridge --workdir gs-fuse/runs/mint30m --resume
 #
 # Expects: gcloud authenticated on this machine; the checkout (with its .venv, `pip install jax[tpu]`) at
 # DIR (default: this checkout's path) on every worker; data and workdir on storage all workers see.
