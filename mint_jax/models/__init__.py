@@ -1,2 +1,3 @@
-"""Context encoders: a small conv image encoder trained from scratch, a byte-level text embedding,
-and frozen pretrained encoders loaded from their released weight layouts (BERT-family text)."""
+"""Model building blocks with released weight layouts: Gemma (mixture-of-experts attention) and PaliGemma
+(SigLIP + Gemma prefix, openpi's tree), SigLIP, DINOv2, BERT-family text encoders; and the small encoders
+trained from scratch (conv image encoder, byte-level text)."""
