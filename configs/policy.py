@@ -181,6 +181,15 @@ def mint4b_policy(paligemma: str = "pi05", *, cameras=("primary", "wrist"), toke
                         dtype="bfloat16", **kw)
 
 
+def _mint4b_run(name: str, data, steps: int = 100_000) -> PolicyTrainConfig:
+    """The full-size MINT-4B run on `data`: π0.5 init and PaliGemma's tokenizer from $MINT_WEIGHTS, FSDP over
+    all local devices."""
+    pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
+    return PolicyTrainConfig(name=name, policy=pol, data=data, optim=mint4b_optim(steps), tokenizer=None, steps=steps,
+                             log_every=100, checkpoint_every=5_000, eval_every=5_000, eval_batch=64, augment=True,
+                             init_from_openpi=_weights("pi05_base"), fsdp=-1)
+
+
 def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     """MINT-4B pretraining on BridgeData V2 (SDAT `sdat_bridge` must match: its codebook 1024 x 64 -> set the
     tokenizer preset to 512 x 32 or retrain; the policy checks and names any mismatch).
@@ -190,11 +199,7 @@ def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     `$MINT_WEIGHTS/paligemma_tokenizer.model`). Batch 256, 100k steps. Hardware: a multi-GPU host or a pod
     (FSDP over `train/sharding.py`'s mesh; 4B params + AdamW = 54 GB of float32 state before activations).
     Expected: not measured here (the paper pretrains on Bridge and reports downstream success, no loss target)."""
-    data = data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224))
-    pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
-    return PolicyTrainConfig(name="mint4b_bridge", policy=pol, data=data, optim=mint4b_optim(100_000),
-                             tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000, eval_every=5_000,
-                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"), fsdp=-1)
+    return _mint4b_run("mint4b_bridge", data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224)))
 
 
 def mint4b_libero(data_root: str | None = None) -> PolicyTrainConfig:
@@ -202,11 +207,7 @@ def mint4b_libero(data_root: str | None = None) -> PolicyTrainConfig:
     GPUs = 32, from pi05_base). Run: `mint train policy --config mint4b_libero --workdir runs/mint4b_libero
     --tokenizer runs/sdat_libero --init-from-openpi $MINT_WEIGHTS/pi05_base`. Hardware: >= 2 x 80 GB GPUs.
     Expected: not measured here (the paper reports 98.7% average LIBERO success for MINT-4B)."""
-    data = data_presets.libero(data_root).replace(batch_size=32, image_size=(224, 224))
-    pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
-    return PolicyTrainConfig(name="mint4b_libero", policy=pol, data=data, optim=mint4b_optim(100_000),
-                             tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000, eval_every=5_000,
-                             eval_batch=64, augment=True, init_from_openpi=_weights("pi05_base"), fsdp=-1)
+    return _mint4b_run("mint4b_libero", data_presets.libero(data_root).replace(batch_size=32, image_size=(224, 224)))
 
 
 def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:

@@ -45,3 +45,23 @@ def require_module(name: str):
         if os.environ.get("MINT_REQUIRE_FIXTURES") == "1":
             pytest.fail(msg)
         pytest.skip(msg)
+
+
+def untrained_tokenizer(directory, data_root: str):
+    """An `sdat_dummy` SDAT checkpoint at `directory` (random init, the LIBERO fixture's statistics): the
+    frozen tokenizer policy-training tests need."""
+    import jax
+    import jax.numpy as jnp
+
+    from configs.tokenizer import get_preset
+    from mint_jax.data import open_dataset
+    from mint_jax.data.stats import compute_norm_stats
+    from mint_jax.tokenizer.checkpoint import save_tokenizer
+    from mint_jax.tokenizer.model import SDAT
+    from mint_jax.train.tokenizer import norm_stats_asset
+
+    tcfg = get_preset("sdat_dummy", data_root=data_root)
+    stats = compute_norm_stats([open_dataset(s) for s in tcfg.data.datasets], progress=False)
+    params = jax.jit(SDAT(tcfg.sdat).init)(jax.random.PRNGKey(0), jnp.zeros((1, tcfg.sdat.horizon, 7)))["params"]
+    save_tokenizer(directory, params, tcfg.sdat, norm_stats=norm_stats_asset(tcfg, stats), source={"kind": "test"})
+    return directory

@@ -10,7 +10,6 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -88,18 +87,9 @@ def test_sdat_dummy_killed_and_resumed_is_bit_exact(tmp_path, root):
 
 
 def test_mint30m_dummy_killed_and_resumed_is_bit_exact(tmp_path, root):
-    from configs.tokenizer import get_preset as tokenizer_preset
-    from mint_jax.data import open_dataset
-    from mint_jax.data.stats import compute_norm_stats
-    from mint_jax.tokenizer.checkpoint import save_tokenizer
-    from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.tokenizer import norm_stats_asset
+    from tests.fixtures import untrained_tokenizer
 
-    tcfg = tokenizer_preset("sdat_dummy", data_root=root)
-    stats = compute_norm_stats([open_dataset(s) for s in tcfg.data.datasets], progress=False)
-    tok = tmp_path / "sdat"
-    save_tokenizer(tok, jax.jit(SDAT(tcfg.sdat).init)(jax.random.PRNGKey(0), jnp.zeros((1, 8, 7)))["params"],
-                   tcfg.sdat, norm_stats=norm_stats_asset(tcfg, stats), source={"kind": "test"})
+    tok = untrained_tokenizer(tmp_path / "sdat", root)
     common = ["train", "policy", "--config", "mint30m_dummy", "--tokenizer", str(tok), "--data-root", root,
               "--batch-size", "4", "--steps", str(STEPS), "--checkpoint-every", str(EVERY), "--log-every", "1",
               "--no-progress"]

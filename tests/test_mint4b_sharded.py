@@ -38,25 +38,13 @@ def test_dummy_losses_on_2x4_mesh_equal_one_device():
 def test_mint_train_policy_fsdp_equals_data_parallel(tmp_path):
     """`mint train policy --config mint4b_dummy --fsdp 4` on 4 fake devices: the state is sharded and the
     per-step losses equal the data-parallel run's (`--fsdp 1`, replicated state)."""
-    import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from configs.tokenizer import get_preset as tokenizer_preset
-    from mint_jax.data import open_dataset
-    from mint_jax.data.stats import compute_norm_stats
-    from mint_jax.tokenizer.checkpoint import save_tokenizer
-    from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.tokenizer import norm_stats_asset
-    from tests.fixtures import fixtures_root, rlds_path
+    from tests.fixtures import fixtures_root, rlds_path, untrained_tokenizer
 
     rlds_path("libero_10_no_noops")
     root = str(fixtures_root() / "rlds")
-    tcfg = tokenizer_preset("sdat_dummy", data_root=root)
-    stats = compute_norm_stats([open_dataset(s) for s in tcfg.data.datasets], progress=False)
-    tok = tmp_path / "sdat"
-    save_tokenizer(tok, jax.jit(SDAT(tcfg.sdat).init)(jax.random.PRNGKey(0), jnp.zeros((1, 8, 7)))["params"],
-                   tcfg.sdat, norm_stats=norm_stats_asset(tcfg, stats), source={"kind": "test"})
+    tok = untrained_tokenizer(tmp_path / "sdat", root)
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "CUDA_VISIBLE_DEVICES": ""}
     losses = {}
     for n in (1, 4):

@@ -14,9 +14,8 @@ import numpy as np
 import pytest
 
 from configs.policy import get_preset
-from configs.tokenizer import get_preset as tokenizer_preset
 from mint_jax.cli import main
-from tests.fixtures import fixtures_root, rlds_path
+from tests.fixtures import fixtures_root, rlds_path, untrained_tokenizer
 
 
 def _root() -> str:
@@ -26,18 +25,7 @@ def _root() -> str:
 
 @pytest.fixture(scope="module")
 def tokenizer_dir(tmp_path_factory):
-    from mint_jax.data import open_dataset
-    from mint_jax.data.stats import compute_norm_stats
-    from mint_jax.tokenizer.checkpoint import save_tokenizer
-    from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.tokenizer import norm_stats_asset
-
-    tcfg = tokenizer_preset("sdat_dummy", data_root=_root())
-    stats = compute_norm_stats([open_dataset(s) for s in tcfg.data.datasets], progress=False)
-    params = jax.jit(SDAT(tcfg.sdat).init)(jax.random.PRNGKey(0), jnp.zeros((1, 8, 7)))["params"]
-    d = tmp_path_factory.mktemp("tok") / "sdat"
-    save_tokenizer(d, params, tcfg.sdat, norm_stats=norm_stats_asset(tcfg, stats), source={"kind": "test"})
-    return d
+    return untrained_tokenizer(tmp_path_factory.mktemp("tok") / "sdat", _root())
 
 
 def test_overfits_a_small_set(tokenizer_dir):
