@@ -13,7 +13,7 @@ What it measures (random weights: speed does not depend on them; bf16 compute)
         llm_prefix  the LLM over ready prefix embeddings alone
         scale_k     one cached decode step of scale k (expert on n_k tokens vs the cache, head, greedy)
         total       observation -> action chunk (`decode.generate`, greedy, SDAT decoder included)
-    Training (fp32 master params, bf16 compute, AdamW, no EMA copy, Gemma remat `nothing_saveable`,
+    Training (fp32 master params, bf16 compute, AdamW, no EMA copy, Gemma remat `--train-remat`,
     the frozen SDAT encode inside the step, setting b's shapes unless --train-setting): the jitted
     train step with the state donated, for each batch in --train-batches until one does not fit;
     model FLOPs from `mint_jax/train/flops.py` (3x forward), MFU against the H100 datasheet peak
@@ -161,12 +161,12 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
     return res
 
 
-def train(setting: str, quick: bool, batches, repeats: int, budget_s: float) -> list:
+def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str) -> list:
     from mint_jax.train.common import struct_of
     from mint_jax.train.optim import OptimConfig
     from mint_jax.train.policy import _optimizer, train_step_fn
 
-    cfg = policy_config(setting, quick, remat="nothing_saveable")
+    cfg = policy_config(setting, quick, remat=remat)
     pg = paligemma_config(cfg)
     policy, params, n = init_params(cfg, setting)
     scfg = SDATConfig()
@@ -199,16 +199,16 @@ def train(setting: str, quick: bool, batches, repeats: int, budget_s: float) -> 
                 ts.append(time.perf_counter() - t0)
         except Exception as e:  # XlaRuntimeError RESOURCE_EXHAUSTED: the batch does not fit
             log(f"  train batch {b}: {type(e).__name__}: {str(e)[:200]}")
-            out.append({"batch": b, "fits": False, "error": str(e)[:300]})
+            out.append({"batch": b, "remat": remat, "fits": False, "error": str(e)[:300]})
             break
         t = statistics.median(ts)
         f = fl.train_step_flops(fl.mint4b_forward_flops(pg, n_cam, n_tok, cfg.num_action_tokens, 512, 32, b))
         mem = jax.local_devices()[0].memory_stats() or {}
-        rec = {"batch": b, "fits": True, "step_s": t, "first_call_s": first, "samples_per_s": b / t,
+        rec = {"batch": b, "remat": remat, "fits": True, "step_s": t, "first_call_s": first, "samples_per_s": b / t,
                "tokens_per_s": b * (n_cam * 256 + n_tok + cfg.num_action_tokens) / t, "model_tflops": f / 1e12,
                "mfu_datasheet": fl.mfu(f, t), "peak_bytes": mem.get("peak_bytes_in_use"),
                "loss": float(m["total"])}
-        log(f"  train batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
+        log(f"  train [{remat}] batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
             f"MFU {rec['mfu_datasheet']:.3f}, peak {(rec['peak_bytes'] or 0) / 2**30:.1f} GiB")
         out.append(rec)
     return out
@@ -221,7 +221,9 @@ def main():
     ap.add_argument("--train-setting", default="b")
     ap.add_argument("--train-batches", default="8,16,32")
     ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--train-budget-s", type=float, default=400.0)
+    ap.add_argument("--train-budget-s", type=float, default=400.0, help="per remat policy")
+    ap.add_argument("--train-remat", default="nothing_saveable",
+                    help="comma-separated Gemma remat policies to measure (models/gemma.py REMAT_POLICIES)")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     what = args.what.split(",")
@@ -235,7 +237,10 @@ def main():
             r["prefix_mfu_measured_peak"] = r["prefix_tflop_per_s"] / res["matmul_bf16_tflop_per_s"]
     if "train" in what:
         batches = [int(b) for b in args.train_batches.split(",")]
-        res["train"] = train(args.train_setting, args.quick, batches, 2 if args.quick else 5, args.train_budget_s)
+        res["train"] = []
+        for remat in args.train_remat.split(","):
+            res["train"] += train(args.train_setting, args.quick, batches, 2 if args.quick else 5, args.train_budget_s,
+                                  remat)
         for r in res["train"]:
             if r.get("fits"):
                 r["mfu_measured_peak"] = r["model_tflops"] / r["step_s"] / res["matmul_bf16_tflop_per_s"]
