@@ -1,6 +1,7 @@
 """Multi-process training: 2 jax.distributed processes x 4 fake CPU devices (started by `launch/local.sh`)
-train `sdat_dummy` and `mint4b_dummy` with the same per-step losses as 1 process x 8 devices (fixed data
-streams: the same global batches), and only process 0 writes the workdir's logs."""
+train `sdat_dummy` (data parallel) and `mint4b_dummy` (FSDP, mesh data 2 x fsdp 4: one fsdp group per
+process) with the same per-step losses as 1 process x 8 devices on the same mesh (fixed data streams: the
+same global batches), and only process 0 writes the workdir's logs."""
 
 import json
 import os
@@ -27,6 +28,7 @@ def _one_vs_two(tmp_path, args):
                        env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=8", "JAX_PLATFORMS": "cpu"},
                        cwd=REPO_ROOT, timeout=900)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    one_out = r.stdout
     r = subprocess.run(["bash", str(REPO_ROOT / "launch" / "local.sh"), "--num-processes", "2",
                         "--devices-per-process", "4", "--log-dir", str(tmp_path / "logs"), "--",
                         sys.executable, "-c", MAIN, *args, "--workdir", str(two)],
@@ -36,7 +38,7 @@ def _one_vs_two(tmp_path, args):
     a, b = _losses(one), _losses(two)
     assert len(a) == len(b) > 1
     np.testing.assert_allclose(b, a, rtol=1e-5)
-    return one, two
+    return one, two, one_out, logs
 
 
 @pytest.fixture(scope="module")
@@ -46,16 +48,18 @@ def root():
 
 
 def test_sdat_dummy_two_processes_match_one(tmp_path, root):
-    _, two = _one_vs_two(tmp_path, ["train", "tokenizer", "--config", "sdat_dummy", "--data-root", root,
+    _, two, _, _ = _one_vs_two(tmp_path, ["train", "tokenizer", "--config", "sdat_dummy", "--data-root", root,
                                     "--steps", "3", "--log-every", "1", "--data-streams", "2", "--no-progress"])
     assert sorted(p.name for p in (two / "checkpoints").iterdir() if p.name.isdigit()) == ["3"]
     assert sorted(p.name for p in (two / "data_state" / "3").iterdir()) == ["process_0", "process_1"]
 
 
-def test_mint4b_dummy_two_processes_match_one(tmp_path, root):
+def test_mint4b_dummy_fsdp_two_processes_match_one(tmp_path, root):
     from tests.fixtures import untrained_tokenizer
 
     tok = untrained_tokenizer(tmp_path / "sdat", root)
-    _one_vs_two(tmp_path, ["train", "policy", "--config", "mint4b_dummy", "--tokenizer", str(tok), "--data-root", root,
-                           "--batch-size", "8", "--steps", "2", "--log-every", "1", "--data-streams", "2",
-                           "--no-progress"])
+    _, _, one_out, logs = _one_vs_two(tmp_path, [
+        "train", "policy", "--config", "mint4b_dummy", "--tokenizer", str(tok), "--data-root", root, "--batch-size", "8",
+        "--steps", "2", "--log-every", "1", "--data-streams", "2", "--fsdp", "4", "--no-progress"])
+    for out in (one_out, logs):
+        assert "FSDP mesh {'data': 2, 'fsdp': 4}" in out, out[-2000:]

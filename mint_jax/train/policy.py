@@ -508,32 +508,51 @@ def plot_actions(path, true_BHA, pred_BHA, n: int = 4):
 
 # ------------------------------------------------------------------------------ FSDP placement
 class FsdpPlacement:
-    """The (data, fsdp) mesh over the local devices and everything placed on it: state shardings from the
-    abstract train state, batches split over both axes, the sharded init and the sharded train step."""
+    """The (data, fsdp) mesh over every device of every process and everything placed on it: state
+    shardings from the abstract train state, batches split over both axes, the sharded init and the
+    sharded train step. `fsdp=-1` shards over one host's devices (the parameter all-gathers stay inside
+    a host; only the gradient reduction crosses hosts); `fsdp=N` over N devices, which may span hosts."""
 
     def __init__(self, cfg: PolicyTrainConfig):
         import jax
 
         from mint_jax.train import sharding as sh
 
-        if jax.process_count() > 1:
-            raise TrainError("multi-host FSDP training is not implemented yet (issue: cluster training)")
-        devices = jax.local_devices()
-        self.mesh = sh.make_mesh(data=-1, fsdp=len(devices) if cfg.fsdp == -1 else cfg.fsdp, devices=devices)
+        fsdp = jax.local_device_count() if cfg.fsdp == -1 else cfg.fsdp
+        self.mesh = sh.make_mesh(data=-1, fsdp=fsdp, devices=jax.devices())
         self.abstract = init_train_state(cfg, abstract=True)
         self.shardings = sh.param_shardings(self.abstract, self.mesh)
         self.batch = sh.batch_sharding(self.mesh)
+        self.multi = jax.process_count() > 1
         self.cfg, self.sh = cfg, sh
 
-    def put_state(self, state):
+    def _put(self, tree, shardings):
+        """Host values (equal on every process) -> global arrays: each process writes its own shards."""
         import jax
 
-        return jax.device_put(state, self.shardings)
+        if not self.multi:
+            return jax.device_put(tree, shardings)
+
+        def leaf(x, s):
+            x = np.asarray(jax.device_get(x))
+            return jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])
+        return jax.tree.map(leaf, tree, shardings)
+
+    def put_state(self, state):
+        return self._put(state, {k: self.shardings[k] for k in state})
+
+    def put_replicated(self, tree):
+        import jax
+
+        return self._put(tree, jax.tree.map(lambda _: self.sh.replicated(self.mesh), tree))
 
     def put_batch(self, tree):
+        """This process's rows of the global batch (`Loader` gives each process its share)."""
         import jax
 
-        return jax.device_put(tree, self.batch)
+        if not self.multi:
+            return jax.device_put(tree, self.batch)
+        return jax.tree.map(lambda x: jax.make_array_from_process_local_data(self.batch, np.asarray(x)), tree)
 
     def init_state(self):
         """The fresh train state, created sharded: the params by a jitted init with out_shardings (or read
@@ -541,23 +560,24 @@ class FsdpPlacement:
         import jax
         import jax.numpy as jnp
 
-        cfg, sh = self.cfg, self.sh
-        init_key, train_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
+        cfg = self.cfg
+        # numpy keys: the same value in every process, accepted by a jit over a multi-process mesh
+        init_key, train_key = (np.asarray(k) for k in jax.random.split(jax.random.PRNGKey(cfg.seed)))
         p_sh = self.shardings["params"]
         if cfg.init_from_openpi:
             from mint_jax.interop.openpi import mint4b_params_from_openpi
 
-            params = jax.device_put(mint4b_params_from_openpi(cfg.policy, cfg.init_from_openpi, init_key,
-                                                              expert=cfg.expert_from_openpi), p_sh)
+            params = self._put(mint4b_params_from_openpi(cfg.policy, cfg.init_from_openpi, init_key,
+                                                         expert=cfg.expert_from_openpi), p_sh)
             print(f"mint: backbone initialised from {cfg.init_from_openpi}"
                   + (" (and the action expert)" if cfg.expert_from_openpi else ""))
         else:
             params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False),
                              out_shardings=p_sh)(init_key)
         tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
-        state = {"step": jax.device_put(jnp.zeros((), jnp.int32), self.shardings["step"]), "params": params,
+        state = {"step": self._put(np.zeros((), np.int32), self.shardings["step"]), "params": params,
                  "opt_state": jax.jit(tx.init, out_shardings=self.shardings["opt_state"])(params),
-                 "rng": jax.device_put(train_key, self.shardings["rng"])}
+                 "rng": self._put(train_key, self.shardings["rng"])}
         if "ema_params" in self.abstract:
             state["ema_params"] = jax.jit(lambda p: jax.tree.map(jnp.array, p),
                                           out_shardings=self.shardings["ema_params"])(params)
@@ -601,6 +621,8 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
     wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
     fsdp = FsdpPlacement(cfg) if cfg.fsdp != 1 else None
     put_state, put_batch = (fsdp.put_state, fsdp.put_batch) if fsdp else mesh_put("policy training")
+    if fsdp:
+        tok_params = fsdp.put_replicated(tok_params)
     mgr = _manager(wd, cfg.keep_checkpoints)
     try:
         start = 0
