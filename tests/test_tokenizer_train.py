@@ -37,7 +37,8 @@ def _records(workdir) -> list[dict]:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     wd = tmp_path_factory.mktemp("sdat") / "run"
-    assert _train(wd, "--steps", str(STEPS), "--checkpoint-every", "100", "--eval-chunks", "128") == 0
+    assert _train(wd, "--steps", str(STEPS), "--checkpoint-every", "100", "--eval-chunks", "128",
+                  "--wandb", "offline") == 0
     return wd
 
 
@@ -46,6 +47,8 @@ def test_workdir_layout(run):
     assert json.loads((run / "config.json").read_text())["name"] == "sdat_dummy"
     assert sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == [100, STEPS]
     assert list((run / "tb").glob("events.out.tfevents.*"))
+    run_id = (run / "wandb_run_id").read_text().strip()  # --wandb offline
+    assert list((run / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb"))
     for name in ("metrics.json", "reconstructions.png", "band_energy.png"):
         assert (run / "eval" / name).stat().st_size > 0
 

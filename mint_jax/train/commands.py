@@ -4,11 +4,12 @@
                          [--dataset DIR ...] [--norm-stats FILE] [--data-root DIR] [--recipe R]
                          [--codebook-mode {reference,paper}]
                          [--batch-size B] [--seed S] [--checkpoint-every K] [--log-every K]
-                         [--eval-chunks N] [--no-progress]
+                         [--eval-chunks N] [--no-progress] [--wandb {off,offline,online}]
 
     mint train policy --config NAME --workdir DIR [--tokenizer CKPT] [--steps N] [--resume | --overwrite]
                       [--dataset DIR ...] [--data-root DIR] [--batch-size B] [--seed S]
                       [--checkpoint-every K] [--log-every K] [--eval-every K] [--no-progress]
+                      [--wandb {off,offline,online}] [--fsdp N] [--init-from-openpi DIR] [--freeze WHAT]
 
 Tokenizer presets are in `configs/tokenizer.py` (`sdat_libero`, `sdat_calvin`, `sdat_metaworld`,
 `sdat_bridge`, `sdat_dummy`); policy presets in `configs/policy.py` (`mint30m_libero`,
@@ -54,7 +55,8 @@ def cmd_train_tokenizer(args) -> int:
 
     initialize_from_args(args)
     cfg = _tokenizer_config(args)
-    s = train(cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress)
+    s = train(cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress,
+              wandb=args.wandb)
     if s["trained_steps"]:
         last = s.get("last") or {}
         tput = s.get("chunks_per_s")
@@ -94,7 +96,7 @@ def cmd_train_policy(args) -> int:
     initialize_from_args(args)
     cfg = _policy_config(args)
     s = train(cfg, args.workdir, tokenizer=args.tokenizer, resume=args.resume, overwrite=args.overwrite,
-              progress=not args.no_progress)
+              progress=not args.no_progress, wandb=args.wandb)
     if s["trained_steps"]:
         last = s.get("last") or {}
         tput = s.get("frames_per_s")
@@ -124,6 +126,8 @@ def _common(p):
     p.add_argument("--checkpoint-every", type=int, metavar="K", help="save every K steps (and at the end)")
     p.add_argument("--log-every", type=int, metavar="K", help="log every K steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+    p.add_argument("--wandb", choices=("off", "offline", "online"), help="also log to Weights & Biases "
+                   "(default $MINT_WANDB or off; needs `pip install wandb`; offline runs sync later)")
 
 
 def register(sub) -> None:

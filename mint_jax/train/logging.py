@@ -12,12 +12,19 @@ tensorboard package is not needed to write them), appended to
 `WORKDIR/metrics.jsonl` (one JSON object per interval, key `step` = steps done), and printed as
 one line. Throughput (chunks/s) is measured between log points after blocking on the interval's
 results, and the very first step (which compiles) is excluded from it and from the ETA.
+
+Optionally (`wandb='offline'` or `'online'`; `mint train ... --wandb MODE` or `MINT_WANDB=MODE`) the same
+records go to Weights & Biases, run files under `WORKDIR/wandb` (offline runs: `wandb sync WORKDIR/wandb/
+offline-run-*` later). The W&B run id is kept in `WORKDIR/wandb_run_id`, so `--resume` continues the
+same W&B run. Project: `$WANDB_PROJECT` (default `mint_jax`). Needs `pip install wandb`.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import pathlib
+import secrets
 import sys
 import time
 
@@ -44,7 +51,8 @@ class TrainLogger:
 
     def __init__(self, workdir, *, total_steps: int, start_step: int = 0, log_every: int = 100,
                  progress: bool = True, tensorboard: bool = True, unit: str = "chunks", writes: bool = True,
-                 flops_per_item: float | None = None, peak_flops: float | None = None):
+                 flops_per_item: float | None = None, peak_flops: float | None = None,
+                 wandb: str | None = None, run_name: str | None = None, run_config: dict | None = None):
         from tqdm.auto import tqdm
 
         self.writes = writes
@@ -70,6 +78,7 @@ class TrainLogger:
             # plugin's metadata makes the same events (TensorBoard shows them as scalars).
             plugin = tf.compat.v1.SummaryMetadata.PluginData(plugin_name="scalars")
             self._scalar_md = tf.compat.v1.SummaryMetadata(plugin_data=plugin).SerializeToString()
+        self._wandb = _wandb_run(self.workdir, wandb, run_name, run_config) if writes else None
         self._bar = tqdm(total=total_steps, initial=start_step, desc="train", unit="step",
                          disable=not progress, dynamic_ncols=True, file=sys.stderr)
 
@@ -121,6 +130,8 @@ class TrainLogger:
                         self._tf.summary.write(k, self._tf.constant(v, self._tf.float32), step=step,
                                                metadata=self._scalar_md)
             self._writer.flush()
+        if self._wandb is not None:
+            self._wandb.log({k: v for k, v in rec.items() if k != "step"}, step=int(step))
         parts = [f"step {step}/{self.total}"]
         parts += [f"{k} {_fmt(avg[k])}" for k in _SUMMARY_KEYS if k in avg]
         if tput is not None:
@@ -143,3 +154,30 @@ class TrainLogger:
             self._json.close()
         if self._writer is not None:
             self._writer.close()
+        if self._wandb is not None:
+            self._wandb.finish()
+            self._wandb = None
+
+
+WANDB_MODES = ("off", "offline", "online")
+
+
+def _wandb_run(workdir: pathlib.Path, mode: str | None, name: str | None, config: dict | None):
+    """A W&B run for `mode` ('offline' / 'online'; None / 'off': no run), resumed by the id kept in the
+    workdir."""
+    from mint_jax.errors import ConfigError
+
+    mode = mode or os.environ.get("MINT_WANDB") or "off"
+    if mode not in WANDB_MODES:
+        raise ConfigError(f"W&B mode must be one of {WANDB_MODES} (--wandb / $MINT_WANDB), got {mode!r}")
+    if mode == "off":
+        return None
+    try:
+        import wandb
+    except ImportError:
+        raise ConfigError(f"--wandb {mode} needs the wandb package: pip install wandb") from None
+    id_file = workdir / "wandb_run_id"
+    run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(4)
+    id_file.write_text(run_id + "\n")
+    return wandb.init(project=os.environ.get("WANDB_PROJECT", "mint_jax"), dir=str(workdir), mode=mode, id=run_id,
+                      name=name, config=config, resume="allow")

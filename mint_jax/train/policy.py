@@ -596,7 +596,7 @@ class FsdpPlacement:
 
 # ------------------------------------------------------------------------------ the loop
 def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = False, overwrite: bool = False,
-          progress: bool = True) -> dict:
+          progress: bool = True, wandb: str | None = None) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict."""
     import jax
 
@@ -685,7 +685,8 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
                           progress=progress, unit="frames", writes=is_primary(),
                           flops_per_item=fl.policy_train_flops_per_frame(cfg.policy),
-                          peak_flops=peak * jax.device_count() if peak else None)
+                          peak_flops=peak * jax.device_count() if peak else None, wandb=wandb,
+                          run_name=f"{cfg.name} {wd.name}", run_config=cfg.to_dict())
         step, last, saved, last_eval, preempted = start, None, None, None, False
         t_start = time.perf_counter()
         batches = loader.checkpointable()

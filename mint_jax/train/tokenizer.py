@@ -394,7 +394,7 @@ def evaluate_run(cfg: TokenizerTrainConfig, params, stats, wd: pathlib.Path) -> 
 
 # ------------------------------------------------------------------------------ the loop
 def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite: bool = False,
-          progress: bool = True) -> dict:
+          progress: bool = True, wandb: str | None = None) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict (steps, last logged metrics,
     throughput, paths). See the module docstring for what is written where."""
     import jax
@@ -446,7 +446,8 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         step_fn = make_train_step(cfg.sdat, cfg.optim, _struct(state["params"]), donate=True)
         total = np.int32(cfg.steps)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
-                          progress=progress, writes=is_primary())
+                          progress=progress, writes=is_primary(), wandb=wandb, run_name=f"{cfg.name} {wd.name}",
+                          run_config=cfg.to_dict())
         step, last, saved, preempted = start, None, None, False
         t_start = time.perf_counter()
 
