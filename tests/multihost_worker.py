@@ -17,8 +17,8 @@ jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processe
 
 from mint_jax.data import rlds  # noqa: E402
 from mint_jax.data.config import DataConfig, DatasetSpec  # noqa: E402
-from mint_jax.data.multihost import batch_sharding  # noqa: E402
 from mint_jax.data.pipeline import Loader  # noqa: E402
+from mint_jax.train import sharding as sh  # noqa: E402
 
 GLOBAL_BATCH = 8
 cfg = DataConfig(datasets=(DatasetSpec(dataset, split=split),), horizon=8, batch_size=GLOBAL_BATCH,
@@ -32,8 +32,8 @@ for b in one_pass:
     frames += [[e.decode(), int(s)] for e, s in zip(b["episode_id"], b["step"])]
 _, _, mode = rlds.host_share(one_pass.datasets[0].source, pid, nproc)
 
-mesh = jax.make_mesh((jax.device_count(),), ("data",))
-sharding = batch_sharding(mesh)
+mesh = sh.make_mesh(data=-1, fsdp=1)
+sharding = sh.batch_sharding(mesh)
 train = Loader(cfg.replace(repeat=True, shuffle=True, seed=3))
 local_sums, global_sums, shapes = [], [], []
 total = jax.jit(lambda x: x.astype(np.float32).sum())

@@ -2,22 +2,14 @@
 
 Each of n hosts reads a disjoint share of the data (`rlds.host_share`) and produces batch_size / n
 examples; `jax.make_array_from_process_local_data` stitches the per-host pieces into one global array
-laid out by a sharding over the mesh (the mesh itself is built by the training code, never here).
+laid out by a sharding over the mesh (mesh and sharding come from the training code, e.g.
+`train/sharding.batch_sharding`, never from here).
 String fields (dataset, episode_id, language) cannot be device arrays and stay host-local numpy.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-
-def batch_sharding(mesh, batch_axes=None):
-    """NamedSharding that splits the leading (batch) axis over `batch_axes` (default: all mesh axes)."""
-    import jax
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    axes = tuple(mesh.axis_names) if batch_axes is None else tuple(batch_axes)
-    return NamedSharding(mesh, PartitionSpec(axes))
 
 
 def to_global_batch(batch: dict, sharding) -> dict:
