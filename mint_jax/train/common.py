@@ -215,6 +215,47 @@ class Preemption:
         return False
 
 
+def run_loop(state, step_fn, batches, *, start: int, steps: int, log, checkpoint_every: int, on_nonfinite: str,
+             save, after_step=None):
+    """The step loop both trainers share. `step_fn(state, batch) -> (state, metrics, batch_size)`;
+    `save(state, step, wait=False) -> step` writes a checkpoint (data position included);
+    `after_step(state, step)` runs after each step (evaluation). Checkpoints every `checkpoint_every`
+    steps and at the last; a non-finite interval stops or warns (`check_finite`); SIGTERM finishes the
+    step, checkpoints and returns (`preempted`); Ctrl-C checkpoints the last finished step, then re-raises.
+    Returns (state, step, last logged record, preempted)."""
+    step, last, saved = start, None, None
+    try:
+        with Preemption() as pre:
+            while step < steps:
+                batch = next(batches, None)
+                if batch is None:
+                    raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
+                state, metrics, n = step_fn(state, batch)
+                step += 1
+                rec = log.step(step, metrics, batch_size=n)
+                last = rec or last
+                check_finite(rec, step, on_nonfinite, saved)
+                if after_step is not None:
+                    after_step(state, step)
+                if step % checkpoint_every == 0 or step == steps:
+                    saved = save(state, step)
+                if pre.requested:
+                    if saved != step:
+                        saved = save(state, step, wait=True)
+                    print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
+                    return state, step, last, True
+    except KeyboardInterrupt:
+        if step > start and saved != step:
+            print(f"mint: interrupted at step {step}; saving a checkpoint")
+            try:
+                save(state, step, wait=True)
+            except Exception as e:  # e.g. interrupted inside a step whose input was donated
+                print(f"mint: could not save the interrupted state ({type(e).__name__}: {e}); "
+                      f"the latest checkpoint is step {saved}")
+        raise
+    return state, step, last, False
+
+
 # ------------------------------------------------------------------------------ data position
 DATA_STATE = "data_state"
 

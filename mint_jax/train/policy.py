@@ -42,7 +42,7 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.train.common import Struct, TrainError, mesh_put, struct_of
-from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
+from mint_jax.train.common import keep_if_finite, restore_train_state, run_loop, save_train_state
 from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
 from mint_jax.train.common import is_primary, prepare_workdir_all
 from mint_jax.train.optim import OptimConfig
@@ -687,50 +687,31 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
                           flops_per_item=fl.policy_train_flops_per_frame(cfg.policy),
                           peak_flops=peak * jax.device_count() if peak else None, wandb=wandb,
                           run_name=f"{cfg.name} {wd.name}", run_config=cfg.to_dict())
-        step, last, saved, last_eval, preempted = start, None, None, None, False
         t_start = time.perf_counter()
         batches = loader.checkpointable()
         if start:
             resume_data_position(wd, start, batches)
 
-        def save(wait=False):
+        def save(state, step, wait=False):
             save_data_position(wd, step, batches, mgr.all_steps())
             return _save(mgr, state, tok_params, cfg, scfg, stats_asset, tok_path, wait=wait)
 
+        def one_step(state, batch):
+            obs = put_batch(observation_from_batch(cfg.policy, batch))
+            return *step_fn(state, tok_params, obs, put_batch(batch["actions"]), total), len(batch["actions"])
+
+        def after_step(state, step):
+            if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
+                m, _ = evaluate(state.get("ema_params", state["params"]))
+                log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items()))
+                if is_primary():
+                    with open(wd / "eval_metrics.jsonl", "a") as f:
+                        f.write(json.dumps({"step": step, **m}) + "\n")
+
         try:
-            with Preemption() as pre:
-                while step < cfg.steps:
-                    batch = next(batches, None)
-                    if batch is None:
-                        raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
-                    obs = put_batch(observation_from_batch(cfg.policy, batch))
-                    state, metrics = step_fn(state, tok_params, obs, put_batch(batch["actions"]), total)
-                    step += 1
-                    rec = log.step(step, metrics, batch_size=len(batch["actions"]))
-                    last = rec or last
-                    check_finite(rec, step, cfg.optim.on_nonfinite, saved)
-                    if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
-                        last_eval, _ = evaluate(state.get("ema_params", state["params"]))
-                        log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in last_eval.items()))
-                        if is_primary():
-                            with open(wd / "eval_metrics.jsonl", "a") as f:
-                                f.write(json.dumps({"step": step, **last_eval}) + "\n")
-                    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                        saved = save()
-                    if pre.requested:
-                        if saved != step:
-                            saved = save(wait=True)
-                        print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
-                        preempted = True
-                        break
-        except KeyboardInterrupt:
-            if step > start and saved != step:
-                print(f"mint: interrupted at step {step}; saving a checkpoint")
-                try:
-                    save(wait=True)
-                except Exception as e:  # e.g. interrupted inside a step whose input was donated
-                    print(f"mint: could not save the interrupted state ({type(e).__name__}: {e})")
-            raise
+            state, step, last, preempted = run_loop(
+                state, one_step, batches, start=start, steps=cfg.steps, log=log, checkpoint_every=cfg.checkpoint_every,
+                on_nonfinite=cfg.optim.on_nonfinite, save=save, after_step=after_step)
         finally:
             tput = log.throughput()
             log.close()

@@ -44,7 +44,7 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put
-from mint_jax.train.common import Preemption, check_finite, keep_if_finite, restore_train_state, save_train_state
+from mint_jax.train.common import keep_if_finite, restore_train_state, run_loop, save_train_state
 from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
 from mint_jax.train.common import is_primary, prepare_workdir_all
 from mint_jax.train.common import struct_of as _struct
@@ -448,41 +448,19 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
                           progress=progress, writes=is_primary(), wandb=wandb, run_name=f"{cfg.name} {wd.name}",
                           run_config=cfg.to_dict())
-        step, last, saved, preempted = start, None, None, False
         t_start = time.perf_counter()
 
-        def save(wait=False):
+        def save(state, step, wait=False):
             save_data_position(wd, step, batches, mgr.all_steps())
             return _save(mgr, state, cfg, stats_asset, wait=wait)
 
+        def one_step(state, batch):
+            return *step_fn(state, put_batch(batch["actions"]), total), len(batch["actions"])
+
         try:
-            with Preemption() as pre:
-                while step < cfg.steps:
-                    batch = next(batches, None)
-                    if batch is None:
-                        raise TrainError(f"the data stream ended after {step - start} steps (repeat is off?)")
-                    state, metrics = step_fn(state, put_batch(batch["actions"]), total)
-                    step += 1
-                    rec = log.step(step, metrics, batch_size=len(batch["actions"]))
-                    last = rec or last
-                    check_finite(rec, step, cfg.optim.on_nonfinite, saved)
-                    if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                        saved = save()
-                    if pre.requested:
-                        if saved != step:
-                            saved = save(wait=True)
-                        print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
-                        preempted = True
-                        break
-        except KeyboardInterrupt:
-            if step > start and saved != step:
-                print(f"mint: interrupted at step {step}; saving a checkpoint")
-                try:
-                    save(wait=True)
-                except Exception as e:  # e.g. interrupted inside a step whose input was donated
-                    print(f"mint: could not save the interrupted state ({type(e).__name__}: {e}); "
-                          f"the latest checkpoint is step {saved}")
-            raise
+            state, step, last, preempted = run_loop(
+                state, one_step, batches, start=start, steps=cfg.steps, log=log, checkpoint_every=cfg.checkpoint_every,
+                on_nonfinite=cfg.optim.on_nonfinite, save=save)
         finally:
             tput = log.throughput()
             log.close()
