@@ -69,8 +69,11 @@ def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
 
     Run: `mint train policy --config mint30m_bridge --workdir runs/mint30m_bridge --tokenizer runs/sdat_bridge
     --resume` (on a cluster: `launch/slurm.sh --nodes N -- ...`; the batch is global). Batch 256, 200k
-    steps. Hardware: one 80 GB GPU trains it; several hosts shorten it (data parallel). Expected: not
-    measured here (the paper reports downstream success after Bridge pretraining, no loss target)."""
+    steps. Hardware: one 80 GB GPU trains it; several hosts shorten it (data parallel). Runtime (an estimate,
+    not a measured run): the batch-256 context pass took 94 ms on an H100 (`benchmarks/policy_latency.py`),
+    so a train step is ~0.3 s and 200k steps ~17 h on one H100, if the input pipeline keeps up (~850 decoded
+    frames/s: a host with 16+ cores). Expected metric: not measured here (the paper reports downstream
+    success after Bridge pretraining, no loss target)."""
     data = data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224))
     return PolicyTrainConfig(name="mint30m_bridge", policy=mint30m_policy(), data=data, optim=mint30m_optim(),
                              tokenizer=None, steps=200_000, log_every=100, checkpoint_every=5_000,
@@ -197,8 +200,10 @@ def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     Run: `mint train policy --config mint4b_bridge --workdir runs/mint4b_bridge --tokenizer runs/sdat_bridge
     --init-from-openpi $MINT_WEIGHTS/pi05_base` (PaliGemma's tokenizer at
     `$MINT_WEIGHTS/paligemma_tokenizer.model`). Batch 256, 100k steps. Hardware: a multi-GPU host or a pod
-    (FSDP over `train/sharding.py`'s mesh; 4B params + AdamW = 54 GB of float32 state before activations).
-    Expected: not measured here (the paper pretrains on Bridge and reports downstream success, no loss target)."""
+    (FSDP over `train/sharding.py`'s mesh; 3.2B params + AdamW = 36 GiB of float32 state before activations).
+    Runtime (an estimate, not a measured run): 10.0 TFLOP per frame (`train/flops.py`, two cameras, 200-token
+    prompt) x 256 x 100k = 2.6e20 FLOP: ~20 h on 8 H100s at 45% MFU, ~26 h at 35%. Expected metric: not
+    measured here (the paper pretrains on Bridge and reports downstream success, no loss target)."""
     return _mint4b_run("mint4b_bridge", data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224)))
 
 

@@ -138,8 +138,10 @@ def sdat_bridge(data_root: str | None = None, recipe: str = "paper") -> Tokenize
     scales [1, 2, 3, 4].
 
     Run: `mint train tokenizer --config sdat_bridge --workdir runs/sdat_bridge` (statistics from
-    `$MINT_DATA/norm_stats/bridge.json`). One epoch is ~2,250 steps at batch 1024; 50k steps.
-    Expected result: not measured here."""
+    `$MINT_DATA/norm_stats/bridge.json`). One epoch is ~2,250 steps at batch 1024; 50k steps. Hardware: one
+    GPU. Runtime (an estimate, not a measured run): the forward round trip runs ~400K chunks/s at batch 1,024
+    on an H100 (`benchmarks/tokenizer_throughput.py`), so a train step is ~8 ms of compute and 50k steps
+    ~7 min; the actions-only input pipeline (51M chunks) bounds it instead. Expected result: not measured."""
     return TokenizerTrainConfig(
         name="sdat_bridge", recipe=recipe,
         sdat=_sdat(recipe, horizon=16, codebook_size=1024, code_dim=64, scales=(1, 2, 3, 4)),
