@@ -31,7 +31,9 @@ def test_offline_run_records_and_resume(tmp_path, monkeypatch):
     assert [r["step"] for r in recs] == [2, 4] and recs[-1]["total"] == 2.5
     _run(tmp_path, steps=6, start=4)  # --resume: the same W&B run
     assert (tmp_path / "wandb_run_id").read_text().strip() == run_id
-    assert len(list((tmp_path / "wandb").glob(f"offline-run-*-{run_id}"))) == 2
+    # (two runs within one second share the timestamped folder name: compare ids, not folder counts)
+    runs = list((tmp_path / "wandb").glob("offline-run-*"))
+    assert runs and all(r.name.endswith(f"-{run_id}") for r in runs), runs
 
 
 def test_logged_values_and_step(tmp_path, monkeypatch):
