@@ -156,8 +156,8 @@ def register(sub) -> None:
     g.add_argument("--no-openpi-init", action="store_true", help="random backbone (ignore the preset's checkpoint)")
     g.add_argument("--expert-from-openpi", action="store_true",
                    help="also initialise the action expert from the checkpoint (π0.5's adaRMS expert)")
-    p.add_argument("--fsdp", type=int, metavar="N", help="shard params + optimizer state over N local devices "
-                   "(-1: all; 1: data parallel, replicated state); default: the preset's")
+    p.add_argument("--fsdp", type=int, metavar="N", help="shard params + optimizer state over groups of N devices "
+                   "(-1: one host's devices; 1: data parallel, replicated state); default: the preset's")
     g.add_argument("--freeze", choices=("none", "vision", "backbone"),
                    help="freeze SigLIP ('vision') or SigLIP + the PaliGemma LLM ('backbone')")
     p.set_defaults(func=cmd_train_policy)
