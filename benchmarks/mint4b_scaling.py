@@ -86,6 +86,7 @@ def _child(args) -> dict:
     from mint_jax.tokenizer.model import SDAT
     from mint_jax.train import flops as fl
     from mint_jax.train import sharding as sh
+    from mint_jax.train.common import host_to_global
 
     cfg = get_preset(spec["config"])
     pcfg = cfg.policy if spec["remat"] is None else dataclasses.replace(cfg.policy, remat=spec["remat"])
@@ -109,8 +110,7 @@ def _child(args) -> dict:
     out["init_s"] = time.perf_counter() - t0
     out["params"] = int(sum(x.size for x in jax.tree.leaves(state["params"])))
     tok = jax.device_get(jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, 7)))["params"])
-    put = lambda x, s: jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])  # noqa: E731
-    tok = jax.tree.map(lambda x: put(x, sh.replicated(mesh)), tok)
+    tok = host_to_global(tok, jax.tree.map(lambda _: sh.replicated(mesh), tok))
     log(f"[size {n}, process {jax.process_index()}/{jax.process_count()}] {out['params'] / 1e9:.3f}B params, "
         f"init {out['init_s']:.1f}s")
 
@@ -122,7 +122,7 @@ def _child(args) -> dict:
                                       r.integers(1, 200, s.shape) if s.dtype == np.int32 else
                                       r.normal(size=s.shape)).astype(s.dtype), ab["obs"])
         host = {"obs": obs, "actions": r.uniform(-1, 1, ab["actions"].shape).astype(np.float32)}
-        return {"tok": tok, **jax.tree.map(lambda x: put(x, sh.batch_sharding(mesh)), host)}
+        return {"tok": tok, **host_to_global(host, jax.tree.map(lambda _: sh.batch_sharding(mesh), host))}
 
     for b in [spec["batch"]] + spec.get("search", []):
         _, _, ab, _ = pieces(pcfg, cfg.optim, n * b)

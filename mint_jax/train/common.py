@@ -102,19 +102,32 @@ def mesh_put(what: str = "training"):
         return (lambda s: jax.device_put(s, devices[0])), (lambda a: a)
     mesh = Mesh(np.asarray(jax.devices()), ("data",))
     rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+    return (lambda s: host_to_global(s, jax.tree.map(lambda _: rep, s))), (lambda a: rows_to_global(a, split))
+
+
+def host_to_global(tree, shardings):
+    """Host values (equal on every process) -> arrays laid out by `shardings` (a matching tree): each
+    process writes only its own shards, so no process ever holds another's devices' data on device."""
+    import jax
+
     if jax.process_count() == 1:
-        return (lambda s: jax.device_put(s, rep)), (lambda a: jax.device_put(a, split))
+        return jax.device_put(tree, shardings)
 
-    def put_state(tree):
-        def leaf(x):
-            x = np.asarray(jax.device_get(x))
-            return jax.make_array_from_callback(x.shape, rep, lambda idx: x[idx])
-        return jax.tree.map(leaf, tree)
+    def leaf(x, s):
+        x = np.asarray(jax.device_get(x))
+        return jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])
+    return jax.tree.map(leaf, tree, shardings)
 
-    def put_batch(tree):
-        return jax.tree.map(lambda x: jax.make_array_from_process_local_data(split, np.asarray(x)), tree)
 
-    return put_state, put_batch
+def rows_to_global(tree, sharding):
+    """Each process's rows of a batch (its `Loader` share) -> one global batch laid out by `sharding`."""
+    import jax
+
+    from mint_jax.data.multihost import to_global_batch
+
+    if jax.process_count() == 1:
+        return jax.device_put(tree, sharding)
+    return to_global_batch(tree, sharding)
 
 
 def save_train_state(mgr, state, assets: dict, *, extra: dict | None = None, wait: bool = False) -> int:

@@ -41,7 +41,7 @@ import numpy as np
 from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
-from mint_jax.train.common import Struct, TrainError, mesh_put, struct_of
+from mint_jax.train.common import Struct, TrainError, host_to_global, mesh_put, rows_to_global, struct_of
 from mint_jax.train.common import keep_if_finite, restore_train_state, run_loop, save_train_state
 from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
 from mint_jax.train.common import is_primary, prepare_workdir_all
@@ -523,36 +523,19 @@ class FsdpPlacement:
         self.abstract = init_train_state(cfg, abstract=True)
         self.shardings = sh.param_shardings(self.abstract, self.mesh)
         self.batch = sh.batch_sharding(self.mesh)
-        self.multi = jax.process_count() > 1
         self.cfg, self.sh = cfg, sh
 
-    def _put(self, tree, shardings):
-        """Host values (equal on every process) -> global arrays: each process writes its own shards."""
-        import jax
-
-        if not self.multi:
-            return jax.device_put(tree, shardings)
-
-        def leaf(x, s):
-            x = np.asarray(jax.device_get(x))
-            return jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])
-        return jax.tree.map(leaf, tree, shardings)
-
     def put_state(self, state):
-        return self._put(state, {k: self.shardings[k] for k in state})
+        return host_to_global(state, {k: self.shardings[k] for k in state})
 
     def put_replicated(self, tree):
         import jax
 
-        return self._put(tree, jax.tree.map(lambda _: self.sh.replicated(self.mesh), tree))
+        return host_to_global(tree, jax.tree.map(lambda _: self.sh.replicated(self.mesh), tree))
 
     def put_batch(self, tree):
         """This process's rows of the global batch (`Loader` gives each process its share)."""
-        import jax
-
-        if not self.multi:
-            return jax.device_put(tree, self.batch)
-        return jax.tree.map(lambda x: jax.make_array_from_process_local_data(self.batch, np.asarray(x)), tree)
+        return rows_to_global(tree, self.batch)
 
     def init_state(self):
         """The fresh train state, created sharded: the params by a jitted init with out_shardings (or read
@@ -567,7 +550,7 @@ class FsdpPlacement:
         if cfg.init_from_openpi:
             from mint_jax.interop.openpi import mint4b_params_from_openpi
 
-            params = self._put(mint4b_params_from_openpi(cfg.policy, cfg.init_from_openpi, init_key,
+            params = host_to_global(mint4b_params_from_openpi(cfg.policy, cfg.init_from_openpi, init_key,
                                                          expert=cfg.expert_from_openpi), p_sh)
             print(f"mint: backbone initialised from {cfg.init_from_openpi}"
                   + (" (and the action expert)" if cfg.expert_from_openpi else ""))
@@ -575,9 +558,9 @@ class FsdpPlacement:
             params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False),
                              out_shardings=p_sh)(init_key)
         tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
-        state = {"step": self._put(np.zeros((), np.int32), self.shardings["step"]), "params": params,
+        state = {"step": host_to_global(np.zeros((), np.int32), self.shardings["step"]), "params": params,
                  "opt_state": jax.jit(tx.init, out_shardings=self.shardings["opt_state"])(params),
-                 "rng": self._put(train_key, self.shardings["rng"])}
+                 "rng": host_to_global(train_key, self.shardings["rng"])}
         if "ema_params" in self.abstract:
             state["ema_params"] = jax.jit(lambda p: jax.tree.map(jnp.array, p),
                                           out_shardings=self.shardings["ema_params"])(params)
