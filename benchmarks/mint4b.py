@@ -161,7 +161,8 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
     return res
 
 
-def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str) -> list:
+def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str, out: list, dump) -> None:
+    """Appends one record per batch to `out` (and calls `dump` after each, so a run cut off keeps what it measured)."""
     from mint_jax.train.common import struct_of
     from mint_jax.train.optim import OptimConfig
     from mint_jax.train.policy import _optimizer, train_step_fn
@@ -178,7 +179,7 @@ def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, rem
     state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": jax.jit(tx.init)(params),
              "rng": jax.random.PRNGKey(0)}
     step = jax.jit(train_step_fn(cfg, scfg, optim, struct, False), donate_argnums=(0,))
-    out, t_start = [], time.perf_counter()
+    t_start = time.perf_counter()
     n_cam, n_tok, _ = SETTINGS[setting]
     for b in batches:
         if time.perf_counter() - t_start > budget_s:
@@ -200,6 +201,7 @@ def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, rem
         except Exception as e:  # XlaRuntimeError RESOURCE_EXHAUSTED: the batch does not fit
             log(f"  train batch {b}: {type(e).__name__}: {str(e)[:200]}")
             out.append({"batch": b, "remat": remat, "fits": False, "error": str(e)[:300]})
+            dump()
             break
         t = statistics.median(ts)
         f = fl.train_step_flops(fl.mint4b_forward_flops(pg, n_cam, n_tok, cfg.num_action_tokens, 512, 32, b))
@@ -211,7 +213,7 @@ def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, rem
         log(f"  train [{remat}] batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
             f"MFU {rec['mfu_datasheet']:.3f}, peak {(rec['peak_bytes'] or 0) / 2**30:.1f} GiB")
         out.append(rec)
-    return out
+        dump()
 
 
 def main():
@@ -225,25 +227,34 @@ def main():
     ap.add_argument("--train-remat", default="nothing_saveable",
                     help="comma-separated Gemma remat policies to measure (models/gemma.py REMAT_POLICIES)")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=None, help="also write the JSON here after every section (partial results survive a kill)")
     args = ap.parse_args()
     what = args.what.split(",")
     res = {"benchmark": "mint4b", "device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
            "jax": jax.__version__, "python": platform.python_version(), "quick": args.quick}
+
+    def dump():
+        for r in res.get("train", []):
+            if r.get("fits"):
+                r["mfu_measured_peak"] = r["model_tflops"] / r["step_s"] / res["matmul_bf16_tflop_per_s"]
+        if args.out:
+            pathlib.Path(args.out).write_text(json.dumps(res) + "\n")
+
     res["matmul_bf16_tflop_per_s"] = matmul_peak(args.quick) / 1e12
     log(f"bf16 matmul: {res['matmul_bf16_tflop_per_s']:.0f} TFLOP/s")
     if "latency" in what:
-        res["latency"] = {s: latency(s, args.quick, 5 if args.quick else args.repeats) for s in args.settings.split(",")}
-        for s, r in res["latency"].items():
+        res["latency"] = {}
+        for s in args.settings.split(","):
+            r = res["latency"][s] = latency(s, args.quick, 5 if args.quick else args.repeats)
             r["prefix_mfu_measured_peak"] = r["prefix_tflop_per_s"] / res["matmul_bf16_tflop_per_s"]
+            dump()
     if "train" in what:
         batches = [int(b) for b in args.train_batches.split(",")]
         res["train"] = []
         for remat in args.train_remat.split(","):
-            res["train"] += train(args.train_setting, args.quick, batches, 2 if args.quick else 5, args.train_budget_s,
-                                  remat)
-        for r in res["train"]:
-            if r.get("fits"):
-                r["mfu_measured_peak"] = r["model_tflops"] / r["step_s"] / res["matmul_bf16_tflop_per_s"]
+            train(args.train_setting, args.quick, batches, 2 if args.quick else 5, args.train_budget_s, remat,
+                  res["train"], dump)
+    dump()
     print(json.dumps(res))
 
 
