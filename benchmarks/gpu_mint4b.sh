@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Every MINT-4B GPU measurement of issues 6 and 8 on one GPU, in two stages that each fit a 10-minute
+# call (compiles of the full-size programs take ~1 min each). Results go to $OUT (or ./gpu_out) as JSON
+# and logs; each benchmark writes its JSON as it goes, so a stage cut off keeps what it measured.
+#
+#   bash benchmarks/gpu_mint4b.sh a     # latency (settings a, b) + train step, remat nothing_saveable
+#   bash benchmarks/gpu_mint4b.sh b     # train step, remat dots_saveable + the scaling script at n = 1
+#
+# XLA_PYTHON_CLIENT_MEM_FRACTION=0.95: with JAX's 0.75 default an 80 GB card offers only 60 GB.
+set -u
+stage=${1:?usage: gpu_mint4b.sh a|b}
+out=${OUT:-gpu_out}
+mkdir -p "$out"
+export PYTHONPATH=. PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.95
+nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader | tee "$out/card.txt"
+run() {  # run NAME SECONDS CMD...: a time limit per benchmark, so the next one still runs
+    local name=$1 limit=$2; shift 2
+    echo "== $name (limit ${limit}s): $*"
+    timeout "$limit" "$@" > "$out/$name.stdout" 2> >(tee "$out/$name.log" >&2)
+    echo "== $name: rc $?"
+}
+case $stage in
+  a)
+    run latency 280 python benchmarks/mint4b.py --what latency --repeats 20 --out "$out/latency.json"
+    run train_nothing 260 python benchmarks/mint4b.py --what train --train-batches 32,64 \
+        --train-remat nothing_saveable --train-budget-s 150 --out "$out/train_nothing.json" ;;
+  b)
+    run train_dots 230 python benchmarks/mint4b.py --what train --train-batches 32,64 \
+        --train-remat dots_saveable --train-budget-s 120 --out "$out/train_dots.json"
+    run scaling_n1 340 python benchmarks/mint4b_scaling.py --sizes 1 --search-sizes 1 --search-batches 48 \
+        --per-device-batch 16 --repeats 5 --timeout-s 165
+    cp "$out/scaling_n1.stdout" "$out/scaling_n1.json" 2>/dev/null ;;
+  *) echo "unknown stage $stage (a | b)"; exit 2 ;;
+esac
