@@ -140,6 +140,10 @@ def write_report(out: pathlib.Path, info: dict) -> pathlib.Path:
     if mse is not None:
         lines.append("Partial-reconstruction MSE after scales 1..k (normalised units): "
                      + ", ".join(f"{v:.4f}" for v in mse))
+    ex = tok.get("reconstruction", {}).get("explained_per_dim") or {}
+    if ex:
+        lines.append("Variance explained per action dim by all scales (1 − MSE / variance; ≈ 0 = the tokenizer "
+                     "ignores that dim): " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in ex.items() if v is not None))
     if "codebook" in tok:
         lines.append(f"Codes used per scale: {tok['codebook'].get('used_codes')}")
     lines += ["", _img(out / "sdat" / "eval" / "reconstructions.png", out, "per-scale reconstructions"), "",

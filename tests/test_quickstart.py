@@ -27,6 +27,7 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     assert res["timing"]["timed_control_steps"] > 0
     report = (out / "report.md").read_text()
     assert "| lift |" in report and "| push |" in report and "Dummy run" in report
+    assert "Variance explained per action dim" in report and "pos[1]" in report
     for f in ("eval/success.png", "sdat/eval/reconstructions.png", "sdat/eval/band_energy.png",
               "policy/eval/actions.png"):
         assert (out / f).stat().st_size > 1000, f
@@ -63,3 +64,28 @@ def test_quickstart_dummy_end_to_end(tmp_path):
         assert rec["task"] == "lift" and len(got) == rec["length"] > 0
         # the planned s1 tokens are the demo's, time-aligned (held at its last step past its end)
         np.testing.assert_array_equal(got, want[np.minimum(np.arange(len(got)), len(want) - 1)])
+
+    # the oracle actor: with no ensembling and a new chunk every step, the expert's chunk planned in a copy
+    # of the env executes exactly the expert's own closed-loop action, so it solves what the expert solves
+    orc = tmp_path / "oracle"
+    r4 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "eval", "mjx", "--checkpoint", str(out / "policy"),
+                         "--task", "lift", "--num-envs", "2", "--episodes-per-task", "1", "--actor", "expert",
+                         "--ensemble", "none", "--out", str(orc), "--no-progress"],
+                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
+    assert r4.returncode == 0, r4.stdout[-2000:] + r4.stderr[-4000:]
+    res = json.loads((orc / "results.json").read_text())
+    assert res["config"]["actor"] == "expert" and res["tasks"]["lift"]["episodes"] == 2
+    assert res["tasks"]["lift"]["success_rate"] == 1.0, res["tasks"]
+
+    # the tokenizer oracle: the same chunks through the checkpoint's SDAT round trip; its planned s1
+    # tokens are codebook indices
+    r5 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "eval", "mjx", "--checkpoint", str(out / "policy"),
+                         "--task", "lift", "--num-envs", "1", "--episodes-per-task", "1", "--actor", "expert_sdat",
+                         "--out", str(orc / "sdat"), "--no-progress"],
+                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
+    assert r5.returncode == 0, r5.stdout[-2000:] + r5.stderr[-4000:]
+    res = json.loads((orc / "sdat" / "results.json").read_text())
+    assert res["config"]["actor"] == "expert_sdat" and res["tasks"]["lift"]["episodes"] == 1
+    toks = np.asarray(res["recorded"][0]["intent_tokens"])
+    assert len(toks) == res["recorded"][0]["length"] > 0
+    assert ((toks >= 0) & (toks < policy.sdat_cfg.codebook_size)).all()

@@ -94,6 +94,29 @@ def test_scale_errors_match_numpy():
     assert out["mse"][0] > 0.5  # random vs random
 
 
+def test_explained_per_dim_flags_an_ignored_dim():
+    # a reconstruction perfect on every dim but pos[1], which it leaves at the dim's mean: the pooled MSE
+    # is small, the explained share of pos[1] is 0, a constant dim is None
+    cfg = _cfg()
+    rng = np.random.default_rng(3)
+    a = _actions(rng, 6)
+    a[..., 5] = 0.25
+    x = _perfect(cfg, a)
+    x[..., 1] = a[..., 1].mean()
+    half = _perfect(cfg, a)
+    half[..., 0] = 0.5 * (a[..., 0] + a[..., 0].mean())         # error (a - mean) / 2: explains 3/4
+    out = metrics.scale_errors(cfg, [x, half, _perfect(cfg, a)], a)
+    ex = out["explained_per_dim"]
+    assert ex["pos[1]"][0] == pytest.approx(0.0, abs=1e-12) and ex["pos[0]"][0] == pytest.approx(1.0)
+    assert ex["pos[0]"][1] == pytest.approx(0.75) and ex["pos[1]"][1] == pytest.approx(1.0)
+    assert ex["rot[2]"] is None and all(v[2] == pytest.approx(1.0) for v in ex.values() if v is not None)
+    # the batched evaluation accumulates the same sums
+    both = metrics._error_finalize(cfg, metrics._add_sums(metrics._error_sums(cfg, [x[:3], half[:3], x[:3]], a[:3]),
+                                                          metrics._error_sums(cfg, [x[3:], half[3:], x[3:]], a[3:])))
+    assert both["explained_per_dim"]["pos[1]"][0] == pytest.approx(0.0, abs=1e-12)
+    assert both["explained_per_dim"]["pos[0]"][1] == pytest.approx(0.75)
+
+
 def test_scale_errors_uses_branch_order_and_threshold():
     # continuous groups listed out of dim order: raw channels follow the branch order
     from mint_jax.tokenizer.config import ActionLayout

@@ -15,7 +15,8 @@ envs, SIM-NOTES; segments also give progress). Environments are split evenly ove
 compiled program for all of them, `TaskTable`). Each env runs episodes back to back (auto-reset);
 only its first K = ceil(tasks * episodes_per_task / N) episodes count, so the tally does not favour
 short (successful) episodes. With `inject`, the s1 (intent) tokens of one expert demonstration per
-task are forced, time-aligned with the episode step (one-shot intent injection).
+task are forced, time-aligned with the episode step (one-shot intent injection). With `actor`
+'expert' / 'expert_sdat' the scripted expert plans the chunks instead of the policy (oracles, `ACTORS`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,15 @@ from mint_jax.policy import ensemble as ens
 from mint_jax.policy.decode import SamplingConfig, generate
 from mint_jax.sim import tasks as sim_tasks
 from mint_jax.sim.env import TabletopEnv
+from mint_jax.tokenizer.api import raw_to_actions
+from mint_jax.tokenizer.model import SDAT
+
+
+# Who plans each chunk. The oracles bound what the rest of the loop allows: 'expert' plans the scripted
+# expert's next H actions (rolled out ahead in a copy of the env), 'expert_sdat' the same chunk after the
+# policy's SDAT round trip (encode -> all scales -> decode). Both go through the same normalisation,
+# ensembler and controller as the policy's chunks; their intent is the chunk's s1 codebook vector.
+ACTORS = ("policy", "expert", "expert_sdat")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +55,7 @@ class EvalConfig:
     ensemble: str = "intent"       # intent | temporal | none
     sampling: SamplingConfig = SamplingConfig(method="greedy")
     inject: bool = False           # force the s1 tokens of one expert demo per task
+    actor: str = "policy"          # policy | expert | expert_sdat: who plans the chunks (below)
     segment: int = 20              # control steps per jitted call
     record_envs: int = 4           # envs whose first episode is kept for the GIF
     env_batch: int | None = None   # envs per compiled call: all on accelerators, 16 on CPU (below)
@@ -60,6 +71,10 @@ class EvalConfig:
                               f"replan_every {self.replan_every} and segment {self.segment} must be >= 1")
         if self.ensemble not in ("intent", "temporal", "none"):
             raise ConfigError(f"ensemble must be intent | temporal | none, got {self.ensemble!r}")
+        if self.actor not in ACTORS:
+            raise ConfigError(f"actor must be one of {' | '.join(ACTORS)}, got {self.actor!r}")
+        if self.inject and self.actor != "policy":
+            raise ConfigError(f"inject needs actor='policy' (the oracle actor {self.actor!r} has no tokens to force)")
 
     def batch(self) -> int:
         """Envs per compiled call. XLA:CPU deadlocked here on this loop at N = 100 (and on plain MJX
@@ -146,7 +161,31 @@ class Evaluator:
                 return a
             return unnormalize(a, stats.actions, mode, binary_dims=GRIPPER_DIMS, xp=jnp)
 
-        intent_dim = pcfg.width if pcfg.intent == "hidden" else pcfg.code_dim
+        oracle = cfg.actor != "policy"
+        intent_dim = pcfg.width if pcfg.intent == "hidden" and not oracle else pcfg.code_dim
+
+        def expert_chunk(s1):
+            """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units)."""
+            def body(c, _):
+                a, info, _ = env.expert(c)
+                return env.step(c.replace(info=info), a), a
+
+            return jax.lax.scan(body, s1, None, length=h)[1]
+
+        def plan(params, s, tid, k_pol, forced):
+            """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n_1))."""
+            if not oracle:
+                out = generate(model, sdat, params, policy_obs(s.obs, tid), k_pol, sampling=sampling, forced=forced)
+                return out["actions"], out["intent"], out["confidence"], out["idx"][0]
+            tp = {"params": params["tokenizer"]}
+            raw = jax.vmap(expert_chunk)(s)
+            x = normalize(raw, stats.actions, mode, binary_dims=GRIPPER_DIMS, clip=clip, xp=jnp) \
+                if stats is not None else raw
+            idx = sdat.apply(tp, x, method=SDAT.encode)
+            if cfg.actor == "expert_sdat":
+                x = raw_to_actions(sdat.cfg, sdat.apply(tp, idx, method=SDAT.decode_indices))
+            intent = sdat.apply(tp, idx[0], method=SDAT.codebook_vectors).mean(axis=1)
+            return x, intent, jnp.ones(x.shape[:1], jnp.float32), idx[0]
 
         def empty_ens(n):
             one = ens.init(capacity, h, 7, intent_dim)
@@ -164,9 +203,10 @@ class Evaluator:
             if inject is not None:
                 t_idx = jnp.minimum(t_ep, inject.shape[1] - 1)
                 forced = [inject[tid, t_idx]]
-            out = generate(model, sdat, params, policy_obs(s.obs, tid), k_pol, sampling=sampling,
-                           forced=forced)
-            add = jax.vmap(ens.add)(e, out["actions"], out["intent"], out["confidence"], t_ep)
+            chunk, intent, conf, idx1 = plan(params, s, tid, k_pol, forced)
+            if oracle:  # the real env's expert phase advances with the real states, as in a demonstration
+                s = s.replace(info=jax.vmap(env.expert)(s)[1])
+            add = jax.vmap(ens.add)(e, chunk, intent, conf, t_ep)
             new_chunk = (t_ep % cfg.replan_every) == 0
             e = jax.tree.map(lambda a, b: jnp.where(new_chunk.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), add, e)
             act_N7 = jax.vmap(lambda st, t: ens.action_at(st, t, ens_cfg)[0])(e, t_ep)
@@ -176,7 +216,7 @@ class Evaluator:
             t_rec = jnp.minimum(t_ep[:g], frames.shape[1] - 1)
             frames = frames.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], qpos[:g], frames[jnp.arange(g), t_rec]))
             # ... and the s1 (intent) tokens they planned with (the forced ones under `inject`)
-            tok1 = tok1.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], out["idx"][0][:g], tok1[jnp.arange(g), t_rec]))
+            tok1 = tok1.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], idx1[:g], tok1[jnp.arange(g), t_rec]))
             s = jax.vmap(env.step)(s, unnorm(act_N7))
             done = s.done > 0
             # record finished episodes (only the first k_eps of each env count)

@@ -19,6 +19,9 @@ Reconstruction (`scale_errors`), continuous dims only (grippers are binary):
 
     mse_k = mean (x̂_k - a)^2,   l1_k = mean |x̂_k - a|     over chunks, steps and continuous dims
     mse_per_group / l1_per_group: the same restricted to each continuous group of the layout
+    explained_per_dim[name][k] = 1 - sum (x̂_k - a)^2 / sum (a - mean a)^2   per continuous dim (None
+                     for a constant dim): the share of that dim's variance scale <= k recovers, so a dim
+                     the tokenizer ignores shows as ≈ 0 even when the pooled MSE looks small
     gripper_acc_k = mean [argmax(logits_k) == (a_grip > threshold)]   over chunks, steps, grippers
 
 (`gripper_acc` entries are None when the layout has no grippers.) Continuous dims are the raw
@@ -181,7 +184,9 @@ def _error_sums(cfg: SDATConfig, parts: list[np.ndarray], a: np.ndarray) -> dict
     s = {"sq": np.zeros(K), "abs": np.zeros(K), "n": float(tgt.size),
          "g_sq": np.zeros((K, G)), "g_abs": np.zeros((K, G)),
          "g_n": np.asarray([float(tgt[..., g].size) for g in groups]),
-         "grip_ok": np.zeros(K), "grip_n": 0.0}
+         "grip_ok": np.zeros(K), "grip_n": 0.0,
+         "d_sq": np.zeros((K, len(dims_c))), "d_sum": tgt.sum(axis=(0, 1)), "d_sum2": (tgt * tgt).sum(axis=(0, 1)),
+         "d_n": float(tgt.shape[0] * tgt.shape[1])}
     grips = cfg.layout.grippers if cfg.patchwise else ()
     labels = [(a[..., d] > cfg.layout.gripper_threshold) for d in grips]
     s["grip_n"] = float(sum(lab.size for lab in labels))
@@ -189,6 +194,7 @@ def _error_sums(cfg: SDATConfig, parts: list[np.ndarray], a: np.ndarray) -> dict
     for k, x in enumerate(parts):
         e = x[..., raw_c] - tgt
         s["sq"][k], s["abs"][k] = np.sum(e * e), np.sum(np.abs(e))
+        s["d_sq"][k] = np.sum(e * e, axis=(0, 1))
         for gi, g in enumerate(groups):
             s["g_sq"][k, gi], s["g_abs"][k, gi] = np.sum(e[..., g] ** 2), np.sum(np.abs(e[..., g]))
         for i, lab in enumerate(labels):
@@ -213,7 +219,20 @@ def _error_finalize(cfg: SDATConfig, s: dict) -> dict:
         "mse_per_group": {nm: _json(_ratio(s["g_sq"][:, i], s["g_n"][i])) for i, nm in enumerate(names)},
         "l1_per_group": {nm: _json(_ratio(s["g_abs"][:, i], s["g_n"][i])) for i, nm in enumerate(names)},
         "gripper_acc": _json(acc),
+        "explained_per_dim": _explained_per_dim(cfg, s),
     }
+
+
+def _explained_per_dim(cfg: SDATConfig, s: dict) -> dict:
+    names = dim_names(cfg)
+    _, dims_c = _continuous_channels(cfg)
+    dev = s["d_sum2"] - s["d_sum"] ** 2 / max(s["d_n"], 1.0)   # sum (a - mean a)^2 per dim
+    out = {}
+    for j, d in enumerate(dims_c):
+        const = dev[j] <= 1e-12 * max(s["d_n"], 1.0)
+        out[names.get(int(d), f"dim{int(d)}")] = None if const else [float(1.0 - s["d_sq"][k, j] / dev[j])
+                                                                     for k in range(len(s["sq"]))]
+    return out
 
 
 def scale_errors(cfg: SDATConfig, partials_raw, actions) -> dict:

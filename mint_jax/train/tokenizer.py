@@ -474,8 +474,11 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
             if m is not None:
                 mse = m["reconstruction"]["mse"]
                 summary["eval_mse_per_scale"] = mse
-                print("mint: eval on %d chunks: partial-reconstruction MSE per scale %s -> %s"
-                      % (m["num_chunks"], " ".join(f"{v:.4g}" for v in mse), wd / "eval"))
+                ex = m["reconstruction"].get("explained_per_dim", {})
+                print("mint: eval on %d chunks: partial-reconstruction MSE per scale %s; variance explained "
+                      "per dim (all scales) %s -> %s"
+                      % (m["num_chunks"], " ".join(f"{v:.4g}" for v in mse),
+                         " ".join(f"{k} {v[-1]:.2f}" for k, v in ex.items() if v is not None), wd / "eval"))
         return summary
     finally:
         mgr.close()
