@@ -2,6 +2,7 @@
 resumed logger continues the same run id; bad modes and a missing package are clear errors."""
 
 import json
+import re
 import sys
 
 import jax.numpy as jnp
@@ -31,9 +32,11 @@ def test_offline_run_records_and_resume(tmp_path, monkeypatch):
     assert [r["step"] for r in recs] == [2, 4] and recs[-1]["total"] == 2.5
     _run(tmp_path, steps=6, start=4)  # --resume: the same W&B run
     assert (tmp_path / "wandb_run_id").read_text().strip() == run_id
-    # (two runs within one second share the timestamped folder name: compare ids, not folder counts)
+    # every run folder is this run id's: W&B names them offline-run-<time>-<id>, and a second folder
+    # made within the same second gets a "-1" suffix, so compare ids, not folder names or counts
     runs = list((tmp_path / "wandb").glob("offline-run-*"))
-    assert runs and all(r.name.endswith(f"-{run_id}") for r in runs), runs
+    assert runs and all(re.fullmatch(rf"offline-run-\d{{8}}_\d{{6}}-{run_id}(-\d+)?", r.name) for r in runs), runs
+    assert all([f.name for f in r.glob("run-*.wandb")] == [f"run-{run_id}.wandb"] for r in runs), runs
 
 
 def test_logged_values_and_step(tmp_path, monkeypatch):
