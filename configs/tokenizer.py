@@ -190,12 +190,20 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
       (x̂_1 / x̂_2 / x̂_3, normalised); the quickstart policy on it reached 3% success.
       + dead-code restart (codes whose EMA count < 1 move onto batch queries): 104 codes in use.
       H = 8 (4 latent steps for 8 actions instead of 16) and batch 64 for 4,000 steps (≈1,150 chunks/s):
-      MSE 0.074 / 0.034 / 0.027 (0.055 / 0.032 / 0.025 in the measured quickstart, 7.3% success).
+      MSE 0.074 / 0.034 / 0.027 (0.055 / 0.032 / 0.025 in the measured quickstart, 7.3% success),
+      but the lateral (y) action was not encoded at all (variance explained x 0.72, y -0.03, z 0.95).
+      No L1 term on the continuous groups (`branch_weights` pos 0, rot 0, gripper CE 1; L2 + DCT
+      remain) and plain Xavier conv init (`init_gain=1.0`, the release uses 0.1). y is ~0 in 42% of the steps (cubes on the arm's line): L1's optimum is the median,
+      which pins a mostly-zero dim at 0, and the small init keeps the net there. Variance explained
+      (x / y / z) on all 10.6k chunks after 1,500 steps: release loss + init 0.21 / 0.00 / 0.93;
+      init 1.0 only 0.84 / 0.00 / 0.97; no L1 only 0.52 / 0.87 / 0.94; both 0.89 / 0.94 / 0.97.
+      In the quickstart (4,000 steps): MSE 0.024 / 0.0065 / 0.0020, explained 0.96 / 0.97 / 0.99.
+      tests/test_sdat_sparse_dims.py checks this on synthetic chunks.
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
-    Expected: ≈ 0.03 MSE at the last scale after ≈ 4 minutes on 2 CPU cores."""
+    Expected: ≈ 0.002 MSE at the last scale, every pos dim > 0.9 explained, after ≈ 4 minutes on 2 CPU cores."""
     sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
                       codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper",
-                      dead_code_threshold=1.0)
+                      dead_code_threshold=1.0, branch_weights=(0.0, 0.0, 1.0), init_gain=1.0)
     optim = OptimConfig(lr=2e-3, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
                         schedule="warmup_cosine", warmup_steps=20, final_lr_factor=0.1)
     data = data_presets.sim(data_root).replace(actions_only=True, batch_size=64)

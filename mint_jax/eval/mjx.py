@@ -165,27 +165,31 @@ class Evaluator:
         intent_dim = pcfg.width if pcfg.intent == "hidden" and not oracle else pcfg.code_dim
 
         def expert_chunk(s1):
-            """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units)."""
+            """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units),
+            and the info after its first step (the real env's expert phase advances with it)."""
             def body(c, _):
                 a, info, _ = env.expert(c)
                 return env.step(c.replace(info=info), a), a
 
-            return jax.lax.scan(body, s1, None, length=h)[1]
+            a0, info0, _ = env.expert(s1)
+            rest = jax.lax.scan(body, env.step(s1.replace(info=info0), a0), None, length=h - 1)[1]
+            return jnp.concatenate([a0[None], rest]), info0
 
         def plan(params, s, tid, k_pol, forced):
-            """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n_1))."""
+            """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n_1), info):
+            info is the oracle's advanced expert phase, else s.info."""
             if not oracle:
                 out = generate(model, sdat, params, policy_obs(s.obs, tid), k_pol, sampling=sampling, forced=forced)
-                return out["actions"], out["intent"], out["confidence"], out["idx"][0]
+                return out["actions"], out["intent"], out["confidence"], out["idx"][0], s.info
             tp = {"params": params["tokenizer"]}
-            raw = jax.vmap(expert_chunk)(s)
+            raw, info = jax.vmap(expert_chunk)(s)
             x = normalize(raw, stats.actions, mode, binary_dims=GRIPPER_DIMS, clip=clip, xp=jnp) \
                 if stats is not None else raw
             idx = sdat.apply(tp, x, method=SDAT.encode)
             if cfg.actor == "expert_sdat":
                 x = raw_to_actions(sdat.cfg, sdat.apply(tp, idx, method=SDAT.decode_indices))
             intent = sdat.apply(tp, idx[0], method=SDAT.codebook_vectors).mean(axis=1)
-            return x, intent, jnp.ones(x.shape[:1], jnp.float32), idx[0]
+            return x, intent, jnp.ones(x.shape[:1], jnp.float32), idx[0], info
 
         def empty_ens(n):
             one = ens.init(capacity, h, 7, intent_dim)
@@ -203,9 +207,9 @@ class Evaluator:
             if inject is not None:
                 t_idx = jnp.minimum(t_ep, inject.shape[1] - 1)
                 forced = [inject[tid, t_idx]]
-            chunk, intent, conf, idx1 = plan(params, s, tid, k_pol, forced)
-            if oracle:  # the real env's expert phase advances with the real states, as in a demonstration
-                s = s.replace(info=jax.vmap(env.expert)(s)[1])
+            # oracles: the real env's expert phase advances with the real states, as in a demonstration
+            chunk, intent, conf, idx1, info = plan(params, s, tid, k_pol, forced)
+            s = s.replace(info=info)
             add = jax.vmap(ens.add)(e, chunk, intent, conf, t_ep)
             new_chunk = (t_ep % cfg.replan_every) == 0
             e = jax.tree.map(lambda a, b: jnp.where(new_chunk.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), add, e)

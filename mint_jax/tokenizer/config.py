@@ -89,6 +89,7 @@ class SDATConfig:
     d_embed: int = 8              # per-branch embedding width (patchwise)
     grouped_depth: int = 2        # levels [0, grouped_depth) use grouped convs (patchwise)
     embed_norm: str = "layer"     # 'layer' | 'none' (patchwise embedding MLP)
+    init_gain: float = 0.1        # xavier-normal gain of every conv kernel: the release's 0.1, 1.0 = plain Xavier
     # quantizer
     codebook_size: int = 512
     code_dim: int = 32
@@ -125,6 +126,8 @@ class SDATConfig:
                               f"{self.latent_len} = horizon {self.horizon} / 2^{n_lev - 1}")
         if self.distance not in ("cosine", "l2"):
             raise ConfigError(f"distance must be 'cosine' or 'l2', got {self.distance!r}")
+        if not self.init_gain > 0:
+            raise ConfigError(f"init_gain must be > 0, got {self.init_gain!r}")
         if self.codebook_mode not in CODEBOOK_MODES:
             raise ConfigError(f"codebook_mode must be one of {CODEBOOK_MODES}, got {self.codebook_mode!r}")
         if self.spectral_loss not in SPECTRAL_LOSSES:

@@ -91,18 +91,19 @@ class ResnetBlock(nn.Module):
     groups: int = 1
     dropout: float = 0.0
     dtype: Dtype = jnp.float32
+    gain: float = 0.1  # xavier-normal gain of the convs (SDATConfig.init_gain)
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         c_in = x.shape[-1]
         h = nn.silu(group_norm("norm1", c_in, self.dtype)(x))
-        h = Conv1d(self.features, 3, groups=self.groups, dtype=self.dtype, name="conv1")(h)
+        h = Conv1d(self.features, 3, groups=self.groups, gain=self.gain, dtype=self.dtype, name="conv1")(h)
         h = nn.silu(group_norm("norm2", self.features, self.dtype)(h))
         if self.dropout > 1e-6:
             h = nn.Dropout(self.dropout)(h, deterministic=not train)
-        h = Conv1d(self.features, 3, groups=self.groups, dtype=self.dtype, name="conv2")(h)
+        h = Conv1d(self.features, 3, groups=self.groups, gain=self.gain, dtype=self.dtype, name="conv2")(h)
         if c_in != self.features:
-            x = Conv1d(self.features, 1, padding=0, groups=self.groups, dtype=self.dtype,
+            x = Conv1d(self.features, 1, padding=0, groups=self.groups, gain=self.gain, dtype=self.dtype,
                        name="nin_shortcut")(x)
         return x + h
 
@@ -111,11 +112,12 @@ class AttnBlock(nn.Module):
     """Single-head *linear* attention: softmax over time on keys only, no softmax over queries."""
 
     dtype: Dtype = jnp.float32
+    gain: float = 0.1
 
     @nn.compact
     def __call__(self, x):
         c = x.shape[-1]
-        qkv = Conv1d(3 * c, 1, padding=0, dtype=self.dtype, name="qkv")(group_norm("norm", c, self.dtype)(x))
+        qkv = Conv1d(3 * c, 1, padding=0, gain=self.gain, dtype=self.dtype, name="qkv")(group_norm("norm", c, self.dtype)(x))
         q, k, v = jnp.split(qkv, 3, axis=-1)  # (B, L, C) each
         q = q * (c ** -0.5)
         k = jax.nn.softmax(k.astype(jnp.float32), axis=1).astype(self.dtype)
@@ -123,24 +125,26 @@ class AttnBlock(nn.Module):
         # instead of a (C, C) context (L = 4 frames where C = 384 channels in the released model)
         scores = jnp.einsum("bld,bmd->blm", q, k)
         out = jnp.einsum("blm,bme->ble", scores, v)
-        return x + Conv1d(c, 1, padding=0, dtype=self.dtype, name="proj_out")(out)
+        return x + Conv1d(c, 1, padding=0, gain=self.gain, dtype=self.dtype, name="proj_out")(out)
 
 
 class Downsample(nn.Module):
     """Dense Conv1d(k3, s2, p1): L -> L/2 (dense even inside grouped levels, as the reference)."""
 
     dtype: Dtype = jnp.float32
+    gain: float = 0.1
 
     @nn.compact
     def __call__(self, x):
-        return Conv1d(x.shape[-1], 3, stride=2, padding=1, dtype=self.dtype, name="conv")(x)
+        return Conv1d(x.shape[-1], 3, stride=2, padding=1, gain=self.gain, dtype=self.dtype, name="conv")(x)
 
 
 class Upsample(nn.Module):
     """ConvTranspose1d(k4, s2, p1): L -> 2L."""
 
     dtype: Dtype = jnp.float32
+    gain: float = 0.1
 
     @nn.compact
     def __call__(self, x):
-        return ConvTranspose1d(x.shape[-1], dtype=self.dtype, name="conv")(x)
+        return ConvTranspose1d(x.shape[-1], gain=self.gain, dtype=self.dtype, name="conv")(x)

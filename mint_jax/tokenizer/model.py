@@ -108,31 +108,33 @@ class _Level(nn.Module):
     dropout: float
     resample: str | None  # 'down' | 'up' | None
     dtype: Dtype = jnp.float32
+    gain: float = 0.1
 
     @nn.compact
     def __call__(self, h, train: bool = False):
         for j in range(self.num_blocks):
             h = ResnetBlock(self.features, groups=self.groups, dropout=self.dropout, dtype=self.dtype,
-                            name=f"block_{j}")(h, train)
+                            gain=self.gain, name=f"block_{j}")(h, train)
             if self.attn:
-                h = AttnBlock(dtype=self.dtype, name=f"attn_{j}")(h)
+                h = AttnBlock(dtype=self.dtype, gain=self.gain, name=f"attn_{j}")(h)
         if self.resample == "down":
-            h = Downsample(dtype=self.dtype, name="downsample")(h)
+            h = Downsample(dtype=self.dtype, gain=self.gain, name="downsample")(h)
         elif self.resample == "up":
-            h = Upsample(dtype=self.dtype, name="upsample")(h)
+            h = Upsample(dtype=self.dtype, gain=self.gain, name="upsample")(h)
         return h
 
 
 class _Mid(nn.Module):
     dropout: float
     dtype: Dtype = jnp.float32
+    gain: float = 0.1
 
     @nn.compact
     def __call__(self, h, train: bool = False):
         c = h.shape[-1]
-        h = ResnetBlock(c, dropout=self.dropout, dtype=self.dtype, name="block_1")(h, train)
-        h = AttnBlock(dtype=self.dtype, name="attn_1")(h)
-        return ResnetBlock(c, dropout=self.dropout, dtype=self.dtype, name="block_2")(h, train)
+        h = ResnetBlock(c, dropout=self.dropout, dtype=self.dtype, gain=self.gain, name="block_1")(h, train)
+        h = AttnBlock(dtype=self.dtype, gain=self.gain, name="attn_1")(h)
+        return ResnetBlock(c, dropout=self.dropout, dtype=self.dtype, gain=self.gain, name="block_2")(h, train)
 
 
 def _level_groups(cfg: SDATConfig, level: int) -> int:
@@ -146,15 +148,16 @@ class Encoder(nn.Module):
     @nn.compact
     def __call__(self, x, train: bool = False):
         cfg, n = self.cfg, len(self.cfg.ch_mult)
-        h = Conv1d(cfg.ch, 3, groups=cfg.layout.num_branches if cfg.patchwise else 1, dtype=self.dtype,
+        g = cfg.init_gain
+        h = Conv1d(cfg.ch, 3, groups=cfg.layout.num_branches if cfg.patchwise else 1, gain=g, dtype=self.dtype,
                    name="conv_in")(x)
         for i, m in enumerate(cfg.ch_mult):
             h = _Level(cfg.ch * m, cfg.num_res_blocks, _level_groups(cfg, i), attn=i == n - 1,
                        dropout=cfg.dropout, resample="down" if i != n - 1 else None, dtype=self.dtype,
-                       name=f"down_{i}")(h, train)
-        h = _Mid(cfg.dropout, dtype=self.dtype, name="mid")(h, train)
+                       gain=g, name=f"down_{i}")(h, train)
+        h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, name="mid")(h, train)
         h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype)(h))
-        return Conv1d(cfg.code_dim, 3, dtype=self.dtype, name="conv_out")(h)
+        return Conv1d(cfg.code_dim, 3, gain=g, dtype=self.dtype, name="conv_out")(h)
 
 
 class Decoder(nn.Module):
@@ -164,18 +167,19 @@ class Decoder(nn.Module):
     @nn.compact
     def __call__(self, z, train: bool = False):
         cfg, n = self.cfg, len(self.cfg.ch_mult)
-        h = Conv1d(cfg.ch * cfg.ch_mult[-1], 3, dtype=self.dtype, name="conv_in")(z)
-        h = _Mid(cfg.dropout, dtype=self.dtype, name="mid")(h, train)
+        g = cfg.init_gain
+        h = Conv1d(cfg.ch * cfg.ch_mult[-1], 3, gain=g, dtype=self.dtype, name="conv_in")(z)
+        h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, name="mid")(h, train)
         for i in reversed(range(n)):
             h = _Level(cfg.ch * cfg.ch_mult[i], cfg.num_res_blocks + 1, _level_groups(cfg, i),
                        attn=i == n - 1, dropout=cfg.dropout, resample="up" if i != 0 else None,
-                       dtype=self.dtype, name=f"up_{i}")(h, train)
+                       dtype=self.dtype, gain=g, name=f"up_{i}")(h, train)
         h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype)(h))
         if cfg.patchwise:
             out, groups = cfg.layout.num_branches * cfg.d_embed, cfg.layout.num_branches
         else:
             out, groups = cfg.action_dim, 1
-        return Conv1d(out, 3, groups=groups, dtype=self.dtype, name="conv_out")(h)
+        return Conv1d(out, 3, groups=groups, gain=g, dtype=self.dtype, name="conv_out")(h)
 
 
 class Phi(Conv1d):
@@ -217,7 +221,7 @@ class Quantizer(nn.Module):
         cfg = self.cfg
         bound = cfg.code_dim ** -0.5 / 36.0  # reference init_vocab(vocab_init=-1)
         self.embedding = self.param("embedding", nn.initializers.uniform(2 * bound), (cfg.codebook_size, cfg.code_dim))
-        self.phis = [Phi(cfg.code_dim, 3, rho=abs(cfg.quant_resi), name=f"quant_resi_{i}")
+        self.phis = [Phi(cfg.code_dim, 3, gain=cfg.init_gain, rho=abs(cfg.quant_resi), name=f"quant_resi_{i}")
                      for i in range(cfg.phi_count)]
 
     def codebook(self):
@@ -302,8 +306,8 @@ class SDAT(nn.Module):
             self.patchwise_proj = PatchwiseProj(cfg)
         self.encoder = Encoder(cfg, self.dtype)
         self.decoder = Decoder(cfg, self.dtype)
-        self.quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks)
-        self.post_quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks)
+        self.quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain)
+        self.post_quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain)
         self.quantizer = Quantizer(cfg)
 
     # ---------------------------------------------------------------- pieces
