@@ -196,11 +196,13 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
       remain) and plain Xavier conv init (`init_gain=1.0`, the release uses 0.1). y is ~0 in 42% of the steps (cubes on the arm's line): L1's optimum is the median,
       which pins a mostly-zero dim at 0, and the small init keeps the net there. Variance explained
       (x / y / z) on all 10.6k chunks after 1,500 steps: release loss + init 0.21 / 0.00 / 0.93;
-      init 1.0 only 0.84 / 0.00 / 0.97; no L1 only 0.52 / 0.87 / 0.94; both 0.89 / 0.94 / 0.97.
-      In the quickstart (4,000 steps): MSE 0.024 / 0.0065 / 0.0020, explained 0.96 / 0.97 / 0.99.
-      tests/test_sdat_sparse_dims.py checks this on synthetic chunks.
+      init 1.0 only 0.84 / 0.00 / 0.97; no L1 only 0.52 / 0.87 / 0.94; both 0.89 / 0.94 / 0.97 (these
+      runs set `w_l1=0`, which also drops the gripper CE: its quickstart had the gripper stuck at
+      'closed', 21.9% success). This recipe in the quickstart (4,000 steps): MSE 0.041 / 0.013 / 0.0064,
+      explained 0.88 / 0.92 / 0.97, gripper accuracy 1.0; the policy on it 45.8% success.
+      tests/test_sdat_sim_recipe.py checks the loss wiring and `init_gain`.
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
-    Expected: ≈ 0.002 MSE at the last scale, every pos dim > 0.9 explained, after ≈ 4 minutes on 2 CPU cores."""
+    Expected: ≈ 0.006 MSE at the last scale, every pos dim ≳ 0.9 explained, after ≈ 4 minutes on 2 CPU cores."""
     sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
                       codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper",
                       dead_code_threshold=1.0, branch_weights=(0.0, 0.0, 1.0), init_gain=1.0)

@@ -110,3 +110,24 @@ def test_success_detection_on_hand_set_states():
     assert not ok("place_green", _state([0.6, -0.1, 0.12], 0.08, [0.61, -0.09, h], far, t))
     with pytest.raises(Exception, match="unknown task"):
         tasks.get_task("juggle")
+
+
+def test_slow_cpu_mjx_warns(monkeypatch):
+    """jax 0.10 on CPU without the fusion-emitter flag: MJX would run ~500x slower, so the env warns."""
+    import warnings
+
+    from mint_jax.sim import flags
+
+    monkeypatch.setenv("XLA_FLAGS", "")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        flags.warn_if_slow_cpu()
+    slow = [w for w in caught if issubclass(w.category, RuntimeWarning) and flags.FLAG in str(w.message)]
+    import jax
+
+    assert len(slow) == (1 if flags._jaxlib_below(0, 11) and jax.default_backend() == "cpu" else 0)
+    monkeypatch.setenv("XLA_FLAGS", flags.FLAG)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        flags.warn_if_slow_cpu()
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]

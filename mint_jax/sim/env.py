@@ -19,11 +19,12 @@ import mujoco
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from mint_jax.sim import control, scene, tasks
+from mint_jax.sim import control, flags, scene, tasks
 
 
 class TabletopEnv(Env):
     def __init__(self, task):
+        flags.warn_if_slow_cpu()
         names = [task] if isinstance(task, (str, tasks.Task)) else list(task)
         self.tasks = tuple(tasks.get_task(t) for t in names)
         self.table = tasks.TaskTable.of(self.tasks)

@@ -32,3 +32,18 @@ def cpu_mjx_flags() -> bool:
         return False
     os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
     return True
+
+
+def warn_if_slow_cpu() -> None:
+    """A warning when MJX will run on XLA:CPU of jax 0.10 without the flag (jax imported before
+    `cpu_mjx_flags`, e.g. a script that calls `mint_jax.sim` directly): ~500x slower, silently."""
+    import warnings
+
+    if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", "") or not _jaxlib_below(0, 11):
+        return
+    import jax
+
+    if jax.default_backend() == "cpu":
+        warnings.warn(f"MJX on XLA:CPU with jaxlib < 0.11 and no {FLAG} in XLA_FLAGS runs ~500x slower: set "
+                      f"XLA_FLAGS={FLAG} before jax is imported, or call mint_jax.sim.flags.cpu_mjx_flags() "
+                      "first (the `mint` command does)", RuntimeWarning, stacklevel=3)
