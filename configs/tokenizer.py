@@ -193,8 +193,9 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
       MSE 0.074 / 0.034 / 0.027 (0.055 / 0.032 / 0.025 in the measured quickstart, 7.3% success),
       but the lateral (y) action was not encoded at all (variance explained x 0.72, y -0.03, z 0.95).
       No L1 term on the continuous groups (`branch_weights` pos 0, rot 0, gripper CE 1; L2 + DCT
-      remain) and plain Xavier conv init (`init_gain=1.0`, the release uses 0.1). y is ~0 in 42% of the steps (cubes on the arm's line): L1's optimum is the median,
-      which pins a mostly-zero dim at 0, and the small init keeps the net there. Variance explained
+      remain) and plain Xavier conv init (`init_gain=1.0`, the release uses 0.1). y is ~0 in 42% of
+      the steps (cubes on the arm's line): L1's optimum is the median, which pins a mostly-zero dim
+      at 0, and the small init keeps the net there. Variance explained
       (x / y / z) on all 10.6k chunks after 1,500 steps: release loss + init 0.21 / 0.00 / 0.93;
       init 1.0 only 0.84 / 0.00 / 0.97; no L1 only 0.52 / 0.87 / 0.94; both 0.89 / 0.94 / 0.97 (these
       runs set `w_l1=0`, which also drops the gripper CE: its quickstart had the gripper stuck at

@@ -18,6 +18,7 @@ from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.losses import sdat_loss
 from mint_jax.tokenizer.model import SDAT
 
+
 @pytest.fixture(scope="module")
 def sim_sdat():
     return get_preset("sdat_sim").sdat

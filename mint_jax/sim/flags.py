@@ -23,10 +23,14 @@ def _jaxlib_below(major: int, minor: int) -> bool:
         return False
 
 
+def _flag_given() -> bool:
+    return "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", "")
+
+
 def cpu_mjx_flags() -> bool:
     """Add the flag to XLA_FLAGS when it helps and jax is not imported yet; returns whether it is set."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" in flags:
+    if _flag_given():
         return True
     if "jax" in sys.modules or not _jaxlib_below(0, 11):
         return False
@@ -39,7 +43,7 @@ def warn_if_slow_cpu() -> None:
     `cpu_mjx_flags`, e.g. a script that calls `mint_jax.sim` directly): ~500x slower, silently."""
     import warnings
 
-    if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", "") or not _jaxlib_below(0, 11):
+    if _flag_given() or not _jaxlib_below(0, 11):
         return
     import jax
 
