@@ -206,7 +206,7 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
     Expected: ≈ 0.006 MSE at the last scale, every pos dim ≳ 0.9 explained, after ≈ 4 minutes on 2 CPU cores."""
     sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
                       codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper",
-                      dead_code_threshold=1.0, branch_weights=(0.0, 0.0, 1.0), init_gain=1.0)
+                      dead_code_threshold=1.0, branch_weights=(0.0, 0.0, 0.05), init_gain=1.0)
     optim = OptimConfig(lr=2e-3, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
                         schedule="warmup_cosine", warmup_steps=20, final_lr_factor=0.1)
     data = data_presets.sim(data_root).replace(actions_only=True, batch_size=64)

@@ -1,9 +1,12 @@
-"""`sdat_sim`'s recipe: no L1 on the continuous groups (the gripper's CE kept), plain Xavier conv init.
+"""`sdat_sim`'s recipe: no L1 on the continuous groups, the gripper's CE kept at a small weight (0.05),
+plain Xavier conv init.
 
 On the quickstart's demonstrations the release's loss (an L1 term on every continuous group) and conv
 init (xavier gain 0.1) left the lateral (y) action unencoded: y is ~0 in 42% of the steps, L1's
 optimum under uncertainty is the median, which pins such a dim at 0, and the small init keeps the net
-near that regime. The measurements (real demonstrations, 1,500-4,000 steps, too slow for the suite)
+near that regime. At weight 1 the gripper CE then slowed the continuous fit (x explained 0.33 at 1,500
+steps against 0.78 at 0.2) and bounded the expert-through-SDAT oracle at 44% success; at 0.05 the
+gripper is still exact and the oracle reaches 75%. The measurements (real demonstrations, 1,500-4,000 steps, too slow for the suite)
 are in configs/tokenizer.py:sdat_sim. Here: the loss wiring of the recipe and `init_gain`.
 """
 
@@ -25,9 +28,9 @@ def sim_sdat():
 
 
 def test_sim_loss_has_no_continuous_l1_but_keeps_the_gripper_ce(sim_sdat):
-    """The reconstruction term of `sdat_sim` is the gripper cross-entropy alone (its weight must not be
+    """The reconstruction term of `sdat_sim` is the weighted gripper cross-entropy alone (it must not be
     dropped with the L1: a first try with `w_l1 = 0` left the gripper stuck at 'closed')."""
-    assert (sim_sdat.w_l1, sim_sdat.branch_weights, sim_sdat.init_gain) == (1.0, (0.0, 0.0, 1.0), 1.0)
+    assert (sim_sdat.w_l1, sim_sdat.branch_weights, sim_sdat.init_gain) == (1.0, (0.0, 0.0, 0.05), 1.0)
     rng = np.random.default_rng(0)
     a = rng.uniform(-1, 1, (4, 8, 7)).astype(np.float32)
     a[..., 6] = rng.uniform(size=(4, 8)) < 0.5
@@ -35,7 +38,7 @@ def test_sim_loss_has_no_continuous_l1_but_keeps_the_gripper_ce(sim_sdat):
     out = SDAT(sim_sdat).apply({"params": params}, a)
     _, terms = sdat_loss(sim_sdat, out, a)
     assert float(terms["l1_pos"]) > 0.1 and float(terms["ce_grip"]) > 0.1
-    np.testing.assert_allclose(float(terms["rec"]), float(terms["ce_grip"]), rtol=1e-6)
+    np.testing.assert_allclose(float(terms["rec"]), 0.05 * float(terms["ce_grip"]), rtol=1e-6)
 
     def continuous_grad(sdat):  # d loss / d (final reconstruction), the partials held fixed
         def f(x):
