@@ -184,7 +184,8 @@ def sdat_dummy(data_root: str | None = None, recipe: str = "custom") -> Tokenize
 def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 4000) -> TokenizerTrainConfig:
     """The quickstart's tokenizer: MJX demonstrations from `mint sim demos` (`configs/data.py:sim`),
     H = 8, scales [1, 2, 4], ch 24, ch_mult (1, 2), one res block, codebook 128 x 16 (EMA, dead codes
-    restarted), batch 64, `steps` steps with the 'custom' recipe of `sdat_dummy`.
+    restarted), L2 + DCT + gripper CE (weight 0.05, no L1), batch 64, `steps` steps with the 'custom'
+    recipe of `sdat_dummy`.
     Why these (2-core CPU, 40 demos per default task, all at the same wall-clock budget):
       H = 16 / ch_mult (1, 2, 4), batch 128, 800 steps: 26 of 128 codes used, MSE 0.095 / 0.056 / 0.054
       (x̂_1 / x̂_2 / x̂_3, normalised); the quickstart policy on it reached 3% success.
@@ -199,11 +200,17 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
       (x / y / z) on all 10.6k chunks after 1,500 steps: release loss + init 0.21 / 0.00 / 0.93;
       init 1.0 only 0.84 / 0.00 / 0.97; no L1 only 0.52 / 0.87 / 0.94; both 0.89 / 0.94 / 0.97 (these
       runs set `w_l1=0`, which also drops the gripper CE: its quickstart had the gripper stuck at
-      'closed', 21.9% success). This recipe in the quickstart (4,000 steps): MSE 0.041 / 0.013 / 0.0064,
-      explained 0.88 / 0.92 / 0.97, gripper accuracy 1.0; the policy on it 45.8% success.
+      'closed', 21.9% success). With the gripper CE at weight 1 (4,000 steps): MSE 0.041 / 0.013 / 0.0064,
+      explained 0.88 / 0.92 / 0.97; the expert's own chunks through it (`mint eval mjx --actor
+      expert_sdat`) succeeded 43.8% of the time (32 episodes; the expert alone 93.8%), the policy
+      47.9%. The CE's gradient crowded out the continuous fit: at 1,500 steps x was 0.33 explained at
+      weight 1, 0.78 at 0.2. Gripper CE weight 0.05 (this recipe; all 10.6k chunks, 4,000 steps): pos MSE 0.060 /
+      0.017 / 0.0063, explained 0.95 / 0.97 / 0.99, gripper accuracy 1.0 at the last scale; the
+      expert-through-SDAT oracle 75.0% (48 episodes), the quickstart policy 66.7%.
       tests/test_sdat_sim_recipe.py checks the loss wiring and `init_gain`.
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
-    Expected: ≈ 0.006 MSE at the last scale, every pos dim ≳ 0.9 explained, after ≈ 4 minutes on 2 CPU cores."""
+    Expected: ≈ 0.0025 MSE at the last scale, every pos dim ≳ 0.95 explained, after ≈ 4 minutes on
+    2 CPU cores."""
     sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
                       codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper",
                       dead_code_threshold=1.0, branch_weights=(0.0, 0.0, 0.05), init_gain=1.0)
