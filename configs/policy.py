@@ -145,8 +145,8 @@ def mint30m_sim(data_root: str | None = None, steps: int = 1500) -> PolicyTrainC
     instruction, no cameras (`configs/data.py:sim`), SDAT `sdat_sim` (codebook 128 x 16, H = 8).
     Run: `mint train policy --config mint30m_sim --workdir runs/mint_sim --tokenizer runs/sdat_sim
     --dataset DEMOS_DIR`, then `mint eval mjx --checkpoint runs/mint_sim --out runs/eval`.
-    Expected: `make quickstart` measures and reports the MJX success rate: 45.8% average over lift /
-    place / push / stack (24 episodes each, 2-core CPU, 2026-12-19; README)."""
+    Expected: `make quickstart` measures and reports the MJX success rate: 66.7% average over lift /
+    place / push / stack (24 episodes each, 2-core CPU, 2026-12-19; README), below the 80% goal."""
     data = data_presets.sim(data_root).replace(batch_size=64)
     optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=2.0, schedule="warmup_cosine",
                         warmup_steps=50, warmup_start_factor=0.0, final_lr_factor=0.1,
