@@ -6,9 +6,9 @@ init (xavier gain 0.1) left the lateral (y) action unencoded: y is ~0 in 42% of 
 optimum under uncertainty is the median, which pins such a dim at 0, and the small init keeps the net
 near that regime. At weight 1 the gripper CE then slowed the continuous fit (x explained 0.33 at 1,500
 steps against 0.78 at 0.2) and bounded the expert-through-SDAT oracle at 44% success; at 0.05 the
-gripper is still exact and the oracle reaches 75-95% (two runs). The measurements (real demonstrations, 1,500-4,000
-steps, too slow for the suite) are in configs/tokenizer.py:sdat_sim. Here: the loss wiring of the
-recipe and `init_gain`.
+gripper is still exact and the oracle reaches 75-95% (two runs). The measurements (real
+demonstrations, 1,500-4,000 steps, too slow for the suite) are in configs/tokenizer.py:sdat_sim.
+Here: the loss wiring of the recipe and `init_gain`.
 """
 
 import dataclasses
