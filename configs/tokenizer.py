@@ -204,8 +204,8 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
       explained 0.88 / 0.92 / 0.97; the expert's own chunks through it (`mint eval mjx --actor
       expert_sdat`) succeeded 43.8% of the time (32 episodes; the expert alone 93.8%), the policy
       47.9%. The CE's gradient crowded out the continuous fit: at 1,500 steps x was 0.33 explained at
-      weight 1, 0.78 at 0.2. Gripper CE weight 0.05 (this recipe; all 10.6k chunks, 4,000 steps): pos MSE 0.060 /
-      0.017 / 0.0063, explained 0.95 / 0.97 / 0.99, gripper accuracy 1.0 at the last scale; the
+      weight 1, 0.78 at 0.2. Gripper CE weight 0.05 (this recipe; all 10.6k chunks, 4,000 steps):
+      pos MSE 0.060 / 0.017 / 0.0063, explained 0.95 / 0.97 / 0.99, gripper accuracy 1.0 at the last scale; the
       expert-through-SDAT oracle 75.0% (48 episodes) on one run, 94.8% (96 episodes; the expert
       alone 99.0%) on the quickstart's own, whose policy reached 66.7%.
       tests/test_sdat_sim_recipe.py checks the loss wiring and `init_gain`.
