@@ -1,12 +1,17 @@
 """Multi-process training: 2 jax.distributed processes x 4 fake CPU devices (started by `launch/local.sh`)
 train `sdat_dummy` (data parallel) and `mint4b_dummy` (FSDP, mesh data 2 x fsdp 4: one fsdp group per
 process) with the same per-step losses as 1 process x 8 devices on the same mesh (fixed data streams: the
-same global batches), and only process 0 writes the workdir's logs."""
+same global batches), and only process 0 writes the workdir's logs. The FSDP run is also preempted: SIGTERM
+to process 1 alone stops *both* processes at one common step with a checkpoint (JAX's preemption service),
+and `--resume` on 2 processes continues to the same losses as the uninterrupted run."""
 
 import json
 import os
+import pathlib
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -17,28 +22,64 @@ pytestmark = pytest.mark.multiprocess
 MAIN = "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
+def _logged(wd) -> bool:
+    m = wd / "metrics.jsonl"
+    return m.exists() and m.stat().st_size > 0
+
+
 def _losses(wd):
     return [json.loads(x)["total"] for x in (wd / "metrics.jsonl").read_text().splitlines()]
 
 
-def _one_vs_two(tmp_path, args):
-    env = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
-    one, two = tmp_path / "one", tmp_path / "two"
-    r = subprocess.run([sys.executable, "-c", MAIN, *args, "--workdir", str(one)], capture_output=True, text=True,
-                       env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=8", "JAX_PLATFORMS": "cpu"},
+ENV = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
+
+
+def _one(args, wd):
+    """1 process x 8 fake devices -> its stdout."""
+    r = subprocess.run([sys.executable, "-c", MAIN, *args, "--workdir", str(wd)], capture_output=True, text=True,
+                       env={**ENV, "XLA_FLAGS": "--xla_force_host_platform_device_count=8", "JAX_PLATFORMS": "cpu"},
                        cwd=REPO_ROOT, timeout=900)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    one_out = r.stdout
-    r = subprocess.run(["bash", str(REPO_ROOT / "launch" / "local.sh"), "--num-processes", "2",
-                        "--devices-per-process", "4", "--log-dir", str(tmp_path / "logs"), "--",
-                        sys.executable, "-c", MAIN, *args, "--workdir", str(two)],
-                       capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=900)
-    logs = "".join(p.read_text()[-2000:] for p in sorted((tmp_path / "logs").glob("*.log")))
-    assert r.returncode == 0, logs
+    return r.stdout
+
+
+def _two(args, wd, logs, **kw):
+    """2 processes x 4 fake devices through launch/local.sh (a Popen; logs per process in `logs`)."""
+    return subprocess.Popen(["bash", str(REPO_ROOT / "launch" / "local.sh"), "--num-processes", "2",
+                             "--devices-per-process", "4", "--log-dir", str(logs), "--",
+                             sys.executable, "-c", MAIN, *args, "--workdir", str(wd)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV, cwd=REPO_ROOT, **kw)
+
+
+def _logs(logs):
+    return ["" if not p.exists() else p.read_text() for p in (logs / "process_0.log", logs / "process_1.log")]
+
+
+def _wait(p, logs, what="run"):
+    assert p.wait(timeout=900) == 0, f"the 2-process {what} failed:\n" + "\n".join(x[-2000:] for x in _logs(logs))
+
+
+def _pid_of(process_id: int, workdir) -> int:
+    """The pid of the `mint` process with MINT_PROCESS_ID=`process_id` training in `workdir` (Linux /proc)."""
+    for d in pathlib.Path("/proc").iterdir():
+        try:
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+            env = (d / "environ").read_bytes().split(b"\0")
+        except (OSError, ValueError):
+            continue
+        if str(workdir).encode() in cmd and f"MINT_PROCESS_ID={process_id}".encode() in env and b"-c" in cmd:
+            return int(d.name)
+    raise AssertionError(f"no process {process_id} training in {workdir}")
+
+
+def _one_vs_two(tmp_path, args):
+    one, two, logs = tmp_path / "one", tmp_path / "two", tmp_path / "logs"
+    one_out = _one(args, one)
+    _wait(_two(args, two, logs), logs)
     a, b = _losses(one), _losses(two)
     assert len(a) == len(b) > 1
     np.testing.assert_allclose(b, a, rtol=1e-5)
-    return one, two, one_out, logs
+    return one, two, one_out, "".join(x[-2000:] for x in _logs(logs))
 
 
 @pytest.fixture(scope="module")
@@ -54,12 +95,34 @@ def test_sdat_dummy_two_processes_match_one(tmp_path, root):
     assert sorted(p.name for p in (two / "data_state" / "3").iterdir()) == ["process_0", "process_1"]
 
 
-def test_mint4b_dummy_fsdp_two_processes_match_one(tmp_path, root):
+def test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption(tmp_path, root):
     from tests.fixtures import untrained_tokenizer
 
+    steps = 16
     tok = untrained_tokenizer(tmp_path / "sdat", root)
-    _, _, one_out, logs = _one_vs_two(tmp_path, [
-        "train", "policy", "--config", "mint4b_dummy", "--tokenizer", str(tok), "--data-root", root, "--batch-size", "8",
-        "--steps", "2", "--log-every", "1", "--data-streams", "2", "--fsdp", "4", "--no-progress"])
-    for out in (one_out, logs):
+    args = ["train", "policy", "--config", "mint4b_dummy", "--tokenizer", str(tok), "--data-root", root,
+            "--batch-size", "8", "--steps", str(steps), "--checkpoint-every", "100", "--log-every", "1",
+            "--data-streams", "2", "--fsdp", "4", "--no-progress"]
+    one, two, logs = tmp_path / "one", tmp_path / "two", tmp_path / "logs"
+    one_out = _one(args, one)
+    p = _two(args, two, logs)
+    deadline = time.time() + 600
+    while p.poll() is None and not _logged(two) and time.time() < deadline:
+        time.sleep(0.05)
+    assert p.poll() is None, "the 2-process run ended before its first logged step"
+    os.kill(_pid_of(1, two), signal.SIGTERM)  # process 1 only: the notice must reach process 0 too
+    _wait(p, logs, "preempted run")
+    first = _logs(logs)
+    stops = [[int(x.split("stops at step ")[1].split()[0]) for x in log.splitlines() if "stops at step" in x]
+             for log in first]
+    assert len(stops[0]) == len(stops[1]) == 1 and stops[0] == stops[1], first
+    stop = stops[0][0]
+    assert 1 <= stop < steps, f"stopped at {stop}: the run should end early"
+    assert sorted(int(d.name) for d in (two / "checkpoints").iterdir() if d.name.isdigit()) == [stop]
+    assert len(_losses(two)) == stop
+    _wait(_two([*args, "--resume"], two, tmp_path / "logs_resume"), tmp_path / "logs_resume", "resume")
+    a, b = _losses(one), _losses(two)
+    assert len(a) == len(b) == steps
+    np.testing.assert_allclose(b, a, rtol=1e-5)
+    for out in (one_out, *first):
         assert "FSDP mesh {'data': 2, 'fsdp': 4}" in out, out[-2000:]

@@ -201,15 +201,31 @@ def check_finite(rec: dict | None, step: int, on_nonfinite: str, last_saved: int
 
 
 class Preemption:
-    """SIGTERM (preemption, a SLURM time limit, `kill`) -> `requested`: the loop finishes its step, writes a
-    checkpoint and returns normally (exit status 0); `--resume` continues. Installed only in the main thread."""
+    """SIGTERM (preemption, a SLURM time limit, `kill`) -> the loop finishes its step, writes a checkpoint and
+    returns normally (exit status 0); `--resume` continues. `stop(step)` is asked after every step.
+
+    One process: a Python SIGTERM handler (main thread only) sets the flag. Several processes: every one
+    must stop at the *same* step (the checkpoint is a collective write, and a process that stepped on alone
+    would wait forever in the step's all-reduce), so JAX's preemption service decides instead
+    (`multihost_utils.reached_preemption_sync_point`): its own handler catches SIGTERM on any process, the
+    coordinator spreads the notice and picks the step after the furthest one, and all processes stop there.
+    No Python handler then, as it would replace the service's."""
 
     def __enter__(self):
         import signal
         import threading
 
-        self.requested, self._old = False, {}
-        if threading.current_thread() is threading.main_thread():
+        import jax
+
+        self.requested, self._old, self._service = False, {}, False
+        if jax.process_count() > 1:
+            from jax._src import distributed
+
+            self._service = distributed.global_state.preemption_sync_manager is not None
+            if not self._service:
+                print("mint: warning: JAX's preemption service is off (jax_enable_preemption_service); SIGTERM "
+                      "will not stop this multi-process run at a common step", flush=True)
+        elif threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM,):
                 self._old[sig] = signal.signal(sig, self._handle)
         return self
@@ -219,6 +235,16 @@ class Preemption:
 
         self.requested = True
         print(f"mint: {signal.Signals(signum).name} received: finishing the step, then checkpointing", flush=True)
+
+    def stop(self, step: int) -> bool:
+        if self._service and not self.requested:
+            from jax.experimental import multihost_utils
+
+            if multihost_utils.reached_preemption_sync_point(step):
+                self.requested = True
+                print(f"mint: preemption notice (SIGTERM on some process): every process stops at step {step}",
+                      flush=True)
+        return self.requested
 
     def __exit__(self, *exc):
         import signal
@@ -252,7 +278,7 @@ def run_loop(state, step_fn, batches, *, start: int, steps: int, log, checkpoint
                     after_step(state, step)
                 if step % checkpoint_every == 0 or step == steps:
                     saved = save(state, step)
-                if pre.requested:
+                if pre.stop(step):
                     if saved != step:
                         saved = save(state, step, wait=True)
                     print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
