@@ -58,7 +58,9 @@ def policy_for(quick: bool, dtype: str, which: str = "mint30m"):
     from mint_jax.tokenizer.model import SDAT
     from mint_jax.train.policy import init_policy_params
 
-    ctx = ContextConfig(vision="none", text="bytes", max_text_len=48, state_dim=16)
+    from mint_jax.sim.tasks import STATE_DIM
+
+    ctx = ContextConfig(vision="none", text="bytes", max_text_len=48, state_dim=STATE_DIM)
     scfg = SDATConfig()
     if quick:
         pcfg = PolicyConfig(context=ctx, width=64, depth=2, num_heads=4, head_dim=16, mlp_dim=128, dtype=dtype)

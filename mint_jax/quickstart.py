@@ -17,8 +17,9 @@ import pathlib
 import shutil
 import time
 
-DEFAULTS = dict(episodes=40, tokenizer_steps=4000, policy_steps=1500, num_envs=96, episodes_per_task=24)
-DUMMY = dict(episodes=2, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
+DEFAULTS = dict(episodes=40, demo_noise=0.0, tokenizer_steps=4000, policy_steps=1500, num_envs=96,
+                episodes_per_task=24)
+DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
 
 
 def _say(msg: str):
@@ -38,16 +39,16 @@ def _stage(name: str, out: pathlib.Path, done_marker: pathlib.Path, fn, timings:
     _say(f"{name}: {timings[name]:.0f} s")
 
 
-def run(out="runs/quickstart", *, tasks=None, episodes=None, tokenizer_steps=None, policy_steps=None,
-        num_envs=None, episodes_per_task=None, dummy: bool = False, overwrite: bool = False,
+def run(out="runs/quickstart", *, tasks=None, episodes=None, demo_noise=None, tokenizer_steps=None,
+        policy_steps=None, num_envs=None, episodes_per_task=None, dummy: bool = False, overwrite: bool = False,
         seed: int = 0, progress: bool = True) -> dict:
     from configs.policy import get_preset as policy_preset
     from configs.tokenizer import get_preset as tokenizer_preset
     from mint_jax.sim import tasks as sim_tasks
 
     p = dict(DUMMY if dummy else DEFAULTS)
-    for k, v in dict(episodes=episodes, tokenizer_steps=tokenizer_steps, policy_steps=policy_steps,
-                     num_envs=num_envs, episodes_per_task=episodes_per_task).items():
+    for k, v in dict(episodes=episodes, demo_noise=demo_noise, tokenizer_steps=tokenizer_steps,
+                     policy_steps=policy_steps, num_envs=num_envs, episodes_per_task=episodes_per_task).items():
         if v is not None:
             p[k] = v
     task_names = tuple(tasks or sim_tasks.DEFAULT_SUITE)
@@ -62,7 +63,7 @@ def run(out="runs/quickstart", *, tasks=None, episodes=None, tokenizer_steps=Non
     def demos():
         from mint_jax.sim import demos as d
 
-        eps, stats = d.collect(task_names, p["episodes"], seed=seed, progress=progress)
+        eps, stats = d.collect(task_names, p["episodes"], seed=seed, noise=p["demo_noise"], progress=progress)
         path = d.write_demos(eps, demos_dir, overwrite=True, progress=progress)
         (path / "expert_stats.json").write_text(json.dumps(stats, indent=2))
 
@@ -164,9 +165,10 @@ def write_report(out: pathlib.Path, info: dict) -> pathlib.Path:
 
 
 def cmd_quickstart(args) -> int:
-    info = run(args.out, tasks=args.task, episodes=args.episodes, tokenizer_steps=args.tokenizer_steps,
-               policy_steps=args.policy_steps, num_envs=args.num_envs, episodes_per_task=args.episodes_per_task,
-               dummy=args.dummy, overwrite=args.overwrite, seed=args.seed, progress=not args.no_progress)
+    info = run(args.out, tasks=args.task, episodes=args.episodes, demo_noise=args.demo_noise,
+               tokenizer_steps=args.tokenizer_steps, policy_steps=args.policy_steps, num_envs=args.num_envs,
+               episodes_per_task=args.episodes_per_task, dummy=args.dummy, overwrite=args.overwrite, seed=args.seed,
+               progress=not args.no_progress)
     res = json.loads((pathlib.Path(args.out) / "eval" / "results.json").read_text())
     print(f"mint: quickstart average success {100 * res['average_success']:.1f}% in "
           f"{info['timings_s']['total']:.0f} s -> {pathlib.Path(args.out) / 'report.md'}")
@@ -178,7 +180,7 @@ def register(sub) -> None:
     p.add_argument("--out", default="runs/quickstart")
     p.add_argument("--task", action="append", help="task (repeat; default: the default suite)")
     for k, v in DEFAULTS.items():
-        p.add_argument("--" + k.replace("_", "-"), type=int, default=None, help=f"default {v}")
+        p.add_argument("--" + k.replace("_", "-"), type=type(v), default=None, help=f"default {v}")
     p.add_argument("--dummy", action="store_true", help="tiny smoke run (seconds of training)")
     p.add_argument("--overwrite", action="store_true", help="redo every stage")
     p.add_argument("--seed", type=int, default=0)

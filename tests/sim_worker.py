@@ -28,6 +28,18 @@ def experts(n: int, seed: int, names: list, out: str):
     return {"stats": stats, "phases_seen": {k: sorted(v) for k, v in phases.items()}, "written": len(keep)}
 
 
+def noisy(n: int, seed: int, noise: float):
+    """The same expert episodes of 'lift' collected clean and DART-style (`collect(noise=...)`)."""
+    from mint_jax.sim import demos
+
+    out = {}
+    for name, sigma in (("clean", 0.0), ("noisy", noise)):
+        eps, stats = demos.collect(["lift"], n, seed=seed, batch_envs=n, progress=False, noise=sigma)
+        out[name] = {"stats": stats["lift"], "state": [e.state.tolist() for e in eps],
+                     "action": [e.action.tolist() for e in eps]}
+    return out
+
+
 def mjx_vs_c(steps: int = 12):
     """Same model, same fixed arm controls (no contact): MJX and MuJoCo C qpos trajectories.
 
@@ -65,6 +77,8 @@ if __name__ == "__main__":
     what = sys.argv[1]
     if what == "experts":
         out = experts(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), sys.argv[5])
+    elif what == "noise":
+        out = noisy(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]))
     elif what == "agreement":
         out = mjx_vs_c()
     else:

@@ -45,6 +45,27 @@ def test_experts_solve_every_task(expert_run):
     assert 8 in res["phases_seen"]["push"] and 6 in res["phases_seen"]["place"]
 
 
+def test_dart_noise_perturbs_the_states_not_the_labels():
+    from mint_jax.errors import ConfigError
+    from mint_jax.sim import demos
+    from mint_jax.sim.control import MAX_DPOS
+
+    with pytest.raises(ConfigError, match="noise must be in"):
+        demos.collect(["lift"], 1, noise=0.1)
+    out = _worker("noise", "4", "3", "0.006")
+    clean, noisy = out["clean"], out["noisy"]
+    assert clean["stats"]["successes"] == 4 and noisy["stats"]["successes"] >= 3, out["noisy"]["stats"]
+    s0, a0 = np.array(clean["state"][0]), np.array(clean["action"][0])
+    s1, a1 = np.array(noisy["state"][0]), np.array(noisy["action"][0])
+    # same layout and first label (the expert saw the same first state); then the executed noise moves
+    # the arm off the clean path, and the labels are the expert's responses (clipped as it clips)
+    np.testing.assert_allclose(s1[0], s0[0], atol=1e-6)
+    np.testing.assert_allclose(a1[0], a0[0], atol=1e-6)
+    n = min(len(s0), len(s1))
+    assert np.abs(s1[1:n, :3] - s0[1:n, :3]).max() > 2e-3
+    assert np.abs(a1[:, :3]).max() <= MAX_DPOS + 1e-6
+
+
 def test_demos_round_trip_through_the_data_layer(expert_run):
     from mint_jax.data.config import DatasetSpec
     from mint_jax.data.dataset import open_dataset

@@ -18,7 +18,7 @@ def cmd_demos(args) -> int:
 
     names = args.task or list(tasks.DEFAULT_SUITE)
     eps, stats = demos.collect(names, args.episodes, seed=args.seed, batch_envs=args.batch_envs,
-                               progress=not args.no_progress)
+                               noise=args.noise, progress=not args.no_progress)
     path = demos.write_demos(eps, args.out, image_size=args.image_size, overwrite=args.overwrite,
                              progress=not args.no_progress)
     (path / "expert_stats.json").write_text(json.dumps(stats, indent=2))
@@ -36,6 +36,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--image-size", type=int, default=0,
                    help="render front + wrist cameras at SxS (CPU MuJoCo renderer); 0: state only")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="DART-style: std (metres) added to each executed displacement; the clean expert "
+                        "action is recorded")
     p.add_argument("--batch-envs", type=int, default=64, help="episodes simulated in parallel")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset version")
     p.add_argument("--no-progress", action="store_true")

@@ -6,8 +6,8 @@
 One compiled program rolls out every task of the suite (`TabletopEnv` over a `TaskTable`): `lax.scan`
 over segments of `segment` steps, `vmap` over episodes, in batches of `batch_envs`. An episode is
 kept when its expert succeeds; it ends `settle` steps after the first success (failures are counted
-and dropped). Each step stores the 16-D state, the canonical action that was executed, the expert's
-phase label (`tasks.PHASES`), and the qpos / target position for rendering.
+and dropped). Each step stores the 16-D state, the expert's canonical action (the one executed, unless
+`noise` perturbed it), its phase label (`tasks.PHASES`), and the qpos / target position for rendering.
 
 Schema (LIBERO-style; `data/standardize.py` detects it as layout `mint_sim` / `mint_sim_rgb`):
     steps/observation/state (16,) float32, [steps/observation/image, wrist_image (S, S, 3) uint8 jpeg]
@@ -28,6 +28,7 @@ import numpy as np
 
 from mint_jax.errors import ConfigError
 from mint_jax.sim import tasks
+from mint_jax.sim.control import MAX_DPOS
 from mint_jax.sim.env import TabletopEnv
 
 
@@ -45,20 +46,28 @@ class Episode:
         return len(self.action)
 
 
-def segment_fn(env: TabletopEnv, length: int):
-    """Jitted `(states (B,)) -> (states, per-step records (B, length, ...))`: `length` expert steps."""
+def segment_fn(env: TabletopEnv, length: int, noise: float = 0.0):
+    """Jitted `(states (B,), keys (B, 2)) -> (states, per-step records (B, length, ...))`: `length`
+    expert steps.
 
-    def one(s):
-        def body(s, _):
+    `noise` > 0 is DART-style data collection (Laskey et al., 2017): the executed displacement is the
+    expert's plus N(0, noise^2) metres per axis, while the *recorded* action stays the expert's clean
+    response to the state it saw. The demonstrations then visit states off the nominal path and label
+    them with the expert's correction, which is what a cloned policy needs once its own errors push it
+    off that path."""
+
+    def one(s, key):
+        def body(s, k):
             a, info, label = env.expert(s)
             d = s.pipeline_state
             rec = {"state": s.obs, "action": a, "phase": label, "qpos": d.qpos,
                    "target": d.mocap_pos[env.ids.target_mocap]}
-            s = env.step(s.replace(info=info), a)
+            executed = a.at[:3].add(noise * jax.random.normal(k, (3,))) if noise > 0 else a
+            s = env.step(s.replace(info=info), executed)
             rec["success"] = s.metrics["success"] > 0
             return s, rec
 
-        return jax.lax.scan(body, s, None, length=length)
+        return jax.lax.scan(body, s, jax.random.split(key, length))
 
     return jax.jit(jax.vmap(one))
 
@@ -70,36 +79,42 @@ def _progress(done: int, total: int, t0: float, kept: int):
 
 
 def collect(task_names, episodes_per_task: int, *, seed: int = 0, batch_envs: int = 64, settle: int = 2,
-            segment: int = 20, progress: bool = True) -> tuple[list[Episode], dict]:
+            segment: int = 20, noise: float = 0.0, progress: bool = True) -> tuple[list[Episode], dict]:
     """Expert episodes for each task -> (successful episodes, {task: {'attempts', 'successes'}}).
 
     Batches hold one task each where possible (episodes in task order), and a batch stops as soon as
-    all its episodes have ended (success + `settle` steps, or the horizon): short tasks cost little."""
+    all its episodes have ended (success + `settle` steps, or the horizon): short tasks cost little.
+    `noise` (metres per step, std) perturbs the executed displacement, DART-style (`segment_fn`)."""
     if episodes_per_task < 1:
         raise ConfigError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
+    if not 0.0 <= noise <= MAX_DPOS:
+        raise ConfigError(f"noise must be in [0, {MAX_DPOS}] metres per step (control.MAX_DPOS), got {noise}")
     env = TabletopEnv(task_names)
     n_tasks = len(env.tasks)
     total = n_tasks * episodes_per_task
     task_ids = np.repeat(np.arange(n_tasks), episodes_per_task)
     keys = jax.random.split(jax.random.PRNGKey(seed), total)
+    noise_keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1), total)
     batch = min(batch_envs, total)
     reset = jax.jit(jax.vmap(env.reset))
-    seg = segment_fn(env, segment)
+    seg = segment_fn(env, segment, noise)
     horizons = np.array([t.horizon for t in env.tasks])
     episodes, stats = [], {t.name: {"attempts": 0, "successes": 0} for t in env.tasks}
     t0 = time.time()
     for lo in range(0, total, batch):
         ids = task_ids[lo:lo + batch]
         pad = batch - len(ids)  # keep one compiled shape: pad the last batch, drop the padding after
-        ks, pids = keys[lo:lo + batch], ids
+        ks, nks, pids = keys[lo:lo + batch], noise_keys[lo:lo + batch], ids
         if pad:
-            ks, pids = jnp.concatenate([ks, ks[:1].repeat(pad, 0)]), np.concatenate([ids, ids[:1].repeat(pad)])
+            ks, nks = (jnp.concatenate([k, k[:1].repeat(pad, 0)]) for k in (ks, nks))
+            pids = np.concatenate([ids, ids[:1].repeat(pad)])
         # committed like the segment's outputs, so the second segment call does not compile again
         s = jax.device_put(reset(ks, jnp.asarray(pids, jnp.int32)), jax.devices()[0])
         recs, t, limit = [], 0, int(horizons[ids].max())
         first_ok = np.full(len(ids), -1)
+        nks = jax.device_put(nks, jax.devices()[0])
         while t < limit:
-            s, rec = seg(s)
+            s, rec = seg(s, jax.vmap(jax.random.fold_in, (0, None))(nks, t))
             rec = jax.device_get(rec)
             recs.append(rec)
             ok = rec["success"][:len(ids)]
