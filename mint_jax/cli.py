@@ -73,7 +73,7 @@ def cmd_data_stats(args) -> int:
     from mint_jax.data.stats import compute_norm_stats
 
     datasets = [open_dataset(s) for s in _specs(args)]
-    stats = compute_norm_stats(datasets)
+    stats = compute_norm_stats(datasets, state_min_range=args.state_min_range)
     stats.save(args.out)
     print(f"wrote {args.out}: {stats.metadata['num_frames']} frames from "
           f"{', '.join(d.name for d in datasets)}")
@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = dsub.add_parser("stats", help="mean/std/q01/q99 of state and actions -> norm_stats.json")
     _add_dataset_args(p, multiple=True)
     p.add_argument("--out", required=True, help="output JSON (openpi norm_stats.json layout)")
+    p.add_argument("--state-min-range", type=float, default=0.0, metavar="R",
+                   help="widen state q01..q99 ranges narrower than R (dataset units) to R: near-constant "
+                        "dims are then not noise amplifiers (default 0: off)")
     p.set_defaults(func=cmd_data_stats)
 
     # Other command groups register themselves (each module owns its commands).

@@ -204,3 +204,19 @@ def test_pipeline_normalizes_state_and_actions(mode, clip):
     assert set(np.unique(all_a[..., 6]).tolist()) == {0.0, 1.0}
     if mode == "quantile":
         assert (np.abs(all_a[..., :6]).max() <= 1.0) == clip
+
+
+def test_min_range_widens_only_near_constant_dims():
+    rng = np.random.default_rng(0)
+    x = np.stack([rng.uniform(0.4, 0.6, 5000),                   # a cube's x: 20 cm of spread
+                  0.02 + rng.uniform(-3e-4, 3e-4, 5000),         # a resting cube's height: contact noise
+                  np.full(5000, 0.001)], axis=1)                 # the target's height: constant
+    plain, wide = Stats.of(x), Stats.of(x, min_range=0.01)
+    np.testing.assert_array_equal(wide.q01[0], plain.q01[0])
+    np.testing.assert_array_equal(wide.q99[0], plain.q99[0])
+    np.testing.assert_allclose(wide.q99[1:] - wide.q01[1:], 0.01)
+    np.testing.assert_allclose((wide.q99 + wide.q01)[1:] / 2, (plain.q99 + plain.q01)[1:] / 2)
+    np.testing.assert_array_equal(wide.mean, plain.mean)
+    # the noise used to fill [-1, 1]; widened, it stays within +-0.06 of the midpoint
+    assert np.abs(normalize(x, plain, "quantile", clip=True)[:, 1]).max() > 0.9
+    assert np.abs(normalize(x, wide, "quantile", clip=True)[:, 1:]).max() < 0.07

@@ -46,6 +46,8 @@ class DataConfig:
     actions_only:   no images at all (tokenizer training): nothing is decoded.
     cameras:        canonical camera names in every frame; a dataset without one gets zeros and
                     image_masks False.
+    state_min_range: state quantile ranges narrower than this are widened to it when statistics are
+                    computed (`normalize.Stats.of`): near-constant dims are not noise amplifiers.
     state_dim:      pad state vectors with zeros to this size (needed when mixing datasets whose
                     state sizes differ); None keeps the dataset's own size.
     shuffle:        shuffle files and frames (seeded). Off for evaluation / inspection.
@@ -62,6 +64,7 @@ class DataConfig:
     batch_size: int = 32
     normalization: str = "quantile"
     clip_normalized: bool = True
+    state_min_range: float = 0.0
     pad_mode: str = "hold"
     short_episodes: str = "error"
     actions_only: bool = False

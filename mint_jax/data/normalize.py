@@ -38,12 +38,19 @@ class Stats:
     q99: np.ndarray
 
     @staticmethod
-    def of(x: np.ndarray) -> "Stats":
-        """Statistics of frames `x` [N, D] (fp64 accumulation)."""
+    def of(x: np.ndarray, min_range: float = 0.0) -> "Stats":
+        """Statistics of frames `x` [N, D] (fp64 accumulation). `min_range` > 0 widens any q01..q99 range
+        narrower than it to that width about its midpoint: a dimension that is constant up to physics
+        noise (a resting cube's height varies by 0.6 mm in the sim's demonstrations) would otherwise
+        have that noise stretched over the whole [-1, 1] input range."""
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] == 0:
             raise ValueError(f"need frames [N, D] with N > 0, got shape {x.shape}")
-        return Stats(x.mean(0), x.std(0), np.quantile(x, 0.01, axis=0), np.quantile(x, 0.99, axis=0))
+        q01, q99 = np.quantile(x, 0.01, axis=0), np.quantile(x, 0.99, axis=0)
+        narrow = (q99 - q01) < min_range
+        mid = (q01 + q99) / 2
+        q01, q99 = np.where(narrow, mid - min_range / 2, q01), np.where(narrow, mid + min_range / 2, q99)
+        return Stats(x.mean(0), x.std(0), q01, q99)
 
     def to_json(self) -> dict:
         return {k: [float(v) for v in getattr(self, k)] for k in ("mean", "std", "q01", "q99")}

@@ -204,7 +204,7 @@ def resolve_norm_stats(datasets: list[OpenedDataset], cfg: DataConfig) -> list[N
         else:
             log.warning("no norm_stats for %s: computing them now (precompute with `mint data stats`)",
                         d.source.directory)
-            st = compute_norm_stats([d])
+            st = compute_norm_stats([d], state_min_range=cfg.state_min_range)
         if st.state.dim != d.state_dim or st.actions.dim != standardize.ACTION_DIM:
             raise DataError(f"statistics have state/action sizes {st.state.dim}/{st.actions.dim}, "
                             f"but {d.name} has {d.state_dim}/{standardize.ACTION_DIM}",

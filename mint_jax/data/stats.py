@@ -36,8 +36,10 @@ def collect_frames(datasets: list[OpenedDataset], *, progress: bool = True):
     return np.concatenate(states), np.concatenate(actions)
 
 
-def compute_norm_stats(datasets: list[OpenedDataset], *, progress: bool = True) -> NormStats:
-    """mean/std/q01/q99 per dimension of canonical state and actions, over every frame."""
+def compute_norm_stats(datasets: list[OpenedDataset], *, state_min_range: float = 0.0,
+                       progress: bool = True) -> NormStats:
+    """mean/std/q01/q99 per dimension of canonical state and actions, over every frame; state quantile
+    ranges narrower than `state_min_range` are widened to it (`Stats.of`)."""
     state, actions = collect_frames(datasets, progress=progress)
     meta = {
         "datasets": [{"name": d.name, "path": str(d.source.directory), "split": d.source.split,
@@ -45,5 +47,6 @@ def compute_norm_stats(datasets: list[OpenedDataset], *, progress: bool = True) 
         "num_frames": int(actions.shape[0]),
         "action_convention": "[dxyz(3), drot(3), gripper in [0,1] 1=open] (mint_jax canonical)",
         "binary_action_dims": list(GRIPPER_DIMS),
+        "state_min_range": float(state_min_range),
     }
-    return NormStats(actions=Stats.of(actions), state=Stats.of(state), metadata=meta)
+    return NormStats(actions=Stats.of(actions), state=Stats.of(state, state_min_range), metadata=meta)

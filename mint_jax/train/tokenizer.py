@@ -136,7 +136,8 @@ def resolve_norm_stats(cfg: TokenizerTrainConfig, workdir: pathlib.Path | None =
         return NormStats.load(path)
     print("mint: computing normalisation statistics over "
           f"{', '.join(s.path for s in cfg.data.datasets)} (precompute with `mint data stats`)")
-    return compute_norm_stats([open_dataset(s) for s in cfg.data.datasets], progress=progress)
+    return compute_norm_stats([open_dataset(s) for s in cfg.data.datasets], state_min_range=cfg.data.state_min_range,
+                              progress=progress)
 
 
 def norm_stats_asset(cfg: TokenizerTrainConfig, stats) -> dict | None:
