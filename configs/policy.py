@@ -202,9 +202,11 @@ def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     --init-from-openpi $MINT_WEIGHTS/pi05_base` (PaliGemma's tokenizer at
     `$MINT_WEIGHTS/paligemma_tokenizer.model`). Batch 256, 100k steps. Hardware: a multi-GPU host or a pod
     (FSDP over `train/sharding.py`'s mesh; 3.2B params + AdamW = 36 GiB of float32 state before activations).
-    Runtime (an estimate, not a measured run): 10.0 TFLOP per frame (`train/flops.py`, two cameras, 200-token
-    prompt) x 256 x 100k = 2.6e20 FLOP: ~20 h on 8 H100s at 45% MFU, ~26 h at 35%. Expected metric: not
-    measured here (the paper pretrains on Bridge and reports downstream success, no loss target)."""
+    Runtime (extrapolated from measured steps, not a measured run): this preset's train step on one H200
+    (2026-12-19, `benchmarks/mint4b_scaling.py --sizes 1`) ran 38.5 samples/s at per-device batch 48 (MFU
+    0.39) and 34.7 at 16 (MFU 0.35); 256 x 100k = 25.6M samples is then ~185 GPU-hours, ~23 h on 8 H200s if
+    FSDP scales linearly (multi-GPU scaling not measured yet). Expected metric: not measured here (the paper
+    pretrains on Bridge and reports downstream success, no loss target)."""
     return _mint4b_run("mint4b_bridge", data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224)))
 
 
