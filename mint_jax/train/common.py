@@ -221,7 +221,7 @@ class Preemption:
         if jax.process_count() > 1:
             from jax._src import distributed
 
-            self._service = distributed.global_state.preemption_sync_manager is not None
+            self._service = getattr(distributed.global_state, "preemption_sync_manager", None) is not None
             if not self._service:
                 print("mint: warning: JAX's preemption service is off (jax_enable_preemption_service); SIGTERM "
                       "will not stop this multi-process run at a common step", flush=True)
