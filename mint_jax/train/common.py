@@ -219,12 +219,7 @@ class Preemption:
 
         self.requested, self._old, self._service = False, {}, False
         if jax.process_count() > 1:
-            from jax._src import distributed
-
-            self._service = getattr(distributed.global_state, "preemption_sync_manager", None) is not None
-            if not self._service:
-                print("mint: warning: JAX's preemption service is off (jax_enable_preemption_service); SIGTERM "
-                      "will not stop this multi-process run at a common step", flush=True)
+            self._service = True  # stop() finds out (without private jax state) if the service is off
         elif threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM,):
                 self._old[sig] = signal.signal(sig, self._handle)
@@ -240,7 +235,16 @@ class Preemption:
         if self._service and not self.requested:
             from jax.experimental import multihost_utils
 
-            if multihost_utils.reached_preemption_sync_point(step):
+            try:
+                reached = multihost_utils.reached_preemption_sync_point(step)
+            except RuntimeError as e:
+                if "not been initialized" not in str(e):  # only "the service is off" is expected here
+                    raise
+                self._service = False
+                print("mint: warning: JAX's preemption service is off (jax_enable_preemption_service); SIGTERM "
+                      "will not stop this multi-process run at a common step", flush=True)
+                return False
+            if reached:
                 self.requested = True
                 print(f"mint: preemption notice (SIGTERM on some process): every process stops at step {step}",
                       flush=True)
