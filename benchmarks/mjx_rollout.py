@@ -2,10 +2,12 @@
 
 What it measures (one env-step = one 20 Hz control step = 10 physics steps of 5 ms)
     physics     `vmap(env.step)` over N environments of the default suite (lift/place/push/stack),
-                `lax.scan` over `--segment` steps per call, a fixed action; no policy
-    policy      the evaluation loop of `mint eval mjx` (`eval/mjx.py`): every step the policy
-                generates a chunk for all N envs (context prefill + 3 cached scale steps + SDAT
-                decode), the intent ensembler blends, the env steps, finished episodes auto-reset
+                `lax.scan` over `--segment` steps per call, a fixed action; no policy; once per
+                `--contact-caps` variant (MJX's max_contact_points / max_geom_pairs, `sim/scene.py`)
+    policy      the evaluation loop of `mint eval mjx` (`eval/mjx.py`): every `--replan-every`
+                steps the policy generates a chunk for all N envs (context prefill + 3 cached scale
+                steps + SDAT decode); every step the intent ensembler blends, the env steps,
+                finished episodes auto-reset
     mujoco_c    plain MuJoCo C `mj_step` of the same model, one thread, same control rate
 
 The policy is MINT-30M's transformer (8 layers, width 256, 12 heads x 32, MLP 1024, FiLM, scales
@@ -21,6 +23,7 @@ and small N: XLA:CPU deadlocked on MJX rollouts of 1,024 envs x 100 steps (SIM-N
 Run
     python benchmarks/mjx_rollout.py                      # N = 1, 64, 1024, 4096, 8192 (a GPU)
     python benchmarks/mjx_rollout.py --quick              # CPU: N = 1, 16, 64, small segments
+    python benchmarks/mjx_rollout.py --sizes 4096 --contact-caps none,12,12:3 --replan-every 1,4
 """
 
 from __future__ import annotations
@@ -110,14 +113,29 @@ def physics(env, n: int, segment: int, repeats: int):
     return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": n * segment / sec}
 
 
-def with_policy(policy, n: int, segment: int, repeats: int):
+def with_policy(policy, env, n: int, segment: int, repeats: int, replan_every: int):
     from mint_jax.eval.mjx import EvalConfig, Evaluator
 
-    ev = Evaluator(policy, EvalConfig(num_envs=n, env_batch=n, episodes_per_task=max(1, n // 4), segment=segment,
-                                      record_envs=1))
+    cfg = EvalConfig(num_envs=n, env_batch=n, episodes_per_task=max(1, n // 4), segment=segment, record_envs=1,
+                     replan_every=replan_every)
+    ev = Evaluator(policy, cfg, env=env)
     first, sec, _ = timed(ev.segment, ev.init_carry(0), repeats)
-    return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": n * segment / sec,
-            "policy_calls_per_s": n * segment / sec}
+    steps = n * cfg.steps_per_call
+    return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": steps / sec,
+            "policy_calls_per_s": steps / replan_every / sec}
+
+
+def caps_env(spec: str):
+    """'none' | 'P' | 'P:G' -> TabletopEnv of the default suite with max_contact_points P, max_geom_pairs G."""
+    from mint_jax.sim.env import TabletopEnv
+    from mint_jax.sim.tasks import DEFAULT_SUITE
+
+    p, g = (-1, -1) if spec == "none" else (tuple(int(x) for x in spec.split(":")) + (-1,))[:2]
+    env = TabletopEnv(DEFAULT_SUITE, max_contact_points=p, max_geom_pairs=g)
+    from mujoco import mjx
+    d = mjx.make_data(env.mjx_model)
+    return env, {"max_contact_points": p, "max_geom_pairs": g, "contacts": int(d._impl.contact.dist.shape[0]),
+                 "constraint_rows": int(d._impl.efc_J.shape[0])}
 
 
 def mujoco_c(env, seconds: float):
@@ -149,17 +167,27 @@ def main():
                     help="mint30m: MINT-30M with the instruction as context tokens; mint30m_sim: the "
                          "quickstart's 1M-parameter policy (instruction as FiLM only) and its SDAT")
     ap.add_argument("--quick", action="store_true", help="CPU smoke sizes and a tiny policy")
+    ap.add_argument("--contact-caps", default="none",
+                    help="comma-separated MJX collision caps to time the physics with: none | P | P:G "
+                         "(max_contact_points P, max_geom_pairs G), e.g. none,12,12:3")
+    ap.add_argument("--policy-caps", default=None, help="caps of the policy runs (default: the first of --contact-caps)")
+    ap.add_argument("--replan-every", default="1",
+                    help="comma-separated control steps per policy call in the policy runs (the reference: 4)")
     args = ap.parse_args()
-    from mint_jax.sim.env import TabletopEnv
-    from mint_jax.sim.tasks import DEFAULT_SUITE
 
     sizes = [int(x) for x in (args.sizes or ("1,16,64" if args.quick else "1,64,1024,4096,8192")).split(",")]
     segment = args.segment or (10 if args.quick else 20)
-    env = TabletopEnv(DEFAULT_SUITE)
+    variants = args.contact_caps.split(",")
+    policy_caps = args.policy_caps or variants[0]
+    replans = [int(x) for x in args.replan_every.split(",")]
+    envs = {v: caps_env(v) for v in dict.fromkeys(variants + [policy_caps])}
+    env = envs[policy_caps][0]
     dev = jax.devices()[0]
     out = {"benchmark": "mjx_rollout", "device": dev.device_kind, "platform": dev.platform,
            "jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version(),
-           "segment": segment, "dtype": args.dtype, "policy_preset": args.policy, "substeps_per_env_step": 10, "quick": args.quick}
+           "segment": segment, "dtype": args.dtype, "policy_preset": args.policy, "substeps_per_env_step": 10, "quick": args.quick,
+           "contact_caps": {v: info for v, (_, info) in envs.items()}, "policy_caps": policy_caps,
+           "replan_every": replans}
     log(f"[mjx_rollout] {dev.device_kind}: MuJoCo C baseline ...")
     out["mujoco_c"] = mujoco_c(env, 2.0 if args.quick else 5.0)
     log(f"[mujoco_c] {out['mujoco_c']['env_steps_per_s']:,.0f} env-steps/s")
@@ -168,24 +196,25 @@ def main():
         policy, n_params = policy_for(args.quick, args.dtype, args.policy)
         out["policy_params"] = n_params
     out["physics"], out["policy"] = {}, {}
+    # physics[caps][N], policy[replan_every][N]
     for n in sizes:
-        if not args.skip_physics:
+        for v in variants if not args.skip_physics else ():
             try:
-                r = physics(env, n, segment, args.repeats)
-                out["physics"][str(n)] = r
-                log(f"[physics N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
+                r = physics(envs[v][0], n, segment, args.repeats)
+                log(f"[physics caps={v} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
             except Exception as e:  # e.g. out of memory at the largest N: keep the other figures
-                out["physics"][str(n)] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
-                log(f"[physics N={n}] failed: {e}")
-        if policy is None:
-            continue
-        try:
-            r = with_policy(policy, n, segment, args.repeats)
-            out["policy"][str(n)] = r
-            log(f"[policy  N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
-        except Exception as e:
-            out["policy"][str(n)] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
-            log(f"[policy  N={n}] failed: {e}")
+                r = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+                log(f"[physics caps={v} N={n}] failed: {e}")
+            out["physics"].setdefault(v, {})[str(n)] = r
+        for k in replans if policy is not None else ():
+            try:
+                r = with_policy(policy, env, n, segment, args.repeats, k)
+                log(f"[policy caps={policy_caps} replan={k} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s "
+                    f"(compile {r['compile_and_first_s']} s)")
+            except Exception as e:
+                r = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+                log(f"[policy replan={k} N={n}] failed: {e}")
+            out["policy"].setdefault(str(k), {})[str(n)] = r
         print(json.dumps(out), file=sys.stderr, flush=True)  # partial results survive a timeout
     print(json.dumps(out))
 

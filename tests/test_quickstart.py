@@ -65,17 +65,23 @@ def test_quickstart_dummy_end_to_end(tmp_path):
         # the planned s1 tokens are the demo's, time-aligned (held at its last step past its end)
         np.testing.assert_array_equal(got, want[np.minimum(np.arange(len(got)), len(want) - 1)])
 
-    # the oracle actor: with no ensembling and a new chunk every step, the expert's chunk planned in a copy
-    # of the env executes exactly the expert's own closed-loop action, so it solves what the expert solves
+    # the oracle actor: with no ensembling the expert's chunk, planned in a copy of the (deterministic) env
+    # and executed for 4 steps before the next plan, is exactly the expert's own closed-loop actions, so it
+    # solves what the expert solves; the policy side plans only on every 4th step (recorded s1 tokens)
     orc = tmp_path / "oracle"
     r4 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "eval", "mjx", "--checkpoint", str(out / "policy"),
                          "--task", "lift", "--num-envs", "2", "--episodes-per-task", "1", "--actor", "expert",
-                         "--ensemble", "none", "--out", str(orc), "--no-progress"],
+                         "--ensemble", "none", "--replan-every", "4", "--out", str(orc), "--no-progress"],
                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
     assert r4.returncode == 0, r4.stdout[-2000:] + r4.stderr[-4000:]
     res = json.loads((orc / "results.json").read_text())
-    assert res["config"]["actor"] == "expert" and res["tasks"]["lift"]["episodes"] == 2
+    assert res["config"]["actor"] == "expert" and res["config"]["replan_every"] == 4
+    assert res["tasks"]["lift"]["episodes"] == 2
     assert res["tasks"]["lift"]["success_rate"] == 1.0, res["tasks"]
+    for rec in res["recorded"]:
+        toks = np.asarray(rec["intent_tokens"])[:, 0]
+        planned = np.arange(len(toks)) % 4 == 0
+        assert len(toks) == rec["length"] > 4 and (toks[planned] >= 0).all() and (toks[~planned] == -1).all(), toks
 
     # the tokenizer oracle: the same chunks through the checkpoint's SDAT round trip; its planned s1
     # tokens are codebook indices

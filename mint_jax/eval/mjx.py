@@ -3,15 +3,19 @@
     policy = Policy.load(ckpt)
     res = evaluate(policy, EvalConfig(tasks=("lift", "place"), num_envs=64, episodes_per_task=50))
 
-Everything per control step is one jitted, `vmap`ped function over N environments:
+Everything is one jitted, `vmap`ped function over N environments, in blocks of `replan_every` steps:
 
-    state (N, 16) -> normalise -> policy (context + K scales, one `generate`) -> chunk (N, H, 7)
-      -> every `replan_every` steps of an episode the chunk enters that env's ensembler ring buffer
-      -> blended action at the episode step (intent ensemble by default) -> unnormalise -> MJX step
-      -> success / horizon ends the episode: its result is recorded, the env and its buffer reset
+    plan:  state (N, 16) -> normalise -> policy (context + K scales, one `generate`) -> chunk (N, H, 7)
+           -> each env's chunk enters its ensembler ring buffer, starting at the env's episode step
+    then `replan_every` times:
+           blended action at the episode step (intent ensemble by default) -> unnormalise -> MJX step
+           -> success / horizon ends the episode: its result is recorded, the env and its buffer reset
 
-and `lax.scan` runs `segment` such steps per call (XLA:CPU deadlocks on very long MJX scans of many
-envs, SIM-NOTES; segments also give progress). Environments are split evenly over the tasks (one
+so the policy runs once per `replan_every` control steps (the reference executes 4 steps of each
+chunk). All envs share the plan clock: an episode that begins inside a block (after an auto-reset)
+holds still, gripper open, until the next plan (at most `replan_every` - 1 of its steps; none at 1).
+`lax.scan` runs `segment` steps (rounded up to whole blocks) per call (XLA:CPU deadlocks on very long
+MJX scans of many envs, SIM-NOTES; segments also give progress). Environments are split evenly over the tasks (one
 compiled program for all of them, `TaskTable`). Each env runs episodes back to back (auto-reset);
 only its first K = ceil(tasks * episodes_per_task / N) episodes count, so the tally does not favour
 short (successful) episodes. With `inject`, the s1 (intent) tokens of one expert demonstration per
@@ -51,7 +55,7 @@ class EvalConfig:
     tasks: tuple[str, ...] = sim_tasks.DEFAULT_SUITE
     num_envs: int = 64
     episodes_per_task: int = 50
-    replan_every: int = 1          # a new chunk enters the ensembler every this many episode steps
+    replan_every: int = 1          # the policy plans every env's next chunk every this many control steps
     ensemble: str = "intent"       # intent | temporal | none
     sampling: SamplingConfig = SamplingConfig(method="greedy")
     inject: bool = False           # force the s1 tokens of one expert demo per task
@@ -84,6 +88,15 @@ class EvalConfig:
         return min(self.num_envs, 16) if jax.default_backend() == "cpu" else self.num_envs
 
     @property
+    def blocks_per_call(self) -> int:
+        """Plan-then-`replan_every`-steps blocks per jitted call: `segment` rounded up to whole blocks."""
+        return -(-self.segment // self.replan_every)
+
+    @property
+    def steps_per_call(self) -> int:
+        return self.blocks_per_call * self.replan_every
+
+    @property
     def total_envs(self) -> int:
         """num_envs rounded up to whole groups of `batch()`."""
         b = self.batch()
@@ -113,16 +126,19 @@ def _check_policy(policy):
 
 
 class Evaluator:
-    """Builds the jitted segment function once for (policy, env suite, config)."""
+    """Builds the jitted segment function once for (policy, env suite, config). `env`: a prebuilt
+    `TabletopEnv` of `cfg.tasks` (e.g. with other MJX collision caps); default `TabletopEnv(cfg.tasks)`."""
 
-    def __init__(self, policy, cfg: EvalConfig, *, demos=None):
+    def __init__(self, policy, cfg: EvalConfig, *, demos=None, env: TabletopEnv | None = None):
         from mint_jax.data.normalize import normalize, unnormalize
         from mint_jax.data.standardize import GRIPPER_DIMS
         from mint_jax.policy.observation import tokenize_prompts
 
         _check_policy(policy)
         self.policy, self.cfg = policy, cfg
-        self.env = env = TabletopEnv(cfg.tasks)
+        if env is not None and [t.name for t in env.tasks] != [sim_tasks.get_task(t).name for t in cfg.tasks]:
+            raise ConfigError(f"Evaluator: env tasks {[t.name for t in env.tasks]} != EvalConfig.tasks {list(cfg.tasks)}")
+        self.env = env = env if env is not None else TabletopEnv(cfg.tasks)
         self.ens_cfg = _ensemble_cfg(cfg.ensemble)
         pcfg, h = policy.cfg, policy.sdat_cfg.horizon
         self.horizon = h
@@ -165,31 +181,29 @@ class Evaluator:
         intent_dim = pcfg.width if pcfg.intent == "hidden" and not oracle else pcfg.code_dim
 
         def expert_chunk(s1):
-            """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units),
-            and the info after its first step (the real env's expert phase advances with it)."""
+            """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units)."""
             def body(c, _):
                 a, info, _ = env.expert(c)
                 return env.step(c.replace(info=info), a), a
 
             a0, info0, _ = env.expert(s1)
             rest = jax.lax.scan(body, env.step(s1.replace(info=info0), a0), None, length=h - 1)[1]
-            return jnp.concatenate([a0[None], rest]), info0
+            return jnp.concatenate([a0[None], rest])
 
         def plan(params, s, tid, k_pol, forced):
-            """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n_1), info):
-            info is the oracle's advanced expert phase, else s.info."""
+            """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n_1))."""
             if not oracle:
                 out = generate(model, sdat, params, policy_obs(s.obs, tid), k_pol, sampling=sampling, forced=forced)
-                return out["actions"], out["intent"], out["confidence"], out["idx"][0], s.info
+                return out["actions"], out["intent"], out["confidence"], out["idx"][0]
             tp = {"params": params["tokenizer"]}
-            raw, info = jax.vmap(expert_chunk)(s)
+            raw = jax.vmap(expert_chunk)(s)
             x = normalize(raw, stats.actions, mode, binary_dims=GRIPPER_DIMS, clip=clip, xp=jnp) \
                 if stats is not None else raw
             idx = sdat.apply(tp, x, method=SDAT.encode)
             if cfg.actor == "expert_sdat":
                 x = raw_to_actions(sdat.cfg, sdat.apply(tp, idx, method=SDAT.decode_indices))
             intent = sdat.apply(tp, idx[0], method=SDAT.codebook_vectors).mean(axis=1)
-            return x, intent, jnp.ones(x.shape[:1], jnp.float32), idx[0], info
+            return x, intent, jnp.ones(x.shape[:1], jnp.float32), idx[0]
 
         def empty_ens(n):
             one = ens.init(capacity, h, 7, intent_dim)
@@ -198,30 +212,41 @@ class Evaluator:
         def reset_env(rng, tid):
             return env.reset(rng, tid)
 
-        def step(params, carry, _):
+        # the raw action of an env no chunk covers yet (an episode that began after the last plan): stay put,
+        # gripper open
+        hold_7 = jnp.zeros((7,), jnp.float32).at[6].set(1.0)
+
+        def replan(params, carry):
+            """Every env gets a new chunk, starting at its episode step (one `generate` for the group)."""
             s, e, rng, ep, succ_NK, len_NK, frames, target, tok1 = carry
-            rng, k_pol, k_reset = jax.random.split(rng, 3)
-            tid = s.info["task"]
-            t_ep = s.info["t"]
+            k_pol = jax.random.split(rng, 3)[1]   # `step` advances rng (this split keeps replan_every=1 runs
+            tid, t_ep = s.info["task"], s.info["t"]  # identical to the loop that planned inside the step)
             forced = None
             if inject is not None:
-                t_idx = jnp.minimum(t_ep, inject.shape[1] - 1)
-                forced = [inject[tid, t_idx]]
-            # oracles: the real env's expert phase advances with the real states, as in a demonstration
-            chunk, intent, conf, idx1, info = plan(params, s, tid, k_pol, forced)
-            s = s.replace(info=info)
-            add = jax.vmap(ens.add)(e, chunk, intent, conf, t_ep)
-            new_chunk = (t_ep % cfg.replan_every) == 0
-            e = jax.tree.map(lambda a, b: jnp.where(new_chunk.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), add, e)
-            act_N7 = jax.vmap(lambda st, t: ens.action_at(st, t, ens_cfg)[0])(e, t_ep)
+                forced = [inject[tid, jnp.minimum(t_ep, inject.shape[1] - 1)]]
+            chunk, intent, conf, idx1 = plan(params, s, tid, k_pol, forced)
+            e = jax.vmap(ens.add)(e, chunk, intent, conf, t_ep)
+            # the GIF's envs: the s1 (intent) tokens planned (the forced ones under `inject`), at their step
+            rec = (ep[:g] == 0) & (t_ep[:g] < tok1.shape[1])
+            t_rec = jnp.minimum(t_ep[:g], tok1.shape[1] - 1)
+            tok1 = tok1.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], idx1[:g], tok1[jnp.arange(g), t_rec]))
+            return (s, e, rng, ep, succ_NK, len_NK, frames, target, tok1)
+
+        def step(carry, _):
+            """One control step of every env from its ensembler (no policy call)."""
+            s, e, rng, ep, succ_NK, len_NK, frames, target, tok1 = carry
+            rng, _, k_reset = jax.random.split(rng, 3)
+            tid, t_ep = s.info["task"], s.info["t"]
+            if oracle:  # the real env's expert phase advances with the real states, as in a demonstration
+                s = s.replace(info=jax.vmap(lambda st: env.expert(st)[1])(s))
+            act_N7, w_NC = jax.vmap(lambda st, t: ens.action_at(st, t, ens_cfg))(e, t_ep)
+            act_N7 = jnp.where((w_NC.sum(-1) > 0)[:, None], unnorm(act_N7), hold_7)
             qpos = s.pipeline_state.qpos
             # the GIF's envs: their first episode's qpos per step
             rec = (ep[:g] == 0) & (t_ep[:g] < frames.shape[1])
             t_rec = jnp.minimum(t_ep[:g], frames.shape[1] - 1)
             frames = frames.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], qpos[:g], frames[jnp.arange(g), t_rec]))
-            # ... and the s1 (intent) tokens they planned with (the forced ones under `inject`)
-            tok1 = tok1.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], idx1[:g], tok1[jnp.arange(g), t_rec]))
-            s = jax.vmap(env.step)(s, unnorm(act_N7))
+            s = jax.vmap(env.step)(s, act_N7)
             done = s.done > 0
             # record finished episodes (only the first k_eps of each env count)
             slot = jnp.minimum(ep, k_eps - 1)
@@ -240,8 +265,13 @@ class Evaluator:
             e = sel(empty_ens(ep.shape[0]), e)
             return (s, e, rng, ep, succ_NK, len_NK, frames, target, tok1), None
 
+        def block(params, carry, _):
+            """A plan for every env, then `replan_every` control steps: the policy runs once per block, so
+            its cost is shared by `replan_every` steps (the reference executes 4 of each 16-step chunk)."""
+            return jax.lax.scan(step, replan(params, carry), None, length=cfg.replan_every)[0], None
+
         def segment(params, carry):
-            return jax.lax.scan(lambda c, x: step(params, c, x), carry, None, length=cfg.segment)[0]
+            return jax.lax.scan(lambda c, x: block(params, c, x), carry, None, length=cfg.blocks_per_call)[0]
 
         def init(rng, tid):
             k_env, k_loop = jax.random.split(rng)
@@ -266,7 +296,7 @@ class Evaluator:
         return jax.device_put(self._init(key, tid), jax.devices()[0])
 
     def segment(self, carry):
-        """`cfg.segment` control steps of every env in the group (the carry is donated)."""
+        """`cfg.steps_per_call` control steps of every env in the group (the carry is donated)."""
         return self._segment(self.policy.params, carry)
 
     def _demo_intents(self, demos):
@@ -290,7 +320,8 @@ class Evaluator:
     def run(self, progress: bool = True) -> dict:
         cfg, nb, k = self.cfg, self.nb, self.episodes_per_env
         n_groups = cfg.total_envs // nb
-        n_seg = math.ceil(k * self.env.max_horizon / cfg.segment)
+        per_call = cfg.steps_per_call
+        n_seg = math.ceil(k * self.env.max_horizon / per_call)
         t0 = time.time()
         compile_s, run_s, steps, outs = None, 0.0, 0, []
         for grp in range(n_groups):
@@ -303,10 +334,10 @@ class Evaluator:
                     compile_s = time.time() - t0  # the first call: compile + one segment
                 else:
                     run_s += time.time() - t_seg
-                    steps += cfg.segment
+                    steps += per_call
                 if progress:
                     sys.stderr.write(f"\r[eval] envs {grp * nb + 1}-{(grp + 1) * nb}/{cfg.total_envs}: step "
-                                     f"{(i + 1) * cfg.segment}/{n_seg * cfg.segment}, "
+                                     f"{(i + 1) * per_call}/{n_seg * per_call}, "
                                      f"{int(np.minimum(ep, k).sum())}/{nb * k} episodes done")
                     sys.stderr.flush()
                 if (ep >= k).all():

@@ -23,12 +23,13 @@ from mint_jax.sim import control, flags, scene, tasks
 
 
 class TabletopEnv(Env):
-    def __init__(self, task):
+    def __init__(self, task, *, max_contact_points: int = scene.MAX_CONTACT_POINTS,
+                 max_geom_pairs: int = scene.MAX_GEOM_PAIRS):
         flags.warn_if_slow_cpu()
         names = [task] if isinstance(task, (str, tasks.Task)) else list(task)
         self.tasks = tuple(tasks.get_task(t) for t in names)
         self.table = tasks.TaskTable.of(self.tasks)
-        self.mj_model = scene.build_model()
+        self.mj_model = scene.build_model(max_contact_points, max_geom_pairs)
         self.mjx_model = mjx.put_model(self.mj_model)
         self.ids = control.Ids(self.mj_model)
         self._home = jnp.asarray(scene.home_qpos(self.mj_model), jnp.float32)

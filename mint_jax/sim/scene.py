@@ -23,11 +23,20 @@ from mint_jax.sim.assets import panda_dir
 CUBE_HALF = 0.02
 HOME_QPOS = np.array([0.0, 0.3, 0.0, -1.9, 0.0, 2.2, 0.785, 0.04, 0.04])  # hand above the table, pointing down
 ARM_JOINTS = 7
+# MJX collision caps (-1 = none): see `build_model`
+MAX_CONTACT_POINTS = -1
+MAX_GEOM_PAIRS = -1
 
 
-@functools.lru_cache(maxsize=2)
-def build_model() -> mujoco.MjModel:
+@functools.lru_cache(maxsize=4)
+def build_model(max_contact_points: int = MAX_CONTACT_POINTS, max_geom_pairs: int = MAX_GEOM_PAIRS) -> mujoco.MjModel:
     spec = mujoco.MjSpec.from_file(str(panda_dir() / "panda.xml"))
+    # MJX-only caps (MuJoCo C ignores them): keep the `max_contact_points` most penetrating contacts, and
+    # run each collision function on its `max_geom_pairs` nearest pairs only (-1: no cap)
+    if max_contact_points > -1:
+        spec.add_numeric(name="max_contact_points", data=[max_contact_points])
+    if max_geom_pairs > -1:
+        spec.add_numeric(name="max_geom_pairs", data=[max_geom_pairs])
     spec.option.timestep = 0.005
     spec.option.iterations = 5
     spec.option.ls_iterations = 8
