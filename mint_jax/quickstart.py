@@ -17,7 +17,7 @@ import pathlib
 import shutil
 import time
 
-DEFAULTS = dict(episodes=40, demo_noise=0.0, tokenizer_steps=4000, policy_steps=1500, num_envs=96,
+DEFAULTS = dict(episodes=80, demo_noise=0.0, tokenizer_steps=2000, policy_steps=3000, num_envs=96,
                 episodes_per_task=24)
 DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
 
