@@ -4,12 +4,12 @@
 # with a `.whl/` folder of py3.12 wheels (README "Benchmarks" says which) they are installed first.
 # Results go to $OUT (or ./gpu_out); the benchmark also writes its partial JSON to the log as it goes.
 #
-#   bash benchmarks/gpu_mjx.sh a   # physics at 4,096 envs per MJX contact-cap variant; MINT-30M bf16 in
-#                                  # the loop with a plan every 1 and every 4 steps (uncapped scene)
-#   bash benchmarks/gpu_mjx.sh b CAPS   # with CAPS: physics and MINT-30M bf16 / quickstart policy at
-#                                       # 4,096 and 8,192 envs, plans every 4 steps
+#   bash benchmarks/gpu_mjx.sh a   # physics at 4,096 envs: the scene uncapped, max_contact_points 12, and 12 with
+#                                  # max_geom_pairs 3; MINT-30M bf16 in the loop (caps 12) planning every 1 and
+#                                  # every 4 steps; the quickstart's policy (caps 12) every 4 steps
+#   bash benchmarks/gpu_mjx.sh b   # the same at 8,192 envs
 set -u
-stage=${1:?usage: gpu_mjx.sh a | b CAPS}
+stage=${1:?usage: gpu_mjx.sh a | b}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 if [ -d .whl ]; then
@@ -26,12 +26,10 @@ run() {  # run NAME SECONDS ARGS...: a time limit per benchmark, so the next one
     echo "== $name: rc $?"
 }
 case $stage in
-  a)
-    run caps 300 --sizes 4096 --contact-caps none,16,12,8,12:3 --skip-policy
-    run replan 270 --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 1,4 ;;
-  b)
-    caps=${2:?usage: gpu_mjx.sh b CAPS}
-    run best 330 --sizes 4096,8192 --contact-caps "none,$caps" --policy-caps "$caps" --dtype bfloat16 --replan-every 4
-    run sim 200 --sizes 4096 --skip-physics --contact-caps "$caps" --policy mint30m_sim --replan-every 1,4 ;;
-  *) echo "unknown stage $stage (a | b CAPS)"; exit 2 ;;
+  a|b)
+    n=$([ "$stage" = a ] && echo 4096 || echo 8192)
+    run "caps_$n" 190 --sizes $n --contact-caps none,12,12:3 --skip-policy
+    run "mint30m_$n" 240 --sizes $n --skip-physics --contact-caps 12 --dtype bfloat16 --replan-every 1,4
+    run "sim_$n" 130 --sizes $n --skip-physics --contact-caps 12 --policy mint30m_sim --replan-every 4 ;;
+  *) echo "unknown stage $stage (a | b)"; exit 2 ;;
 esac
