@@ -139,14 +139,15 @@ def _sim_policy(width: int, depth: int, heads: int, mlp: int, codebook: int, cod
                         code_dim=code_dim, start_token="cond", intent="hidden")
 
 
-def mint30m_sim(data_root: str | None = None, steps: int = 1500) -> PolicyTrainConfig:
+def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainConfig:
     """The quickstart's policy: MINT-30M's architecture at width 128 / 4 layers (~1M parameters, to
     train on 2 CPU cores in minutes) on MJX demonstrations (`mint sim demos`), 16-D state + byte-level
     instruction, no cameras (`configs/data.py:sim`), SDAT `sdat_sim` (codebook 128 x 16, H = 8).
     Run: `mint train policy --config mint30m_sim --workdir runs/mint_sim --tokenizer runs/sdat_sim
     --dataset DEMOS_DIR`, then `mint eval mjx --checkpoint runs/mint_sim --out runs/eval`.
-    Expected: `make quickstart` measures and reports the MJX success rate: 66.7% average over lift /
-    place / push / stack (24 episodes each, 2-core CPU, 2026-12-19; README), below the 80% goal."""
+    Expected: `make quickstart` (80 demos per task, these 3,000 steps in ≈ 5 minutes) measures and reports
+    the MJX success rate: 71.9% average over lift / place / push / stack (24 episodes each, 2-core CPU,
+    2026-12-20; README), below the 80% goal."""
     data = data_presets.sim(data_root).replace(batch_size=64)
     optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=2.0, schedule="warmup_cosine",
                         warmup_steps=50, warmup_start_factor=0.0, final_lr_factor=0.1,

@@ -181,7 +181,7 @@ def sdat_dummy(data_root: str | None = None, recipe: str = "custom") -> Tokenize
                                 eval_chunks=128)
 
 
-def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 4000) -> TokenizerTrainConfig:
+def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 2000) -> TokenizerTrainConfig:
     """The quickstart's tokenizer: MJX demonstrations from `mint sim demos` (`configs/data.py:sim`),
     H = 8, scales [1, 2, 4], ch 24, ch_mult (1, 2), one res block, codebook 128 x 16 (EMA, dead codes
     restarted), L2 + DCT + gripper CE (weight 0.05, no L1), batch 64, `steps` steps with the 'custom'
@@ -209,9 +209,11 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
       expert-through-SDAT oracle 75.0% (48 episodes) on one run, 94.8% (96 episodes; the expert
       alone 99.0%) on the quickstart's own, whose policy reached 66.7%.
       tests/test_sdat_sim_recipe.py checks the loss wiring and `init_gain`.
+      The quickstart now trains it for 2,000 steps on 80 demos per task (2026-12-20): MSE 0.035 / 0.013 /
+      0.0055, explained 0.93 / 0.94 / 0.97, in 137 s; the time went to the policy (README).
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
-    Expected: ≈ 0.0025 MSE at the last scale, every pos dim ≳ 0.95 explained, after ≈ 4 minutes on
-    2 CPU cores."""
+    Expected: ≈ 0.0055 MSE at the last scale, pos dims ≳ 0.93 explained, after ≈ 2.5 minutes on
+    2 CPU cores (4,000 steps: ≈ 0.0025 and ≳ 0.95 in ≈ 4 minutes)."""
     sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
                       codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper",
                       dead_code_threshold=1.0, branch_weights=(0.0, 0.0, 0.05), init_gain=1.0)
