@@ -68,9 +68,15 @@ def mjx_vs_c(steps: int = 12):
     _, qs = jax.jit(lambda d, c: jax.lax.scan(body, d, c))(d, jnp.asarray(ctrls))
     ref = mujoco_c_rollout(env, q0, ctrls)
     diff = np.abs(np.asarray(qs) - ref)
+    from mint_jax.sim import scene
+
+    # MJX's static contact slots: the default scene's, and the scene capped at 12 contacts
+    capped = mjx.make_data(mjx.put_model(scene.build_model(12, -1)))
     return {"max_abs_qpos_diff": float(diff.max()), "arm_diff": float(diff[:, :7].max()),
             "finger_diff": float(diff[:, 7:9].max()), "cube_diff": float(diff[:, 9:].max()),
-            "arm_motion": float(np.abs(ref[-1, :7] - q0[:7]).max())}
+            "arm_motion": float(np.abs(ref[-1, :7] - q0[:7]).max()),
+            "contacts": int(d._impl.contact.dist.shape[0]), "contacts_capped": int(capped._impl.contact.dist.shape[0]),
+            "max_contact_points": scene.MAX_CONTACT_POINTS}
 
 
 if __name__ == "__main__":

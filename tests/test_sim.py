@@ -28,6 +28,8 @@ def test_mjx_matches_mujoco_c():
     assert out["arm_motion"] > 0.003  # the arm really moved
     assert out["arm_diff"] < 1e-5 and out["finger_diff"] < 1e-4, out
     assert out["cube_diff"] < 1e-3, out  # resting cubes: box-plane contacts
+    # the default scene is uncapped; `max_contact_points` caps MJX's contact set (MuJoCo C ignores it)
+    assert out["max_contact_points"] == -1 and out["contacts"] == 32 and out["contacts_capped"] == 12, out
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,8 @@
 Built with `mujoco.MjSpec` from the packaged `panda.xml` (`sim/assets.py`), following MuJoCo
 Playground's PandaPickCube recipe for MJX: only primitive geoms collide (a hand capsule, the fingertip
 pad boxes, the cubes, the floor/table plane); every mesh geom of the arm is visual only. Physics:
-timestep 0.005 s, 5 solver iterations, 8 line-search iterations, implicitfast, Euler damping off.
+timestep 0.005 s, 5 solver iterations, 8 line-search iterations, implicitfast, Euler damping off;
+`build_model(max_contact_points=12)` adds the recipe's contact cap (off by default, see below).
 
 Names the tasks rely on:
     site  'grip'       between the fingertips (the end effector the controller moves)
@@ -23,7 +24,10 @@ from mint_jax.sim.assets import panda_dir
 CUBE_HALF = 0.02
 HOME_QPOS = np.array([0.0, 0.3, 0.0, -1.9, 0.0, 2.2, 0.785, 0.04, 0.04])  # hand above the table, pointing down
 ARM_JOINTS = 7
-# MJX collision caps (-1 = none): see `build_model`
+# MJX collision caps (-1 = none), see `build_model`. The scene can emit 32 contacts (138 constraint rows);
+# `max_contact_points` 12 (MuJoCo Playground's Panda recipe) leaves 58 rows and made MJX ~1.3-1.9x faster per
+# step on the 2-core CPU, every expert still solving its task (64 / 64; at 8 stack fails 7 of 16). Off by
+# default: the quickstart on the capped scene reached 62.5% against 71.9% (one run each, 2026-12-20)
 MAX_CONTACT_POINTS = -1
 MAX_GEOM_PAIRS = -1
 
