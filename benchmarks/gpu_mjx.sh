@@ -28,8 +28,8 @@ run() {  # run NAME SECONDS ARGS...: a time limit per benchmark, so the next one
 case $stage in
   a|b)
     n=$([ "$stage" = a ] && echo 4096 || echo 8192)
-    run "caps_$n" 170 --sizes $n --contact-caps none,12,12:3 --skip-policy
-    run "mint30m_$n" 220 --sizes $n --skip-physics --contact-caps 12 --dtype bfloat16 --replan-every 1,4
-    run "sim_$n" 120 --sizes $n --skip-physics --contact-caps 12 --policy mint30m_sim --replan-every 4 ;;
+    run "caps_$n" 150 --sizes $n --contact-caps none,12,12:3 --skip-policy
+    run "mint30m_$n" 200 --sizes $n --skip-physics --contact-caps 12 --dtype bfloat16 --replan-every 1,4
+    run "sim_$n" 100 --sizes $n --skip-physics --contact-caps 12 --policy mint30m_sim --replan-every 4 ;;
   *) echo "unknown stage $stage (a | b)"; exit 2 ;;
 esac
