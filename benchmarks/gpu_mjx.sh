@@ -8,8 +8,9 @@
 #                                  # max_geom_pairs 3; MINT-30M bf16 in the loop (caps 12) planning every 1 and
 #                                  # every 4 steps; the quickstart's policy (caps 12) every 4 steps
 #   bash benchmarks/gpu_mjx.sh b   # the same at 8,192 envs
+#   bash benchmarks/gpu_mjx.sh c   # a short call (~5 min): stage a's physics (none, 12) and MINT-30M runs, uncapped scene
 set -u
-stage=${1:?usage: gpu_mjx.sh a | b}
+stage=${1:?usage: gpu_mjx.sh a | b | c}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 if [ -d .whl ]; then
@@ -31,5 +32,8 @@ case $stage in
     run "caps_$n" 150 --sizes $n --contact-caps none,12,12:3 --skip-policy
     run "mint30m_$n" 200 --sizes $n --skip-physics --contact-caps 12 --dtype bfloat16 --replan-every 1,4
     run "sim_$n" 100 --sizes $n --skip-physics --contact-caps 12 --policy mint30m_sim --replan-every 4 ;;
-  *) echo "unknown stage $stage (a | b)"; exit 2 ;;
+  c)  # a short call: physics uncapped vs 12 contacts, MINT-30M bf16 on the default scene planning every 1 / 4 steps
+    run caps_4096 110 --sizes 4096 --contact-caps none,12 --skip-policy --repeats 2
+    run mint30m_4096 200 --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 1,4 --repeats 2 ;;
+  *) echo "unknown stage $stage (a | b | c)"; exit 2 ;;
 esac
