@@ -25,8 +25,8 @@ CUBE_HALF = 0.02
 HOME_QPOS = np.array([0.0, 0.3, 0.0, -1.9, 0.0, 2.2, 0.785, 0.04, 0.04])  # hand above the table, pointing down
 ARM_JOINTS = 7
 # MJX collision caps (-1 = none), see `build_model`. The scene can emit 32 contacts (138 constraint rows);
-# `max_contact_points` 12 (MuJoCo Playground's Panda recipe) leaves 58 rows and made MJX ~1.3-1.9x faster per
-# step on the 2-core CPU, every expert still solving its task (64 / 64; at 8 stack fails 7 of 16). Off by
+# `max_contact_points` 12 (MuJoCo Playground's Panda recipe) leaves 58 rows; MJX stepped 1.07-1.9x faster on the
+# 2-core CPU (N = 16, three noisy measurements), every expert still solving its task (64 / 64; at 8 stack fails 7 of 16). Off by
 # default: the quickstart on the capped scene reached 62.5% against 71.9% (one run each, 2026-12-20)
 MAX_CONTACT_POINTS = -1
 MAX_GEOM_PAIRS = -1
