@@ -216,6 +216,13 @@ class Evaluator:
         # gripper open
         hold_7 = jnp.zeros((7,), jnp.float32).at[6].set(1.0)
 
+        def record(buf_GTX, val_NX, t_ep, ep):
+            """buf[i, t_ep[i]] = val[i] for the GIF's g envs while in their first episode (within the buffer)."""
+            rec = (ep[:g] == 0) & (t_ep[:g] < buf_GTX.shape[1])
+            t_rec = jnp.minimum(t_ep[:g], buf_GTX.shape[1] - 1)
+            rows = jnp.arange(g)
+            return buf_GTX.at[rows, t_rec].set(jnp.where(rec[:, None], val_NX[:g], buf_GTX[rows, t_rec]))
+
         def replan(params, carry):
             """Every env gets a new chunk, starting at its episode step (one `generate` for the group)."""
             s, e, rng, ep, succ_NK, len_NK, frames, target, tok1 = carry
@@ -227,9 +234,7 @@ class Evaluator:
             chunk, intent, conf, idx1 = plan(params, s, tid, k_pol, forced)
             e = jax.vmap(ens.add)(e, chunk, intent, conf, t_ep)
             # the GIF's envs: the s1 (intent) tokens planned (the forced ones under `inject`), at their step
-            rec = (ep[:g] == 0) & (t_ep[:g] < tok1.shape[1])
-            t_rec = jnp.minimum(t_ep[:g], tok1.shape[1] - 1)
-            tok1 = tok1.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], idx1[:g], tok1[jnp.arange(g), t_rec]))
+            tok1 = record(tok1, idx1, t_ep, ep)
             return (s, e, rng, ep, succ_NK, len_NK, frames, target, tok1)
 
         def step(carry, _):
@@ -243,9 +248,7 @@ class Evaluator:
             act_N7 = jnp.where((w_NC.sum(-1) > 0)[:, None], unnorm(act_N7), hold_7)
             qpos = s.pipeline_state.qpos
             # the GIF's envs: their first episode's qpos per step
-            rec = (ep[:g] == 0) & (t_ep[:g] < frames.shape[1])
-            t_rec = jnp.minimum(t_ep[:g], frames.shape[1] - 1)
-            frames = frames.at[jnp.arange(g), t_rec].set(jnp.where(rec[:, None], qpos[:g], frames[jnp.arange(g), t_rec]))
+            frames = record(frames, qpos, t_ep, ep)
             s = jax.vmap(env.step)(s, act_N7)
             done = s.done > 0
             # record finished episodes (only the first k_eps of each env count)
