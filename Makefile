@@ -24,9 +24,11 @@ venv: $(STAMP)
 quickstart: $(STAMP)
 	$(BIN)/mint quickstart --out runs/quickstart
 
-## make test: the CPU test suite (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures).
+## make test: the CPU test suite (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures), on
+## TEST_WORKERS pytest-xdist workers (default 2; the compile-bound tests leave cores idle when run one by one).
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --durations=25 tests
+	$(BIN)/python -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist loadfile tests
 
 ## make bench: data-loader throughput against a hand-written tf.data pipeline (prints one JSON line).
 bench: $(STAMP)
