@@ -135,6 +135,28 @@ def test_success_detection_on_hand_set_states():
         tasks.get_task("juggle")
 
 
+def test_grasp_and_release_end_on_the_fingers_not_a_step_count():
+    """The expert's holds end on the finger opening the state shows: a cloned policy, which sees only
+    the state, can then tell when to lift / retreat (a timed hold made it wait without end)."""
+    h = tasks.CUBE_HALF
+    cube, far, t = [0.5, 0.0, h], [0.4, 0.2, h], [0.6, -0.1, 0.0]
+    at_cube = [0.5, 0.0, h - 0.007]
+
+    def nxt(phase, opening, t_in_phase=0, kind=tasks.PLACE):
+        s = _state(at_cube, opening, cube, far, t)
+        return int(tasks.expert_action(kind, s, phase, t_in_phase)[1])
+
+    assert nxt(2, 0.080) == 2 and nxt(2, 0.060) == 2            # closing: hold
+    assert nxt(2, 0.036) == 3 and nxt(2, 0.036, kind=tasks.LIFT) == 3  # closed on the cube: lift, at once
+    assert nxt(6, 0.050) == 6 and nxt(6, 0.075) == 7            # opening / open: retreat
+    # the timeout still moves a hold on whose fingers never get there
+    assert nxt(2, 0.060, tasks.HOLD_TIMEOUT) == 3 and nxt(6, 0.050, tasks.HOLD_TIMEOUT) == 7
+    # and the gripper command is the hold's (closed while grasping, open while releasing)
+    s = _state(at_cube, 0.06, cube, far, t)
+    assert float(tasks.expert_action(tasks.PLACE, s, 2, 0)[0][6]) == 0.0
+    assert float(tasks.expert_action(tasks.PLACE, s, 6, 0)[0][6]) == 1.0
+
+
 def test_slow_cpu_mjx_warns(monkeypatch):
     """jax 0.10 on CPU without the fusion-emitter flag: MJX would run ~500x slower, so the env warns."""
     import warnings

@@ -17,7 +17,9 @@ State vector (`STATE_DIM` = 16, world frame, metres): grip site position (3), fi
 cube_a (3), cube_b (3), target (3), cube_a - grip (3).
 
 Experts are phase machines: `expert_action(kind, state, phase, t_in_phase) -> (action, phase')`. A
-phase label per step goes into the demonstrations.
+phase label per step goes into the demonstrations. Every phase ends on something the state shows (a
+position reached, the fingers closed or open; step counts only as rare timeouts), so the expert is a
+function of what a state-conditioned policy sees and can be cloned.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ from mint_jax.sim.scene import CUBE_HALF
 STATE_DIM = 16
 HOVER = 0.10         # approach height above an object (grip site)
 PHASE_TIMEOUT = 25   # control steps before a phase moves on even if its tolerance was not met
+GRASP_CLOSED = 0.038  # finger opening (m) below which a grasp has closed (on a 4 cm cube it settles at 0.036)
+RELEASE_OPEN = 0.072  # finger opening (m) above which a release is done (fully open: 0.080)
+HOLD_TIMEOUT = 12    # control steps before a grasp / release moves on if the fingers never get there
 GAIN = 1.0           # fraction of the remaining error commanded per step (clipped by the controller)
 PHASES = ("approach", "descend", "grasp", "lift", "carry", "lower", "release", "retreat", "push")
 
@@ -177,8 +182,12 @@ def _pick_expert(kind, s, phase, t):
     act, err = _toward(grip, goals[p], grippers[p])
     last = jnp.where(kind == LIFT, 3, 7)
     tol = jnp.where(p == 1, 0.008, 0.015)
+    # grasp / release end on what the state shows (the fingers closed on the cube / open again), not on
+    # a step count: a policy that sees only the state cannot tell how long a hold has lasted, so a timed
+    # hold teaches it to wait without end (it plans "hold k more steps" anew at every step)
+    fingers_done = jnp.where(p == 2, s["open"] < GRASP_CLOSED, s["open"] > RELEASE_OPEN)
     wait = (p == 2) | (p == 6)
-    done_here = jnp.where(wait, t >= 6, (err < tol) | (t >= PHASE_TIMEOUT))
+    done_here = jnp.where(wait, fingers_done | (t >= HOLD_TIMEOUT), (err < tol) | (t >= PHASE_TIMEOUT))
     nxt = jnp.where((p < last) & done_here, phase + 1, phase)
     return act, nxt, p  # the phase is its own label (PHASES[0:8])
 
