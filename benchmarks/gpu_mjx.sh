@@ -4,13 +4,16 @@
 # with a `.whl/` folder of py3.12 wheels (README "Benchmarks" says which) they are installed first.
 # Results go to $OUT (or ./gpu_out); the benchmark also writes its partial JSON to the log as it goes.
 #
-#   bash benchmarks/gpu_mjx.sh a   # physics at 4,096 envs: the scene uncapped, max_contact_points 12, and 12 with
-#                                  # max_geom_pairs 3; MINT-30M bf16 in the loop (caps 12) planning every 1 and
-#                                  # every 4 steps; the quickstart's policy (caps 12) every 4 steps
+#   bash benchmarks/gpu_mjx.sh a   # 4,096 envs: physics on the scene uncapped and with max_contact_points 12;
+#                                  # MINT-30M bf16 in the loop (caps 12) planning every 4 and every 1 steps
 #   bash benchmarks/gpu_mjx.sh b   # the same at 8,192 envs
-#   bash benchmarks/gpu_mjx.sh c   # a short call (~5 min): stage a's physics (none, 12) and MINT-30M runs, uncapped scene
+#   bash benchmarks/gpu_mjx.sh c   # a shorter call (~5 min): physics caps 12, MINT-30M bf16 every 4 steps, 4,096 envs
+#   bash benchmarks/gpu_mjx.sh d   # the rest at 4,096: caps 12 with max_geom_pairs 3; the quickstart's policy
+#
+# Limits as measured on an H200 (2026-12-20): ~30 s to compile a physics size, ~110 s a policy-in-the-loop
+# one, ~20 s for the MuJoCo C baseline each benchmark process runs first. Run each call with timeout_s 600.
 set -u
-stage=${1:?usage: gpu_mjx.sh a | b | c}
+stage=${1:?usage: gpu_mjx.sh a | b | c | d}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 if [ -d .whl ]; then
@@ -29,11 +32,13 @@ run() {  # run NAME SECONDS ARGS...: a time limit per benchmark, so the next one
 case $stage in
   a|b)
     n=$([ "$stage" = a ] && echo 4096 || echo 8192)
-    run "caps_$n" 150 --sizes $n --contact-caps none,12,12:3 --skip-policy
-    run "mint30m_$n" 200 --sizes $n --skip-physics --contact-caps 12 --dtype bfloat16 --replan-every 1,4
-    run "sim_$n" 100 --sizes $n --skip-physics --contact-caps 12 --policy mint30m_sim --replan-every 4 ;;
-  c)  # a short call: physics uncapped vs 12 contacts, MINT-30M bf16 on the default scene planning every 1 / 4 steps
-    run caps_4096 110 --sizes 4096 --contact-caps none,12 --skip-policy --repeats 2
-    run mint30m_4096 200 --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 1,4 --repeats 2 ;;
-  *) echo "unknown stage $stage (a | b | c)"; exit 2 ;;
+    run "caps_$n" 150 --sizes $n --contact-caps none,12 --skip-policy
+    run "mint30m_$n" 400 --sizes $n --skip-physics --contact-caps 12 --dtype bfloat16 --replan-every 4,1 --repeats 1 ;;
+  c)
+    run caps_4096 90 --sizes 4096 --contact-caps 12 --skip-policy --repeats 2
+    run mint30m_4096 220 --sizes 4096 --skip-physics --contact-caps 12 --dtype bfloat16 --replan-every 4 --repeats 1 ;;
+  d)
+    run caps_4096_pairs 100 --sizes 4096 --contact-caps 12:3 --skip-policy
+    run sim_4096 300 --sizes 4096 --skip-physics --contact-caps 12 --policy mint30m_sim --replan-every 4,1 --repeats 1 ;;
+  *) echo "unknown stage $stage (a | b | c | d)"; exit 2 ;;
 esac
