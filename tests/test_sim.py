@@ -157,6 +157,37 @@ def test_grasp_and_release_end_on_the_fingers_not_a_step_count():
     assert float(tasks.expert_action(tasks.PLACE, s, 6, 0)[0][6]) == 1.0
 
 
+def test_controller_holds_on_zero_and_moves_on_command():
+    """`control.arm_ctrl` (the MJX controller) stepped with MuJoCo C: a zero action holds the grip site
+    (the gravity feed-forward; without it the arm sagged ~6 cm in 1 s), and +1 cm/step in x moves it in x."""
+    import jax
+    import mujoco
+    from mujoco import mjx
+
+    from mint_jax.sim import control, scene
+
+    m = scene.build_model()
+    mx, ids = mjx.put_model(m), control.Ids(m)
+    d = mujoco.MjData(m)
+    d.qpos[:] = scene.home_qpos(m)
+    d.ctrl[:7], d.ctrl[7] = d.qpos[:7], 255.0
+    mujoco.mj_forward(m, d)
+    ctrl = jax.jit(lambda dx, a: control.arm_ctrl(mx, dx, ids, a))
+
+    def run(action, steps):
+        for _ in range(steps):
+            d.ctrl[:] = np.asarray(ctrl(mjx.put_data(m, d), np.asarray(action, np.float32)))
+            for _ in range(control.SUBSTEPS):
+                mujoco.mj_step(m, d)
+        return d.site_xpos[ids.grip_site].copy()
+
+    g0 = d.site_xpos[ids.grip_site].copy()
+    g1 = run([0, 0, 0, 0, 0, 0, 1], 20)
+    assert np.abs(g1 - g0).max() < 1e-3, g1 - g0                 # held within 1 mm for 1 s
+    g2 = run([0.01, 0, 0, 0, 0, 0, 1], 10)
+    assert 0.02 < g2[0] - g1[0] < 0.1 and np.abs(g2[1:] - g1[1:]).max() < 5e-3, g2 - g1
+
+
 def test_slow_cpu_mjx_warns(monkeypatch):
     """jax 0.10 on CPU without the fusion-emitter flag: MJX would run ~500x slower, so the env warns."""
     import warnings

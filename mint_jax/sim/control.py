@@ -6,7 +6,9 @@ radians), the gripper in [0, 1] with 1 = open. One control step = `SUBSTEPS` phy
 
     e = [dxyz ; drpy] (clipped to MAX_DPOS / MAX_DROT)
     J = [jacp ; jacr] of the 'grip' site w.r.t. the 7 arm joints          (mjx.jac)
-    dq = J^T (J J^T + lambda^2 I)^-1 e ;   ctrl[:7] = q + dq ;   ctrl[7] = 255 * gripper
+    dq = J^T (J J^T + lambda^2 I)^-1 e ;   ctrl[:7] = q + dq + qfrc_bias / kp ;   ctrl[7] = 255 * gripper
+
+The last term cancels the servos' gravity sag (position actuators: torque kp (ctrl - q) - kv qdot).
 """
 
 from __future__ import annotations
@@ -53,7 +55,10 @@ def arm_ctrl(m, d, ids: Ids, action):
     J = jnp.concatenate([jacp[:ARM].T, jacr[:ARM].T], axis=0)  # (6, 7)
     e = jnp.concatenate([dpos, drot])
     dq = J.T @ jnp.linalg.solve(J @ J.T + DAMPING ** 2 * jnp.eye(6), e)
-    q = d.qpos[:ARM] + dq
+    # gravity feed-forward: a position servo settles where kp (target - q) = the bias torque, so without
+    # it the arm sags by qfrc_bias / kp and a zero action drifts; with it a zero action holds the pose
+    kp = m.actuator_gainprm[:ARM, 0]
+    q = d.qpos[:ARM] + dq + d.qfrc_bias[:ARM] / kp
     lo, hi = m.jnt_range[:ARM, 0], m.jnt_range[:ARM, 1]
     return jnp.concatenate([jnp.clip(q, lo, hi), (255.0 * grip)[None]])
 
