@@ -28,7 +28,7 @@ quickstart: $(STAMP)
 ## TEST_WORKERS pytest-xdist workers (default 2; the compile-bound tests leave cores idle when run one by one).
 TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist loadfile tests
+	$(BIN)/python -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder tests
 
 ## make bench: data-loader throughput against a hand-written tf.data pipeline (prints one JSON line).
 bench: $(STAMP)

@@ -1,8 +1,9 @@
 """Suite-wide pytest hooks.
 
-`make test` runs the suite on two pytest-xdist workers, one file per unit (`--dist loadfile`); files are
-handed out in collection order, so the few that take minutes (multi-process training, the quickstart)
-go first and the short ones fill in around them. Serial runs are unaffected apart from the order.
+`make test` runs the suite on two pytest-xdist workers, one file per unit (`--dist loadfile`); with
+`--no-loadscope-reorder` files are handed out in collection order (xdist otherwise puts the files with
+the most tests first), so the few that take minutes (multi-process training, the quickstart) go first
+and the short ones fill in around them. Serial runs are unaffected apart from the order.
 """
 
 # measured on the 2-core CI machine (README "Tests"): each of these takes 3-11 minutes
