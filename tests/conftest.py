@@ -6,7 +6,7 @@ the most tests first), so the few that take minutes (multi-process training, the
 and the short ones fill in around them. Serial runs are unaffected apart from the order.
 """
 
-# measured on the 2-core CI machine (README "Tests"): each of these takes 3-11 minutes
+# the slowest files on the 2-core CI machine (README "Tests"): 1.5-17 minutes each beside the other worker
 LONG_FIRST = ("test_quickstart.py", "test_multihost_train.py", "test_exact_resume.py", "test_mint4b_sharded.py",
               "test_sim.py", "test_train_resilience.py", "test_policy_train.py", "test_tokenizer_train.py")
 
