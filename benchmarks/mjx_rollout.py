@@ -125,17 +125,21 @@ def with_policy(policy, env, n: int, segment: int, repeats: int, replan_every: i
             "policy_calls_per_s": steps / replan_every / sec}
 
 
-def caps_env(spec: str):
-    """'none' | 'P' | 'P:G' -> TabletopEnv of the default suite with max_contact_points P, max_geom_pairs G."""
-    from mint_jax.sim.env import TabletopEnv
+def caps_env(spec: str, impl: str = "jax", max_envs: int = 8192):
+    """'none' | 'P' | 'P:G' -> TabletopEnv of the default suite with max_contact_points P, max_geom_pairs G
+    (MJX-JAX only: Warp ignores both and allocates `env.CONTACTS_PER_ENV` contacts per env)."""
+    from mint_jax.sim import env as sim_env
     from mint_jax.sim.tasks import DEFAULT_SUITE
 
     p, g = (-1, -1) if spec == "none" else (tuple(int(x) for x in spec.split(":")) + (-1,))[:2]
-    env = TabletopEnv(DEFAULT_SUITE, max_contact_points=p, max_geom_pairs=g)
+    env = sim_env.TabletopEnv(DEFAULT_SUITE, max_contact_points=p, max_geom_pairs=g, impl=impl, max_envs=max_envs)
+    if impl == "warp":
+        return env, {"impl": impl, "naconmax": max_envs * sim_env.CONTACTS_PER_ENV,
+                     "njmax": sim_env.CONSTRAINTS_PER_ENV}
     from mujoco import mjx
     d = mjx.make_data(env.mjx_model)
-    return env, {"max_contact_points": p, "max_geom_pairs": g, "contacts": int(d._impl.contact.dist.shape[0]),
-                 "constraint_rows": int(d._impl.efc_J.shape[0])}
+    return env, {"impl": impl, "max_contact_points": p, "max_geom_pairs": g,
+                 "contacts": int(d._impl.contact.dist.shape[0]), "constraint_rows": int(d._impl.efc_J.shape[0])}
 
 
 def mujoco_c(env, seconds: float):
@@ -171,6 +175,8 @@ def main():
                     help="comma-separated MJX collision caps to time the physics with: none | P | P:G "
                          "(max_contact_points P, max_geom_pairs G), e.g. none,12,12:3")
     ap.add_argument("--policy-caps", default=None, help="caps of the policy runs (default: the first of --contact-caps)")
+    ap.add_argument("--impl", default="jax", choices=("jax", "warp"),
+                    help="MJX backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang)")
     ap.add_argument("--replan-every", default="1",
                     help="comma-separated control steps per policy call in the policy runs (the reference: 4)")
     args = ap.parse_args()
@@ -180,11 +186,14 @@ def main():
     variants = args.contact_caps.split(",")
     policy_caps = args.policy_caps or variants[0]
     replans = [int(x) for x in args.replan_every.split(",")]
-    envs = {v: caps_env(v) for v in dict.fromkeys(variants + [policy_caps])}
+    if args.impl == "warp":
+        import warp
+        warp.config.quiet = True  # its banner goes to stdout, which carries the JSON line
+    envs = {v: caps_env(v, args.impl, max(sizes)) for v in dict.fromkeys(variants + [policy_caps])}
     env = envs[policy_caps][0]
     dev = jax.devices()[0]
     out = {"benchmark": "mjx_rollout", "device": dev.device_kind, "platform": dev.platform,
-           "jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version(),
+           "jax": jax.__version__, "mujoco": mujoco.__version__, "impl": args.impl, "python": platform.python_version(),
            "segment": segment, "dtype": args.dtype, "policy_preset": args.policy, "substeps_per_env_step": 10, "quick": args.quick,
            "contact_caps": {v: info for v, (_, info) in envs.items()}, "policy_caps": policy_caps,
            "replan_every": replans}

@@ -260,12 +260,10 @@ class Evaluator:
             ep = ep + done.astype(jnp.int32)
             # auto-reset: finished envs start their next episode (same task) with an empty buffer; the
             # reset (an mjx.forward for every env) runs only on steps where some episode ended
-            sel = lambda new, old: jax.tree.map(  # noqa: E731
-                lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
             s = jax.lax.cond(done.any(),
-                             lambda s: sel(jax.vmap(reset_env)(jax.random.split(k_reset, ep.shape[0]), tid), s),
+                             lambda s: env.where(done, jax.vmap(reset_env)(jax.random.split(k_reset, ep.shape[0]), tid), s),
                              lambda s: s, s)
-            e = sel(empty_ens(ep.shape[0]), e)
+            e = env.where(done, empty_ens(ep.shape[0]), e)
             return (s, e, rng, ep, succ_NK, len_NK, frames, target, tok1), None
 
         def block(params, carry, _):

@@ -22,15 +22,38 @@ from mujoco import mjx
 from mint_jax.sim import control, flags, scene, tasks
 
 
+# MJX backends: 'jax' (pure JAX, any device) or 'warp' (MuJoCo Warp kernels called from JAX; needs
+# `warp-lang`, the `warp` extra; fast on NVIDIA GPUs, runs on CPU too). Warp allocates contacts and
+# constraint rows up front: the scene emits at most 32 contacts and 138 rows per env (`sim/scene.py`).
+IMPLS = ("jax", "warp")
+CONTACTS_PER_ENV = 32
+CONSTRAINTS_PER_ENV = 160
+
+
+def _require_warp():
+    try:
+        import warp  # noqa: F401
+    except ImportError as e:
+        raise ImportError("TabletopEnv(impl='warp') needs warp-lang: pip install 'mint_jax[warp]'") from e
+
+
 class TabletopEnv(Env):
     def __init__(self, task, *, max_contact_points: int = scene.MAX_CONTACT_POINTS,
-                 max_geom_pairs: int = scene.MAX_GEOM_PAIRS):
+                 max_geom_pairs: int = scene.MAX_GEOM_PAIRS, impl: str = "jax", max_envs: int = 8192):
+        if impl not in IMPLS:
+            raise ValueError(f"TabletopEnv impl must be one of {IMPLS}, got {impl!r}")
+        if impl == "warp":
+            _require_warp()
         flags.warn_if_slow_cpu()
+        self.impl = impl
         names = [task] if isinstance(task, (str, tasks.Task)) else list(task)
         self.tasks = tuple(tasks.get_task(t) for t in names)
         self.table = tasks.TaskTable.of(self.tasks)
         self.mj_model = scene.build_model(max_contact_points, max_geom_pairs)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
+        # Warp preallocates contacts for all worlds of a batch at once (JAX: per env, from the model)
+        self._data_kw = ({} if impl == "jax" else
+                         {"naconmax": max_envs * CONTACTS_PER_ENV, "njmax": CONSTRAINTS_PER_ENV})
         self.ids = control.Ids(self.mj_model)
         self._home = jnp.asarray(scene.home_qpos(self.mj_model), jnp.float32)
 
@@ -56,6 +79,20 @@ class TabletopEnv(Env):
     def backend(self) -> str:
         return "mjx"
 
+    @staticmethod
+    def where(mask_N, new, old):
+        """Per env, `new` where mask else `old`, over two batched states (e.g. auto-reset). Leaves without
+        the env axis (Warp's contact arrays are shared by all worlds of a batch and rebuilt every step)
+        are taken from `old`."""
+        n = mask_N.shape[0]
+
+        def pick(a, b):
+            if a.ndim == 0 or a.shape[0] != n:
+                return b
+            return jnp.where(mask_N.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+
+        return jax.tree.map(pick, new, old)
+
     def state_vector(self, d):
         ids = self.ids
         grip = d.site_xpos[ids.grip_site]
@@ -72,7 +109,7 @@ class TabletopEnv(Env):
         q = self._home
         q = q.at[ids.cube_a_qadr:ids.cube_a_qadr + 3].set(jnp.concatenate([a_xy, jnp.array([scene.CUBE_HALF])]))
         q = q.at[ids.cube_b_qadr:ids.cube_b_qadr + 3].set(jnp.concatenate([b_xy, jnp.array([scene.CUBE_HALF])]))
-        d = mjx.make_data(self.mjx_model)
+        d = mjx.make_data(self.mjx_model if self.impl == "jax" else self.mj_model, impl=self.impl, **self._data_kw)
         mocap = d.mocap_pos.at[ids.target_mocap].set(jnp.concatenate([t_xy, jnp.array([0.001])]))
         ctrl = jnp.concatenate([q[:control.ARM], jnp.array([255.0])])
         d = d.replace(qpos=q, ctrl=ctrl, mocap_pos=mocap)
