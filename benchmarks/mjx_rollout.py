@@ -125,6 +125,46 @@ def with_policy(policy, env, n: int, segment: int, repeats: int, replan_every: i
             "policy_calls_per_s": steps / replan_every / sec}
 
 
+def policy_parts(policy, n: int, repeats: int):
+    """The policy's own cost per call at batch n (no env), split as `policy/decode.py` runs it: the whole
+    `generate`, the context encoding + prefill, the K cached scale steps + sampling, the SDAT decoder."""
+    from mint_jax.policy import decode
+    from mint_jax.policy.observation import tokenize_prompts
+    from mint_jax.sim.tasks import DEFAULT_SUITE, get_task
+    from mint_jax.tokenizer.model import SDAT
+
+    model, sdat, params, cfg = policy.model, policy.sdat, policy.params, policy.cfg
+    obs = {"state": jax.random.normal(jax.random.PRNGKey(0), (n, cfg.context.state_dim))}
+    if cfg.context.text != "none":
+        ids, mask = tokenize_prompts(cfg.context, [get_task(t).instruction for t in DEFAULT_SUITE])
+        tid = np.arange(n) % len(DEFAULT_SUITE)
+        obs["text_ids"], obs["text_mask"] = jnp.asarray(ids[tid]), jnp.asarray(mask[tid])
+    rng = jax.random.PRNGKey(1)
+    g = decode.GREEDY
+    ctx = jax.jit(lambda p, o: decode.prefill_context(model, p, o))(params, obs)
+    dec = jax.jit(lambda p, c: decode.decode_scales(model, sdat, p, c, rng, g, []))
+    fhat = dec(params, ctx)["fhat"]
+    tp = {"params": params["tokenizer"]}
+    progs = {
+        "generate": (jax.jit(lambda p, o: decode.generate(model, sdat, p, o, rng, sampling=g)["actions"]), (params, obs)),
+        "context_prefill": (jax.jit(lambda p, o: decode.prefill_context(model, p, o)[2]), (params, obs)),
+        "scales_and_sdat": (jax.jit(lambda p, c: dec(p, c)["actions"]), (params, ctx)),
+        "sdat_decoder": (jax.jit(lambda t, f: sdat.apply(t, f, method=SDAT.decode_latent)), (tp, fhat)),
+    }
+    out = {}
+    for name, (fn, args) in progs.items():
+        jax.block_until_ready(fn(*args))
+        jax.block_until_ready(fn(*args))
+        ts = []
+        for _ in range(max(repeats, 5)):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            ts.append(time.perf_counter() - t0)
+        out[name] = {"ms_per_call": 1e3 * statistics.median(ts), "us_per_env": 1e6 * statistics.median(ts) / n}
+        log(f"[policy parts N={n}] {name}: {out[name]['ms_per_call']:.2f} ms per call")
+    return out
+
+
 def caps_env(spec: str, impl: str = "jax", max_envs: int = 8192):
     """'none' | 'P' | 'P:G' -> TabletopEnv of the default suite with max_contact_points P, max_geom_pairs G
     (MJX-JAX only: Warp ignores both and allocates `env.CONTACTS_PER_ENV` contacts per env)."""
@@ -171,6 +211,8 @@ def main():
                     help="mint30m: MINT-30M with the instruction as context tokens; mint30m_sim: the "
                          "quickstart's 1M-parameter policy (instruction as FiLM only) and its SDAT")
     ap.add_argument("--quick", action="store_true", help="CPU smoke sizes and a tiny policy")
+    ap.add_argument("--policy-parts", action="store_true",
+                    help="also time the policy alone at each N: generate, context + prefill, scales, SDAT decoder")
     ap.add_argument("--contact-caps", default="none",
                     help="comma-separated MJX collision caps to time the physics with: none | P | P:G "
                          "(max_contact_points P, max_geom_pairs G), e.g. none,12,12:3")
@@ -178,14 +220,15 @@ def main():
     ap.add_argument("--impl", default="jax", choices=("jax", "warp"),
                     help="MJX backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang)")
     ap.add_argument("--replan-every", default="1",
-                    help="comma-separated control steps per policy call in the policy runs (the reference: 4)")
+                    help="comma-separated control steps per policy call in the policy runs (the reference: 4); "
+                         "none: no policy-in-the-loop runs")
     args = ap.parse_args()
 
     sizes = [int(x) for x in (args.sizes or ("1,16,64" if args.quick else "1,64,1024,4096,8192")).split(",")]
     segment = args.segment or (10 if args.quick else 20)
     variants = args.contact_caps.split(",")
     policy_caps = args.policy_caps or variants[0]
-    replans = [int(x) for x in args.replan_every.split(",")]
+    replans = [] if args.replan_every == "none" else [int(x) for x in args.replan_every.split(",")]
     if args.impl == "warp":
         import warp
         warp.config.quiet = True  # its banner goes to stdout, which carries the JSON line
@@ -215,6 +258,8 @@ def main():
                 r = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
                 log(f"[physics caps={v} N={n}] failed: {e}")
             out["physics"].setdefault(v, {})[str(n)] = r
+        if args.policy_parts and policy is not None:
+            out.setdefault("policy_parts", {})[str(n)] = policy_parts(policy, n, args.repeats)
         for k in replans if policy is not None else ():
             try:
                 r = with_policy(policy, env, n, segment, args.repeats, k)

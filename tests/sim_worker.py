@@ -79,6 +79,64 @@ def mjx_vs_c(steps: int = 12):
             "max_contact_points": scene.MAX_CONTACT_POINTS}
 
 
+def warp_vs_c(steps: int = 3):
+    """MJX's Warp backend (`TabletopEnv(impl='warp')`) against MuJoCo C, one control step at a time from the
+    Warp state with the controller's own servo targets, on an action that saturates the wrist servos (where
+    MJX-JAX drifts, `mjx_vs_c`); then `TabletopEnv.where` on a batch of two Warp states and one evaluator
+    segment of a tiny random policy on Warp."""
+    import mujoco
+
+    from mint_jax.eval.mjx import EvalConfig, Evaluator
+    from mint_jax.policy.api import Policy
+    from mint_jax.policy.config import ContextConfig, PolicyConfig
+    from mint_jax.sim import control
+    from mint_jax.sim.env import TabletopEnv
+    from mint_jax.sim.tasks import STATE_DIM
+    from mint_jax.tokenizer.config import SDATConfig
+    from mint_jax.tokenizer.model import SDAT
+    from mint_jax.train.policy import init_policy_params
+
+    out = {}
+    action = jnp.array([0.01, 0.01, -0.01, 0.0, 0.0, 0.0, 1.0])
+    for impl in ("warp", "jax"):
+        env = TabletopEnv("lift", impl=impl, max_envs=2)
+        m = env.mj_model
+        s = jax.jit(env.reset)(jax.random.PRNGKey(0))
+        step = jax.jit(env.step)
+        ctrl_of = jax.jit(lambda d: control.arm_ctrl(env.mjx_model, d, env.ids, action))
+        worst = 0.0
+        for _ in range(steps):
+            d = s.pipeline_state
+            md = mujoco.MjData(m)
+            md.qpos[:], md.qvel[:], md.ctrl[:] = np.asarray(d.qpos), np.asarray(d.qvel), np.asarray(ctrl_of(d))
+            md.mocap_pos[:] = np.asarray(d.mocap_pos)
+            for _ in range(control.SUBSTEPS):
+                mujoco.mj_step(m, md)
+            s = step(s, action)
+            worst = max(worst, float(np.abs(np.asarray(s.pipeline_state.qpos) - md.qpos).max()))
+        out[f"{impl}_vs_c"] = worst
+    env = TabletopEnv(["lift", "push"], impl="warp", max_envs=2)
+    both = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 2), jnp.arange(2))
+    fresh = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), 2), jnp.arange(2))
+    mixed = env.where(jnp.array([True, False]), fresh, both)
+    q = lambda st: np.asarray(st.pipeline_state.qpos)  # noqa: E731
+    out["where_picks"] = bool(np.array_equal(q(mixed)[0], q(fresh)[0]) and np.array_equal(q(mixed)[1], q(both)[1])
+                              and not np.array_equal(q(fresh)[0], q(both)[0]))
+    shared = [a.shape for a in jax.tree.leaves(both.pipeline_state) if a.ndim and a.shape[0] != 2]
+    out["leaves_without_env_axis"] = len(shared)
+    pcfg = PolicyConfig(context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM), width=32, depth=1,
+                        num_heads=2, head_dim=16, mlp_dim=64)
+    scfg = SDATConfig()
+    pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)
+    tp = SDAT(scfg).init(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, scfg.action_dim)))["params"]
+    ev = Evaluator(Policy(pp, tp, pcfg, scfg), EvalConfig(tasks=("lift", "push"), num_envs=2, episodes_per_task=1,
+                                                           segment=4, replan_every=2, impl="warp"))
+    carry = jax.block_until_ready(ev.segment(ev.init_carry(0)))
+    out["eval_steps"] = int(np.asarray(carry[0].info["t"]).min())
+    out["eval_finite"] = bool(np.isfinite(np.asarray(carry[0].obs)).all())
+    return out
+
+
 if __name__ == "__main__":
     what = sys.argv[1]
     if what == "experts":
@@ -87,6 +145,8 @@ if __name__ == "__main__":
         out = noisy(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]))
     elif what == "agreement":
         out = mjx_vs_c()
+    elif what == "warp":
+        out = warp_vs_c()
     else:
         raise SystemExit(f"unknown check {what}")
     print("RESULT " + json.dumps(out))

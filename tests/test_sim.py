@@ -32,6 +32,18 @@ def test_mjx_matches_mujoco_c():
     assert out["max_contact_points"] == -1 and out["contacts"] == 32 and out["contacts_capped"] == 12, out
 
 
+def test_warp_backend_matches_mujoco_c_and_runs_the_evaluator():
+    pytest.importorskip("warp", reason="MJX's Warp backend needs warp-lang (the `warp` extra; `make test` installs it)")
+    out = _worker("warp")
+    # Warp follows MuJoCo C even where the wrist servos saturate; MJX-JAX drifts there (see mjx_vs_c)
+    assert out["warp_vs_c"] < 5e-4, out  # float32 kernels vs float64 C, over 3 control steps
+    assert out["jax_vs_c"] > 10 * out["warp_vs_c"], out
+    # auto-reset's per-env select: env 0 takes the fresh state, env 1 keeps its own; Warp's contact
+    # arrays (shared by the batch) have no env axis and are kept
+    assert out["where_picks"] and out["leaves_without_env_axis"] > 0, out
+    assert out["eval_steps"] == 4 and out["eval_finite"], out
+
+
 @pytest.fixture(scope="module")
 def expert_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos")

@@ -3,11 +3,12 @@
     mint eval mjx --checkpoint CKPT --task NAME [--task ...] --num-envs N --episodes-per-task M
                   --out DIR [--replan-every K] [--ensemble intent|temporal|none]
                   [--sampling greedy|top_k] [--inject [--inject-demos DEMOS_DIR]] [--seed S]
-                  [--actor policy|expert|expert_sdat]
+                  [--actor policy|expert|expert_sdat] [--impl jax|warp]
 
 `--actor expert` / `expert_sdat` are oracles: the scripted expert plans each chunk (optionally through
 the checkpoint's SDAT round trip), with the same normalisation, ensembler and controller, so they bound
-what the chunking / the tokenizer allow a perfect policy to reach.
+what the chunking / the tokenizer allow a perfect policy to reach. `--impl warp` steps the physics with
+MuJoCo Warp through MJX (needs `pip install 'mint_jax[warp]'`; for NVIDIA GPUs).
 
 Writes DIR/results.json (success per task with 95% Wilson intervals, episode lengths, timing),
 DIR/success.png and DIR/rollouts.gif (`eval/mjx.py`, `eval/report.py`).
@@ -30,7 +31,7 @@ def cmd_mjx(args) -> int:
     cfg = EvalConfig(tasks=tuple(args.task or tasks.DEFAULT_SUITE), num_envs=args.num_envs,
                      episodes_per_task=args.episodes_per_task, replan_every=args.replan_every,
                      ensemble=args.ensemble, sampling=SamplingConfig(method=args.sampling),
-                     inject=args.inject, seed=args.seed, actor=args.actor)
+                     inject=args.inject, seed=args.seed, actor=args.actor, impl=args.impl)
     demos = None
     if args.inject_demos:
         from mint_jax.sim.demos import read_demos
@@ -64,6 +65,8 @@ def register(sub) -> None:
     p.add_argument("--actor", default="policy", choices=("policy", "expert", "expert_sdat"),
                    help="who plans the chunks: the policy, or an oracle (the scripted expert, raw or through "
                         "the checkpoint's SDAT round trip)")
+    p.add_argument("--impl", default="jax", choices=("jax", "warp"),
+                   help="MJX physics backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang, for NVIDIA GPUs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_mjx)

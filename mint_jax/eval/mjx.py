@@ -64,6 +64,7 @@ class EvalConfig:
     record_envs: int = 4           # envs whose first episode is kept for the GIF
     env_batch: int | None = None   # envs per compiled call: all on accelerators, 16 on CPU (below)
     seed: int = 0
+    impl: str = "jax"              # MJX backend: jax | warp (`sim/env.py`)
 
     def __post_init__(self):
         if not self.tasks:
@@ -77,6 +78,8 @@ class EvalConfig:
             raise ConfigError(f"ensemble must be intent | temporal | none, got {self.ensemble!r}")
         if self.actor not in ACTORS:
             raise ConfigError(f"actor must be one of {' | '.join(ACTORS)}, got {self.actor!r}")
+        if self.impl not in ("jax", "warp"):
+            raise ConfigError(f"impl must be jax | warp, got {self.impl!r}")
         if self.inject and self.actor != "policy":
             raise ConfigError(f"inject needs actor='policy' (the oracle actor {self.actor!r} has no tokens to force)")
 
@@ -138,7 +141,8 @@ class Evaluator:
         self.policy, self.cfg = policy, cfg
         if env is not None and [t.name for t in env.tasks] != [sim_tasks.get_task(t).name for t in cfg.tasks]:
             raise ConfigError(f"Evaluator: env tasks {[t.name for t in env.tasks]} != EvalConfig.tasks {list(cfg.tasks)}")
-        self.env = env = env if env is not None else TabletopEnv(cfg.tasks)
+        self.env = env = env if env is not None else TabletopEnv(cfg.tasks, impl=cfg.impl,
+                                                                 max_envs=max(cfg.batch(), 1))
         self.ens_cfg = _ensemble_cfg(cfg.ensemble)
         pcfg, h = policy.cfg, policy.sdat_cfg.horizon
         self.horizon = h

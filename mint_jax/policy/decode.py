@@ -5,7 +5,8 @@ D width, V codebook, Z code dim, H horizon, A action dim.
 
     out = generate(policy, sdat, params, obs, rng, sampling=SamplingConfig(), forced=None)
 
-1. context -> prefix keys/values written once into a preallocated cache (C + sum n_k slots);
+1. context -> its keys/values, written once (the cache's prefix; `policy/transformer.py`), plus
+   empty slots for the sum n_k action tokens;
 2. for k = 1..K (a Python loop over the static scale list, unrolled at trace time: one transformer
    forward per scale, no per-token loop): inputs of scale k -> logits -> tokens (sampled, or the
    forced ones) -> f_hat_k = f_hat_{k-1} + lift_k(E[idx_k]) -> the input of scale k+1;
@@ -134,7 +135,8 @@ def generate(policy: nn.Module, sdat: SDAT, params, obs, rng, *, sampling: Sampl
     n = sampling.best_of
     if n == 1:
         return decode_scales(policy, sdat, params, (valid_BC, cond_BD, cache), rng, sampling, forced)
-    # cache leaves are (L, B, S, N, H): repeat along B; the rest along their leading batch axis
+    # cache leaves are (L, B, ...) (MintPolicy: (L, B, N, S, H), MINT-4B: (L, B, S, K, H)): repeat along B;
+    # the rest along their leading batch axis
     cache = jax.tree.map(lambda x: jnp.repeat(x, n, axis=1), cache)
     valid_BC, cond_BD, forced = _repeat((valid_BC, cond_BD, forced), n)
     out = decode_scales(policy, sdat, params, (valid_BC, cond_BD, cache), rng, sampling, forced)

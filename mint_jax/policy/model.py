@@ -29,19 +29,19 @@ from flax import linen as nn
 from mint_jax.policy import masks
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.context import ContextEncoder
-from mint_jax.policy.transformer import Transformer, trunc_init
+from mint_jax.policy.transformer import Transformer, cache_dtype, trunc_init
 
 
 def compute_dtype(cfg: PolicyConfig):
     return jnp.bfloat16 if cfg.dtype == "bfloat16" else jnp.float32
 
 
-def init_cache(cfg: PolicyConfig, batch: int, num_context: int):
-    """An empty KV cache for `num_context` context tokens + all action tokens: (k, v), each
-    (depth, B, C + L, heads, head_dim) in the compute dtype."""
-    shape = (cfg.depth, batch, num_context + cfg.num_action_tokens, cfg.num_heads, cfg.head_dim)
-    z = jnp.zeros(shape, compute_dtype(cfg))
-    return (z, z)
+def init_action_cache(cfg: PolicyConfig, batch: int):
+    """The empty action part of the KV cache: {'act_k', 'act_v'}, each (depth, B, heads, sum n_k, head_dim)
+    in the cache dtype (`transformer.py`); the prefill adds the context part."""
+    shape = (cfg.depth, batch, cfg.num_heads, cfg.num_action_tokens, cfg.head_dim)
+    z = jnp.zeros(shape, cache_dtype(compute_dtype(cfg)))
+    return {"act_k": z, "act_v": z}
 
 
 def build_policy(cfg: PolicyConfig) -> nn.Module:
@@ -56,9 +56,10 @@ def build_policy(cfg: PolicyConfig) -> nn.Module:
 
 
 def initial_cache(policy: nn.Module, batch: int, num_context: int):
-    """What `prefill` takes as its cache: MintPolicy's preallocated buffer, or None for MINT-4B (whose
-    cache is the prefix's keys/values, grown per scale)."""
-    return init_cache(policy.cfg, batch, num_context) if isinstance(policy, MintPolicy) else None
+    """What `prefill` takes as its cache: None for both policies (MintPolicy's prefill returns the context's
+    keys/values plus empty action slots; MINT-4B's the prefix's keys/values, grown per scale)."""
+    del policy, batch, num_context
+    return None
 
 
 class MintPolicy(nn.Module):
@@ -133,19 +134,18 @@ class MintPolicy(nn.Module):
         h_BLD = h[:, c:]
         return self.head(h_BLD), h_BLD
 
-    def prefill(self, ctx_BCD, valid_BC, cond_BD, cache):
-        """Write the context's keys/values into `cache` (positions 0..C-1)."""
+    def prefill(self, ctx_BCD, valid_BC, cond_BD, cache=None):
+        """The context's keys/values + empty action slots: the cache `decode_scale` takes."""
+        del cache
         b, c = valid_BC.shape
-        s = cache[0].shape[2]
-        keys_BS = jnp.concatenate([valid_BC, jnp.zeros((b, s - c), bool)], axis=1)
-        mask = jnp.broadcast_to(keys_BS[:, None, :], (b, c, s))
-        _, cache = self.transformer(ctx_BCD, cond_BD, mask, cache, 0)
-        return cache
+        mask = jnp.broadcast_to(valid_BC[:, None, :], (b, c, c))
+        _, ctx = self.transformer(ctx_BCD, cond_BD, mask, mode="prefill")
+        return {**ctx, **init_action_cache(self.cfg, b)}
 
     def decode_scale(self, k: int, x_BnD, valid_BC, cond_BD, cache):
-        """One cached step: scale k (0-based) inputs (already `embed_scale`d) -> (logits, hidden, cache)."""
-        c = valid_BC.shape[1]
-        pos = c + sum(self.cfg.scales[:k])
-        mask = masks.decode_step_mask(valid_BC, self.cfg.scales, k + 1, full_length=True)
-        h, cache = self.transformer(x_BnD, cond_BD, mask, cache, pos)
+        """One cached step: scale k (0-based) inputs (already `embed_scale`d) -> (logits, hidden, cache).
+        Keys: the context (its padding hidden), every earlier scale and scale k itself (block-causal)."""
+        n = self.cfg.scales[k]
+        mask = jnp.broadcast_to(valid_BC[:, None, :], (valid_BC.shape[0], n, valid_BC.shape[1]))
+        h, cache = self.transformer(x_BnD, cond_BD, mask, cache, sum(self.cfg.scales[:k]), mode="decode")
         return self.head(h), h, cache

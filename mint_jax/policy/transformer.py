@@ -3,17 +3,20 @@
 Einsum alphabet: B batch, T query tokens, S key tokens (the cache length when cached), N heads,
 H head dim, D width, F MLP hidden, L layers.
 
-One module serves the three ways the policy runs it:
+One module serves the three ways the policy runs it (`mode`):
 
-    full pass      x_BTD, mask_BTS (S = T), no cache                    training / reference
-    prefill        context x_BCD into an empty preallocated cache at position 0
-    decode step    the n_k tokens of scale k at cache position `pos`; keys = the whole cache, with
-                   the not-yet-written tail masked out
+    'full'     x_BTD, mask_BTS (S = T), no cache                     training / reference
+    'prefill'  the context x_BCD, mask_BCC; returns its keys/values as the cache's prefix
+    'decode'   the n_k tokens of scale k, at action slot `pos` (static); keys = [context ; action
+               slots < pos + n_k], mask_BTC covering the context keys only (scale k sees every
+               earlier scale and itself: block-causal)
 
-The cache is a pair of arrays `k, v` of shape (L, B, S_max, N, H) (layer-major, because the layer
-stack is an `nn.scan`: every layer parameter and cache slice has a leading depth axis). Writing a
-step's keys/values is a `dynamic_update_slice` at `pos`, so one compiled program serves any
-position and the whole decode loop stays inside `jit`.
+The cache (`init_action_cache` + prefill) is a dict of (L, B, heads, slots, head_dim) arrays,
+layer-major because the layer stack is an `nn.scan`, head-major so the attention contractions read
+it without a transpose: 'ctx_k'/'ctx_v' (C slots, written once by the prefill and only read after)
+and 'act_k'/'act_v' (one slot per action token, sum n_k). A decode step reads the context part and
+rewrites only the small action part, so its memory traffic is one read of the prefix per layer
+(a single buffer of context + action slots would be copied whole through the scan at every step).
 
 Conditioning (`cond_BD`, one vector per example, e.g. the pooled instruction):
 
@@ -42,6 +45,18 @@ def trunc_init(width: int):
     return nn.initializers.truncated_normal(stddev=(1.0 / (3.0 * width)) ** 0.5)
 
 
+MODES = ("full", "prefill", "decode")
+
+
+def _attend(q_BTNH, k_BNSH, v_BNSH, mask_BTS, scale, dtype):
+    """-> (probs-weighted values (B, T, N, H), nothing cached). Logits and softmax in float32."""
+    logits_BNTS = jnp.einsum("BTNH,BNSH->BNTS", q_BTNH, k_BNSH.astype(dtype),
+                             preferred_element_type=jnp.float32) * scale
+    logits_BNTS = jnp.where(mask_BTS[:, None], logits_BNTS, NEG_INF)
+    probs_BNTS = jax.nn.softmax(logits_BNTS, axis=-1).astype(dtype)
+    return jnp.einsum("BNTS,BNSH->BTNH", probs_BNTS, v_BNSH.astype(dtype))
+
+
 class Attention(nn.Module):
     num_heads: int
     head_dim: int
@@ -49,26 +64,46 @@ class Attention(nn.Module):
     dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x_BTD, mask_BTS, cache=None, pos=None):
+    def __call__(self, x_BTD, mask_BTS, cache=None, pos: int = 0, mode: str = "full"):
+        """-> (output (B, T, D), new cache slice: prefill {'ctx_k', 'ctx_v'}, decode {'act_k', 'act_v'},
+        full None)."""
         init = trunc_init(self.width)
         n, h = self.num_heads, self.head_dim
         w_qkv = self.param("qkv_einsum", init, (3, self.width, n, h), jnp.float32)
         w_out = self.param("attn_vec_einsum", init, (n, h, self.width), jnp.float32)
         x = x_BTD.astype(self.dtype)
-        q_BTNH, k_BTNH, v_BTNH = jnp.einsum("BTD,XDNH->XBTNH", x, w_qkv.astype(self.dtype))
-        if cache is not None:
-            k_cache, v_cache = cache
-            k_BSNH = jax.lax.dynamic_update_slice(k_cache, k_BTNH.astype(k_cache.dtype), (0, pos, 0, 0))
-            v_BSNH = jax.lax.dynamic_update_slice(v_cache, v_BTNH.astype(v_cache.dtype), (0, pos, 0, 0))
-            new_cache = (k_BSNH, v_BSNH)
+        q_BTNH, k_BNTH, v_BNTH = (
+            jnp.einsum("BTD,DNH->BTNH", x, w_qkv[0].astype(self.dtype)),
+            jnp.einsum("BTD,DNH->BNTH", x, w_qkv[1].astype(self.dtype)),
+            jnp.einsum("BTD,DNH->BNTH", x, w_qkv[2].astype(self.dtype)))
+        scale = h ** -0.5
+        if mode != "decode":
+            out_BTNH = _attend(q_BTNH, k_BNTH, v_BNTH, mask_BTS, scale, self.dtype)
+            new_cache = None
+            if mode == "prefill":
+                dt = cache_dtype(self.dtype)
+                new_cache = {"ctx_k": k_BNTH.astype(dt), "ctx_v": v_BNTH.astype(dt)}
         else:
-            k_BSNH, v_BSNH, new_cache = k_BTNH, v_BTNH, None
-        logits_BNTS = jnp.einsum("BTNH,BSNH->BNTS", q_BTNH, k_BSNH.astype(self.dtype),
-                                 preferred_element_type=jnp.float32) * (h ** -0.5)
-        logits_BNTS = jnp.where(mask_BTS[:, None], logits_BNTS, NEG_INF)
-        probs_BNTS = jax.nn.softmax(logits_BNTS, axis=-1).astype(self.dtype)
-        out_BTNH = jnp.einsum("BNTS,BSNH->BTNH", probs_BNTS, v_BSNH.astype(self.dtype))
+            # this scale's keys/values into its action slots; then one softmax over [context ; slots < pos + T]
+            t = x_BTD.shape[1]
+            act_k = jax.lax.dynamic_update_slice_in_dim(cache["act_k"], k_BNTH.astype(cache["act_k"].dtype), pos, 2)
+            act_v = jax.lax.dynamic_update_slice_in_dim(cache["act_v"], v_BNTH.astype(cache["act_v"].dtype), pos, 2)
+            seen_k, seen_v = act_k[:, :, :pos + t], act_v[:, :, :pos + t]
+            c = cache["ctx_k"].shape[2]
+            logits_ctx = jnp.einsum("BTNH,BNCH->BNTC", q_BTNH, cache["ctx_k"].astype(self.dtype),
+                                    preferred_element_type=jnp.float32) * scale
+            logits_ctx = jnp.where(mask_BTS[:, None], logits_ctx, NEG_INF)
+            logits_act = jnp.einsum("BTNH,BNAH->BNTA", q_BTNH, seen_k.astype(self.dtype),
+                                    preferred_element_type=jnp.float32) * scale
+            probs = jax.nn.softmax(jnp.concatenate([logits_ctx, logits_act], axis=-1), axis=-1).astype(self.dtype)
+            out_BTNH = (jnp.einsum("BNTC,BNCH->BTNH", probs[..., :c], cache["ctx_v"].astype(self.dtype))
+                        + jnp.einsum("BNTA,BNAH->BTNH", probs[..., c:], seen_v.astype(self.dtype)))
+            new_cache = {"act_k": act_k, "act_v": act_v}
         return jnp.einsum("BTNH,NHD->BTD", out_BTNH, w_out.astype(self.dtype)), new_cache
+
+
+def cache_dtype(dtype):
+    return jnp.bfloat16 if dtype == jnp.bfloat16 else jnp.float32
 
 
 class SwiGLU(nn.Module):
@@ -101,7 +136,7 @@ class Block(nn.Module):
     dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x_BTD, cond_BD, mask_BTS, cache, pos, train: bool = False):
+    def __call__(self, x_BTD, cond_BD, mask_BTS, cache, pos, mode: str = "full", train: bool = False):
         d = self.width
         affine = self.conditioning != "adaln"
         ln1 = nn.LayerNorm(epsilon=1e-6, use_bias=affine, use_scale=affine, dtype=jnp.float32, name="pre_attention_norm")
@@ -120,7 +155,7 @@ class Block(nn.Module):
             gate1 = gate2 = 1.0
 
         h = ln1(x_BTD.astype(jnp.float32)) * (1.0 + scale1) + shift1
-        a, new_cache = Attention(self.num_heads, self.head_dim, d, self.dtype, name="attn")(h, mask_BTS, cache, pos)
+        a, new_cache = Attention(self.num_heads, self.head_dim, d, self.dtype, name="attn")(h, mask_BTS, cache, pos, mode)
         if self.dropout > 0:
             a = nn.Dropout(self.dropout)(a, deterministic=not train)
         x_BTD = x_BTD + gate1 * a.astype(jnp.float32)
@@ -131,14 +166,18 @@ class Block(nn.Module):
 
 
 class _ScanBody(nn.Module):
-    """`Block` in the (carry, xs) -> (carry, ys) form nn.scan wants: carry = x, xs = cache slice."""
+    """`Block` in the (carry, xs) -> (carry, ys) form nn.scan wants: carry = x, xs = this layer's cache
+    slice (decode: context and action parts), ys = its new part (prefill: context; decode: action)."""
 
     block: dict
+    pos: int = 0
+    mode: str = "full"
     train: bool = False
 
     @nn.compact
-    def __call__(self, x_BTD, cache, cond_BD, mask_BTS, pos):
-        x_BTD, new_cache = Block(**self.block, name="block")(x_BTD, cond_BD, mask_BTS, cache, pos, self.train)
+    def __call__(self, x_BTD, cache, cond_BD, mask_BTS):
+        x_BTD, new_cache = Block(**self.block, name="block")(x_BTD, cond_BD, mask_BTS, cache, self.pos, self.mode,
+                                                            self.train)
         return x_BTD, new_cache
 
 
@@ -156,14 +195,21 @@ class Transformer(nn.Module):
     dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x_BTD, cond_BD, mask_BTS, cache=None, pos=0, train: bool = False):
-        """Returns (hidden (B, T, D) float32 after the final norm, new cache or None)."""
+    def __call__(self, x_BTD, cond_BD, mask_BTS, cache=None, pos: int = 0, mode: str = "full", train: bool = False):
+        """Returns (hidden (B, T, D) float32 after the final norm, new cache: prefill -> {'ctx_k', 'ctx_v'};
+        decode (`cache` the whole dict, `pos` the scale's first action slot) -> the dict with its action
+        part rewritten; full -> None)."""
+        if mode not in MODES:
+            raise ValueError(f"Transformer mode must be one of {MODES}, got {mode!r}")
+        if (cache is None) != (mode != "decode"):
+            raise ValueError(f"Transformer mode {mode!r}: a cache is needed by (and only by) 'decode'")
         block = dict(width=self.width, num_heads=self.num_heads, head_dim=self.head_dim, mlp_dim=self.mlp_dim,
                      conditioning=self.conditioning, dropout=self.dropout, dtype=self.dtype)
         scan = nn.scan(_ScanBody, variable_axes={"params": 0}, split_rngs={"params": True, "dropout": True},
-                       in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast), length=self.depth)
-        pos = jnp.asarray(pos, jnp.int32)
-        x_BTD, new_cache = scan(block=block, train=train, name="layers")(
-            x_BTD.astype(jnp.float32), cache, cond_BD, mask_BTS, pos)
+                       in_axes=(0, nn.broadcast, nn.broadcast), length=self.depth)
+        x_BTD, new_cache = scan(block=block, pos=int(pos), mode=mode, train=train, name="layers")(
+            x_BTD.astype(jnp.float32), cache, cond_BD, mask_BTS)
+        if mode == "decode":
+            new_cache = {**cache, **new_cache}
         x_BTD = nn.LayerNorm(epsilon=1e-6, dtype=jnp.float32, name="final_norm")(x_BTD)
         return x_BTD, new_cache
