@@ -211,6 +211,7 @@ def main():
                     help="mint30m: MINT-30M with the instruction as context tokens; mint30m_sim: the "
                          "quickstart's 1M-parameter policy (instruction as FiLM only) and its SDAT")
     ap.add_argument("--quick", action="store_true", help="CPU smoke sizes and a tiny policy")
+    ap.add_argument("--mujoco-c-seconds", type=float, default=None, help="MuJoCo C baseline duration (default 5; quick 2)")
     ap.add_argument("--policy-parts", action="store_true",
                     help="also time the policy alone at each N: generate, context + prefill, scales, SDAT decoder")
     ap.add_argument("--contact-caps", default="none",
@@ -241,7 +242,7 @@ def main():
            "contact_caps": {v: info for v, (_, info) in envs.items()}, "policy_caps": policy_caps,
            "replan_every": replans}
     log(f"[mjx_rollout] {dev.device_kind}: MuJoCo C baseline ...")
-    out["mujoco_c"] = mujoco_c(env, 2.0 if args.quick else 5.0)
+    out["mujoco_c"] = mujoco_c(env, args.mujoco_c_seconds or (2.0 if args.quick else 5.0))
     log(f"[mujoco_c] {out['mujoco_c']['env_steps_per_s']:,.0f} env-steps/s")
     policy = None
     if not args.skip_policy:
