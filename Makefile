@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+WARP   := $(VENV)/.installed-warp
 
 .PHONY: test venv bench quickstart clean
 
@@ -19,6 +20,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# MuJoCo Warp (the `warp` extra, ~150 MB) for the test of MJX's Warp backend; the quickstart does not need it
+$(WARP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[test,warp]'
+	@touch $(WARP)
+
 ## make quickstart: the main job on this machine: MJX demos -> SDAT -> MINT policy -> MJX evaluation
 ## -> runs/quickstart/report.md (about 15 minutes on 2 CPU cores; stages already done are skipped).
 quickstart: $(STAMP)
@@ -27,7 +33,7 @@ quickstart: $(STAMP)
 ## make test: the CPU test suite (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures), on
 ## TEST_WORKERS pytest-xdist workers (default 2; the compile-bound tests leave cores idle when run one by one).
 TEST_WORKERS ?= 2
-test: $(STAMP)
+test: $(STAMP) $(WARP)
 	$(BIN)/python -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder tests
 
 ## make bench: data-loader throughput against a hand-written tf.data pipeline (prints one JSON line).
