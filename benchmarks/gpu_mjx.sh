@@ -10,7 +10,7 @@
 #   bash benchmarks/gpu_mjx.sh c   # a shorter call (~5 min): physics caps 12, MINT-30M bf16 every 4 steps, 4,096 envs
 #   bash benchmarks/gpu_mjx.sh d   # the rest at 4,096: caps 12 with max_geom_pairs 3; the quickstart's policy
 #   bash benchmarks/gpu_mjx.sh p   # MINT-30M bf16 alone at 4,096, by part (generate, context + prefill, scales, SDAT)
-#   bash benchmarks/gpu_mjx.sh w   # MuJoCo Warp as the MJX backend at 4,096: physics; MINT-30M bf16 every 4 and 1
+#   bash benchmarks/gpu_mjx.sh w   # MuJoCo Warp as the MJX backend at 4,096: physics; MINT-30M bf16 every 4 (REPLAN=4,1: also every step)
 #
 # Limits as measured on an H200 (2026-12-20): ~30 s to compile a physics size, ~110 s a policy-in-the-loop
 # one, ~20 s for the MuJoCo C baseline each benchmark process runs first. Run each call with timeout_s 600.
@@ -56,8 +56,8 @@ case $stage in
     run parts_4096 200 --sizes 4096 --skip-physics --policy-parts --dtype bfloat16 --replan-every none --repeats 3 \
         --mujoco-c-seconds 2 ;;
   w)
-    run warp_caps_4096 240 --impl warp --sizes 4096 --skip-policy --repeats 2 --mujoco-c-seconds 2
-    run warp_mint30m_4096 330 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 4,1 --repeats 1 \
-        --mujoco-c-seconds 1 ;;
+    run warp_caps_4096 200 --impl warp --sizes 4096 --skip-policy --repeats 2 --mujoco-c-seconds 2
+    run warp_mint30m_4096 300 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every ${REPLAN:-4} \
+        --repeats 1 --mujoco-c-seconds 1 ;;
   *) echo "unknown stage $stage (a | b | c | d | p | w)"; exit 2 ;;
 esac
