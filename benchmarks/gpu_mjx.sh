@@ -56,8 +56,8 @@ case $stage in
     run parts_4096 200 --sizes 4096 --skip-physics --policy-parts --dtype bfloat16 --replan-every none --repeats 3 \
         --mujoco-c-seconds 2 ;;
   w)
-    run warp_caps_4096 200 --impl warp --sizes 4096 --skip-policy --repeats 2 --mujoco-c-seconds 2
-    run warp_mint30m_4096 300 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every ${REPLAN:-4} \
+    run warp_caps_4096 150 --impl warp --sizes 4096 --skip-policy --repeats 2 --mujoco-c-seconds 2
+    run warp_mint30m_4096 240 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every ${REPLAN:-4} \
         --repeats 1 --mujoco-c-seconds 1 ;;
   *) echo "unknown stage $stage (a | b | c | d | p | w)"; exit 2 ;;
 esac
