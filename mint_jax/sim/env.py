@@ -4,6 +4,7 @@
     state = jax.jit(env.reset)(rng)                 # brax State(pipeline_state=mjx.Data, obs, reward, done, metrics, info)
     state = jax.jit(env.reset)(rng, task_id)        # a suite's task `task_id` (may be traced / vmapped)
     state = jax.jit(env.step)(state, action)        # one control step (10 physics steps)
+    env = TabletopEnv(suite, impl="warp", max_envs=4096)   # MuJoCo Warp physics (the `warp` extra)
 
 `obs` is the 16-D state vector (`sim/tasks.py`); `reward` = 1 on success; `done` = success or the
 task's horizon reached; `info` carries the task id, the step, whether the episode has succeeded, and
@@ -38,6 +39,9 @@ def _require_warp():
 
 
 class TabletopEnv(Env):
+    """`impl`: the MJX backend (IMPLS). `max_envs`: the most envs stepped in one batch; Warp sizes its
+    shared contact buffer for it (`max_envs * CONTACTS_PER_ENV`), MJX-JAX ignores it."""
+
     def __init__(self, task, *, max_contact_points: int = scene.MAX_CONTACT_POINTS,
                  max_geom_pairs: int = scene.MAX_GEOM_PAIRS, impl: str = "jax", max_envs: int = 8192):
         if impl not in IMPLS:
