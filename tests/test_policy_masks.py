@@ -84,9 +84,6 @@ def test_decode_step_rows_match_full_mask(scales):
         step = np.asarray(masks.decode_step_mask(ctx, scales, k))
         assert step.shape == (b, scales[k - 1], s)
         np.testing.assert_array_equal(step, full[:, sl, :s])
-        padded = np.asarray(masks.decode_step_mask(ctx, scales, k, full_length=True))
-        assert padded.shape == (b, scales[k - 1], full.shape[-1])
-        np.testing.assert_array_equal(padded, full[:, sl, :])
     with pytest.raises(ConfigError):
         masks.decode_step_mask(ctx, scales, 0)
     with pytest.raises(ConfigError):

@@ -38,7 +38,7 @@ from mint_jax.errors import ConfigError
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.decode import SamplingConfig, generate
 from mint_jax.sim import tasks as sim_tasks
-from mint_jax.sim.env import TabletopEnv
+from mint_jax.sim.env import IMPLS, TabletopEnv
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
 
@@ -78,8 +78,8 @@ class EvalConfig:
             raise ConfigError(f"ensemble must be intent | temporal | none, got {self.ensemble!r}")
         if self.actor not in ACTORS:
             raise ConfigError(f"actor must be one of {' | '.join(ACTORS)}, got {self.actor!r}")
-        if self.impl not in ("jax", "warp"):
-            raise ConfigError(f"impl must be jax | warp, got {self.impl!r}")
+        if self.impl not in IMPLS:
+            raise ConfigError(f"impl must be one of {' | '.join(IMPLS)}, got {self.impl!r}")
         if self.inject and self.actor != "policy":
             raise ConfigError(f"inject needs actor='policy' (the oracle actor {self.actor!r} has no tokens to force)")
 

@@ -33,7 +33,6 @@ from flax import linen as nn
 
 from mint_jax.errors import ConfigError
 from mint_jax.policy import sampling as smp
-from mint_jax.policy.model import initial_cache
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
 
@@ -118,8 +117,7 @@ def prefill_context(policy: nn.Module, params, obs):
     """Encode the observation and write its keys/values: -> (valid_BC, cond_BD, cache)."""
     pp, m = {"params": params["policy"]}, type(policy)
     ctx_BCD, valid_BC, cond_BD = policy.apply(pp, obs, method=m.encode_context)
-    b, c = valid_BC.shape
-    cache = policy.apply(pp, ctx_BCD, valid_BC, cond_BD, initial_cache(policy, b, c), method=m.prefill)
+    cache = policy.apply(pp, ctx_BCD, valid_BC, cond_BD, method=m.prefill)
     return valid_BC, cond_BD, cache
 
 

@@ -100,13 +100,12 @@ def make_att_2d_masks(pad_masks_BT, att_masks_T):
     return causal_BTT & pad_BTT
 
 
-def decode_step_mask(context_valid_BC, scales: Sequence[int], k: int, *, full_length: bool = False):
+def decode_step_mask(context_valid_BC, scales: Sequence[int], k: int):
     """Mask of a cached decode step of scale k (1-based): (B, n_k, S) bool.
 
     Keys are [context (C) ; scales < k ; scale k], S = C + n_1 + ... + n_k: the context padding,
     then all ones (§5.7 inference, "mask = [context valid ; ones(generated + n_k)]").
-    `full_length=True` pads the key axis to T with False for the not-yet-generated scales > k, the
-    layout a fixed-size KV cache needs. Equal to rows `scale_slices(C, scales)[k-1]` of
+    Equal to rows `scale_slices(C, scales)[k-1]` of
     `attention_mask` (first S columns).
     """
     scales = _check_scales(scales)
@@ -115,6 +114,5 @@ def decode_step_mask(context_valid_BC, scales: Sequence[int], k: int, *, full_le
     ctx_BC = jnp.asarray(context_valid_BC, bool)
     b, c = ctx_BC.shape
     n_k, seen = scales[k - 1], sum(scales[:k])
-    later = sum(scales) - seen if full_length else 0
-    keys_BS = jnp.concatenate([ctx_BC, jnp.ones((b, seen), bool), jnp.zeros((b, later), bool)], axis=1)
-    return jnp.broadcast_to(keys_BS[:, None, :], (b, n_k, c + seen + later))
+    keys_BS = jnp.concatenate([ctx_BC, jnp.ones((b, seen), bool)], axis=1)
+    return jnp.broadcast_to(keys_BS[:, None, :], (b, n_k, c + seen))

@@ -110,7 +110,7 @@ class Mint4BPolicy(nn.Module):
         (_, h), _ = self.PaliGemma.llm_call([x_BCD, suffix], pos, mask, self._conds(b))
         return self.head(h), h
 
-    def prefill(self, x_BCD, valid_BC, cond_BD, cache=None):
+    def prefill(self, x_BCD, valid_BC, cond_BD):
         """The prefix through expert 0 -> its KV cache (k, v), each (L, B, C, K, H)."""
         conds = None if not self.cfg.expert_adarms else [None, None]
         _, kv = self.PaliGemma.llm_call([x_BCD, None], prefix_positions(valid_BC), prefix_attention(valid_BC), conds)

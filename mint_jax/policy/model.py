@@ -29,7 +29,7 @@ from flax import linen as nn
 from mint_jax.policy import masks
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.context import ContextEncoder
-from mint_jax.policy.transformer import Transformer, cache_dtype, trunc_init
+from mint_jax.policy.transformer import Transformer, trunc_init
 
 
 def compute_dtype(cfg: PolicyConfig):
@@ -38,9 +38,9 @@ def compute_dtype(cfg: PolicyConfig):
 
 def init_action_cache(cfg: PolicyConfig, batch: int):
     """The empty action part of the KV cache: {'act_k', 'act_v'}, each (depth, B, heads, sum n_k, head_dim)
-    in the cache dtype (`transformer.py`); the prefill adds the context part."""
+    in the compute dtype; the prefill adds the context part."""
     shape = (cfg.depth, batch, cfg.num_heads, cfg.num_action_tokens, cfg.head_dim)
-    z = jnp.zeros(shape, cache_dtype(compute_dtype(cfg)))
+    z = jnp.zeros(shape, compute_dtype(cfg))
     return {"act_k": z, "act_v": z}
 
 
@@ -53,13 +53,6 @@ def build_policy(cfg: PolicyConfig) -> nn.Module:
 
         return Mint4BPolicy(cfg)
     return MintPolicy(cfg)
-
-
-def initial_cache(policy: nn.Module, batch: int, num_context: int):
-    """What `prefill` takes as its cache: None for both policies (MintPolicy's prefill returns the context's
-    keys/values plus empty action slots; MINT-4B's the prefix's keys/values, grown per scale)."""
-    del policy, batch, num_context
-    return None
 
 
 class MintPolicy(nn.Module):
@@ -134,9 +127,8 @@ class MintPolicy(nn.Module):
         h_BLD = h[:, c:]
         return self.head(h_BLD), h_BLD
 
-    def prefill(self, ctx_BCD, valid_BC, cond_BD, cache=None):
+    def prefill(self, ctx_BCD, valid_BC, cond_BD):
         """The context's keys/values + empty action slots: the cache `decode_scale` takes."""
-        del cache
         b, c = valid_BC.shape
         mask = jnp.broadcast_to(valid_BC[:, None, :], (b, c, c))
         _, ctx = self.transformer(ctx_BCD, cond_BD, mask, mode="prefill")

@@ -81,8 +81,7 @@ class Attention(nn.Module):
             out_BTNH = _attend(q_BTNH, k_BNTH, v_BNTH, mask_BTS, scale, self.dtype)
             new_cache = None
             if mode == "prefill":
-                dt = cache_dtype(self.dtype)
-                new_cache = {"ctx_k": k_BNTH.astype(dt), "ctx_v": v_BNTH.astype(dt)}
+                new_cache = {"ctx_k": k_BNTH, "ctx_v": v_BNTH}  # in the compute dtype, as the action slots
         else:
             # this scale's keys/values into its action slots; then one softmax over [context ; slots < pos + T]
             t = x_BTD.shape[1]
@@ -100,10 +99,6 @@ class Attention(nn.Module):
                         + jnp.einsum("BNTA,BNAH->BTNH", probs[..., c:], seen_v.astype(self.dtype)))
             new_cache = {"act_k": act_k, "act_v": act_v}
         return jnp.einsum("BTNH,NHD->BTD", out_BTNH, w_out.astype(self.dtype)), new_cache
-
-
-def cache_dtype(dtype):
-    return jnp.bfloat16 if dtype == jnp.bfloat16 else jnp.float32
 
 
 class SwiGLU(nn.Module):
