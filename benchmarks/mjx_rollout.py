@@ -153,14 +153,8 @@ def policy_parts(policy, n: int, repeats: int):
     }
     out = {}
     for name, (fn, args) in progs.items():
-        jax.block_until_ready(fn(*args))
-        jax.block_until_ready(fn(*args))
-        ts = []
-        for _ in range(max(repeats, 5)):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(*args))
-            ts.append(time.perf_counter() - t0)
-        out[name] = {"ms_per_call": 1e3 * statistics.median(ts), "us_per_env": 1e6 * statistics.median(ts) / n}
+        _, sec, _ = timed(lambda _, fn=fn, args=args: fn(*args), None, max(repeats, 5))
+        out[name] = {"ms_per_call": 1e3 * sec, "us_per_env": 1e6 * sec / n}
         log(f"[policy parts N={n}] {name}: {out[name]['ms_per_call']:.2f} ms per call")
     return out
 
