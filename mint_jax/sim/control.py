@@ -16,7 +16,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
+
+from mint_jax.sim.mjx_import import mjx
 
 SUBSTEPS = 10          # 10 x 5 ms = 50 ms per action (20 Hz)
 MAX_DPOS = 0.03        # metres per control step

@@ -17,8 +17,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import mujoco
-from brax.envs.base import Env, State
-from mujoco import mjx
+
+from mint_jax.sim.mjx_import import mjx  # isort: skip  (before brax, which imports mujoco.mjx itself)
+from brax.envs.base import Env, State  # isort: skip
 
 from mint_jax.sim import control, flags, scene, tasks
 

@@ -54,7 +54,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+from mint_jax.sim.mjx_import import mjx
 
 _AMBIENT, _KEY, _HEAD = 0.4, 0.45, 0.35
 _HI = jax.lax.Precision.HIGHEST  # full f32 products: GPUs' default (TF32) would misplace hits at triangle edges
