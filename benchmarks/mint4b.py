@@ -129,8 +129,15 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
     pgm = PaliGemma(pg, jnp.bfloat16, cfg.remat)
     pgp = {"params": params["PaliGemma"]}
 
-    vision = jax.jit(lambda p, o: [pgm.apply(p, jax.numpy.asarray(o["images"][c], jnp.float32) / 127.5 - 1.0,
-                                             method=PaliGemma.embed_images) for c in cfg.context.cameras])
+    def unit(o, c):
+        return jnp.asarray(o["images"][c], jnp.float32) / 127.5 - 1.0
+
+    # the production path: every camera slot in one batched SigLIP call (`PaliGemma.embed_prefix`); and the
+    # earlier one call per camera, for the comparison
+    vision = jax.jit(lambda p, o: pgm.apply(p, jnp.concatenate([unit(o, c) for c in cfg.context.cameras]),
+                                            method=PaliGemma.embed_images))
+    vision_per_cam = jax.jit(lambda p, o: [pgm.apply(p, unit(o, c), method=PaliGemma.embed_images)
+                                           for c in cfg.context.cameras])
     prefix = jax.jit(lambda p, o: decode.prefill_context(policy, p, o))
     ctx0 = policy.apply({"params": params}, obs[0], method=Mint4BPolicy.encode_context)
     llm_prefix = jax.jit(lambda p, x, v: pgm.apply(p, [x, None], prefix_positions(v), prefix_attention(v),
@@ -142,6 +149,7 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
     res["ms"]["total"] = 1e3 * timed(total, [(full, o) for o in obs], repeats)
     log(f"  [{setting}] total {res['ms']['total']:.2f} ms (compile {res['compile_s']['total']:.0f}s)")
     res["ms"]["vision"] = 1e3 * timed(vision, [(pgp, o) for o in obs], repeats)
+    res["ms"]["vision_per_camera"] = 1e3 * timed(vision_per_cam, [(pgp, o) for o in obs], repeats)
     res["ms"]["prefix"] = 1e3 * timed(prefix, [(full, o) for o in obs], repeats)
     res["ms"]["llm_prefix"] = 1e3 * timed(llm_prefix, [(pgp, ctx0[0], ctx0[1])], repeats)
     valid, cond, cache = prefix(full, obs[0])

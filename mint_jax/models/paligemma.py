@@ -90,9 +90,16 @@ class PaliGemma(nn.Module):
         valid); prompt tokens (B, T) int with mask (B, T). -> (x (B, P, D), valid (B, P) bool)."""
         if not images:
             raise ConfigError("PaliGemma prefix needs at least one camera image")
+        cams = list(images)
+        shapes = {tuple(jnp.shape(images[c])) for c in cams}
+        if len(shapes) == 1:  # every camera slot through SigLIP in one batched call (one launch per layer)
+            x_all = self.embed_images(jnp.concatenate([images[c] for c in cams], axis=0))
+            per_cam = dict(zip(cams, jnp.split(x_all, len(cams), axis=0)))
+        else:  # cameras of different sizes: one call each
+            per_cam = {c: self.embed_images(images[c]) for c in cams}
         xs, valid = [], []
-        for cam, img in images.items():
-            x = self.embed_images(img)
+        for cam in cams:
+            x = per_cam[cam]
             b, n = x.shape[:2]
             m = image_masks.get(cam) if image_masks else None
             m = jnp.ones((b,), bool) if m is None else jnp.asarray(m, bool).reshape(b)
