@@ -172,7 +172,7 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
 def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str, out: list, dump) -> None:
     """Appends one record per batch to `out` (and calls `dump` after each, so a run cut off keeps what it measured)."""
     from mint_jax.train.common import struct_of
-    from mint_jax.train.optim import OptimConfig
+    from mint_jax.train.config import OptimConfig
     from mint_jax.train.policy import _optimizer, train_step_fn
 
     cfg = policy_config(setting, quick, remat=remat)

@@ -5,7 +5,7 @@ multi-process run (one process per device, `jax.distributed`).
 What it measures
     The preset's policy (default `mint4b_bridge`: SigLIP So400m + Gemma-2B + Gemma-300M, fp32 master params,
     bf16 compute, AdamW, no EMA copy, the frozen SDAT encode inside the step) on a mesh `data=1, fsdp=n`
-    (`train/sharding.py`), global batch = n x `--per-device-batch`. Each size runs in its own process, so
+    (`mint_jax/sharding.py`), global batch = n x `--per-device-batch`. Each size runs in its own process, so
     that `peak_bytes_in_use` is that size's own peak and an out-of-memory batch cannot poison the next size.
     Per size: compile + first step (reported, never in the timing), then the median of `--repeats` steps.
         samples/s        global batch / step time
@@ -81,11 +81,12 @@ def _child(args) -> dict:
     sys.path.insert(0, str(HERE.parent))
     import dataclasses
 
-    from configs.policy import get_preset
     from mint4b_sharded import batch_shardings, pieces
+    from mint_jax.configs.policy import get_preset
+
+    from mint_jax import sharding as sh
     from mint_jax.tokenizer.model import SDAT
     from mint_jax.train import flops as fl
-    from mint_jax.train import sharding as sh
     from mint_jax.train.common import host_to_global
 
     cfg = get_preset(spec["config"])

@@ -4,7 +4,7 @@ model, and (with --check-losses) a small config trained on a 2 x 4 mesh against 
 What it does
     compile (default): the preset's policy (default `mint4b_bridge`: SigLIP So400m + Gemma-2B + Gemma-300M,
         3.35B params) -> abstract train state (`jax.eval_shape`: fp32 params + AdamW moments + step + rng,
-        no EMA copy) -> `train/sharding.py` specs -> the sharded init and the train step (explicit in/out
+        no EMA copy) -> `mint_jax/sharding.py` specs -> the sharded init and the train step (explicit in/out
         shardings, state donated) lowered and compiled for the mesh (`jit(...).lower(...).compile()`).
         Nothing of the model's size is ever allocated. Reports total state bytes, per-device state bytes
         from the specs (≈ total / fsdp), XLA's per-device memory analysis of the step, compile times.
@@ -60,10 +60,11 @@ def log(*a):
 def pieces(pcfg, optim, batch: int):
     """(init_fn(key) -> state, step(state, batch) -> (state, metrics), abstract batch, SDAT config)."""
     from mint_jax.policy.model import build_policy
+    from mint_jax.policy.observation import dummy_observation
     from mint_jax.tokenizer.config import ActionLayout, SDATConfig
     from mint_jax.tokenizer.model import SDAT
     from mint_jax.train.common import struct_of
-    from mint_jax.train.policy import _optimizer, dummy_observation, train_step_fn
+    from mint_jax.train.policy import _optimizer, train_step_fn
 
     horizon = 16 if pcfg.code_dim == 32 else 8
     scfg = SDATConfig(horizon=horizon, codebook_size=pcfg.codebook_size, code_dim=pcfg.code_dim, scales=pcfg.scales,
@@ -91,14 +92,15 @@ def pieces(pcfg, optim, batch: int):
 
 
 def batch_shardings(mesh, ab):
-    from mint_jax.train import sharding as sh
+    from mint_jax import sharding as sh
 
     return {"tok": sh.replicated(mesh), "obs": sh.batch_sharding(mesh), "actions": sh.batch_sharding(mesh)}
 
 
 def compile_check(args) -> dict:
-    from configs.policy import get_preset
-    from mint_jax.train import sharding as sh
+    from mint_jax.configs.policy import get_preset
+
+    from mint_jax import sharding as sh
 
     cfg = get_preset(args.config)
     pcfg = cfg.policy
@@ -132,8 +134,9 @@ def compile_check(args) -> dict:
 
 
 def check_losses(args) -> dict:
-    from configs.policy import get_preset
-    from mint_jax.train import sharding as sh
+    from mint_jax.configs.policy import get_preset
+
+    from mint_jax import sharding as sh
 
     cfg = get_preset("mint4b_dummy")
     d, f = (int(x) for x in args.mesh.split("x"))

@@ -312,11 +312,13 @@ def run(args) -> dict:
     env_counts = [int(x) for x in (args.envs or default_envs).split(",")]
     skip = set(filter(None, args.skip.split(",")))
 
-    from mint_jax.sim import render  # noqa: F401 - first, so MUJOCO_GL=egl is set before mujoco is imported
     import jax
     import mujoco
 
-    from mint_jax.sim import scene
+    from mint_jax.sim import (
+        render,  # noqa: F401 - first, so MUJOCO_GL=egl is set before mujoco is imported
+        scene,
+    )
 
     dev = jax.devices()[0]
     on_cpu = dev.platform == "cpu"

@@ -57,11 +57,10 @@ def log(*a):
 def policy_for(quick: bool, dtype: str, which: str = "mint30m"):
     from mint_jax.policy.api import Policy
     from mint_jax.policy.config import ContextConfig, PolicyConfig
+    from mint_jax.policy.weights import init_policy_params
+    from mint_jax.sim.tasks import STATE_DIM
     from mint_jax.tokenizer.config import SDATConfig
     from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.policy import init_policy_params
-
-    from mint_jax.sim.tasks import STATE_DIM
 
     ctx = ContextConfig(vision="none", text="bytes", max_text_len=48, state_dim=STATE_DIM)
     scfg = SDATConfig()
@@ -70,13 +69,13 @@ def policy_for(quick: bool, dtype: str, which: str = "mint30m"):
     elif which == "mint30m_sim":  # the quickstart's policy and tokenizer
         import dataclasses
 
-        from configs.policy import mint30m_sim
-        from configs.tokenizer import sdat_sim
+        from mint_jax.configs.policy import mint30m_sim
+        from mint_jax.configs.tokenizer import sdat_sim
 
         pcfg = dataclasses.replace(mint30m_sim().policy, dtype=dtype)
         scfg = sdat_sim().sdat
     else:
-        from configs.policy import mint30m_policy
+        from mint_jax.configs.policy import mint30m_policy
 
         pcfg = mint30m_policy(context=ctx, dtype=dtype)
     pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)

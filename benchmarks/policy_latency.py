@@ -45,9 +45,9 @@ import numpy as np  # noqa: E402
 
 from mint_jax.models.byte_text import encode_texts  # noqa: E402
 from mint_jax.policy import decode  # noqa: E402
+from mint_jax.policy import sampling as smp  # noqa: E402
 from mint_jax.policy.config import ContextConfig, PolicyConfig  # noqa: E402
 from mint_jax.policy.model import MintPolicy  # noqa: E402
-from mint_jax.policy import sampling as smp  # noqa: E402
 from mint_jax.tokenizer.config import SDATConfig  # noqa: E402
 from mint_jax.tokenizer.model import SDAT  # noqa: E402
 
@@ -63,7 +63,7 @@ def configs(quick: bool, dtype: str):
         ctx = ContextConfig(image_size=(64, 64), patch=16, vision_width=32, max_text_len=32, state_dim=8)
         pol = PolicyConfig(context=ctx, width=64, depth=2, num_heads=4, head_dim=16, mlp_dim=128, dtype=dtype)
         return pol, SDATConfig()
-    from configs.policy import mint30m_policy
+    from mint_jax.configs.policy import mint30m_policy
 
     return mint30m_policy(dtype=dtype), SDATConfig()
 
@@ -113,7 +113,7 @@ def time_calls(fn, inputs, *, repeats: int, warmup: int, per_call: bool, min_tim
 
 def build(pcfg, scfg):
     policy, sdat = MintPolicy(pcfg), SDAT(scfg)
-    from mint_jax.train.policy import init_policy_params
+    from mint_jax.policy.weights import init_policy_params
 
     pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)
     tp = jax.jit(sdat.init)(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, scfg.action_dim)))["params"]

@@ -3,7 +3,7 @@
 Paths are relative to a data root (`$MINT_DATA`, default `~/tensorflow_datasets`), never absolute
 cluster paths. Use:
 
-    from configs.data import get_preset
+    from mint_jax.configs.data import get_preset
     cfg = get_preset("libero", data_root="/data/rlds")           # DataConfig
     loader = mint_jax.data.Loader(cfg)
 

@@ -3,7 +3,7 @@
     mint train policy --config mint30m_libero --workdir runs/mint30m --tokenizer runs/sdat_libero
     mint train policy --config mint30m_dummy --workdir /tmp/mint30m_dummy --tokenizer /tmp/sdat_dummy
 
-    from configs.policy import get_preset
+    from mint_jax.configs.policy import get_preset
     cfg = get_preset("mint30m_libero", data_root="/data/rlds")
 
 MINT-30M (the paper's table): 8 transformer layers, width 256, 12 attention heads (head dim 32: the
@@ -28,11 +28,11 @@ import dataclasses
 import os
 from typing import Callable
 
-from configs import data as data_presets
+from mint_jax.configs import data as data_presets
+
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import ContextConfig, PolicyConfig
-from mint_jax.train.optim import OptimConfig
-from mint_jax.train.policy import PolicyTrainConfig
+from mint_jax.train.config import OptimConfig, PolicyTrainConfig
 
 
 def mint30m_optim(warmup_steps: int = 1000) -> OptimConfig:
@@ -202,7 +202,7 @@ def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     Run: `mint train policy --config mint4b_bridge --workdir runs/mint4b_bridge --tokenizer runs/sdat_bridge
     --init-from-openpi $MINT_WEIGHTS/pi05_base` (PaliGemma's tokenizer at
     `$MINT_WEIGHTS/paligemma_tokenizer.model`). Batch 256, 100k steps. Hardware: a multi-GPU host or a pod
-    (FSDP over `train/sharding.py`'s mesh; 3.2B params + AdamW = 36 GiB of float32 state before activations).
+    (FSDP over `mint_jax/sharding.py`'s mesh; 3.2B params + AdamW = 36 GiB of float32 state before activations).
     Runtime (extrapolated from measured steps, not a measured run): this preset's train step on one H200
     (2026-12-19, `benchmarks/mint4b_scaling.py --sizes 1`) ran 38.5 samples/s at per-device batch 48 (MFU
     0.39) and 34.7 at 16 (MFU 0.35); 256 x 100k = 25.6M samples is then ~185 GPU-hours, ~23 h on 8 H200s if

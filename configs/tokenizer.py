@@ -3,7 +3,7 @@
     mint train tokenizer --config sdat_libero --workdir runs/sdat_libero
     mint train tokenizer --config sdat_dummy --workdir /tmp/sdat_dummy   # ~1 min on 2 CPU cores (fixture)
 
-    from configs.tokenizer import get_preset
+    from mint_jax.configs.tokenizer import get_preset
     cfg = get_preset("sdat_bridge", data_root="/data/rlds", recipe="reference")
 
 Architecture: the paper's table (codebook size, code dim, horizon, scales per benchmark); every other
@@ -42,12 +42,12 @@ from __future__ import annotations
 import os
 from typing import Callable
 
-from configs import data as data_presets
+from mint_jax.configs import data as data_presets
+
 from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import ActionLayout, SDATConfig
-from mint_jax.train.optim import OptimConfig
-from mint_jax.train.tokenizer import TokenizerTrainConfig
+from mint_jax.train.config import OptimConfig, TokenizerTrainConfig
 
 LAYOUT = ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0))
 BATCH = 1024

@@ -115,13 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_data_stats)
 
     # Other command groups register themselves (each module owns its commands).
-    from mint_jax.tokenizer import commands as tokenizer_commands
-    from mint_jax.train import commands as train_commands
+    from mint_jax.commands import tokenizer as tokenizer_commands
+    from mint_jax.commands import train as train_commands
 
     convert = sub.add_parser("convert", help="convert checkpoints of other implementations")
     convert_sub = convert.add_subparsers(dest="convert_command", required=True)
     tokenizer_commands.register_convert(convert_sub)
-    from mint_jax.interop import commands as interop_commands
+    from mint_jax.commands import convert as interop_commands
 
     interop_commands.register_convert(convert_sub)
     tok = sub.add_parser("tokenizer", help="encode action chunks to SDAT tokens, decode tokens to actions")
@@ -130,8 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     train_commands.register(train.add_subparsers(dest="train_command", required=True))
 
     from mint_jax import quickstart
-    from mint_jax.eval import commands as eval_commands
-    from mint_jax.sim import commands as sim_commands
+    from mint_jax.commands import eval as eval_commands
+    from mint_jax.commands import sim as sim_commands
 
     sim = sub.add_parser("sim", help="MJX simulation: scripted demonstrations")
     sim_commands.register(sim.add_subparsers(dest="sim_command", required=True))

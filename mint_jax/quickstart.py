@@ -42,8 +42,8 @@ def _stage(name: str, out: pathlib.Path, done_marker: pathlib.Path, fn, timings:
 def run(out="runs/quickstart", *, tasks=None, episodes=None, demo_noise=None, tokenizer_steps=None,
         policy_steps=None, num_envs=None, episodes_per_task=None, dummy: bool = False, overwrite: bool = False,
         seed: int = 0, progress: bool = True) -> dict:
-    from configs.policy import get_preset as policy_preset
-    from configs.tokenizer import get_preset as tokenizer_preset
+    from mint_jax.configs.policy import get_preset as policy_preset
+    from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
     from mint_jax.sim import tasks as sim_tasks
 
     p = dict(DUMMY if dummy else DEFAULTS)

@@ -15,10 +15,10 @@ pid, nproc, port, dataset, split, out = sys.argv[1:7]
 pid, nproc = int(pid), int(nproc)
 jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processes=nproc, process_id=pid)
 
+from mint_jax import sharding as sh  # noqa: E402
 from mint_jax.data import rlds  # noqa: E402
 from mint_jax.data.config import DataConfig, DatasetSpec  # noqa: E402
 from mint_jax.data.pipeline import Loader  # noqa: E402
-from mint_jax.train import sharding as sh  # noqa: E402
 
 GLOBAL_BATCH = 8
 cfg = DataConfig(datasets=(DatasetSpec(dataset, split=split),), horizon=8, batch_size=GLOBAL_BATCH,

@@ -16,11 +16,10 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-
-import mint_jax.data  # noqa: F401  (hides GPUs from TensorFlow before it initialises)
 import tensorflow as tf  # noqa: E402
 import tensorflow_datasets as tfds  # noqa: E402
 
+import mint_jax.data  # noqa: F401  (hides GPUs from TensorFlow before it initialises)
 from tests.fixtures import rlds_path
 
 BRIDGE = "bridge_dataset"

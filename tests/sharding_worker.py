@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mint_jax import sharding as sh
 from mint_jax.errors import ConfigError
-from mint_jax.train import sharding as sh
 
 out = {"devices": jax.device_count()}
 assert jax.device_count() == 8, "start this worker with --xla_force_host_platform_device_count=8"

@@ -89,12 +89,12 @@ def warp_vs_c(steps: int = 3):
     from mint_jax.eval.mjx import EvalConfig, Evaluator
     from mint_jax.policy.api import Policy
     from mint_jax.policy.config import ContextConfig, PolicyConfig
+    from mint_jax.policy.weights import init_policy_params
     from mint_jax.sim import control
     from mint_jax.sim.env import TabletopEnv
     from mint_jax.sim.tasks import STATE_DIM
     from mint_jax.tokenizer.config import SDATConfig
     from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.policy import init_policy_params
 
     out = {}
     action = jnp.array([0.01, 0.01, -0.01, 0.0, 0.0, 0.0, 1.0])

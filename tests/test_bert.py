@@ -10,7 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mint_jax.models.bert import Bert, BertConfig, BertWeightsError, load_bert_params, sentence_embedding
+from mint_jax.models.bert import (
+    Bert,
+    BertConfig,
+    BertWeightsError,
+    load_bert_params,
+    sentence_embedding,
+)
 from mint_jax.models.wordpiece import WordPieceTokenizer
 from tests.fixtures import require_module
 
@@ -133,7 +139,8 @@ def test_policy_with_frozen_bert(model_dir):
     from mint_jax.policy.config import ContextConfig, PolicyConfig
     from mint_jax.policy.model import MintPolicy
     from mint_jax.policy.observation import make_observation
-    from mint_jax.train.policy import frozen_labels, init_policy_params, num_params
+    from mint_jax.policy.weights import init_policy_params
+    from mint_jax.train.policy import frozen_labels, num_params
 
     ctx = ContextConfig(vision="none", text="bert", text_encoder_path=str(model_dir), max_text_len=16, state_dim=4)
     cfg = PolicyConfig(context=ctx, width=32, depth=1, num_heads=2, head_dim=8, mlp_dim=32, codebook_size=16,

@@ -11,7 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mint_jax.models.dinov2 import Dinov2, Dinov2Config, load_dinov2_params, resize_matrix
+from mint_jax.models.dinov2 import (
+    Dinov2,
+    Dinov2Config,
+    load_dinov2_params,
+    resize_matrix,
+)
 
 CFG = dict(model_type="dinov2", hidden_size=32, num_hidden_layers=2, num_attention_heads=2, mlp_ratio=4,
            patch_size=14, image_size=518, layer_norm_eps=1e-6, layerscale_value=1.0, hidden_act="gelu")
@@ -113,7 +118,9 @@ def test_forward_matches_independent_numpy(model_dir, size):
 def test_policy_with_frozen_dinov2(model_dir):
     from mint_jax.policy.config import ContextConfig, PolicyConfig
     from mint_jax.policy.model import MintPolicy
-    from mint_jax.train.policy import dummy_observation, frozen_labels, init_policy_params
+    from mint_jax.policy.observation import dummy_observation
+    from mint_jax.policy.weights import init_policy_params
+    from mint_jax.train.policy import frozen_labels
 
     ctx = ContextConfig(vision="dinov2", dinov2_path=str(model_dir), image_size=(112, 112), patch=14,
                         cameras=("primary",), text="none", state_dim=4)

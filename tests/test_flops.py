@@ -44,7 +44,7 @@ def test_mfu_and_train_factor():
 
 
 def test_device_peaks_and_policy_flops():
-    from configs.policy import get_preset
+    from mint_jax.configs.policy import get_preset
 
     assert flops.device_peak("NVIDIA H100 80GB HBM3") == flops.H100_BF16_PEAK
     assert flops.device_peak("cpu") is None

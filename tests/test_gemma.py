@@ -12,7 +12,12 @@ import pytest
 from mint_jax.errors import ConfigError
 from mint_jax.interop.openpi import load_params
 from mint_jax.models import gemma
-from mint_jax.models.paligemma import PaliGemma, PaliGemmaConfig, prefix_attention, prefix_positions
+from mint_jax.models.paligemma import (
+    PaliGemma,
+    PaliGemmaConfig,
+    prefix_attention,
+    prefix_positions,
+)
 from mint_jax.models.siglip import to_unit_range
 from tests.fixtures import fixture_path
 

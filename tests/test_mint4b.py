@@ -7,15 +7,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mint_jax.interop.openpi import OpenpiCheckpointError, init_from_openpi, load_params
+from mint_jax.interop.openpi import OpenpiCheckpointError, load_params
 from mint_jax.policy import decode, masks
 from mint_jax.policy.config import ContextConfig, PolicyConfig
 from mint_jax.policy.mint4b import Mint4BPolicy
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import make_observation
+from mint_jax.policy.weights import init_from_openpi, init_policy_params
 from mint_jax.tokenizer.config import ActionLayout, SDATConfig
 from mint_jax.tokenizer.model import SDAT
-from mint_jax.train.policy import frozen_labels, init_policy_params
+from mint_jax.train.policy import frozen_labels
 from tests.fixtures import fixture_path
 
 CAMS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
@@ -162,7 +163,7 @@ def test_freeze_labels():
 def test_train_steps_reduce_loss(tok_params):
     """A few steps of the real train step (frozen SDAT inside, bf16 compute, frozen vision) on one batch."""
     from mint_jax.train.common import struct_of
-    from mint_jax.train.optim import OptimConfig
+    from mint_jax.train.config import OptimConfig
     from mint_jax.train.policy import make_train_step
 
     cfg = cfg4b(dtype="bfloat16", freeze="vision")

@@ -10,8 +10,13 @@ import pytest
 import sentencepiece
 
 from mint_jax.errors import MintError
-from mint_jax.models.paligemma_prompt import (PaligemmaPromptError, PaligemmaTokenizer, clean_prompt,
-                                              discretize_state, sentencepiece_calls)
+from mint_jax.models.paligemma_prompt import (
+    PaligemmaPromptError,
+    PaligemmaTokenizer,
+    clean_prompt,
+    discretize_state,
+    sentencepiece_calls,
+)
 from tests.fixtures import fixture_path
 
 TASK = "Pick up the black bowl"

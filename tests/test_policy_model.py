@@ -12,11 +12,16 @@ from mint_jax.errors import ConfigError
 from mint_jax.models.byte_text import PromptTooLongError, encode_texts
 from mint_jax.policy import decode
 from mint_jax.policy.config import ContextConfig, PolicyConfig
+from mint_jax.policy.frozen_tokenizer import check_tokenizer
 from mint_jax.policy.model import MintPolicy
-from mint_jax.policy.observation import ObservationError, make_observation
+from mint_jax.policy.observation import (
+    ObservationError,
+    dummy_observation,
+    make_observation,
+)
+from mint_jax.policy.weights import init_policy_params
 from mint_jax.tokenizer.config import ActionLayout, SDATConfig
 from mint_jax.tokenizer.model import SDAT
-from mint_jax.train.policy import check_tokenizer, dummy_observation, init_policy_params
 
 SDAT_CFG = SDATConfig(horizon=8, layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
                       ch=24, ch_mult=(1, 2), num_res_blocks=1, codebook_size=32, code_dim=8, scales=(1, 2, 4))
@@ -190,7 +195,7 @@ def test_parameter_tree_and_stack(tok_params):
 
 def test_mint30m_size():
     """The MINT-30M preset's transformer matches the paper's table (shapes only, via eval_shape)."""
-    from configs.policy import mint30m_libero
+    from mint_jax.configs.policy import mint30m_libero
 
     cfg = mint30m_libero().policy
     shapes = jax.eval_shape(lambda k: init_policy_params(cfg, k, load_pretrained=False), jax.random.PRNGKey(0))
@@ -238,7 +243,7 @@ def test_config_round_trip_and_errors():
 
 
 def test_policy_presets_are_valid():
-    from configs.policy import PRESETS, get_preset
+    from mint_jax.configs.policy import PRESETS, get_preset
 
     for name in PRESETS:
         cfg = get_preset(name)

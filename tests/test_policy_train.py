@@ -12,9 +12,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from mint_jax.configs.policy import get_preset
 
-from configs.policy import get_preset
 from mint_jax.cli import main
+from mint_jax.data.normalize import stats_from_asset
+from mint_jax.policy.frozen_tokenizer import load_frozen_tokenizer
 from tests.fixtures import fixtures_root, rlds_path, untrained_tokenizer
 
 
@@ -37,9 +39,9 @@ def test_overfits_a_small_set(tokenizer_dir):
     from mint_jax.train.common import struct_of
 
     cfg = get_preset("mint30m_dummy", data_root=_root())
-    tok, scfg, assets = tp.load_frozen_tokenizer(tokenizer_dir, cfg.policy, cfg.data.horizon)
+    tok, scfg, assets = load_frozen_tokenizer(tokenizer_dir, cfg.policy, cfg.data.horizon)
     cfg = cfg.replace(data=cfg.data.replace(shuffle=True, seed=3))
-    batch = tp.held_batch(cfg, tp.stats_from_asset(assets["norm_stats"]), 16)
+    batch = tp.held_batch(cfg, stats_from_asset(assets["norm_stats"]), 16)
     obs = jax.tree.map(jnp.asarray, observation_from_batch(cfg.policy, batch))
     actions = jnp.asarray(batch["actions"])
     targets, _ = tp.token_targets(SDAT(scfg), tok, actions)

@@ -16,8 +16,8 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from mint_jax.configs.tokenizer import get_preset
 
-from configs.tokenizer import get_preset
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.losses import sdat_loss
 from mint_jax.tokenizer.model import SDAT

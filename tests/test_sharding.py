@@ -1,4 +1,4 @@
-"""mint_jax/train/sharding.py: meshes, parameter rules, logical constraints, sharded init and steps.
+"""mint_jax/sharding.py: meshes, parameter rules, logical constraints, sharded init and steps.
 
 Rules and byte counts are checked in this process on shapes alone (axis sizes instead of a mesh, so
 the real 3.35B-parameter π0.5 tree needs no devices); everything that needs 8 devices runs once in
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from jax.sharding import PartitionSpec as P
 
+from mint_jax import sharding as sh
 from mint_jax.errors import ConfigError
-from mint_jax.train import sharding as sh
 from tests.fixtures import REPO_ROOT, fixture_path
 
 FSDP8 = {"data": 1, "fsdp": 8}

@@ -55,9 +55,11 @@ def test_policy_with_frozen_siglip(fx):
     from mint_jax.policy import decode
     from mint_jax.policy.config import ContextConfig, PolicyConfig
     from mint_jax.policy.model import MintPolicy
+    from mint_jax.policy.observation import dummy_observation
+    from mint_jax.policy.weights import init_policy_params
     from mint_jax.tokenizer.config import ActionLayout, SDATConfig
     from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.policy import dummy_observation, frozen_labels, init_policy_params
+    from mint_jax.train.policy import frozen_labels
 
     path = str(fx / "pi05_tiny_base")
     ctx = ContextConfig(vision="siglip", vision_encoder_path=path, image_size=(224, 224), patch=14,

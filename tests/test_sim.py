@@ -81,9 +81,9 @@ def test_dart_noise_perturbs_the_states_not_the_labels():
 
 
 def test_demos_round_trip_through_the_data_layer(expert_run):
+    from mint_jax.data._tf import tfds
     from mint_jax.data.config import DatasetSpec
     from mint_jax.data.dataset import open_dataset
-    from mint_jax.data._tf import tfds
 
     res, out = expert_run
     ds = open_dataset(DatasetSpec(str(out)))

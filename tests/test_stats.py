@@ -12,8 +12,8 @@ import json
 import numpy as np
 import pytest
 
-from mint_jax.data.dataset import open_dataset
 from mint_jax.data.config import DatasetSpec
+from mint_jax.data.dataset import open_dataset
 from mint_jax.data.normalize import NormStats
 from mint_jax.data.stats import compute_norm_stats
 from mint_jax.errors import DataError

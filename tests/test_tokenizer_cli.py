@@ -1,6 +1,5 @@
 """`mint convert sdat-torch`, `mint tokenizer encode|decode`, and their bad-input errors."""
 
-import pathlib
 
 import numpy as np
 import pytest

@@ -11,8 +11,8 @@ import json
 import jax
 import numpy as np
 import pytest
+from mint_jax.configs.tokenizer import PRESETS, get_preset
 
-from configs.tokenizer import PRESETS, get_preset
 from mint_jax.cli import main
 from mint_jax.tokenizer.checkpoint import load_tokenizer
 from tests.fixtures import fixtures_root, rlds_path

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mint_jax.train.common import TrainError, check_finite, keep_if_finite
-from mint_jax.train.optim import OptimConfig
+from mint_jax.train.config import OptimConfig
 from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path
 
 

@@ -3,7 +3,7 @@
 Each of n hosts reads a disjoint share of the data (`rlds.host_share`) and produces batch_size / n
 examples; `jax.make_array_from_process_local_data` stitches the per-host pieces into one global array
 laid out by a sharding over the mesh (mesh and sharding come from the training code, e.g.
-`train/sharding.batch_sharding`, never from here).
+`sharding.batch_sharding`, never from here).
 String fields (dataset, episode_id, language) cannot be device arrays and stay host-local numpy.
 """
 

@@ -164,3 +164,12 @@ def unnormalize(y, stats: Stats | None, mode: str, *, binary_dims=(), xp=np):
     if len(binary_dims):
         x = xp.where(_binary_mask(stats.dim, binary_dims), y, x)
     return x if xp is not np else x.astype(dt, copy=False)
+
+
+def stats_from_asset(asset) -> NormStats | None:
+    """NormStats from a checkpoint's `norm_stats` asset (openpi's file layout as a dict); None for none."""
+    if not asset:
+        return None
+    ns = asset["norm_stats"]
+    return NormStats(Stats.from_json(ns["actions"], "tokenizer assets"),
+                     Stats.from_json(ns["state"], "tokenizer assets"), asset.get("metadata", {}))

@@ -29,7 +29,12 @@ from mint_jax.data import rlds, standardize
 from mint_jax.data._tf import tf
 from mint_jax.data.chunking import chunk_actions
 from mint_jax.data.config import DataConfig
-from mint_jax.data.dataset import OpenedDataset, iterate_numpy, open_dataset, translate_tf_error
+from mint_jax.data.dataset import (
+    OpenedDataset,
+    iterate_numpy,
+    open_dataset,
+    translate_tf_error,
+)
 from mint_jax.data.normalize import NormStats, normalize
 from mint_jax.errors import ConfigError, DataError
 

@@ -42,7 +42,6 @@ from mint_jax.sim.env import IMPLS, TabletopEnv
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
 
-
 # Who plans each chunk. The oracles bound what the rest of the loop allows: 'expert' plans the scripted
 # expert's next H actions (rolled out ahead in a copy of the env), 'expert_sdat' the same chunk after the
 # policy's SDAT round trip (encode -> all scales -> decode). Both go through the same normalisation,

@@ -134,7 +134,7 @@ def siglip_config(path, head: bool = False):
 
 
 # ------------------------------------------------------------------------------ MINT-4B init
-def _lookup(tree, keys, root: str):
+def lookup_leaf(tree, keys, root: str):
     node = tree
     for i, k in enumerate(keys):
         if not isinstance(node, dict) or k not in node:
@@ -145,108 +145,3 @@ def _lookup(tree, keys, root: str):
         raise OpenpiCheckpointError(f"{root}: '{'/'.join(keys)}' is a subtree in the checkpoint, an array in the model")
     return node
 
-
-def init_from_openpi(params, path, *, expert: bool = False) -> dict:
-    """MINT-4B params with `PaliGemma/img` and the PaliGemma LLM (expert 0) replaced by a π0.5 / π0
-    checkpoint's, bit for bit (kept in the dtype the checkpoint stores: float32 for π0.5's). With
-    `expert=True` the `_1` action-expert leaves come from the checkpoint too (the expert must then have
-    π0.5's shapes: gemma_300m with adaRMS norms). Everything else (sos, level/code projections) keeps
-    `params`. A missing leaf or a shape mismatch names the path and both shapes."""
-    import jax
-
-    root = f"{params_dir(path)}"
-    src = load_params(path, subtree=("PaliGemma",), dtype=None)
-    flat, treedef = jax.tree_util.tree_flatten_with_path(params["PaliGemma"])
-    leaves = []
-    for kp, old in flat:
-        keys = [str(getattr(k, "key", k)) for k in kp]
-        if keys[0] == "llm" and any(k.endswith("_1") for k in keys[1:]) and not expert:
-            leaves.append(old)
-            continue
-        new = _lookup(src, keys, root + ": PaliGemma")
-        if tuple(np.shape(new)) != tuple(old.shape):
-            raise OpenpiCheckpointError(f"{root}: PaliGemma/{'/'.join(keys)} has shape {tuple(np.shape(new))} in the "
-                                        f"checkpoint, the model needs {tuple(old.shape)}")
-        leaves.append(np.asarray(new))
-    return {**params, "PaliGemma": jax.tree_util.tree_unflatten(treedef, leaves)}
-
-
-def _from_checkpoint(keys, expert: bool) -> bool:
-    """Whether the MINT-4B leaf at `keys` comes from the openpi checkpoint."""
-    if keys[0] != "PaliGemma":
-        return False
-    return expert or not (keys[1] == "llm" and any(k.endswith("_1") for k in keys[2:]))
-
-
-def mint4b_params_from_openpi(pcfg, path, key, *, expert: bool = False) -> dict:
-    """MINT-4B params built without materialising a random backbone: the leaves that stay fresh (MINT's heads,
-    the action expert unless `expert`) come from one jitted init whose backbone outputs are dropped (XLA
-    removes their computation), the rest straight from the checkpoint, bit-identical."""
-    import jax
-    import jax.numpy as jnp
-
-    from mint_jax.policy.model import build_policy
-    from mint_jax.train.policy import dummy_observation
-
-    policy = build_policy(pcfg)
-    obs = dummy_observation(pcfg)
-    tf_in = jnp.zeros((1, pcfg.num_action_tokens - pcfg.scales[0], pcfg.code_dim), jnp.float32)
-    init = lambda k: policy.init(k, obs, tf_in)["params"]  # noqa: E731
-    abstract = jax.eval_shape(init, key)
-    flat, treedef = jax.tree_util.tree_flatten_with_path(abstract)
-    paths = [[str(getattr(k, "key", k)) for k in kp] for kp, _ in flat]
-    fresh_idx = [i for i, p in enumerate(paths) if not _from_checkpoint(p, expert)]
-    fresh = jax.jit(lambda k: [jax.tree.leaves(init(k))[i] for i in fresh_idx])(key)
-    src = load_params(path, subtree=("PaliGemma",), dtype=None)
-    root = f"{params_dir(path)}: PaliGemma"
-    leaves, it = [], iter(fresh)
-    for p, (_, like) in zip(paths, flat):
-        if not _from_checkpoint(p, expert):
-            leaves.append(np.asarray(next(it)))
-            continue
-        new = _lookup(src, p[1:], root)
-        if tuple(np.shape(new)) != tuple(like.shape):
-            raise OpenpiCheckpointError(f"{root}/{'/'.join(p[1:])} has shape {tuple(np.shape(new))} in the "
-                                        f"checkpoint, the model needs {tuple(like.shape)}")
-        leaves.append(np.asarray(new))
-    return jax.tree_util.tree_unflatten(treedef, leaves)
-
-
-def convert(checkpoint, out, pcfg, *, expert: bool = False, seed: int = 0, overwrite: bool = False) -> dict:
-    """`mint convert openpi`: write a MINT-4B init checkpoint at `out`, in openpi's released layout
-    (`out/params` = `{"params": tree}`, `out/assets/<id>/norm_stats.json` copied) so `--init-from-openpi out`
-    and `load_params(out)` read it, plus `out/mint_config.json` (the policy config and the source). The
-    folder appears complete or not at all (written to a temporary sibling, then renamed)."""
-    import shutil
-
-    import jax
-    import orbax.checkpoint as ocp
-
-    out = pathlib.Path(out).expanduser().resolve()
-    if out.exists() and not overwrite:
-        raise OpenpiCheckpointError(f"{out} exists (pass --overwrite to replace it)")
-    src_root = params_dir(checkpoint).parent
-    params = mint4b_params_from_openpi(pcfg, checkpoint, jax.random.PRNGKey(seed), expert=expert)
-    tmp = out.with_name(out.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    with ocp.PyTreeCheckpointer() as c:
-        c.save(str(tmp / "params"), {"params": params})
-    if (src_root / "assets").is_dir():
-        shutil.copytree(src_root / "assets", tmp / "assets")
-    n = sum(int(np.size(x)) for x in jax.tree.leaves(params))
-    n_src = sum(int(np.size(x)) for x, p in zip(jax.tree.leaves(params), _paths(params)) if _from_checkpoint(p, expert))
-    meta = {"policy_config": pcfg.to_dict(), "source": {"kind": "mint convert openpi", "checkpoint": str(src_root),
-                                                        "expert_from_checkpoint": expert, "seed": seed},
-            "params": n, "params_from_checkpoint": n_src}
-    (tmp / "mint_config.json").write_text(json.dumps(meta, indent=2))
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
-    return {"out": str(out), **meta}
-
-
-def _paths(tree):
-    import jax
-
-    return [[str(getattr(k, "key", k)) for k in kp] for kp, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 
 from mint_jax.errors import ConfigError
-from mint_jax.train.sharding import constrain
+from mint_jax.sharding import constrain
 
 Dtype = Any
 PALIGEMMA_VOCAB_SIZE = 257_152

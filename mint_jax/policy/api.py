@@ -21,10 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mint_jax.data.normalize import stats_from_asset
 from mint_jax.errors import MintError
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.decode import SamplingConfig, generate_fn
+from mint_jax.policy.frozen_tokenizer import check_tokenizer
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import ObservationError, make_observation
 from mint_jax.tokenizer.config import SDATConfig
@@ -75,8 +77,6 @@ class Policy:
                  norm_stats: dict | None = None, sampling: SamplingConfig = SamplingConfig(),
                  ensemble: ens.EnsembleConfig | None = ens.EnsembleConfig(), n_action_steps: int = 4,
                  seed: int = 0):
-        from mint_jax.train.policy import check_tokenizer, stats_from_asset
-
         check_tokenizer(cfg, sdat_cfg)
         if not 1 <= n_action_steps <= sdat_cfg.horizon:
             raise MintError(f"n_action_steps {n_action_steps} must be in 1..{sdat_cfg.horizon} (the horizon)")

@@ -31,7 +31,12 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import linen as nn
 
-from mint_jax.models.paligemma import PaliGemma, PaliGemmaConfig, prefix_attention, prefix_positions
+from mint_jax.models.paligemma import (
+    PaliGemma,
+    PaliGemmaConfig,
+    prefix_attention,
+    prefix_positions,
+)
 from mint_jax.models.siglip import to_unit_range
 from mint_jax.policy import masks
 from mint_jax.policy.config import PolicyConfig

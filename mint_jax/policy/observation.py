@@ -145,3 +145,19 @@ def observation_from_batch(cfg: PolicyConfig, batch: dict) -> dict:
     lang = batch.get("language") if cfg.context.text != "none" else None
     return make_observation(cfg, images=batch.get("images"), image_masks=batch.get("image_masks"),
                             state=batch.get("state"), prompt=lang)
+
+
+def dummy_observation(pcfg: PolicyConfig, batch: int = 1) -> dict:
+    """Zeros with the observation's shapes (for init / eval_shape)."""
+    ctx = pcfg.context
+    obs = {}
+    if ctx.vision != "none":
+        h, w = ctx.image_size
+        obs["images"] = {c: np.zeros((batch, h, w, 3), np.uint8) for c in ctx.cameras}
+        obs["image_masks"] = {c: np.ones((batch,), bool) for c in ctx.cameras}
+    if ctx.state_dim:
+        obs["state"] = np.zeros((batch, ctx.state_dim), np.float32)
+    if ctx.text != "none":
+        obs["text_ids"] = np.zeros((batch, ctx.max_text_len), np.int32)
+        obs["text_mask"] = np.ones((batch, ctx.max_text_len), bool)
+    return obs

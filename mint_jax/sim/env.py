@@ -23,7 +23,6 @@ from brax.envs.base import Env, State  # isort: skip
 
 from mint_jax.sim import control, flags, scene, tasks
 
-
 # MJX backends: 'jax' (pure JAX, any device) or 'warp' (MuJoCo Warp kernels called from JAX; needs
 # `warp-lang`, the `warp` extra; fast on NVIDIA GPUs, runs on CPU too). Warp allocates contacts and
 # constraint rows up front: the scene emits at most 32 contacts and 138 rows per env (`sim/scene.py`).

@@ -49,10 +49,10 @@ def manager(directory, *, max_to_keep: int | None = None, create: bool = True, i
 def save_tokenizer(directory, params, cfg: SDATConfig, *, step: int = 0, norm_stats: dict | None = None,
                    source: dict | None = None, overwrite: bool = False) -> pathlib.Path:
     """Write params + assets as `step` of a new (or, with `overwrite`, replaced) checkpoint dir."""
-    import jax
-
     import shutil
     import tempfile
+
+    import jax
 
     ocp = _ocp()
     d = pathlib.Path(directory).expanduser().resolve()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+
 from mint_jax.errors import ConfigError
 
 

@@ -26,8 +26,14 @@ from flax import linen as nn
 
 from mint_jax import spectral
 from mint_jax.tokenizer.config import SDATConfig
-from mint_jax.tokenizer.layers import (AttnBlock, Conv1d, Downsample, ResnetBlock, Upsample,
-                                       group_norm)
+from mint_jax.tokenizer.layers import (
+    AttnBlock,
+    Conv1d,
+    Downsample,
+    ResnetBlock,
+    Upsample,
+    group_norm,
+)
 
 sg = jax.lax.stop_gradient
 Dtype = Any

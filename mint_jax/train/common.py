@@ -93,7 +93,8 @@ def mesh_put(what: str = "training"):
     replicated (host values must be equal on all processes: same seed, same checkpoint), the batch split
     along its leading axis (each process gives its local rows: `make_array_from_process_local_data`)."""
     import jax
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
 
     devices = jax.local_devices()
     if jax.process_count() == 1 and len(devices) == 1:

@@ -19,52 +19,11 @@ trainer's ramp, so early EMA weights are not dominated by the random init).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import optax
 
-from mint_jax.errors import ConfigError
-
-SCHEDULES = ("constant", "warmup_cosine")
-
-
-@dataclasses.dataclass(frozen=True)
-class OptimConfig:
-    """AdamW + schedule + clipping + model EMA. `grad_clip` <= 0 turns clipping off."""
-
-    lr: float = 3e-4
-    b1: float = 0.9
-    b2: float = 0.95
-    eps: float = 1e-8
-    weight_decay: float = 0.005
-    grad_clip: float = 10.0
-    schedule: str = "warmup_cosine"
-    warmup_steps: int = 0
-    warmup_start_factor: float = 0.005
-    final_lr_factor: float = 0.3
-    model_ema: float = 0.99
-    model_ema_warmup: bool = True
-    on_nonfinite: str = "stop"  # a non-finite loss / gradient: 'stop' the run at the next log line, or 'skip'
-
-    def __post_init__(self):
-        if self.schedule not in SCHEDULES:
-            raise ConfigError(f"OptimConfig.schedule='{self.schedule}' is not one of {SCHEDULES}")
-        if not self.lr > 0:
-            raise ConfigError(f"OptimConfig.lr must be > 0, got {self.lr}")
-        if self.warmup_steps < 0:
-            raise ConfigError(f"OptimConfig.warmup_steps must be >= 0, got {self.warmup_steps}")
-        if self.on_nonfinite not in ("stop", "skip"):
-            raise ConfigError(f"OptimConfig.on_nonfinite='{self.on_nonfinite}' is not 'stop' or 'skip'")
-        if not 0.0 <= self.model_ema < 1.0:
-            raise ConfigError(f"OptimConfig.model_ema must be in [0, 1), got {self.model_ema}")
-        for name in ("b1", "b2"):
-            if not 0.0 <= getattr(self, name) < 1.0:
-                raise ConfigError(f"OptimConfig.{name} must be in [0, 1), got {getattr(self, name)}")
-
-    def replace(self, **kw) -> "OptimConfig":
-        return dataclasses.replace(self, **kw)
+from mint_jax.train.config import OptimConfig
 
 
 def learning_rate(cfg: OptimConfig, step, total_steps):

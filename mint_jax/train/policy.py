@@ -1,6 +1,6 @@
 """Policy training (`mint train policy`): SDAT-token cross-entropy, EMA params, orbax checkpoints.
 
-    cfg = configs.policy.get_preset("mint30m_libero")           # PolicyTrainConfig
+    cfg = mint_jax.configs.policy.get_preset("mint30m_libero")           # PolicyTrainConfig
     summary = train(cfg, "runs/mint30m", tokenizer="runs/sdat_libero")
 
 One step (`make_train_step`), on a batch of observations + normalised action chunks a (B, H, 7):
@@ -30,7 +30,6 @@ Workdir layout:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import pathlib
@@ -38,127 +37,35 @@ import time
 
 import numpy as np
 
-from mint_jax.data.config import DataConfig, DatasetSpec
+from mint_jax.data.normalize import stats_from_asset
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
-from mint_jax.train.common import Struct, TrainError, host_to_global, mesh_put, rows_to_global, struct_of
-from mint_jax.train.common import keep_if_finite, restore_train_state, run_loop, save_train_state
-from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
-from mint_jax.train.common import is_primary, prepare_workdir_all
-from mint_jax.train.optim import OptimConfig
+from mint_jax.policy.frozen_tokenizer import load_frozen_tokenizer
+from mint_jax.policy.weights import FreshInit, init_policy_params, weight_loader
+from mint_jax.train.common import (
+    Struct,
+    TrainError,
+    data_position_dir,
+    host_to_global,
+    is_primary,
+    keep_if_finite,
+    mesh_put,
+    prepare_workdir_all,
+    restore_train_state,
+    resume_data_position,
+    rows_to_global,
+    run_loop,
+    save_data_position,
+    save_train_state,
+    struct_of,
+)
+from mint_jax.train.config import OptimConfig, PolicyTrainConfig
 
 ITEMS = ("params", "tokenizer", "train_state", "assets")
 FROZEN_MODULES = ("text_encoder", "vision_encoder", "dinov2_encoder")  # pretrained encoders: no gradient updates
 
 
-@dataclasses.dataclass(frozen=True)
-class PolicyTrainConfig:
-    """One policy training run (presets: `configs/policy.py`).
-
-    tokenizer:    SDAT checkpoint dir or tokenizer training workdir (CLI `--tokenizer` overrides).
-    augment:      random shift + brightness/contrast jitter of the images inside the step.
-    eval_every:   steps between held-batch evaluations (0: only at the end).
-    eval_batch:   chunks in the held evaluation batch (the first of an unshuffled pass).
-    init_from_openpi: MINT-4B: a π0.5 / π0 openpi checkpoint whose SigLIP + PaliGemma LLM initialise the
-                  backbone (`interop/openpi.init_from_openpi`; CLI `--init-from-openpi`, `--no-openpi-init`).
-    expert_from_openpi: also take the action expert from it (needs `expert_adarms`, π0.5's expert shapes).
-    fsdp:         1: data parallel (state replicated on every local device, batch split); N > 1 or -1 (all local
-                  devices): a (data, fsdp) mesh (`train/sharding.py`), parameters and optimizer state sharded over
-                  `fsdp`, created sharded (never whole on one device), the step jitted with explicit shardings.
-    """
-
-    name: str
-    policy: PolicyConfig
-    data: DataConfig
-    optim: OptimConfig
-    tokenizer: str | None = None
-    steps: int = 1000
-    log_every: int = 100
-    checkpoint_every: int = 1000
-    keep_checkpoints: int = 3
-    eval_every: int = 0
-    eval_batch: int = 64
-    augment: bool = True
-    seed: int = 0
-    init_from_openpi: str | None = None
-    expert_from_openpi: bool = False
-    fsdp: int = 1
-
-    def __post_init__(self):
-        if self.fsdp == 0 or self.fsdp < -1:
-            raise ConfigError(f"fsdp must be -1 (all local devices) or >= 1, got {self.fsdp}")
-        if (self.init_from_openpi or self.expert_from_openpi) and self.policy.backbone != "paligemma":
-            raise ConfigError("init_from_openpi / expert_from_openpi initialise MINT-4B (backbone 'paligemma')")
-        if self.expert_from_openpi and not self.init_from_openpi:
-            raise ConfigError("expert_from_openpi needs init_from_openpi (the checkpoint to read)")
-        for name in ("steps", "log_every", "checkpoint_every", "keep_checkpoints"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_every < 0 or self.eval_batch < 0:
-            raise ConfigError(f"eval_every {self.eval_every} / eval_batch {self.eval_batch} must be >= 0")
-        if self.data.actions_only:
-            raise ConfigError("policy training needs images: the data config is actions_only")
-        ctx = self.policy.context
-        if ctx.vision != "none" and tuple(self.data.image_size) != tuple(ctx.image_size):
-            raise ConfigError(f"data image_size {self.data.image_size} != policy image_size {ctx.image_size}")
-        missing = [c for c in ctx.cameras if ctx.vision != "none" and c not in self.data.cameras]
-        if missing:
-            raise ConfigError(f"the policy reads cameras {missing} that the data config does not load "
-                              f"(data cameras {list(self.data.cameras)})")
-
-    def replace(self, **kw) -> "PolicyTrainConfig":
-        return dataclasses.replace(self, **kw)
-
-    def with_datasets(self, paths) -> "PolicyTrainConfig":
-        paths = list(paths)
-        if not paths:
-            return self
-        specs = tuple(DatasetSpec(path=str(pathlib.Path(p).expanduser())) for p in paths)
-        return self.replace(data=self.data.replace(datasets=specs))
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        return json.loads(json.dumps(d, default=lambda o: dict(o) if hasattr(o, "items") else list(o)))
-
-
 # ------------------------------------------------------------------------------ tokenizer
-def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where: str = "tokenizer"):
-    """The policy's token layout must be the tokenizer's: name every field that differs."""
-    diffs = []
-    for name, a, b in (("scales", tuple(pcfg.scales), tuple(scfg.scales)),
-                       ("codebook_size", pcfg.codebook_size, scfg.codebook_size),
-                       ("code_dim", pcfg.code_dim, scfg.code_dim)):
-        if a != b:
-            diffs.append(f"{name}: policy {a} vs tokenizer {b}")
-    if horizon is not None and horizon != scfg.horizon:
-        diffs.append(f"horizon: data {horizon} vs tokenizer {scfg.horizon}")
-    if scfg.action_dim != 7:
-        diffs.append(f"action_dim: the data yields 7-D actions, tokenizer {scfg.action_dim}")
-    if diffs:
-        raise ConfigError(f"{where} does not match the policy config: " + "; ".join(diffs))
-
-
-def load_frozen_tokenizer(path, pcfg: PolicyConfig, horizon: int):
-    from mint_jax.tokenizer.checkpoint import load_tokenizer
-
-    if not path:
-        raise ConfigError("policy training needs a tokenizer: pass --tokenizer CKPT_DIR (a `mint train "
-                          "tokenizer` workdir or a `mint convert sdat-torch` checkpoint)")
-    params, scfg, assets = load_tokenizer(path)
-    check_tokenizer(pcfg, scfg, horizon, where=f"tokenizer {path}")
-    return params, scfg, assets
-
-
-def stats_from_asset(asset):
-    from mint_jax.data.normalize import NormStats, Stats
-
-    if not asset:
-        return None
-    ns = asset["norm_stats"]
-    return NormStats(Stats.from_json(ns["actions"], "tokenizer assets"),
-                     Stats.from_json(ns["state"], "tokenizer assets"), asset.get("metadata", {}))
-
-
 # ------------------------------------------------------------------------------ model pieces
 def frozen_labels(params, freeze: str = "none") -> dict:
     """Pytree of bools: True where a parameter gets no update and no optimizer state: MINT-30M's pretrained
@@ -189,69 +96,8 @@ def _optimizer(optim: OptimConfig, params_struct: Struct, freeze: str = "none"):
     return make_optimizer(optim, frozen=labels if any(jax.tree.leaves(labels)) else None)
 
 
-def dummy_observation(pcfg: PolicyConfig, batch: int = 1) -> dict:
-    """Zeros with the observation's shapes (for init / eval_shape)."""
-    ctx = pcfg.context
-    obs = {}
-    if ctx.vision != "none":
-        h, w = ctx.image_size
-        obs["images"] = {c: np.zeros((batch, h, w, 3), np.uint8) for c in ctx.cameras}
-        obs["image_masks"] = {c: np.ones((batch,), bool) for c in ctx.cameras}
-    if ctx.state_dim:
-        obs["state"] = np.zeros((batch, ctx.state_dim), np.float32)
-    if ctx.text != "none":
-        obs["text_ids"] = np.zeros((batch, ctx.max_text_len), np.int32)
-        obs["text_mask"] = np.ones((batch, ctx.max_text_len), bool)
-    return obs
-
-
-@functools.lru_cache(maxsize=8)
-def _init_fn(pcfg: PolicyConfig):
-    import jax
-
-    from mint_jax.policy.model import build_policy
-
-    obs = dummy_observation(pcfg)
-    # numpy, not jnp: this cached closure may first be built under a trace (eval_shape / an outer jit)
-    tf_in = np.zeros((1, pcfg.num_action_tokens - pcfg.scales[0], pcfg.code_dim), np.float32)
-    return jax.jit(lambda key: build_policy(pcfg).init(key, obs, tf_in)["params"])
-
-
-def init_policy_params(pcfg: PolicyConfig, key, *, load_pretrained: bool = True):
-    """Fresh parameters (one jitted init); pretrained frozen encoders are then read from their
-    weight files (`load_pretrained`)."""
-    params = _init_fn(pcfg)(key)
-    if not load_pretrained or pcfg.backbone == "paligemma":  # MINT-4B: `interop.openpi.init_from_openpi`
-        return params
-    params, ctx = dict(params), dict(params["context"])
-    if pcfg.context.text == "bert":
-        from mint_jax.models.bert import load_bert_params
-
-        ctx["text_encoder"] = load_bert_params(pcfg.context.text_encoder_path, ctx["text_encoder"])
-    if "dinov2" in pcfg.context.vision:
-        from mint_jax.models.dinov2 import load_dinov2_params
-
-        ctx["dinov2_encoder"] = {"dinov2": _matching(load_dinov2_params(pcfg.context.dinov2_path),
-                                                     ctx["dinov2_encoder"]["dinov2"], f"{pcfg.context.dinov2_path}")}
-    if "siglip" in pcfg.context.vision:
-        from mint_jax.interop.openpi import load_params
-
-        ctx["vision_encoder"] = _matching(load_params(pcfg.context.vision_encoder_path, subtree=("PaliGemma", "img")),
-                                          ctx["vision_encoder"], f"{pcfg.context.vision_encoder_path} PaliGemma/img")
-    params["context"] = ctx
-    return params
-
-
-def _matching(loaded, like, where: str):
-    """`loaded` restricted to the keys of `like` (e.g. SigLIP without its unused head), shapes checked."""
-    if isinstance(like, dict):
-        missing = sorted(set(like) - set(loaded))
-        if missing:
-            raise ConfigError(f"{where}: missing {missing}")
-        return {k: _matching(loaded[k], like[k], f"{where}/{k}") for k in like}
-    if tuple(np.shape(loaded)) != tuple(like.shape):
-        raise ConfigError(f"{where}: shape {np.shape(loaded)}, the model needs {tuple(like.shape)}")
-    return np.asarray(loaded, np.float32)
+def _weight_loader(cfg: PolicyTrainConfig):
+    return weight_loader(openpi=cfg.init_from_openpi, expert=cfg.expert_from_openpi)
 
 
 def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
@@ -260,13 +106,12 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
 
     def build(load_pretrained=True):
         init_key, train_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
-        params = init_policy_params(cfg.policy, init_key, load_pretrained=load_pretrained)
-        if load_pretrained and cfg.init_from_openpi:
-            from mint_jax.interop.openpi import init_from_openpi
-
-            params = init_from_openpi(params, cfg.init_from_openpi, expert=cfg.expert_from_openpi)
-            print(f"mint: backbone initialised from {cfg.init_from_openpi}"
-                  + (" (and the action expert)" if cfg.expert_from_openpi else ""))
+        if not load_pretrained:
+            return init_policy_params(cfg.policy, init_key, load_pretrained=False), train_key
+        loader = _weight_loader(cfg)
+        params = loader.load(cfg.policy, init_key)
+        if not isinstance(loader, FreshInit):
+            print(f"mint: initial weights: {loader.describe()}")
         return params, train_key
 
     params, train_key = jax.eval_shape(lambda: build(False)) if abstract else build()
@@ -369,14 +214,19 @@ def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct:
 
 def train_step_fn(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool):
     """The pure step (state, tok_params, obs, actions, total_steps) -> (state, metrics), to jit with
-    explicit shardings (`train/sharding.jit_train_step`) or plainly (`make_train_step`)."""
+    explicit shardings (`sharding.jit_train_step`) or plainly (`make_train_step`)."""
     import jax
     import jax.numpy as jnp
     import optax
 
     from mint_jax.policy.model import build_policy
     from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.optim import apply_updates, ema_update, learning_rate, model_ema_decay
+    from mint_jax.train.optim import (
+        apply_updates,
+        ema_update,
+        learning_rate,
+        model_ema_decay,
+    )
 
     policy, sdat = build_policy(pcfg), SDAT(scfg)
     tx = _optimizer(optim, params_struct, pcfg.freeze)
@@ -516,7 +366,7 @@ class FsdpPlacement:
     def __init__(self, cfg: PolicyTrainConfig):
         import jax
 
-        from mint_jax.train import sharding as sh
+        from mint_jax import sharding as sh
 
         fsdp = jax.local_device_count() if cfg.fsdp == -1 else cfg.fsdp
         self.mesh = sh.make_mesh(data=-1, fsdp=fsdp, devices=jax.devices())
@@ -547,13 +397,10 @@ class FsdpPlacement:
         # numpy keys: the same value in every process, accepted by a jit over a multi-process mesh
         init_key, train_key = (np.asarray(k) for k in jax.random.split(jax.random.PRNGKey(cfg.seed)))
         p_sh = self.shardings["params"]
-        if cfg.init_from_openpi:
-            from mint_jax.interop.openpi import mint4b_params_from_openpi
-
-            params = host_to_global(mint4b_params_from_openpi(cfg.policy, cfg.init_from_openpi, init_key,
-                                                         expert=cfg.expert_from_openpi), p_sh)
-            print(f"mint: backbone initialised from {cfg.init_from_openpi}"
-                  + (" (and the action expert)" if cfg.expert_from_openpi else ""))
+        loader = _weight_loader(cfg)
+        if not isinstance(loader, FreshInit):  # read on the host, placed shard by shard
+            params = host_to_global(loader.load(cfg.policy, init_key), p_sh)
+            print(f"mint: initial weights: {loader.describe()}")
         else:
             params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False),
                              out_shardings=p_sh)(init_key)

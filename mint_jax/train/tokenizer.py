@@ -1,6 +1,6 @@
 """SDAT tokenizer training (`mint train tokenizer`): jitted step, model EMA, orbax checkpoints.
 
-    cfg = configs.tokenizer.get_preset("sdat_libero")            # TokenizerTrainConfig
+    cfg = mint_jax.configs.tokenizer.get_preset("sdat_libero")            # TokenizerTrainConfig
     summary = train(cfg, "runs/sdat_libero")                     # or resume=True / overwrite=True
 
 One step (`make_train_step`), on a batch of normalised action chunks a (B, H, D):
@@ -40,76 +40,27 @@ import time
 
 import numpy as np
 
-from mint_jax.data.config import DataConfig, DatasetSpec
+from mint_jax.data.config import DataConfig
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import SDATConfig
-from mint_jax.train.common import Struct as _Struct, TrainError, mesh_put
-from mint_jax.train.common import keep_if_finite, restore_train_state, run_loop, save_train_state
-from mint_jax.train.common import data_position_dir, resume_data_position, save_data_position
-from mint_jax.train.common import is_primary, prepare_workdir_all
+from mint_jax.train.common import Struct as _Struct
+from mint_jax.train.common import (
+    TrainError,
+    data_position_dir,
+    is_primary,
+    keep_if_finite,
+    mesh_put,
+    prepare_workdir_all,
+    restore_train_state,
+    resume_data_position,
+    run_loop,
+    save_data_position,
+    save_train_state,
+)
 from mint_jax.train.common import struct_of as _struct
-from mint_jax.train.optim import OptimConfig
+from mint_jax.train.config import OptimConfig, TokenizerTrainConfig
 
-RECIPES = ("paper", "reference", "custom")
 ITEMS = ("params", "train_state", "assets")
-
-
-@dataclasses.dataclass(frozen=True)
-class TokenizerTrainConfig:
-    """Everything one tokenizer training run needs (presets: `configs/tokenizer.py`).
-
-    recipe:          which optimizer settings `optim` follows: 'paper' (the paper's table),
-                     'reference' (the released trainer), 'custom' (neither; say why in the preset).
-    steps:           total optimizer steps (the schedule's T).
-    eval_chunks:     chunks of a deterministic pass over the data evaluated after training (0: none).
-    """
-
-    name: str
-    sdat: SDATConfig
-    data: DataConfig
-    optim: OptimConfig
-    recipe: str = "custom"
-    steps: int = 1000
-    log_every: int = 100
-    checkpoint_every: int = 1000
-    keep_checkpoints: int = 3
-    eval_chunks: int = 1024
-    seed: int = 0
-
-    def __post_init__(self):
-        if self.recipe not in RECIPES:
-            raise ConfigError(f"recipe '{self.recipe}' is not one of {RECIPES}")
-        if self.data.horizon != self.sdat.horizon:
-            raise ConfigError(f"data horizon {self.data.horizon} != tokenizer horizon {self.sdat.horizon}")
-        if self.sdat.action_dim != 7:
-            raise ConfigError(f"the data pipeline yields 7-D canonical actions; the tokenizer layout has "
-                              f"{self.sdat.action_dim} dims")
-        for name in ("steps", "log_every", "checkpoint_every", "keep_checkpoints"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_chunks < 0:
-            raise ConfigError(f"eval_chunks must be >= 0, got {self.eval_chunks}")
-
-    def replace(self, **kw) -> "TokenizerTrainConfig":
-        return dataclasses.replace(self, **kw)
-
-    def with_datasets(self, paths) -> "TokenizerTrainConfig":
-        """Point the preset at other datasets (equal weights, split 'train', auto layout, statistics
-        computed at start unless `norm_stats` is set on the data config's specs)."""
-        paths = list(paths)
-        if not paths:
-            return self
-        specs = tuple(DatasetSpec(path=str(pathlib.Path(p).expanduser())) for p in paths)
-        return self.replace(data=self.data.replace(datasets=specs))
-
-    def with_norm_stats(self, path) -> "TokenizerTrainConfig":
-        specs = tuple(dataclasses.replace(s, norm_stats=str(path)) for s in self.data.datasets)
-        return self.replace(data=self.data.replace(datasets=specs))
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["sdat"] = self.sdat.to_dict()
-        return json.loads(json.dumps(d, default=lambda o: dict(o) if hasattr(o, "items") else list(o)))
 
 
 # ------------------------------------------------------------------------------ normalisation
@@ -248,7 +199,12 @@ def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct
     from mint_jax.tokenizer import ema
     from mint_jax.tokenizer.losses import sdat_loss
     from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.optim import apply_updates, ema_update, learning_rate, model_ema_decay
+    from mint_jax.train.optim import (
+        apply_updates,
+        ema_update,
+        learning_rate,
+        model_ema_decay,
+    )
 
     model = SDAT(sdat)
     tx = _optimizer(sdat, optim, params_struct)

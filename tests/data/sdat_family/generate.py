@@ -16,6 +16,7 @@ import torch
 sys.path.insert(0, sys.argv[1])
 OUT = pathlib.Path(sys.argv[2])
 from SDAT.model import build_vqvae_model  # noqa: E402
+
 torch.set_num_threads(2)
 CONFIGS = {
  "small_released_like": (dict(codebook_size=64, codebook_dim=8, ch=24, ch_mult=[1,2,2], action_dim=7, dropout=0.1,

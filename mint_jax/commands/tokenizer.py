@@ -91,7 +91,12 @@ def cmd_encode(args) -> int:
 
 
 def cmd_decode(args) -> int:
-    from mint_jax.tokenizer.api import Tokenizer, TokenizerInputError, continuous_part, raw_to_actions
+    from mint_jax.tokenizer.api import (
+        Tokenizer,
+        TokenizerInputError,
+        continuous_part,
+        raw_to_actions,
+    )
 
     tok = Tokenizer.load(args.checkpoint)
     p = pathlib.Path(args.tokens)

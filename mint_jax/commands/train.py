@@ -34,7 +34,7 @@ def _overrides(args, cfg, keys) -> dict:
 
 
 def _tokenizer_config(args):
-    from configs.tokenizer import get_preset
+    from mint_jax.configs.tokenizer import get_preset
 
     cfg = get_preset(args.config, data_root=args.data_root, recipe=args.recipe)
     if args.dataset:
@@ -68,7 +68,7 @@ def cmd_train_tokenizer(args) -> int:
 
 
 def _policy_config(args):
-    from configs.policy import get_preset
+    from mint_jax.configs.policy import get_preset
 
     cfg = get_preset(args.config, data_root=args.data_root)
     if args.dataset:

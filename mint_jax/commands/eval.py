@@ -18,11 +18,11 @@ from __future__ import annotations
 
 
 def cmd_mjx(args) -> int:
+    from mint_jax.errors import ConfigError
     from mint_jax.eval.mjx import EvalConfig, Evaluator
     from mint_jax.eval.report import write_all
     from mint_jax.policy.api import Policy
     from mint_jax.policy.decode import SamplingConfig
-    from mint_jax.errors import ConfigError
     from mint_jax.sim import tasks
 
     if args.inject_demos and not args.inject:

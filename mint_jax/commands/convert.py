@@ -13,8 +13,8 @@ from __future__ import annotations
 
 
 def cmd_convert_openpi(args) -> int:
-    from configs.policy import get_preset
-    from mint_jax.interop import openpi
+    from mint_jax.configs.policy import get_preset
+    from mint_jax.policy.weights import convert_openpi
 
     pcfg = get_preset(args.config).policy
     if pcfg.backbone != "paligemma":
@@ -23,7 +23,7 @@ def cmd_convert_openpi(args) -> int:
         raise ConfigError(f"--config {args.config} is not a MINT-4B preset (backbone '{pcfg.backbone}')")
     if args.expert_from_checkpoint:
         pcfg = pcfg.replace(expert_adarms=True)
-    r = openpi.convert(args.checkpoint, args.out, pcfg, expert=args.expert_from_checkpoint, seed=args.seed,
+    r = convert_openpi(args.checkpoint, args.out, pcfg, expert=args.expert_from_checkpoint, seed=args.seed,
                        overwrite=args.overwrite)
     print(f"wrote {r['out']}: {r['params']:,} parameters, {r['params_from_checkpoint']:,} copied from "
           f"{r['source']['checkpoint']}")
