@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -114,7 +115,6 @@ def apply_time(matrix, x, axis: int = -2):
     """Contract `matrix` (n_out, n_in) with the time axis of `x` (default: (..., T, C) layout).
 
     Works for numpy and jax arrays (uses `x`'s array namespace via `einsum` on `moveaxis`)."""
-    import jax.numpy as jnp
 
     xp = np if isinstance(x, np.ndarray) else jnp
     x = xp.moveaxis(x, axis, -1)

@@ -30,6 +30,8 @@ LAYERS = {"errors": 0, "spectral": 0, "sharding": 0, "models": 0, "data": 0, "in
 LAZY_OK = ("tensorflow", "tensorflow_datasets", "mujoco", "warp", "wandb", "matplotlib", "PIL", "torch",
            "safetensors", "tokenizers", "sentencepiece", "tqdm", "scipy", "brax", "tensorboardX",
            "mint_jax.data._tf", "mint_jax.sim.mjx_import")
+# per module: `sim/flags.py` sets XLA_FLAGS, which jax reads once, when it is first imported
+LAZY_IN = {"mint_jax.sim.flags": ("jax", "warnings", "importlib.metadata")}
 
 
 def _modules() -> dict[str, pathlib.Path]:
@@ -129,7 +131,8 @@ def test_function_level_imports_are_optional_or_slow_dependencies():
         if _layer(m) == 5:
             continue
         for t, line, inner in _imports(m):
-            if inner and not any(t == ok or t.startswith(ok + ".") for ok in LAZY_OK):
+            ok_here = LAZY_OK + LAZY_IN.get(m, ())
+            if inner and not any(t == ok or t.startswith(ok + ".") for ok in ok_here):
                 bad.append(f"{MODULES[m].relative_to(ROOT)}:{line} imports {t} inside a function")
     assert not bad, f"{len(bad)} imports inside functions:\n" + "\n".join(bad)
 

@@ -9,12 +9,12 @@ String fields (dataset, episode_id, language) cannot be device arrays and stay h
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 
 def to_global_batch(batch: dict, sharding) -> dict:
     """Numeric leaves -> global jax.Arrays (leading axis = global batch); strings stay numpy."""
-    import jax
 
     def leaf(x):
         x = np.asarray(x)

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import logging
 import pathlib
+import shutil
 
+import jax
 import numpy as np
 
 from mint_jax.data import rlds, standardize
@@ -35,7 +37,9 @@ from mint_jax.data.dataset import (
     open_dataset,
     translate_tf_error,
 )
+from mint_jax.data.multihost import to_global_batch
 from mint_jax.data.normalize import NormStats, normalize
+from mint_jax.data.stats import compute_norm_stats
 from mint_jax.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
@@ -197,7 +201,6 @@ def _decode_fn(cfg: DataConfig, sources: dict):
 
 def resolve_norm_stats(datasets: list[OpenedDataset], cfg: DataConfig) -> list[NormStats | None]:
     """Load each dataset's statistics (or compute them once, with a progress bar)."""
-    from mint_jax.data.stats import compute_norm_stats
 
     out = []
     for d in datasets:
@@ -227,7 +230,6 @@ class Loader:
     def __init__(self, cfg: DataConfig, *, process_index: int | None = None,
                  process_count: int | None = None, norm_stats: list[NormStats | None] | None = None):
         if process_index is None or process_count is None:
-            import jax
 
             process_index, process_count = jax.process_index(), jax.process_count()
         if cfg.batch_size % process_count:
@@ -332,7 +334,6 @@ class Loader:
 
     def global_batches(self, sharding):
         """Yield batches as global `jax.Array`s laid out by `sharding` (see `multihost.py`)."""
-        from mint_jax.data.multihost import to_global_batch
 
         for batch in self:
             yield to_global_batch(batch, sharding)
@@ -366,7 +367,6 @@ class DataIterator:
 
     def save(self, directory) -> pathlib.Path:
         """Write the position to `directory` (complete or absent: written to a sibling, then renamed)."""
-        import shutil
 
         d = pathlib.Path(directory)
         tmp = d.with_name(d.name + ".tmp")

@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, Mapping
 
+import jax.numpy as jnp
 import numpy as np
 
 from mint_jax.errors import ConfigError, DataError
@@ -288,6 +289,5 @@ def to_dataset_actions(actions, layout: Layout):
         raise ValueError(f"actions have {actions.shape[-1]} dims, expected {ACTION_DIM}")
     g = layout.gripper.from_canonical(actions[..., -1:])
     if hasattr(actions, "at"):  # jax array
-        import jax.numpy as jnp
         return jnp.concatenate([actions[..., :-1], g], axis=-1)
     return np.concatenate([actions[..., :-1], g], axis=-1)

@@ -34,10 +34,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mint_jax.data.normalize import normalize, unnormalize
+from mint_jax.data.standardize import GRIPPER_DIMS
 from mint_jax.errors import ConfigError
+from mint_jax.eval.report import wilson
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.decode import SamplingConfig, generate
+from mint_jax.policy.injection import IntentInjector
+from mint_jax.policy.observation import tokenize_prompts
 from mint_jax.sim import tasks as sim_tasks
+from mint_jax.sim.demos import collect
 from mint_jax.sim.env import IMPLS, TabletopEnv
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
@@ -132,9 +138,6 @@ class Evaluator:
     `TabletopEnv` of `cfg.tasks` (e.g. with other MJX collision caps); default `TabletopEnv(cfg.tasks)`."""
 
     def __init__(self, policy, cfg: EvalConfig, *, demos=None, env: TabletopEnv | None = None):
-        from mint_jax.data.normalize import normalize, unnormalize
-        from mint_jax.data.standardize import GRIPPER_DIMS
-        from mint_jax.policy.observation import tokenize_prompts
 
         _check_policy(policy)
         self.policy, self.cfg = policy, cfg
@@ -306,8 +309,6 @@ class Evaluator:
     def _demo_intents(self, demos):
         """(tasks, T, n_1) s1 tokens per demo step: one expert demonstration per task (from `demos`, a
         {task: (T, 7) actions} dict, else rolled out here with a seed the evaluation never uses)."""
-        from mint_jax.policy.injection import IntentInjector
-        from mint_jax.sim.demos import collect
 
         if demos is None:
             eps, _ = collect(self.cfg.tasks, 1, seed=self.cfg.seed + 10_007, progress=False)
@@ -354,7 +355,6 @@ class Evaluator:
         return self._summarize(cat(3), cat(4), cat(5), frames, target, tok1, steps, compile_s, run_s)
 
     def _summarize(self, ep, succ, lens, frames, target, tok1, steps, compile_s, run_s):
-        from mint_jax.eval.report import wilson
 
         cfg, k = self.cfg, self.episodes_per_env
         per_task = {}

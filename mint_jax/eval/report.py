@@ -5,9 +5,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import pathlib
+import subprocess
+import sys
+import tempfile
 
 import numpy as np
+
+from mint_jax.sim import render
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -72,10 +78,6 @@ def write_gif(results: dict, env, path, size=(128, 128), fps: int = 10):
     Frames are rendered in a fresh subprocess with MUJOCO_GL=egl (MuJoCo picks its GL backend at
     import, and EGL rendering crashed inside a process that had run the XLA:CPU evaluation); if that
     fails, here with whatever GL this process has, else as top-down schematics (`sim/render.py`)."""
-    import os
-    import subprocess
-    import sys
-    import tempfile
 
     frames, target, lens = results["_frames"], results["_target"], results["_frame_lengths"]
     arrays = {"n": len(frames), "h": size[0], "w": size[1], "fps": fps}
@@ -93,7 +95,6 @@ def write_gif(results: dict, env, path, size=(128, 128), fps: int = 10):
                            capture_output=True, text=True, timeout=600)
         if r.returncode == 0 and path.exists():
             return path, r.stdout.strip().splitlines()[-1]
-    from mint_jax.sim import render
 
     clips = [render.render_frames(arrays[f"q{i}"], mocap_pos=arrays[f"m{i}"], camera="front", size=size)
              for i in range(arrays["n"])]

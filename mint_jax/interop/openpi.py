@@ -16,9 +16,12 @@ import functools
 import json
 import pathlib
 
+import jax
 import numpy as np
+import orbax.checkpoint as ocp
 
 from mint_jax.errors import MintError
+from mint_jax.models.siglip import SigLIPConfig
 
 
 class OpenpiCheckpointError(MintError):
@@ -38,7 +41,6 @@ def params_dir(path) -> pathlib.Path:
 
 def _metadata_tree(ckptr, p: pathlib.Path):
     def unreadable(why: str):
-        import orbax.checkpoint as ocp
 
         return OpenpiCheckpointError(f"{p}: cannot read the orbax metadata with orbax-checkpoint "
                                      f"{getattr(ocp, '__version__', '?')} ({why}); openpi writes it with orbax "
@@ -68,7 +70,6 @@ def _strip_value(tree):
 
 def param_shapes(path) -> dict:
     """Nested dict path -> shape (tuple) from the metadata only (nothing is read)."""
-    import orbax.checkpoint as ocp
 
     p = params_dir(path)
     with ocp.PyTreeCheckpointer() as c:
@@ -82,8 +83,6 @@ def param_shapes(path) -> dict:
 
 def load_params(path, *, subtree: tuple[str, ...] = (), dtype=np.float32) -> dict:
     """The (sub)tree of an openpi checkpoint as numpy; `subtree=("PaliGemma", "img")` reads only SigLIP."""
-    import jax
-    import orbax.checkpoint as ocp
 
     p = params_dir(path)
     with ocp.PyTreeCheckpointer() as c:
@@ -117,7 +116,6 @@ def load_norm_stats(path) -> dict:
 @functools.lru_cache(maxsize=8)
 def siglip_config(path, head: bool = False):
     """SigLIPConfig read from the shapes of a checkpoint's `PaliGemma/img` (no weights read)."""
-    from mint_jax.models.siglip import SigLIPConfig
 
     try:
         img = param_shapes(path)["PaliGemma"]["img"]

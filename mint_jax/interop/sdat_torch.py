@@ -19,9 +19,13 @@ import json
 import pathlib
 import re
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mint_jax.errors import ConfigError, MintError
+from mint_jax.tokenizer.config import SDATConfig
+from mint_jax.tokenizer.model import SDAT
 
 # torch buffers that carry no parameters of ours (usage monitor of the reference quantizer)
 IGNORED_KEYS = ("quantizer.ema_vocab_hit_SV",)
@@ -66,7 +70,6 @@ def load_state_dict(path, *, allow_pickle: bool = False) -> dict[str, np.ndarray
 def load_reference_config(path, **overrides):
     """SDATConfig from a JSON with `build_vqvae_model_kwargs` and `horizon` (the fixture's layout),
     or a plain JSON of build_vqvae_model arguments plus `horizon`."""
-    from mint_jax.tokenizer.config import SDATConfig
 
     p = pathlib.Path(path)
     try:
@@ -118,10 +121,7 @@ def to_torch(x: np.ndarray, leaf: str) -> np.ndarray:
 
 
 def _template(cfg):
-    import jax
-    import jax.numpy as jnp
 
-    from mint_jax.tokenizer.model import SDAT
 
     a = jnp.zeros((1, cfg.horizon, cfg.action_dim), jnp.float32)
     return jax.eval_shape(lambda: SDAT(cfg).init(jax.random.PRNGKey(0), a))["params"]
@@ -129,7 +129,6 @@ def _template(cfg):
 
 def convert_state_dict(state_dict: dict, cfg) -> dict:
     """torch state_dict -> our params (nested dict of float32 numpy arrays); exact copies."""
-    import jax
 
     template = _template(cfg)
     flat, treedef = jax.tree_util.tree_flatten_with_path(template)
@@ -162,7 +161,6 @@ def convert_state_dict(state_dict: dict, cfg) -> dict:
 
 def params_to_torch(params: dict, cfg) -> dict[str, np.ndarray]:
     """Our params (or gradients) -> {torch key: array in torch layout}."""
-    import jax
 
     out = {}
     for path, x in jax.tree_util.tree_flatten_with_path(params)[0]:

@@ -31,6 +31,7 @@ import numpy as np
 from flax import linen as nn
 
 from mint_jax.errors import MintError
+from mint_jax.models.hf import load_nested
 
 
 class BertWeightsError(MintError):
@@ -156,7 +157,6 @@ def load_bert_params(path, like=None) -> dict:
     """HF `model.safetensors` in `path` -> the `Bert` tree (float32). With `like` (an initialised
     tree, e.g. from `FrozenBert`), every key and shape must match: missing/unexpected/mis-shaped keys
     are named."""
-    from mint_jax.models.hf import load_nested
 
     f = pathlib.Path(path) / "model.safetensors"
     tree = load_nested(path, hf_key_to_path, BertWeightsError, "BERT")

@@ -32,6 +32,7 @@ import numpy as np
 from flax import linen as nn
 
 from mint_jax.errors import MintError
+from mint_jax.models.hf import load_nested
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
@@ -176,6 +177,5 @@ def hf_key_to_path(key: str):
 
 def load_dinov2_params(path) -> dict:
     """HF `model.safetensors` in `path` -> the `Dinov2` tree (float32)."""
-    from mint_jax.models.hf import load_nested
 
     return load_nested(path, hf_key_to_path, Dinov2WeightsError, "DINOv2")

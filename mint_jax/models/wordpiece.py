@@ -19,6 +19,7 @@ import unicodedata
 import numpy as np
 
 from mint_jax.errors import MintError
+from mint_jax.models.byte_text import PromptTooLongError
 
 
 class TokenizerFileError(MintError):
@@ -154,7 +155,6 @@ class WordPieceTokenizer:
 
     def encode_batch(self, texts, max_len: int) -> tuple[np.ndarray, np.ndarray]:
         """-> ids (B, max_len) int32 right-padded, mask (B, max_len) bool. Too long raises (no truncation)."""
-        from mint_jax.models.byte_text import PromptTooLongError
 
         out = np.full((len(texts), max_len), self.pad_id, np.int32)
         mask = np.zeros((len(texts), max_len), bool)

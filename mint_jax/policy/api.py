@@ -20,8 +20,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 
-from mint_jax.data.normalize import stats_from_asset
+from mint_jax.data.normalize import normalize, stats_from_asset, unnormalize
+from mint_jax.data.standardize import GRIPPER_DIMS
 from mint_jax.errors import MintError
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.config import PolicyConfig
@@ -29,6 +31,7 @@ from mint_jax.policy.decode import SamplingConfig, generate_fn
 from mint_jax.policy.frozen_tokenizer import check_tokenizer
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import ObservationError, make_observation
+from mint_jax.tokenizer.checkpoint import manager, resolve_checkpoint_dir
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.tokenizer.model import SDAT
 
@@ -42,9 +45,7 @@ class PolicyCheckpointError(MintError):
 def load_policy(path, step: int | None = None):
     """(policy params, tokenizer params, PolicyConfig, SDATConfig, assets) from a checkpoint dir or a
     training workdir (latest step by default)."""
-    import orbax.checkpoint as ocp
 
-    from mint_jax.tokenizer.checkpoint import manager, resolve_checkpoint_dir
 
     d = resolve_checkpoint_dir(path)
     mgr = manager(d, create=False, item_names=ITEMS + ("train_state",))
@@ -102,7 +103,6 @@ class Policy:
         return self._norm["normalization"] if self._norm else "none"
 
     def normalize_state(self, state):
-        from mint_jax.data.normalize import normalize
 
         if self._stats is None or state is None:
             return state
@@ -113,8 +113,6 @@ class Policy:
         return normalize(s, self._stats.state, self._mode(), clip=self._norm.get("clip_normalized", True))
 
     def unnormalize_actions(self, actions):
-        from mint_jax.data.normalize import unnormalize
-        from mint_jax.data.standardize import GRIPPER_DIMS
 
         if self._stats is None:
             return np.asarray(actions)
@@ -122,8 +120,6 @@ class Policy:
                            binary_dims=GRIPPER_DIMS)
 
     def normalize_actions(self, actions):
-        from mint_jax.data.normalize import normalize
-        from mint_jax.data.standardize import GRIPPER_DIMS
 
         if self._stats is None:
             return np.asarray(actions, np.float32)

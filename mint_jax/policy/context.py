@@ -30,7 +30,11 @@ import jax
 import jax.numpy as jnp
 from flax import linen as nn
 
+from mint_jax.interop.openpi import siglip_config
+from mint_jax.models.bert import FrozenBert
 from mint_jax.models.byte_text import VOCAB as BYTE_VOCAB
+from mint_jax.models.dinov2 import Dinov2Config, FrozenDinov2
+from mint_jax.models.siglip import SigLIP, to_unit_range
 from mint_jax.models.small_vision import SmallConvEncoder
 from mint_jax.policy.config import ContextConfig
 from mint_jax.policy.transformer import trunc_init
@@ -61,8 +65,6 @@ class ContextEncoder(nn.Module):
             return SmallConvEncoder(cfg.patch, cfg.vision_width, self.dtype, name="vision")(imgs_BHWC)
         feats = []
         if "siglip" in cfg.vision:
-            from mint_jax.interop.openpi import siglip_config
-            from mint_jax.models.siglip import SigLIP, to_unit_range
 
             scfg = siglip_config(cfg.vision_encoder_path)
             if tuple(cfg.image_size) != (scfg.image_size, scfg.image_size) or cfg.patch != scfg.patch:
@@ -70,7 +72,6 @@ class ContextEncoder(nn.Module):
                                  f"({scfg.image_size}, patch {scfg.patch}) of {cfg.vision_encoder_path}")
             feats.append(SigLIP(scfg, self.dtype, name="vision_encoder")(to_unit_range(imgs_BHWC))[0])
         if "dinov2" in cfg.vision:
-            from mint_jax.models.dinov2 import Dinov2Config, FrozenDinov2
 
             dcfg = Dinov2Config.from_dir(cfg.dinov2_path)
             if cfg.patch != dcfg.patch_size:
@@ -116,7 +117,6 @@ class ContextEncoder(nn.Module):
             if cfg.text == "bytes":
                 emb = nn.Embed(BYTE_VOCAB, d, embedding_init=init, name="text_embedding")(ids)
             else:
-                from mint_jax.models.bert import FrozenBert
 
                 if not cfg.text_encoder_path:
                     raise ValueError("ContextConfig.text='bert' needs text_encoder_path (HF BERT folder)")

@@ -29,6 +29,7 @@ from flax import linen as nn
 from mint_jax.policy import masks
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.context import ContextEncoder
+from mint_jax.policy.mint4b import Mint4BPolicy
 from mint_jax.policy.transformer import Transformer, trunc_init
 
 
@@ -49,7 +50,6 @@ def build_policy(cfg: PolicyConfig) -> nn.Module:
     Both expose the methods `decode.py` and training use (encode_context, start_inputs, embed_scale,
     code_inputs, head, prefill, decode_scale, __call__)."""
     if cfg.backbone == "paligemma":
-        from mint_jax.policy.mint4b import Mint4BPolicy
 
         return Mint4BPolicy(cfg)
     return MintPolicy(cfg)

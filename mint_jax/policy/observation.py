@@ -17,6 +17,9 @@ import functools
 import numpy as np
 
 from mint_jax.errors import MintError
+from mint_jax.models.byte_text import encode_texts
+from mint_jax.models.paligemma_prompt import PaligemmaTokenizer, sentencepiece_calls
+from mint_jax.models.wordpiece import WordPieceTokenizer
 from mint_jax.policy.config import ContextConfig, PolicyConfig
 
 
@@ -26,14 +29,12 @@ class ObservationError(MintError):
 
 @functools.lru_cache(maxsize=4)
 def _wordpiece(path: str):
-    from mint_jax.models.wordpiece import WordPieceTokenizer
 
     return WordPieceTokenizer.from_dir(path)
 
 
 @functools.lru_cache(maxsize=4)
 def _sentencepiece(path: str, max_len: int):
-    from mint_jax.models.paligemma_prompt import PaligemmaTokenizer
 
     return PaligemmaTokenizer(path, max_len=max_len)
 
@@ -42,7 +43,6 @@ def format_prompts(ctx: ContextConfig, prompts, states=None) -> list[str]:
     """'plain': the prompts; 'pi05': π0.5's "Task: ..., State: <bins>;\nAction: " (needs the normalised states)."""
     if ctx.prompt_format == "plain":
         return list(prompts)
-    from mint_jax.models.paligemma_prompt import sentencepiece_calls
 
     if states is None:
         raise ObservationError("prompt_format 'pi05' writes the state into the prompt: the observation has no state")
@@ -58,7 +58,6 @@ def tokenize_prompts(ctx: ContextConfig, prompts, states=None) -> tuple[np.ndarr
         tok = _sentencepiece(ctx.text_encoder_path, ctx.max_text_len)
         return tok.tokenize_batch(list(prompts), None if ctx.prompt_format == "plain" else np.asarray(states))
     if ctx.text == "bytes":
-        from mint_jax.models.byte_text import encode_texts
 
         return encode_texts(format_prompts(ctx, prompts, states), ctx.max_text_len)
     if ctx.text == "bert":

@@ -38,6 +38,7 @@ from mint_jax.interop.openpi import (
 )
 from mint_jax.models.bert import load_bert_params
 from mint_jax.models.dinov2 import load_dinov2_params
+from mint_jax.policy.api import load_policy
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import dummy_observation
@@ -88,7 +89,6 @@ class MintCheckpoint:
         return MintCheckpoint(path, int(step) if step else None)
 
     def load(self, pcfg: PolicyConfig, key) -> dict:
-        from mint_jax.policy.api import load_policy  # api builds on this module
 
         params, _, ckpt_cfg, _, _ = load_policy(self.path, self.step)
         like = jax.eval_shape(lambda k: _init_fn(pcfg)(k), key)

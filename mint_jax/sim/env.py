@@ -21,6 +21,8 @@ import mujoco
 from mint_jax.sim.mjx_import import mjx  # isort: skip  (before brax, which imports mujoco.mjx itself)
 from brax.envs.base import Env, State  # isort: skip
 
+import numpy as np
+
 from mint_jax.sim import control, flags, scene, tasks
 
 # MJX backends: 'jax' (pure JAX, any device) or 'warp' (MuJoCo Warp kernels called from JAX; needs
@@ -151,7 +153,6 @@ class TabletopEnv(Env):
 
 def mujoco_c_rollout(env: TabletopEnv, qpos, ctrl_seq, substeps: int = control.SUBSTEPS):
     """Plain MuJoCo C stepping of the same model with fixed controls (the MJX agreement baseline)."""
-    import numpy as np
 
     m = env.mj_model
     d = mujoco.MjData(m)

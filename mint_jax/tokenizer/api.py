@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mint_jax.errors import MintError
+from mint_jax.tokenizer.checkpoint import load_tokenizer
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.tokenizer.model import SDAT
 
@@ -53,7 +54,6 @@ class Tokenizer:
 
     @staticmethod
     def load(path, step: int | None = None, **kw) -> "Tokenizer":
-        from mint_jax.tokenizer.checkpoint import load_tokenizer
 
         params, cfg, assets = load_tokenizer(path, step)
         return Tokenizer(params, cfg, assets=assets, **kw)

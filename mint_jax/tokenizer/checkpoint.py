@@ -12,8 +12,12 @@ writes to a temporary folder and renames it), so a half-written step is never re
 from __future__ import annotations
 
 import pathlib
+import shutil
+import tempfile
 
+import jax
 import numpy as np
+import orbax.checkpoint as ocp
 
 from mint_jax.errors import MintError
 from mint_jax.tokenizer.config import SDATConfig
@@ -24,7 +28,6 @@ class CheckpointError(MintError):
 
 
 def _ocp():
-    import orbax.checkpoint as ocp
 
     return ocp
 
@@ -49,10 +52,7 @@ def manager(directory, *, max_to_keep: int | None = None, create: bool = True, i
 def save_tokenizer(directory, params, cfg: SDATConfig, *, step: int = 0, norm_stats: dict | None = None,
                    source: dict | None = None, overwrite: bool = False) -> pathlib.Path:
     """Write params + assets as `step` of a new (or, with `overwrite`, replaced) checkpoint dir."""
-    import shutil
-    import tempfile
 
-    import jax
 
     ocp = _ocp()
     d = pathlib.Path(directory).expanduser().resolve()

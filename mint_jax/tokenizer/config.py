@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
+
+import numpy as np
 
 from mint_jax.errors import ConfigError
 
@@ -181,7 +184,6 @@ class SDATConfig:
 
     def phi_index(self, k: int) -> int:
         """The phi used at scale k (0-based), as the reference picks it: the tick nearest k/(K-1)."""
-        import numpy as np
 
         n = self.phi_count
         if n <= 1:
@@ -232,7 +234,6 @@ class SDATConfig:
         if ignored:
             # build_vqvae_model(**kwargs) silently drops what it does not know (e.g. codebook_reset,
             # default_qresi_counts): so do we, but say so.
-            import logging
 
             logging.getLogger(__name__).warning("ignoring reference arguments the reference builder "
                                                 "also ignores: %s", ignored)

@@ -68,6 +68,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mint_jax import spectral
+from mint_jax.tokenizer.api import Tokenizer
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.tokenizer.model import SDAT
 
@@ -310,7 +311,6 @@ def evaluate(params, cfg: SDATConfig, actions, *, batch_size: int = 4096, edges=
     Returns a JSON-serialisable dict: num_chunks, scales, and sections `codebook`
     (`codebook_stats`), `reconstruction` (`scale_errors`), `spectral` (`band_energy`); per-scale
     entries are lists of K values (K x bands for the band tables)."""
-    from mint_jax.tokenizer.api import Tokenizer
 
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")

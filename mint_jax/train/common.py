@@ -5,9 +5,18 @@ from __future__ import annotations
 
 import pathlib
 import shutil
+import signal
+import threading
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
+from mint_jax.data.multihost import to_global_batch
 from mint_jax.errors import ConfigError, MintError
 
 
@@ -33,7 +42,6 @@ class Struct:
 
 
 def struct_of(params) -> Struct:
-    import jax
 
     leaves, treedef = jax.tree_util.tree_flatten(params)
     return Struct(treedef, tuple(tuple(x.shape) for x in leaves))
@@ -65,17 +73,14 @@ def prepare_workdir(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
 
 def is_primary() -> bool:
     """Process 0: the one that writes config, logs and other workdir files (orbax coordinates checkpoints)."""
-    import jax
 
     return jax.process_index() == 0
 
 
 def barrier(name: str) -> None:
     """Wait for every process (no-op for one)."""
-    import jax
 
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices(name)
 
@@ -92,9 +97,6 @@ def mesh_put(what: str = "training"):
     """(put_state, put_batch) for data parallel training over every device of every process: the state
     replicated (host values must be equal on all processes: same seed, same checkpoint), the batch split
     along its leading axis (each process gives its local rows: `make_array_from_process_local_data`)."""
-    import jax
-    from jax.sharding import Mesh, NamedSharding
-    from jax.sharding import PartitionSpec as P
 
     devices = jax.local_devices()
     if jax.process_count() == 1 and len(devices) == 1:
@@ -109,7 +111,6 @@ def mesh_put(what: str = "training"):
 def host_to_global(tree, shardings):
     """Host values (equal on every process) -> arrays laid out by `shardings` (a matching tree): each
     process writes only its own shards, so no process ever holds another's devices' data on device."""
-    import jax
 
     if jax.process_count() == 1:
         return jax.device_put(tree, shardings)
@@ -122,9 +123,7 @@ def host_to_global(tree, shardings):
 
 def rows_to_global(tree, sharding):
     """Each process's rows of a batch (its `Loader` share) -> one global batch laid out by `sharding`."""
-    import jax
 
-    from mint_jax.data.multihost import to_global_batch
 
     if jax.process_count() == 1:
         return jax.device_put(tree, sharding)
@@ -135,8 +134,6 @@ def save_train_state(mgr, state, assets: dict, *, extra: dict | None = None, wai
     """Save `state` as one checkpoint step: item `params` = its EMA params (what inference loads; the
     params themselves for a run without EMA), `train_state` = the rest (for --resume), `assets` (JSON),
     plus `extra` named param trees."""
-    import jax
-    import orbax.checkpoint as ocp
 
     step = int(jax.device_get(state["step"]))
     train_state = {k: v for k, v in state.items() if k != "ema_params"}
@@ -153,8 +150,6 @@ def restore_train_state(mgr, target: dict, step: int):
     """The inverse of `save_train_state` for an abstract (`jax.eval_shape`) state `target`, as host numpy
     arrays: the caller places them (`put_state`: one device, replicated, or FSDP shards, so a 4B state is
     never put whole on one device first)."""
-    import jax
-    import orbax.checkpoint as ocp
 
     target = dict(target)
     ema_target = target.pop("ema_params", None)
@@ -178,8 +173,6 @@ def keep_if_finite(old: dict, new: dict, loss, grad_norm):
     """`new` where the loss and the gradient norm are finite, else `old` with only `step` and `rng` advanced:
     a NaN/inf step never reaches the parameters, optimizer or EMA state (an elementwise select that XLA
     fuses into the update). Returns (state, nonfinite: 1.0 for a dropped step, else 0.0)."""
-    import jax
-    import jax.numpy as jnp
 
     ok = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
     kept = {k: (v if k in ("step", "rng") else jax.tree.map(lambda n, o: jnp.where(ok, n, o), v, old[k]))
@@ -213,10 +206,7 @@ class Preemption:
     No Python handler then, as it would replace the service's."""
 
     def __enter__(self):
-        import signal
-        import threading
 
-        import jax
 
         self.requested, self._old, self._service = False, {}, False
         if jax.process_count() > 1:
@@ -227,14 +217,12 @@ class Preemption:
         return self
 
     def _handle(self, signum, _frame):
-        import signal
 
         self.requested = True
         print(f"mint: {signal.Signals(signum).name} received: finishing the step, then checkpointing", flush=True)
 
     def stop(self, step: int) -> bool:
         if self._service and not self.requested:
-            from jax.experimental import multihost_utils
 
             try:
                 reached = multihost_utils.reached_preemption_sync_point(step)
@@ -252,7 +240,6 @@ class Preemption:
         return self.requested
 
     def __exit__(self, *exc):
-        import signal
 
         for sig, h in self._old.items():
             signal.signal(sig, h)
@@ -306,7 +293,6 @@ DATA_STATE = "data_state"
 
 def data_position_dir(workdir: pathlib.Path, step: int) -> pathlib.Path:
     """This process's saved data position at `step` (every process has its own streams)."""
-    import jax
 
     return pathlib.Path(workdir) / DATA_STATE / str(step) / f"process_{jax.process_index()}"
 
@@ -314,7 +300,6 @@ def data_position_dir(workdir: pathlib.Path, step: int) -> pathlib.Path:
 def save_data_position(workdir: pathlib.Path, step: int, it, keep_steps) -> None:
     """The data iterator's position at `step`, written *before* that step's checkpoint (so a complete
     checkpoint always has one); positions of steps no longer checkpointed are removed."""
-    import shutil
 
     it.save(data_position_dir(workdir, step))
     kept = [int(s) for s in keep_steps]

@@ -24,6 +24,8 @@ import dataclasses
 import os
 from typing import Mapping
 
+import jax
+
 from mint_jax.errors import ConfigError
 
 ENV_ADDRESS, ENV_NUM, ENV_ID, ENV_LOCAL = ("MINT_COORDINATOR_ADDRESS", "MINT_NUM_PROCESSES", "MINT_PROCESS_ID",
@@ -82,7 +84,6 @@ def detect(environ: Mapping[str, str] | None = None) -> ClusterSpec | None:
 def initialize(spec: ClusterSpec | None = None, *, environ: Mapping[str, str] | None = None) -> ClusterSpec | None:
     """`jax.distributed.initialize` for `spec` (default: `detect()`); no-op for a single process or when
     jax.distributed is already up. Returns the spec used."""
-    import jax
 
     spec = detect(environ) if spec is None else spec
     if spec is None:

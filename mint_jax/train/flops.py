@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from mint_jax.models.gemma import GemmaConfig
 from mint_jax.models.siglip import SigLIPConfig
+from mint_jax.policy.mint4b import paligemma_config
 
 H100_BF16_PEAK = 989.4e12  # dense bf16 tensor-core FLOP/s of an H100 SXM (datasheet; sparsity excluded)
 
@@ -84,7 +85,6 @@ def policy_train_flops_per_frame(pcfg) -> float | None:
     """Model FLOPs of one training frame of a policy config (MINT-4B; None for MINT-30M, no formula yet)."""
     if pcfg.backbone != "paligemma":
         return None
-    from mint_jax.policy.mint4b import paligemma_config
 
     ctx = pcfg.context
     return train_step_flops(mint4b_forward_flops(paligemma_config(pcfg), len(ctx.cameras), ctx.max_text_len,

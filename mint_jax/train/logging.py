@@ -31,6 +31,8 @@ import time
 import jax
 import numpy as np
 
+from mint_jax.errors import ConfigError
+
 # Keys printed in the one-line summary (when present), in this order; all keys go to TB/JSON.
 _SUMMARY_KEYS = ("total", "rec", "l2", "vq", "spectral", "acc_all", "grad_norm", "lr", "usage_all", "mfu")
 
@@ -165,7 +167,6 @@ WANDB_MODES = ("off", "offline", "online")
 def _wandb_run(workdir: pathlib.Path, mode: str | None, name: str | None, config: dict | None):
     """A W&B run for `mode` ('offline' / 'online'; None / 'off': no run), resumed by the id kept in the
     workdir."""
-    from mint_jax.errors import ConfigError
 
     mode = mode or os.environ.get("MINT_WANDB") or "off"
     if mode not in WANDB_MODES:

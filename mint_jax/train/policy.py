@@ -35,13 +35,25 @@ import json
 import pathlib
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optax
 
-from mint_jax.data.normalize import stats_from_asset
+from mint_jax import sharding as sh
+from mint_jax.data import Loader
+from mint_jax.data.normalize import atomic_write_text, stats_from_asset
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
+from mint_jax.policy.decode import GREEDY, generate
 from mint_jax.policy.frozen_tokenizer import load_frozen_tokenizer
+from mint_jax.policy.model import build_policy
+from mint_jax.policy.observation import observation_from_batch
 from mint_jax.policy.weights import FreshInit, init_policy_params, weight_loader
+from mint_jax.tokenizer.api import raw_to_actions
+from mint_jax.tokenizer.checkpoint import manager
+from mint_jax.tokenizer.model import SDAT
+from mint_jax.train import flops as fl
 from mint_jax.train.common import (
     Struct,
     TrainError,
@@ -60,6 +72,14 @@ from mint_jax.train.common import (
     struct_of,
 )
 from mint_jax.train.config import OptimConfig, PolicyTrainConfig
+from mint_jax.train.logging import TrainLogger
+from mint_jax.train.optim import (
+    apply_updates,
+    ema_update,
+    learning_rate,
+    make_optimizer,
+    model_ema_decay,
+)
 
 ITEMS = ("params", "tokenizer", "train_state", "assets")
 FROZEN_MODULES = ("text_encoder", "vision_encoder", "dinov2_encoder")  # pretrained encoders: no gradient updates
@@ -71,7 +91,6 @@ def frozen_labels(params, freeze: str = "none") -> dict:
     """Pytree of bools: True where a parameter gets no update and no optimizer state: MINT-30M's pretrained
     encoders always; MINT-4B's SigLIP (`freeze='vision'`) or SigLIP + the PaliGemma LLM, i.e. every
     `PaliGemma/llm` leaf of expert 0 (`freeze='backbone'`: only the `_1` expert and MINT's heads train)."""
-    import jax
 
     def is_frozen(path, _):
         keys = [getattr(k, "key", None) for k in path]
@@ -88,10 +107,8 @@ def frozen_labels(params, freeze: str = "none") -> dict:
 
 @functools.lru_cache(maxsize=8)
 def _optimizer(optim: OptimConfig, params_struct: Struct, freeze: str = "none"):
-    from mint_jax.train.optim import make_optimizer
 
     labels = frozen_labels(params_struct.unflatten(), freeze)
-    import jax
 
     return make_optimizer(optim, frozen=labels if any(jax.tree.leaves(labels)) else None)
 
@@ -101,8 +118,6 @@ def _weight_loader(cfg: PolicyTrainConfig):
 
 
 def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
-    import jax
-    import jax.numpy as jnp
 
     def build(load_pretrained=True):
         init_key, train_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
@@ -129,7 +144,6 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
 
 
 def num_params(params, trainable_only: bool = True, freeze: str = "none") -> int:
-    import jax
 
     labels = frozen_labels(params, freeze)
     return int(sum(x.size for x, f in zip(jax.tree.leaves(params), jax.tree.leaves(labels))
@@ -140,8 +154,6 @@ def num_params(params, trainable_only: bool = True, freeze: str = "none") -> int
 def augment_images(images: dict, key, *, max_shift_frac: float = 1 / 16, jitter: float = 0.1):
     """Per-example random shift (edge-padded crop, up to `max_shift_frac` of the size) and
     brightness/contrast jitter (+-`jitter`), the same draw for every camera of an example."""
-    import jax
-    import jax.numpy as jnp
 
     cams = sorted(images)
     b, h, w, _ = images[cams[0]].shape
@@ -164,10 +176,7 @@ def augment_images(images: dict, key, *, max_shift_frac: float = 1 / 16, jitter:
 # ------------------------------------------------------------------------------ step
 def token_targets(sdat, tok_params, actions):
     """Frozen SDAT: (targets (B, L) int32, teacher-forcing inputs (B, L - n_1, Z))."""
-    import jax
-    import jax.numpy as jnp
 
-    from mint_jax.tokenizer.model import SDAT
 
     tp = {"params": jax.lax.stop_gradient(tok_params)}
     idx = sdat.apply(tp, actions, method=SDAT.encode)
@@ -179,8 +188,6 @@ def token_targets(sdat, tok_params, actions):
 
 
 def cross_entropy(logits_BLV, targets_BL, label_smoothing: float = 0.0):
-    import jax
-    import jax.numpy as jnp
 
     v = logits_BLV.shape[-1]
     onehot = jax.nn.one_hot(targets_BL, v, dtype=jnp.float32)
@@ -191,7 +198,6 @@ def cross_entropy(logits_BLV, targets_BL, label_smoothing: float = 0.0):
 
 
 def scale_accuracy(pred_BL, targets_BL, scales) -> dict:
-    import jax.numpy as jnp
 
     out, off = {}, 0
     hit = (pred_BL == targets_BL).astype(jnp.float32)
@@ -206,7 +212,6 @@ def scale_accuracy(pred_BL, targets_BL, scales) -> dict:
 def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool,
                     donate: bool = False):
     """Jitted (state, tok_params, obs, actions, total_steps) -> (state, metrics)."""
-    import jax
 
     step = train_step_fn(pcfg, scfg, optim, params_struct, augment)
     return jax.jit(step, donate_argnums=(0,) if donate else ())
@@ -215,18 +220,7 @@ def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct:
 def train_step_fn(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool):
     """The pure step (state, tok_params, obs, actions, total_steps) -> (state, metrics), to jit with
     explicit shardings (`sharding.jit_train_step`) or plainly (`make_train_step`)."""
-    import jax
-    import jax.numpy as jnp
-    import optax
 
-    from mint_jax.policy.model import build_policy
-    from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.optim import (
-        apply_updates,
-        ema_update,
-        learning_rate,
-        model_ema_decay,
-    )
 
     policy, sdat = build_policy(pcfg), SDAT(scfg)
     tx = _optimizer(optim, params_struct, pcfg.freeze)
@@ -260,13 +254,7 @@ def train_step_fn(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: S
 @functools.lru_cache(maxsize=8)
 def make_eval_fn(pcfg: PolicyConfig, scfg):
     """Jitted (params, tok_params, obs, actions) -> metrics and predicted actions, greedy decoding."""
-    import jax
-    import jax.numpy as jnp
 
-    from mint_jax.policy.decode import GREEDY, generate
-    from mint_jax.policy.model import build_policy
-    from mint_jax.tokenizer.api import raw_to_actions
-    from mint_jax.tokenizer.model import SDAT
 
     policy, sdat = build_policy(pcfg), SDAT(scfg)
     lay = scfg.layout
@@ -300,13 +288,11 @@ def _bounds(scales):
 
 # ------------------------------------------------------------------------------ checkpoints
 def _manager(workdir: pathlib.Path, keep: int, create: bool = True):
-    from mint_jax.tokenizer.checkpoint import manager
 
     return manager(workdir / "checkpoints", max_to_keep=keep, create=create, item_names=ITEMS)
 
 
 def _save(mgr, state, tok_params, cfg: PolicyTrainConfig, scfg, stats_asset, tok_path, *, wait=False):
-    import jax
 
     step = int(jax.device_get(state["step"]))
     assets = {"policy_config": cfg.policy.to_dict(), "sdat_config": scfg.to_dict(), "norm_stats": stats_asset,
@@ -322,7 +308,6 @@ def _restore(mgr, cfg: PolicyTrainConfig, step: int):
 # ------------------------------------------------------------------------------ eval pieces
 def held_batch(cfg: PolicyTrainConfig, stats, n: int) -> dict:
     """The first `n` frames of an unshuffled single pass (the fixed evaluation batch)."""
-    from mint_jax.data import Loader
 
     dcfg = cfg.data.replace(shuffle=False, repeat=False, batch_size=n)
     # every process reads the same whole pass (the evaluation is the same everywhere)
@@ -364,9 +349,7 @@ class FsdpPlacement:
     a host; only the gradient reduction crosses hosts); `fsdp=N` over N devices, which may span hosts."""
 
     def __init__(self, cfg: PolicyTrainConfig):
-        import jax
 
-        from mint_jax import sharding as sh
 
         fsdp = jax.local_device_count() if cfg.fsdp == -1 else cfg.fsdp
         self.mesh = sh.make_mesh(data=-1, fsdp=fsdp, devices=jax.devices())
@@ -379,7 +362,6 @@ class FsdpPlacement:
         return host_to_global(state, {k: self.shardings[k] for k in state})
 
     def put_replicated(self, tree):
-        import jax
 
         return host_to_global(tree, jax.tree.map(lambda _: self.sh.replicated(self.mesh), tree))
 
@@ -390,8 +372,6 @@ class FsdpPlacement:
     def init_state(self):
         """The fresh train state, created sharded: the params by a jitted init with out_shardings (or read
         from the openpi checkpoint on the host and placed shard by shard), the optimizer state likewise."""
-        import jax
-        import jax.numpy as jnp
 
         cfg = self.cfg
         # numpy keys: the same value in every process, accepted by a jit over a multi-process mesh
@@ -428,12 +408,7 @@ class FsdpPlacement:
 def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = False, overwrite: bool = False,
           progress: bool = True, wandb: str | None = None) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict."""
-    import jax
 
-    from mint_jax.data import Loader
-    from mint_jax.data.normalize import atomic_write_text
-    from mint_jax.policy.observation import observation_from_batch
-    from mint_jax.train.logging import TrainLogger
 
     tok_path = tokenizer or cfg.tokenizer
     tok_params, scfg, tok_assets = load_frozen_tokenizer(tok_path, cfg.policy, cfg.data.horizon)
@@ -509,7 +484,6 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
             step_fn = make_train_step(cfg.policy, scfg, cfg.optim, struct_of(state["params"]), cfg.augment,
                                       donate=True)
         total = np.int32(cfg.steps)
-        from mint_jax.train import flops as fl
 
         peak = fl.device_peak(jax.devices()[0].device_kind)
         log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,

@@ -59,6 +59,23 @@ from mint_jax.train.common import (
 )
 from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.config import OptimConfig, TokenizerTrainConfig
+from mint_jax.data.dataset import open_dataset
+from mint_jax.data.normalize import NormStats
+from mint_jax.data.stats import compute_norm_stats
+import jax
+from mint_jax.train.optim import make_optimizer
+import jax.numpy as jnp
+from mint_jax.tokenizer.model import SDAT
+from mint_jax.tokenizer import ema
+import optax
+from mint_jax.tokenizer.losses import sdat_loss
+from mint_jax.train.optim import apply_updates, ema_update, learning_rate, model_ema_decay
+from mint_jax.tokenizer.checkpoint import manager
+from mint_jax.data import Loader
+from mint_jax.tokenizer.metrics import encode_partials_fn
+from mint_jax.data.normalize import atomic_write_text
+from mint_jax.tokenizer import metrics as tm
+from mint_jax.train.logging import TrainLogger
 
 ITEMS = ("params", "train_state", "assets")
 
@@ -69,9 +86,6 @@ def resolve_norm_stats(cfg: TokenizerTrainConfig, workdir: pathlib.Path | None =
 
     Order: `WORKDIR/norm_stats.json` when resuming, else the specs' `norm_stats` file (all specs must
     name the same one, or none), else statistics computed now over all the datasets together."""
-    from mint_jax.data.dataset import open_dataset
-    from mint_jax.data.normalize import NormStats
-    from mint_jax.data.stats import compute_norm_stats
 
     if cfg.data.normalization == "none":
         return None
@@ -103,7 +117,6 @@ def norm_stats_asset(cfg: TokenizerTrainConfig, stats) -> dict | None:
 # ------------------------------------------------------------------------------ state and step
 def codebook_frozen(params) -> dict:
     """Pytree of bools: True at quantizer/embedding (the paper-mode EMA codebook)."""
-    import jax
 
     def is_cb(path, _):
         keys = [getattr(k, "key", None) for k in path]
@@ -114,7 +127,6 @@ def codebook_frozen(params) -> dict:
 
 @functools.lru_cache(maxsize=8)
 def _optimizer(sdat: SDATConfig, optim: OptimConfig, params_struct):
-    from mint_jax.train.optim import make_optimizer
 
     frozen = None
     if sdat.codebook_mode == "paper":
@@ -131,10 +143,7 @@ def _init_fn(sdat: SDATConfig, batch: int):
 
 @functools.lru_cache(maxsize=8)
 def _init_fn_cached(sdat: SDATConfig, batch: int):
-    import jax
-    import jax.numpy as jnp
 
-    from mint_jax.tokenizer.model import SDAT
 
     model = SDAT(sdat)
     dummy = jnp.zeros((batch, sdat.horizon, sdat.action_dim), jnp.float32)
@@ -143,10 +152,7 @@ def _init_fn_cached(sdat: SDATConfig, batch: int):
 
 def init_train_state(cfg: TokenizerTrainConfig, *, abstract: bool = False):
     """The step-0 train state (or its `jax.eval_shape` skeleton, for restoring)."""
-    import jax
-    import jax.numpy as jnp
 
-    from mint_jax.tokenizer import ema
 
     def build():
         key = jax.random.PRNGKey(cfg.seed)
@@ -174,7 +180,6 @@ def init_train_state(cfg: TokenizerTrainConfig, *, abstract: bool = False):
 
 
 def _usage(cfg: SDATConfig, idx_list) -> dict:
-    import jax.numpy as jnp
 
     out, pooled = {}, jnp.zeros((cfg.codebook_size,), jnp.float32)
     for k, idx in enumerate(idx_list):
@@ -192,19 +197,7 @@ def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct
     """Jitted (state, actions (B, H, D), total_steps) -> (state, metrics of scalars). Cached per
     configuration (total_steps is traced), so a resumed run in the same process does not compile
     again."""
-    import jax
-    import jax.numpy as jnp
-    import optax
 
-    from mint_jax.tokenizer import ema
-    from mint_jax.tokenizer.losses import sdat_loss
-    from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.optim import (
-        apply_updates,
-        ema_update,
-        learning_rate,
-        model_ema_decay,
-    )
 
     model = SDAT(sdat)
     tx = _optimizer(sdat, optim, params_struct)
@@ -246,13 +239,11 @@ def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct
 
 # ------------------------------------------------------------------------------ checkpoints
 def _checkpoint_manager(workdir: pathlib.Path, keep: int, create: bool = True):
-    from mint_jax.tokenizer.checkpoint import manager
 
     return manager(workdir / "checkpoints", max_to_keep=keep, create=create, item_names=ITEMS)
 
 
 def _save(mgr, state, cfg: TokenizerTrainConfig, stats_asset, *, wait: bool = False):
-    import jax
 
     step = int(jax.device_get(state["step"]))
     assets = {"sdat_config": cfg.sdat.to_dict(), "norm_stats": stats_asset,
@@ -287,7 +278,6 @@ def _data_config(cfg: TokenizerTrainConfig, reseed_step: int = 0) -> DataConfig:
 
 def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
     """The first `n` chunks of a deterministic (unshuffled, single) pass over the training data."""
-    from mint_jax.data import Loader
 
     dcfg = cfg.data.replace(actions_only=True, shuffle=False, repeat=False, batch_size=min(n, 256))
     # every process reads the same whole pass (the evaluation is the same everywhere)
@@ -305,11 +295,9 @@ def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
 
 def tokenize_partials(sdat: SDATConfig, params, actions, batch_size: int = 512):
     """(idx, partials) as numpy for every chunk, in fixed-size jitted batches (the last one padded)."""
-    import jax
 
     n = len(actions)
     bs = min(batch_size, n)
-    from mint_jax.tokenizer.metrics import encode_partials_fn
 
     fwd = encode_partials_fn(sdat)
     idx, parts = [], []
@@ -327,14 +315,7 @@ def tokenize_partials(sdat: SDATConfig, params, actions, batch_size: int = 512):
 
 def evaluate_run(cfg: TokenizerTrainConfig, params, stats, wd: pathlib.Path) -> dict | None:
     """eval/metrics.json (the layout of `tokenizer.metrics.evaluate`) + reconstruction and
-    band-energy PNGs, with `tokenizer/metrics.py` (skipped if that module is absent)."""
-    try:
-        from mint_jax.tokenizer import metrics as tm
-    except ImportError:
-        print("mint: tokenizer metrics module not available: no evaluation written")
-        return None
-    from mint_jax.data.normalize import atomic_write_text
-
+    band-energy PNGs, with `tokenizer/metrics.py`."""
     actions = eval_chunks(cfg, stats, cfg.eval_chunks)
     idx, parts = tokenize_partials(cfg.sdat, params, actions)
     m = {"num_chunks": int(len(actions)), "scales": [int(s) for s in cfg.sdat.scales],
@@ -354,11 +335,7 @@ def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite
           progress: bool = True, wandb: str | None = None) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict (steps, last logged metrics,
     throughput, paths). See the module docstring for what is written where."""
-    import jax
 
-    from mint_jax.data import Loader
-    from mint_jax.data.normalize import atomic_write_text
-    from mint_jax.train.logging import TrainLogger
 
     wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
     put_state, put_batch = mesh_put("tokenizer training")
