@@ -17,6 +17,8 @@ import shutil
 import sys
 import tempfile
 
+import pytest
+
 # the slowest files on the 2-core CI machine (README "Tests"): 1.5-17 minutes each beside the other worker
 LONG_FIRST = ("test_quickstart.py", "test_multihost_train.py", "test_exact_resume.py", "test_mint4b_sharded.py",
               "test_sim.py", "test_train_resilience.py", "test_policy_train.py", "test_tokenizer_train.py")
@@ -55,3 +57,32 @@ def pytest_unconfigure(config):
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(LONG_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable: file order kept otherwise
+
+
+def _required() -> bool:
+    return os.environ.get("MINT_REQUIRE_FIXTURES") == "1"
+
+
+def _as_failure(rep):
+    reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+    rep.outcome = "failed"
+    rep.longrepr = f"skipped under MINT_REQUIRE_FIXTURES=1, where every test must run: {reason}"
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under MINT_REQUIRE_FIXTURES=1 (CI) a skip of any kind (a missing fixture, `importorskip`, a skip mark)
+    is a failure, so a CI run cannot pass by skipping."""
+    rep = yield
+    if _required() and rep.skipped and not hasattr(rep, "wasxfail"):
+        _as_failure(rep)
+    return rep
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_make_collect_report(collector):
+    """The same for a whole module skipped at import (a module-level `importorskip`)."""
+    rep = yield
+    if _required() and rep.skipped:
+        _as_failure(rep)
+    return rep
