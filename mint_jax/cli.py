@@ -13,7 +13,8 @@
     mint quickstart [--out runs/quickstart]
 
 Bad input ends with one `mint: error: ...` line naming the file/key/episode, exit status 2, and no
-traceback (set MINT_DEBUG=1 for one).
+traceback (set MINT_DEBUG=1 for one); Ctrl-C exits 130. `main` returns the status; the table of
+exit codes is in `mint_jax/errors.py`.
 """
 
 from __future__ import annotations
@@ -23,12 +24,14 @@ import json
 import os
 import sys
 
+from mint_jax.errors import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, ConfigError, MintError
+
 
 def _key_mapping(pairs):
     out = {}
     for p in pairs or []:
         if "=" not in p:
-            raise SystemExit(f"mint: error: --keys expects NAME=PATH pairs, got '{p}'")
+            raise ConfigError(f"--keys expects NAME=PATH pairs (e.g. action=action), got '{p}'")
         k, v = p.split("=", 1)
         out[k] = v
     return out or None
@@ -152,27 +155,29 @@ def cpu_mjx_flags() -> None:
 
 
 def main(argv=None) -> int:
+    """Run one `mint` command; returns its exit status (0, 2 or 130: the table in `mint_jax/errors.py`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in MJX_COMMANDS:
         cpu_mjx_flags()
-    args = build_parser().parse_args(argv)
-    if isinstance(getattr(args, "dataset", None), str):
-        args.dataset = [args.dataset]
-    from mint_jax.errors import MintError
-
     try:
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as e:  # argparse has printed the usage error (status 2) or --help (0)
+            return e.code if isinstance(e.code, int) else EXIT_INPUT
+        if isinstance(getattr(args, "dataset", None), str):
+            args.dataset = [args.dataset]
         return args.func(args)
     except MintError as e:
         if os.environ.get("MINT_DEBUG"):
             raise
         print(f"mint: error: {e}", file=sys.stderr)
-        return 2
+        return e.exit_code
     except BrokenPipeError:  # `mint ... | head`
         sys.stderr.close()
-        return 0
+        return EXIT_OK
     except KeyboardInterrupt:
         print("mint: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

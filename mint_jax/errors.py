@@ -1,12 +1,32 @@
-"""Errors the `mint` command reports as one clear line (no traceback).
+"""Errors the `mint` command reports as one clear line (no traceback), and its exit codes.
 
 Every message names the file, key, shape or value that is wrong, so a user can fix the input
 without reading our code.
+
+Exit codes of `mint` (what `mint_jax.cli.main` returns; the constants below, and `MintError.exit_code`,
+which every subclass inherits):
+
+    code  meaning
+    0     success; also a closed output pipe (`mint data inspect ... | head`)
+    1     a bug in mint_jax: an unexpected exception, with its traceback (Python's own status)
+    2     bad input: a `MintError` (`DataError`, `ConfigError`, and the subclasses the modules define,
+          e.g. `CheckpointError`, `TrainError`), as one `mint: error: ...` line; also a command-line
+          usage error (argparse: unknown option, missing argument)
+    130   interrupted (Ctrl-C / SIGINT, 128 + 2): a training run first checkpoints its last finished step
+
+`MINT_DEBUG=1` re-raises a `MintError` with its traceback instead (status 1).
 """
+
+EXIT_OK = 0
+EXIT_BUG = 1
+EXIT_INPUT = 2
+EXIT_INTERRUPTED = 130
 
 
 class MintError(Exception):
     """Base class: a problem with the user's input or configuration, not a bug in mint_jax."""
+
+    exit_code = EXIT_INPUT
 
 
 class DataError(MintError):
@@ -28,3 +48,4 @@ class DataError(MintError):
 
 class ConfigError(MintError):
     """An unknown preset, option value or inconsistent combination of options."""
+

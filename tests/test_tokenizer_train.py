@@ -123,9 +123,8 @@ def test_resume_continues(run):
 def test_existing_workdir_needs_a_flag(run, capsys):
     assert _train(run) == 2
     assert "--resume" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        _train(run, "--resume", "--overwrite")
-    assert e.value.code == 2
+    assert _train(run, "--resume", "--overwrite") == 2  # argparse's usage error, returned by main
+    assert "not allowed with argument --resume" in capsys.readouterr().err
 
 
 def test_resume_without_checkpoints(tmp_path, capsys):
