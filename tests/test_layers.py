@@ -2,7 +2,7 @@
 
 Layers, bottom to top (a module may import its own layer and the ones below, never one above):
 
-    0  errors, spectral, sharding, models/, data/   numerics, models, data
+    0  errors, spectral, sharding, files, overrides, models/, data/   numerics, files, models, data
     1  tokenizer/, interop/                          the tokenizer; readers of foreign formats (openpi, the
                                                      authors' PyTorch SDAT) into our trees
     2  policy/
@@ -24,7 +24,7 @@ import re
 import tomllib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-LAYERS = {"errors": 0, "spectral": 0, "sharding": 0, "models": 0, "data": 0, "interop": 1, "tokenizer": 1,
+LAYERS = {"errors": 0, "spectral": 0, "sharding": 0, "files": 0, "overrides": 0, "models": 0, "data": 0, "interop": 1, "tokenizer": 1,
           "policy": 2, "train": 3, "eval": 3, "sim": 3, "configs": 4, "cli": 5, "commands": 5, "quickstart": 5}
 # imported inside functions on purpose: optional extras, or slow to load and needed by few commands
 LAZY_OK = ("tensorflow", "tensorflow_datasets", "mujoco", "warp", "wandb", "matplotlib", "PIL", "torch",
