@@ -132,6 +132,11 @@ class PolicyTrainConfig:
     fsdp:         1: data parallel (state replicated on every local device, batch split); N > 1 or -1 (all local
                   devices): a (data, fsdp) mesh (`mint_jax/sharding.py`), parameters and optimizer state sharded over
                   `fsdp`, created sharded (never whole on one device), the step jitted with explicit shardings.
+    fsdp_min_size_mb: with fsdp, a state leaf (parameter, optimizer moment) smaller than this many MiB stays
+                  replicated, one this large or larger is split over `fsdp` (`sharding.leaf_spec`'s size rule). 4 MiB
+                  for the full-size presets (MINT-4B's 18 large weights are 9 MiB to 4.5 GiB, its other 28 at most
+                  2.6 MiB: splitting those would only add collectives); the dummy presets set it low enough that
+                  their KiB-sized weights shard too.
     """
 
     name: str
@@ -150,10 +155,13 @@ class PolicyTrainConfig:
     init_from_openpi: str | None = None
     expert_from_openpi: bool = False
     fsdp: int = 1
+    fsdp_min_size_mb: float = 4.0
 
     def __post_init__(self):
         if self.fsdp == 0 or self.fsdp < -1:
             raise ConfigError(f"fsdp must be -1 (all local devices) or >= 1, got {self.fsdp}")
+        if not self.fsdp_min_size_mb >= 0:  # also rejects NaN
+            raise ConfigError(f"fsdp_min_size_mb must be >= 0 (MiB), got {self.fsdp_min_size_mb}")
         if (self.init_from_openpi or self.expert_from_openpi) and self.policy.backbone != "paligemma":
             raise ConfigError("init_from_openpi / expert_from_openpi initialise MINT-4B (backbone 'paligemma')")
         if self.expert_from_openpi and not self.init_from_openpi:

@@ -354,7 +354,7 @@ class FsdpPlacement:
         fsdp = jax.local_device_count() if cfg.fsdp == -1 else cfg.fsdp
         self.mesh = sh.make_mesh(data=-1, fsdp=fsdp, devices=jax.devices())
         self.abstract = init_train_state(cfg, abstract=True)
-        self.shardings = sh.param_shardings(self.abstract, self.mesh)
+        self.shardings = sh.param_shardings(self.abstract, self.mesh, min_size_mb=cfg.fsdp_min_size_mb)
         self.batch = sh.batch_sharding(self.mesh)
         self.cfg, self.sh = cfg, sh
 
