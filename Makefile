@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 WARP   := $(VENV)/.installed-warp
 
-.PHONY: test venv bench quickstart clean
+.PHONY: test test-all lint format venv bench quickstart clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,11 +30,27 @@ $(WARP): $(STAMP)
 quickstart: $(STAMP)
 	$(BIN)/mint quickstart --out runs/quickstart
 
-## make test: the CPU test suite (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures), on
-## TEST_WORKERS pytest-xdist workers (default 2; the compile-bound tests leave cores idle when run one by one).
+## make test: the fast tier, every module (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures):
+## <= 10 min on 2 cores, run it before every commit. The tests marked slow (end-to-end runs, several
+## processes; tests/conftest.py lists them with their measured times) are left to make test-all.
+## TEST_WORKERS pytest-xdist workers (default 2: much of the suite is XLA compiling on one core).
 TEST_WORKERS ?= 2
-test: $(STAMP) $(WARP)
-	$(BIN)/python -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder tests
+PYTEST := $(BIN)/python -m pytest -q --durations=15 -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+test: $(STAMP)
+	$(PYTEST) -m "not slow" tests
+
+## make test-all: every test, the slow tier included (what CI runs; <= 30 min on 2 cores)
+test-all: $(STAMP) $(WARP)
+	$(PYTEST) tests
+
+## make lint: ruff's rule set and formatting check (pyproject.toml [tool.ruff]); make format applies them
+lint: $(STAMP)
+	$(BIN)/ruff check mint_jax configs tests benchmarks
+	$(BIN)/ruff format --check mint_jax configs tests benchmarks
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix mint_jax configs tests benchmarks
+	$(BIN)/ruff format mint_jax configs tests benchmarks
 
 ## make bench: data-loader throughput against a hand-written tf.data pipeline (prints one JSON line).
 bench: $(STAMP)
