@@ -225,13 +225,17 @@ def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     224^2, H = 8 with `sdat_dummy` (codebook 64 x 8), batch 4, 20 steps; runs on CPU.
     Run: `mint train tokenizer --config sdat_dummy --workdir /tmp/sdat_dummy` then `mint train policy --config
     mint4b_dummy --workdir /tmp/mint4b_dummy --tokenizer /tmp/sdat_dummy [--init-from-openpi
-    ../shared/fixtures/openpi_pi05_tiny/pi05_tiny_base]`. Expected: the loss falls (tests/test_mint4b_train.py)."""
+    ../shared/fixtures/openpi_pi05_tiny/pi05_tiny_base]`. Expected: the loss falls (tests/test_mint4b_train.py).
+    With `--fsdp` 2, 4 or 8 the state leaves of 32 KiB or more are split (`fsdp_min_size_mb`; the full
+    presets' 4 MiB would split none: the largest leaf here is 512 KiB): the 13 largest weights and their two
+    AdamW moments, 39 of the 141 state leaves (tests/fsdp_layout.py has the table)."""
     data = data_presets.dummy(data_root).replace(batch_size=4, image_size=(224, 224))
     pol = mint4b_policy("dummy").replace(codebook_size=64, code_dim=8, dtype="float32")
     pol = pol.replace(context=dataclasses.replace(pol.context, max_text_len=160, state_dim=8))
     optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.0, grad_clip=1.0, schedule="constant", model_ema=0.0)
     return PolicyTrainConfig(name="mint4b_dummy", policy=pol, data=data, optim=optim, tokenizer=None, steps=20,
-                             log_every=5, checkpoint_every=20, eval_every=0, eval_batch=8, augment=False)
+                             log_every=5, checkpoint_every=20, eval_every=0, eval_batch=8, augment=False,
+                             fsdp_min_size_mb=1 / 32)
 
 
 PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
