@@ -69,8 +69,12 @@ def load_policy(path, step: int | None = None):
     for key in ("policy_config", "sdat_config"):
         if key not in assets:
             raise PolicyCheckpointError(f"{d}/{step}/assets: no '{key}' (not a policy checkpoint?)")
-    return r["params"], r["tokenizer"], PolicyConfig.from_dict(assets["policy_config"]), \
-        SDATConfig.from_dict(assets["sdat_config"]), assets
+    try:  # e.g. a field this version does not know (a checkpoint of another mint_jax version)
+        pcfg, scfg = PolicyConfig.from_dict(assets["policy_config"]), SDATConfig.from_dict(assets["sdat_config"])
+    except (MintError, TypeError, ValueError, KeyError) as e:
+        raise PolicyCheckpointError(f"{d}/{step}/assets: unreadable policy/SDAT config ({type(e).__name__}: {e})") \
+            from None
+    return r["params"], r["tokenizer"], pcfg, scfg, assets
 
 
 class Policy:

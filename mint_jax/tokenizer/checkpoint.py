@@ -98,7 +98,14 @@ def load_tokenizer(path, step: int | None = None):
     finally:
         mgr.close()
     assets = dict(r["assets"])
+    if "policy_config" in assets:  # its `params` are the policy's; they would pass for SDAT's until applied
+        trained_with = (assets.get("source") or {}).get("tokenizer")
+        raise CheckpointError(f"{d}/{step}: a policy checkpoint, not a tokenizer checkpoint"
+                              + (f" (its tokenizer: {trained_with})" if trained_with else ""))
     if "sdat_config" not in assets:
         raise CheckpointError(f"{d}/{step}/assets: no 'sdat_config' (not a tokenizer checkpoint?)")
-    cfg = SDATConfig.from_dict(assets["sdat_config"])
+    try:  # e.g. a field this version does not know (a checkpoint of another mint_jax version)
+        cfg = SDATConfig.from_dict(assets["sdat_config"])
+    except (MintError, TypeError, ValueError, KeyError) as e:
+        raise CheckpointError(f"{d}/{step}/assets: unreadable sdat_config ({type(e).__name__}: {e})") from None
     return r["params"], cfg, assets
