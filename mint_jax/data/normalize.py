@@ -57,10 +57,18 @@ class Stats:
 
     @staticmethod
     def from_json(d: dict, where: str = "") -> "Stats":
-        try:
-            arrs = {k: np.asarray(d[k], dtype=np.float64) for k in ("mean", "std", "q01", "q99")}
-        except KeyError as e:
-            raise DataError("norm stats entry lacks a field", path=where, key=str(e.args[0])) from None
+        if not isinstance(d, dict):
+            raise DataError(f"norm stats entry must be an object with mean/std/q01/q99, got {type(d).__name__}",
+                            path=where)
+        arrs = {}
+        for k in ("mean", "std", "q01", "q99"):
+            if k not in d:
+                raise DataError("norm stats entry lacks a field", path=where, key=k)
+            try:
+                arrs[k] = np.asarray(d[k], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise DataError(f"norm stats field is not a list of numbers: {str(d[k])[:60]}", path=where,
+                                key=k) from None
         dims = {k: a.shape for k, a in arrs.items()}
         if len(set(dims.values())) != 1 or len(next(iter(dims.values()))) != 1:
             raise DataError(f"norm stats fields must be vectors of one length, got {dims}", path=where)
@@ -94,12 +102,12 @@ class NormStats:
             raise DataError("norm stats file not found", path=path) from None
         except (OSError, json.JSONDecodeError) as e:
             raise DataError(f"unreadable norm stats ({e})", path=path) from None
-        if "norm_stats" not in d:
+        if not isinstance(d, dict) or "norm_stats" not in d:
             raise DataError("not an openpi norm_stats.json (no top-level 'norm_stats')", path=path,
                             key="norm_stats")
         ns = d["norm_stats"]
         for k in ("actions", "state"):
-            if k not in ns:
+            if not isinstance(ns, dict) or k not in ns:
                 raise DataError("norm stats lack an entry", path=path, key=f"norm_stats/{k}")
         return NormStats(Stats.from_json(ns["actions"], path), Stats.from_json(ns["state"], path),
                          d.get("metadata", {}))

@@ -213,12 +213,16 @@ def resolve_norm_stats(datasets: list[OpenedDataset], cfg: DataConfig) -> list[N
             log.warning("no norm_stats for %s: computing them now (precompute with `mint data stats`)",
                         d.source.directory)
             st = compute_norm_stats([d], state_min_range=cfg.state_min_range)
-        if st.state.dim != d.state_dim or st.actions.dim != standardize.ACTION_DIM:
-            raise DataError(f"statistics have state/action sizes {st.state.dim}/{st.actions.dim}, "
-                            f"but {d.name} has {d.state_dim}/{standardize.ACTION_DIM}",
-                            path=d.spec.norm_stats or str(d.source.directory))
+        check_stats_sizes(st, d, d.spec.norm_stats or str(d.source.directory))
         out.append(st)
     return out
+
+
+def check_stats_sizes(st: NormStats | None, d: OpenedDataset, where: str) -> None:
+    """Statistics must have the dataset's state size and the 7-D canonical actions (else the graph fails)."""
+    if st is not None and (st.state.dim != d.state_dim or st.actions.dim != standardize.ACTION_DIM):
+        raise DataError(f"statistics have state/action sizes {st.state.dim}/{st.actions.dim}, "
+                        f"but {d.name} has {d.state_dim}/{standardize.ACTION_DIM}", path=where)
 
 
 class Loader:
@@ -252,7 +256,14 @@ class Loader:
             if unknown:
                 raise ConfigError(f"DataConfig.cameras {unknown} exist in none of the datasets "
                                   f"(they have {sorted(known)})")
-        self.norm_stats = norm_stats if norm_stats is not None else resolve_norm_stats(self.datasets, cfg)
+        if norm_stats is None:
+            norm_stats = resolve_norm_stats(self.datasets, cfg)
+        elif len(norm_stats) != len(self.datasets):
+            raise ConfigError(f"{len(norm_stats)} norm_stats for {len(self.datasets)} datasets")
+        elif cfg.normalization != "none":  # given by a trainer: a --norm-stats file, the tokenizer's statistics
+            for d, st in zip(self.datasets, norm_stats):
+                check_stats_sizes(st, d, f"the statistics given for {d.source.directory}")
+        self.norm_stats = norm_stats
         self.files = [f for d in self.datasets for f in d.source.files]
         records = max(fi.examples_in_shard for d in self.datasets
                       for fi in d.source.builder.info.splits[d.source.split.split("[")[0]].file_instructions)
