@@ -99,8 +99,8 @@ def open_rlds(path: str | pathlib.Path, split: str = "train") -> RldsSource:
     try:
         split_info = builder.info.splits[split]
         num_episodes = int(split_info.num_examples)
-    except Exception as e:
-        raise DataError(f"bad split '{split}': {e}", path=str(directory)) from None
+    except Exception as e:  # TFDS's message spans lines: keep the `mint: error:` report on one
+        raise DataError(f"bad split '{split}': {' '.join(str(e).split())}", path=str(directory)) from None
     files = tuple(str(f) for f in builder.info.splits[base].filepaths)
     for f in files:
         if not pathlib.Path(f).is_file():
