@@ -10,12 +10,18 @@ Writes the scripted experts' successful episodes as an RLDS dataset (`sim/demos.
 
 from __future__ import annotations
 
+import json
+import pathlib
+
+from mint_jax.errors import ConfigError
+
 
 def cmd_demos(args) -> int:
-    import json
-
     from mint_jax.sim import demos, tasks
 
+    version = pathlib.Path(args.out) / "1.0.0"  # the folder `write_demos` writes
+    if version.exists() and not args.overwrite:  # before the rollouts, not after them
+        raise ConfigError(f"{version} exists: pass --overwrite to replace it, or another --out")
     names = args.task or list(tasks.DEFAULT_SUITE)
     eps, stats = demos.collect(names, args.episodes, seed=args.seed, batch_envs=args.batch_envs,
                                noise=args.noise, progress=not args.no_progress)
