@@ -85,6 +85,9 @@ class EvalConfig:
             raise ConfigError(f"actor must be one of {' | '.join(ACTORS)}, got {self.actor!r}")
         if self.impl not in IMPLS:
             raise ConfigError(f"impl must be one of {' | '.join(IMPLS)}, got {self.impl!r}")
+        if self.num_envs < len(self.tasks):
+            raise ConfigError(f"num_envs {self.num_envs} < the {len(self.tasks)} tasks {list(self.tasks)}: "
+                              "every task needs at least one env")
         if self.inject and self.actor != "policy":
             raise ConfigError(f"inject needs actor='policy' (the oracle actor {self.actor!r} has no tokens to force)")
 
@@ -110,9 +113,15 @@ class EvalConfig:
         b = self.batch()
         return -(-self.num_envs // b) * b
 
+    def task_of_env(self) -> np.ndarray:
+        """(total_envs,) task index of each env: the tasks dealt out in turn (0, 1, ..., 0, 1, ...)."""
+        return np.arange(self.total_envs) % len(self.tasks)
+
     @property
     def episodes_per_env(self) -> int:
-        return math.ceil(len(self.tasks) * self.episodes_per_task / self.total_envs)
+        """Counted episodes per env: enough for `episodes_per_task` on the task with the fewest envs (when
+        the tasks do not divide total_envs, the last tasks get one env fewer than the first)."""
+        return math.ceil(self.episodes_per_task / (self.total_envs // len(self.tasks)))
 
 
 def _ensemble_cfg(name: str) -> ens.EnsembleConfig:
@@ -148,9 +157,8 @@ class Evaluator:
         self.ens_cfg = _ensemble_cfg(cfg.ensemble)
         pcfg, h = policy.cfg, policy.sdat_cfg.horizon
         self.horizon = h
-        n_tasks = len(env.tasks)
         nb = self.nb = cfg.batch()
-        self.task_of_env = np.arange(cfg.total_envs) % n_tasks
+        self.task_of_env = cfg.task_of_env()
         text = None
         if pcfg.context.text != "none":
             ids, mask = tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks])
