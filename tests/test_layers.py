@@ -86,8 +86,28 @@ def _imports(mod: str):
             yield (_resolve(n) if n.startswith("mint_jax") else n), node.lineno, id(node) in inner
 
 
-def _graph():
-    return {m: {t for t, _, _ in _imports(m) if t in MODULES and t != m} for m in MODULES}
+def _graph(top_only: bool = False):
+    return {m: {t for t, _, inner in _imports(m) if t in MODULES and t != m and not (top_only and inner)}
+            for m in MODULES}
+
+
+def _needs_tensorflow() -> set[str]:
+    """The modules whose import (their top-level imports, transitively) loads TensorFlow."""
+    graph, direct = _graph(top_only=True), set()
+    for m in MODULES:
+        if any(t.split(".")[0] in ("tensorflow", "tensorflow_datasets") for t, _, inner in _imports(m) if not inner):
+            direct.add(m)
+    found, changed = set(direct), True
+    while changed:
+        changed = False
+        for m, ts in graph.items():
+            if m not in found and ts & found:
+                found.add(m)
+                changed = True
+    return found
+
+
+TF_MODULES = _needs_tensorflow()
 
 
 def test_no_upward_import():
@@ -131,10 +151,19 @@ def test_function_level_imports_are_optional_or_slow_dependencies():
         if _layer(m) == 5:
             continue
         for t, line, inner in _imports(m):
-            ok_here = LAZY_OK + LAZY_IN.get(m, ())
+            ok_here = LAZY_OK + LAZY_IN.get(m, ()) + tuple(TF_MODULES)
             if inner and not any(t == ok or t.startswith(ok + ".") for ok in ok_here):
                 bad.append(f"{MODULES[m].relative_to(ROOT)}:{line} imports {t} inside a function")
     assert not bad, f"{len(bad)} imports inside functions:\n" + "\n".join(bad)
+
+
+def test_models_tokenizer_policy_sim_eval_import_without_tensorflow():
+    """TensorFlow is the data pipeline's: inference, evaluation and a policy server (machines without TF, the
+    GPU image) import it only where they read or write RLDS, inside the function that does."""
+    assert "mint_jax.data._tf" in TF_MODULES  # the check sees TensorFlow at all
+    layers = ("models", "tokenizer", "policy", "sim", "eval", "interop", "sharding", "spectral", "files")
+    bad = sorted(m for m in TF_MODULES if m.split(".")[1] in layers)
+    assert not bad, f"these modules load TensorFlow when imported: {bad}"
 
 
 def test_pyproject_lists_every_package():

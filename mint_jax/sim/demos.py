@@ -26,8 +26,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mint_jax.data.rlds import open_rlds
-from mint_jax.data.writer import episode_features, write_rlds
 from mint_jax.errors import ConfigError
 from mint_jax.sim import tasks
 from mint_jax.sim.control import MAX_DPOS
@@ -178,7 +176,8 @@ def to_rlds_episode(ep: Episode, index: int, image_size: int = 0) -> dict:
 def write_demos(episodes: list[Episode], out, *, image_size: int = 0, name: str = "mint_sim",
                 num_shards: int = 4, overwrite: bool = False, progress: bool = True) -> pathlib.Path:
     """Write episodes as an RLDS dataset under `out` (folder `out/1.0.0`); returns that folder."""
-    from mint_jax.data._tf import tfds
+    from mint_jax.data._tf import tfds  # TensorFlow only here: collecting and evaluating need none
+    from mint_jax.data.writer import episode_features, write_rlds
 
     if not episodes:
         raise ConfigError("no successful demonstrations to write")
@@ -201,6 +200,7 @@ def read_demos(path, task_names) -> dict[str, np.ndarray]:
     """{task: (T, 7) actions} of the first episode of each task in a `mint sim demos` dataset (the
     demonstrations `mint eval mjx --inject` injects). Accepts the dataset folder or its `1.0.0`."""
     from mint_jax.data._tf import tfds
+    from mint_jax.data.rlds import open_rlds
 
     src = open_rlds(path)  # resolves the version folder, names what is missing or malformed
     root = src.directory
