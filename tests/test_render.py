@@ -3,14 +3,22 @@ frame changes when a cube moves (OpenGL path and schematic fallback), write_gif 
 tiled multi-frame GIF, and the MJX RayCamera (jit + vmap over a batch of 2 at 16x16) agrees with
 MuJoCo C's `mj_ray`.
 
+OpenGL is expected where its library is installed (libEGL for MUJOCO_GL=egl, render.py's default;
+libOSMesa for osmesa): there a frame drawn by the schematic fallback fails the test, so a broken GL
+renderer cannot pass for a working one. Where the library is missing (OSMesa on the CI machine) the
+fallback is what must happen, and it is checked; `MINT_REQUIRE_GL=1` / `=0` overrides the guess. The
+fallback itself is also tested in this process with a GL failure forced.
+
 The OpenGL and MJX checks run in subprocesses: MuJoCo picks its GL backend (MUJOCO_GL) when first
 imported, and MJX on the CPU needs XLA_FLAGS set before jax is imported (SIM-NOTES), neither of
 which this pytest process can promise."""
 
+import ctypes.util
 import json
 import os
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -51,24 +59,71 @@ def test_render_frames_schematic_shape_and_motion():
 
 
 _GL_CODE = """
-import json, os, numpy as np
+import json, os, warnings, numpy as np
 from mint_jax.sim import render, scene
 m = scene.build_model()
 q = np.tile(scene.home_qpos(m), (2, 1))
 adr = m.jnt_qposadr[m.body_jntadr[m.body('cube_a').id]]
 q[1, adr:adr + 2] += [0.08, -0.15]
-f = render.render_frames(q, camera='front', size=(32, 40))
-print('RESULT ' + json.dumps({'shape': list(f.shape), 'dtype': str(f.dtype), 'backend': render.backend(),
-      'mujoco_gl': os.environ.get('MUJOCO_GL'), 'diff': int(np.abs(f[0].astype(int) - f[1].astype(int)).sum())}))
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter('always')
+    f = render.render_frames(q, camera='front', size=(32, 40))
+used = render.backend()
+s = render.render_frames(q, size=(32, 40), backend='schematic')
+print('RESULT ' + json.dumps({'shape': list(f.shape), 'dtype': str(f.dtype), 'backend': used,
+      'mujoco_gl': os.environ.get('MUJOCO_GL'), 'diff': int(np.abs(f[0].astype(int) - f[1].astype(int)).sum()),
+      'vs_schematic': float(np.abs(f.astype(int) - s.astype(int)).mean()), 'std': float(f.std()),
+      'warnings': [str(w.message) for w in caught]}))
 """
 
+GL_LIBRARY = {"egl": "EGL", "osmesa": "OSMesa"}
 
-def test_render_frames_default_gl_backend():
-    out = _run(_GL_CODE, {}, drop=("MUJOCO_GL", "PYOPENGL_PLATFORM"))
-    assert out["mujoco_gl"] == "egl"  # set by render.py because the user had not
+
+def _gl_expected(gl: str) -> bool:
+    """Whether MUJOCO_GL=`gl` must render with OpenGL here: its library is installed (MINT_REQUIRE_GL=1 / 0
+    overrides). A probe that made a context itself would fail exactly when MuJoCo's does and excuse it."""
+    forced = os.environ.get("MINT_REQUIRE_GL")
+    if forced in ("0", "1"):
+        return forced == "1"
+    return ctypes.util.find_library(GL_LIBRARY[gl]) is not None
+
+
+@pytest.mark.parametrize("gl", [None, "osmesa"], ids=["default-egl", "osmesa"])
+def test_render_frames_gl_backend(gl):
+    out = _run(_GL_CODE, {} if gl is None else {"MUJOCO_GL": gl}, drop=("MUJOCO_GL", "PYOPENGL_PLATFORM"))
+    gl = gl or "egl"
+    assert out["mujoco_gl"] == gl  # egl: set by render.py because the user had not
     assert out["shape"] == [2, 32, 40, 3] and out["dtype"] == "uint8"
-    assert out["backend"] in ("mujoco:egl", "schematic"), out  # schematic only where EGL is missing
-    assert out["diff"] > 0, out
+    assert out["diff"] > 0, out  # the moved cube shows
+    if _gl_expected(gl):
+        assert out["backend"] == f"mujoco:{gl}", f"lib{GL_LIBRARY[gl]} is installed but MuJoCo fell back: {out}"
+        assert not out["warnings"], out
+        assert out["vs_schematic"] > 10 and out["std"] > 10, out  # a rendered scene, not the sketch
+    else:  # the library is missing: the fallback, with a warning saying why
+        assert out["backend"] == "schematic", out
+        assert out["vs_schematic"] == 0, out
+        assert len(out["warnings"]) == 1 and out["warnings"][0].startswith("no OpenGL context ("), out
+
+
+def test_schematic_fallback_when_gl_fails(monkeypatch):
+    """With the GL context failing (forced here): 'auto' warns once and draws exactly the schematic,
+    'mujoco' raises naming the failure, and later 'auto' calls go straight to the schematic."""
+    def no_gl(*_):
+        raise RuntimeError("no display")
+
+    monkeypatch.setattr(render, "_gl_renderer", no_gl)
+    monkeypatch.setattr(render, "_gl_error", None)
+    monkeypatch.setattr(render, "_backend", None)
+    m, q = _moving_cube_qpos()
+    with pytest.warns(UserWarning, match=r"no OpenGL context \(RuntimeError: no display\); drawing top-down"):
+        f = render.render_frames(q, size=(24, 32))
+    assert render.backend() == "schematic"
+    np.testing.assert_array_equal(f, render.render_frames(q, size=(24, 32), backend="schematic"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no second warning
+        np.testing.assert_array_equal(render.render_frames(q, size=(24, 32)), f)
+    with pytest.raises(RuntimeError, match=r"mujoco.Renderer unavailable \(RuntimeError: no display\)"):
+        render.render_frames(q, size=(24, 32), backend="mujoco")
 
 
 def test_write_gif_tiles_episodes(tmp_path):
