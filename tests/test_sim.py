@@ -33,7 +33,11 @@ def test_mjx_matches_mujoco_c():
 
 
 def test_warp_backend_matches_mujoco_c_and_runs_the_evaluator():
-    pytest.importorskip("warp", reason="MJX's Warp backend needs warp-lang (the `warp` extra; `make test` installs it)")
+    try:
+        import warp  # noqa: F401
+    except ImportError as e:  # a failure, not a skip: `make test` installs it
+        pytest.fail(f"warp-lang is not installed ({e}); MJX's Warp backend needs it: pip install -e '.[test,warp]' "
+                    "(make test does)")
     out = _worker("warp")
     # Warp follows MuJoCo C even where the wrist servos saturate; MJX-JAX drifts there (see mjx_vs_c)
     assert out["warp_vs_c"] < 5e-4, out  # float32 kernels vs float64 C, over 3 control steps

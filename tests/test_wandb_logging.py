@@ -21,7 +21,10 @@ def _run(wd, mode="offline", steps=4, start=0):
 
 
 def test_offline_run_records_and_resume(tmp_path, monkeypatch):
-    pytest.importorskip("wandb")
+    try:
+        import wandb  # noqa: F401
+    except ImportError as e:  # a failure, not a skip: `make test` installs it
+        pytest.fail(f"wandb is not installed ({e}); the test extra has it: pip install -e '.[test]' (make test)")
     monkeypatch.setenv("WANDB_SILENT", "true")
     _run(tmp_path, steps=4)
     run_id = (tmp_path / "wandb_run_id").read_text().strip()
