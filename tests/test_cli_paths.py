@@ -4,7 +4,9 @@ MJX on CPU needs its XLA flag before jax is imported) and what it refuses, and t
 `mint eval mjx` before any rollout (checkpoint, policy kind, tasks, env counts, injection demos) on
 stand-in checkpoints (`tests/checkpoints.py`), plus how `EvalConfig` shares episodes over the envs."""
 
+import contextlib
 import dataclasses
+import io
 import json
 import math
 import re
@@ -118,41 +120,18 @@ def test_fewer_episodes_than_hosts(split):
 
 
 # ------------------------------------------------------------------ mint sim demos
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "lift"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "mint_jax.cli",
-            "sim",
-            "demos",
-            "--task",
-            "lift",
-            "--episodes",
-            "1",
-            "--batch-envs",
-            "1",
-            "--out",
-            str(out),
-            "--no-progress",
-        ],
-        cwd=REPO_ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    return out, r.stdout
-
-
-def test_sim_demos_command(demos):
+def test_sim_demos_command(tmp_path):
+    """A real tiny run: one lift episode, collected in MJX and written as RLDS."""
     from mint_jax.sim.demos import read_demos
 
-    out, stdout = demos
-    m = re.search(r"mint: wrote 1 demonstrations \((\d+) steps\) to (\S+); expert successes: lift 1/1", stdout)
-    assert m and m.group(2) == str(out / "1.0.0"), stdout
+    out = tmp_path / "lift"
+    cmd = [sys.executable, "-m", "mint_jax.cli", *"sim demos --task lift --episodes 1 --batch-envs 1".split()]
+    r = subprocess.run(
+        [*cmd, "--out", str(out), "--no-progress"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=600
+    )
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    m = re.search(r"mint: wrote 1 demonstrations \((\d+) steps\) to (\S+); expert successes: lift 1/1", r.stdout)
+    assert m and m.group(2) == str(out / "1.0.0"), r.stdout
     assert json.loads((out / "1.0.0" / "expert_stats.json").read_text()) == {"lift": {"attempts": 1, "successes": 1}}
     ds = open_dataset(DatasetSpec(str(out)))
     assert ds.layout.name == "mint_sim" and ds.source.num_episodes == 1 and ds.state_dim == tasks.STATE_DIM
@@ -160,8 +139,65 @@ def test_sim_demos_command(demos):
     assert actions.shape == (int(m.group(1)), 7) and np.isfinite(actions).all()
 
 
-def test_sim_demos_refuses_an_existing_dataset_before_rolling_out(demos, capsys):
-    out, _ = demos
+def _stand_in_episodes(names) -> list:
+    """One deterministic episode per task, as `demos.collect` returns them (the MJX rollout is the
+    subprocess test's and tests/test_sim.py's)."""
+    from mint_jax.sim.demos import Episode
+
+    eps = []
+    for i, name in enumerate(names):
+        t, rng = 12 + i, np.random.default_rng(i)
+        action = np.concatenate([rng.normal(scale=0.01, size=(t, 6)), np.ones((t, 1))], 1).astype(np.float32)
+        eps.append(
+            Episode(
+                name,
+                tasks.get_task(name).instruction,
+                rng.normal(size=(t, tasks.STATE_DIM)).astype(np.float32),
+                action,
+                np.arange(t, dtype=np.int32) % 4,
+                np.zeros((t, 9)),
+                np.zeros((t, 3)),
+            )
+        )
+    return eps
+
+
+@pytest.fixture(scope="module")
+def stand_in_demos(tmp_path_factory):
+    """`mint sim demos` in this process, `demos.collect` replaced by stand-in episodes."""
+    from mint_jax.sim import demos as sim_demos
+
+    out, calls, printed = tmp_path_factory.mktemp("demos") / "two", [], io.StringIO()
+
+    def collect(names, episodes_per_task, **kw):
+        calls.append((list(names), episodes_per_task, kw))
+        return _stand_in_episodes(names), {n: {"attempts": episodes_per_task, "successes": 1} for n in names}
+
+    args = "sim demos --task lift --task push --episodes 2 --seed 3 --batch-envs 4 --noise 0.002 --no-progress"
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(printed):
+        mp.setattr(sim_demos, "collect", collect)
+        rc = main([*args.split(), "--out", str(out)])
+    return out, rc, printed.getvalue(), calls
+
+
+def test_sim_demos_command_writes_what_collect_returns(stand_in_demos):
+    from mint_jax.sim.demos import read_demos
+
+    out, rc, printed, calls = stand_in_demos
+    assert rc == 0 and calls == [(["lift", "push"], 2, {"seed": 3, "batch_envs": 4, "noise": 0.002, "progress": False})]
+    assert printed == (
+        f"mint: wrote 2 demonstrations (25 steps) to {out / '1.0.0'}; expert successes: lift 1/2, push 1/2\n"
+    )
+    stats = {"lift": {"attempts": 2, "successes": 1}, "push": {"attempts": 2, "successes": 1}}
+    assert json.loads((out / "1.0.0" / "expert_stats.json").read_text()) == stats
+    assert open_dataset(DatasetSpec(str(out))).layout.name == "mint_sim"
+    got = read_demos(out, ["lift", "push"])
+    for ep in _stand_in_episodes(["lift", "push"]):
+        np.testing.assert_array_equal(got[ep.task], ep.action)
+
+
+def test_sim_demos_refuses_an_existing_dataset_before_rolling_out(stand_in_demos, capsys):
+    out = stand_in_demos[0]
     before = {f.name: f.stat().st_mtime_ns for f in (out / "1.0.0").iterdir()}
     assert main(["sim", "demos", "--task", "lift", "--episodes", "1", "--out", str(out), "--no-progress"]) == 2
     assert f"{out / '1.0.0'} exists: pass --overwrite to replace it" in _one_error_line(capsys)
@@ -235,15 +271,11 @@ def test_eval_refuses_a_policy_the_sim_cannot_feed(tmp_path, capsys, sim_cfgs):
     assert not (tmp_path / "eval").exists()
 
 
-def test_eval_inject_demos_without_the_task(sim_policy, demos, tmp_path, capsys):
-    out, _ = demos  # lift only
-    assert (
-        _eval(
-            sim_policy, tmp_path / "eval", "--task", "push", "--num-envs", "1", "--inject", "--inject-demos", str(out)
-        )
-        == 2
-    )
-    assert f"{out / '1.0.0'}: no demonstration of task(s) ['push']" in _one_error_line(capsys)
+def test_eval_inject_demos_without_the_task(sim_policy, stand_in_demos, tmp_path, capsys):
+    out = stand_in_demos[0]  # lift and push
+    extra = ["--task", "place", "--num-envs", "1", "--inject", "--inject-demos", str(out)]
+    assert _eval(sim_policy, tmp_path / "eval", *extra) == 2
+    assert f"{out / '1.0.0'}: no demonstration of task(s) ['place']" in _one_error_line(capsys)
     assert not (tmp_path / "eval").exists()
 
 
