@@ -1,9 +1,13 @@
 """Suite-wide pytest hooks.
 
-`make test` runs the suite on two pytest-xdist workers, one file per unit (`--dist loadfile`); with
-`--no-loadscope-reorder` files are handed out in collection order (xdist otherwise puts the files with
-the most tests first), so the few that take minutes (multi-process training, the quickstart) go first
-and the short ones fill in around them. Serial runs are unaffected apart from the order.
+Two tiers: `make test` runs `-m "not slow"` (the fast tier, every module, <= 10 min on 2 cores); `make test-all`
+(CI) runs everything. `SLOW` below is the slow tier, with each test's measured time; every test has a time
+limit (pyproject's pytest-timeout `timeout`, the slow ones 3x their time). Under `MINT_REQUIRE_FIXTURES=1`
+(CI) any skip is a failure (the hooks at the end).
+
+Both run on two pytest-xdist workers, one file per unit (`--dist loadfile`); with `--no-loadscope-reorder`
+files are handed out in collection order (xdist otherwise puts the files with the most tests first), so the
+files with slow tests go first and the short ones fill in around them.
 
 Much of the suite's time is XLA compiling the same programs again in separate processes: a run killed
 and resumed, 1 process against 2, a second quickstart. One JAX persistent compilation cache per pytest
@@ -19,9 +23,22 @@ import tempfile
 
 import pytest
 
-# the slowest files on the 2-core CI machine (README "Tests"): 1.5-17 minutes each beside the other worker
-LONG_FIRST = ("test_quickstart.py", "test_multihost_train.py", "test_exact_resume.py", "test_mint4b_sharded.py",
-              "test_sim.py", "test_train_resilience.py", "test_policy_train.py", "test_tokenizer_train.py")
+# The slow tier: `make test-all` (CI) runs it, `make test` does not. Only tests that cannot be made cheap: whole
+# runs end to end, several processes, minutes of MJX compilation. Seconds measured on the 2-core CI-class machine
+# beside the other xdist worker (README "Tests"); each gets a time limit of 3x that (at least 10 min), and the
+# files holding them run first so the short ones fill in around them.
+SLOW = {
+    "test_quickstart.py::test_quickstart_dummy_end_to_end": 1020,
+    "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 440,
+    "test_multihost_train.py::test_sdat_dummy_two_processes_match_one": 300,
+    "test_mint4b_sharded.py::test_mint_train_policy_fsdp_equals_data_parallel": 180,
+    "test_exact_resume.py::test_sdat_dummy_killed_and_resumed_is_bit_exact": 135,
+    "test_exact_resume.py::test_mint30m_dummy_killed_and_resumed_is_bit_exact": 120,
+    "test_sim.py::test_warp_backend_matches_mujoco_c_and_runs_the_evaluator": 105,
+    "test_sim.py::test_dart_noise_perturbs_the_states_not_the_labels": 105,
+    "test_sim.py::test_experts_solve_every_task": 80,
+    "test_sim.py::test_demos_round_trip_through_the_data_layer": 80,
+}
 
 _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
 _made_cache = None
@@ -54,9 +71,25 @@ def pytest_unconfigure(config):
         shutil.rmtree(_made_cache, ignore_errors=True)
 
 
+def _slow_seconds(item) -> int | None:
+    key = f"{item.path.name}::{item.originalname}"
+    if key in SLOW:
+        return SLOW[key]
+    return 300 if item.get_closest_marker("slow") else None  # marked in its file
+
+
 def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONG_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable: file order kept otherwise
+    file_seconds: dict[str, int] = {}
+    for item in items:
+        secs = _slow_seconds(item)
+        if secs is not None:
+            item.add_marker(pytest.mark.slow)
+            if not item.get_closest_marker("timeout"):
+                item.add_marker(pytest.mark.timeout(max(600, 3 * secs)))
+            file_seconds[item.path.name] = file_seconds.get(item.path.name, 0) + secs
+    # the files with the most slow seconds first (`--dist loadfile --no-loadscope-reorder` keeps this order)
+    rank = {name: i for i, name in enumerate(sorted(file_seconds, key=lambda f: -file_seconds[f]))}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: file order kept otherwise
 
 
 def _required() -> bool:
