@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The MJX rollout GPU measurements of issue 5 (benchmarks/mjx_rollout.py) in stages that each fit a
 # 10-minute device call. mujoco, mujoco-mjx, brax and the Panda assets are not on the device image:
-# with a `.whl/` folder of py3.12 wheels (README "Benchmarks" says which) they are installed first.
+# with a `.whl/` folder of py3.12 wheels (benchmarks/README.md says which) they are installed first.
 # Results go to $OUT (or ./gpu_out); the benchmark also writes its partial JSON to the log as it goes.
 #
 #   bash benchmarks/gpu_mjx.sh a   # 4,096 envs: physics on the scene uncapped and with max_contact_points 12;

@@ -14,6 +14,8 @@ compiled program steps any mix of them.
 
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -35,9 +37,13 @@ CONSTRAINTS_PER_ENV = 160
 
 def _require_warp():
     try:
-        import warp  # noqa: F401
+        import warp
     except ImportError as e:
         raise ImportError("TabletopEnv(impl='warp') needs warp-lang: pip install 'mint_jax[warp]'") from e
+    # Warp prints its start-up banner and one line per kernel module to stdout (a benchmark's JSON went
+    # after 200 such lines); MINT_WARP_VERBOSE=1 keeps them
+    if not os.environ.get("MINT_WARP_VERBOSE"):
+        warp.config.log_level = warp.LOG_WARNING
 
 
 class TabletopEnv(Env):
