@@ -12,6 +12,10 @@ Modes (formulas are openpi's, so values match its `Normalize`/`Unnormalize` bit 
     mean_std   (x - mean) / (std + 1e-6)
     quantile   (x - q01) / (q99 - q01 + 1e-6) * 2 - 1      (optionally clipped to [-1, 1])
 Binary gripper dims (`binary_dims`) are never normalised.
+
+`Normalizer` bundles what a checkpoint records (statistics, mode, clip flag) with the action's binary
+dims: `Normalizer.from_asset(assets["norm_stats"])` maps state and actions between dataset units and
+model units, for the policy's API, the MJX evaluator (`xp=jnp`, inside jit) and a policy server.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import tempfile
 
 import numpy as np
 
+from mint_jax.data.standardize import GRIPPER_DIMS
 from mint_jax.errors import DataError
 
 MODES = ("none", "mean_std", "quantile")
@@ -181,3 +186,61 @@ def stats_from_asset(asset) -> NormStats | None:
     ns = asset["norm_stats"]
     return NormStats(Stats.from_json(ns["actions"], "tokenizer assets"),
                      Stats.from_json(ns["state"], "tokenizer assets"), asset.get("metadata", {}))
+
+
+@dataclasses.dataclass(frozen=True)
+class Normalizer:
+    """State and actions between dataset units and model units, as a checkpoint was trained.
+
+    `stats` None (a checkpoint trained without normalisation) maps everything through unchanged.
+    Every method takes `xp`: numpy (the default: the input is converted to float32 first, the state's
+    size is checked) or jax.numpy (traceable inside jit: arrays pass in as they are)."""
+
+    stats: NormStats | None = None
+    mode: str = "none"
+    clip: bool = True                                  # quantile mode: clip normalised values to [-1, 1]
+    action_binary_dims: tuple[int, ...] = GRIPPER_DIMS  # never normalised (the gripper)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise DataError(f"unknown normalisation mode '{self.mode}' (known: {MODES})", key="normalization")
+
+    @staticmethod
+    def from_asset(asset: dict | None) -> Normalizer:
+        """From a checkpoint's `norm_stats` asset (`train/tokenizer.py: norm_stats_asset`); None or {}: identity."""
+        if not asset:
+            return Normalizer()
+        if "normalization" not in asset:
+            raise DataError("norm stats asset lacks the normalisation mode", path="tokenizer assets",
+                            key="normalization")
+        return Normalizer(stats_from_asset(asset), asset["normalization"], asset.get("clip_normalized", True))
+
+    @property
+    def state_dim(self) -> int | None:
+        """The state size the statistics describe (None without statistics)."""
+        return None if self.stats is None else self.stats.state.dim
+
+    def normalize_state(self, state, *, xp=np):
+        """Raw state (..., S) -> model units (no binary dims); None passes through."""
+        if self.stats is None or state is None:
+            return state
+        s = np.asarray(state, np.float32) if xp is np else state
+        d = self.stats.state.dim
+        if s.shape[-1] != d:
+            raise DataError(f"state has {s.shape[-1]} dims, the policy's statistics have {d}")
+        return normalize(s, self.stats.state, self.mode, clip=self.clip, xp=xp)
+
+    def normalize_actions(self, actions, *, xp=np):
+        """Actions (..., A) in dataset units -> model units (the binary dims kept)."""
+        a = np.asarray(actions, np.float32) if xp is np else actions
+        if self.stats is None:
+            return a
+        return normalize(a, self.stats.actions, self.mode, binary_dims=self.action_binary_dims, clip=self.clip,
+                         xp=xp)
+
+    def unnormalize_actions(self, actions, *, xp=np):
+        """Actions (..., A) in model units -> dataset units (numpy without statistics: dtype kept)."""
+        if self.stats is None:
+            return np.asarray(actions) if xp is np else actions
+        a = np.asarray(actions, np.float32) if xp is np else actions
+        return unnormalize(a, self.stats.actions, self.mode, binary_dims=self.action_binary_dims, xp=xp)
