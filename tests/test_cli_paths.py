@@ -1,8 +1,9 @@
 """Command paths the other files leave out: `mint data inspect` on the fixtures, unknown splits and bad
-slices, fewer episodes than hosts, `mint sim demos` as a command (one lift episode, in a subprocess:
-MJX on CPU needs its XLA flag before jax is imported) and what it refuses, and the checks of
-`mint eval mjx` before any rollout (checkpoint, policy kind, tasks, env counts, injection demos) on
-stand-in checkpoints (`tests/checkpoints.py`), plus how `EvalConfig` shares episodes over the envs."""
+slices, fewer episodes than hosts; `mint sim demos` as a command (one lift episode in a subprocess, as MJX
+on CPU needs its XLA flag before jax is imported: slow tier; and in this process with the rollouts stood
+in) and what it refuses; the checks of `mint eval mjx` before any rollout (checkpoint, policy kind,
+tasks, env counts, injection demos) on stand-in checkpoints (`tests/checkpoints.py`); how `EvalConfig`
+shares episodes over the envs."""
 
 import contextlib
 import dataclasses
@@ -120,6 +121,7 @@ def test_fewer_episodes_than_hosts(split):
 
 
 # ------------------------------------------------------------------ mint sim demos
+@pytest.mark.slow  # MJX compiles (~45 s CPU; 88 s beside other jobs); the in-process test below is the fast one
 def test_sim_demos_command(tmp_path):
     """A real tiny run: one lift episode, collected in MJX and written as RLDS."""
     from mint_jax.sim.demos import read_demos

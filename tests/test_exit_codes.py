@@ -1,8 +1,9 @@
 """Exit codes of `mint` (the table in `mint_jax/errors.py`), each reached through `mint_jax.cli.main` in
 this process: 0 success and a closed pipe; an unexpected exception propagates (Python exits 1 with its
 traceback); 2 every `MintError` subclass in the package and argparse's usage errors, as one `mint: error:`
-line; 130 a real Ctrl-C (SIGINT) during `mint train tokenizer`, which keeps a checkpoint of the last
-finished step that `--resume` continues, and that `--resume` with a changed tokenizer config refuses."""
+line; 130 Ctrl-C. What Ctrl-C keeps: the step loop checkpoints the last finished step (fast, a counter
+state), and a real SIGINT during `mint train tokenizer` (slow tier: one compile) exits 130 with a
+checkpoint that `--resume` continues, and that `--resume` with a changed tokenizer config refuses."""
 
 import ast
 import contextlib
@@ -182,7 +183,76 @@ def test_config_error_from_a_real_command(tmp_path, capsys):
     assert "'sdat_dumy'" in err and "sdat_dummy" in err and err.count("\n") == 1
 
 
-# ------------------------------------------------------------------ Ctrl-C on a real training run
+# ------------------------------------------------------------------ Ctrl-C in the step loop (fast)
+class _Log:
+    """The logger's part in `run_loop`: SIGINT (Ctrl-C) arrives while step `at`'s metrics are logged."""
+
+    def __init__(self, at=None):
+        self.at = at
+
+    def step(self, i, metrics, batch_size):
+        if i == self.at:
+            signal.raise_signal(signal.SIGINT)
+        return {"total": float(metrics)}
+
+
+def _loop(log, saves, *, batches=None, save=None):
+    """`run_loop` over a counter state (10 steps, a checkpoint every 2) under Python's default SIGINT
+    handler; `saves` gets (state, step, wait) of every checkpoint."""
+    from mint_jax.train.common import run_loop
+
+    def record(state, step, wait=False):
+        saves.append((state, step, wait))
+        return step
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        run_loop(
+            0,
+            lambda st, b: (st + 1, b, 1),
+            iter(range(100)) if batches is None else batches,
+            start=0,
+            steps=10,
+            log=log,
+            checkpoint_every=2,
+            on_nonfinite="stop",
+            save=save or record,
+        )
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def test_ctrl_c_checkpoints_the_last_finished_step():
+    saves = []
+    with pytest.raises(KeyboardInterrupt):
+        _loop(_Log(at=3), saves)
+    # the periodic save of step 2, then step 3's state (finished when the signal came), waited for
+    assert saves == [(2, 2, False), (3, 3, True)]
+
+
+def test_ctrl_c_saves_nothing_twice_or_unfinished(capsys):
+    def batches(n):  # Ctrl-C while waiting for batch n + 1
+        yield from range(n)
+        raise KeyboardInterrupt
+
+    saves = []
+    with pytest.raises(KeyboardInterrupt):
+        _loop(_Log(), saves, batches=batches(4))
+    assert saves == [(2, 2, False), (4, 4, False)]  # step 4 was already checkpointed: not again
+    saves.clear()
+    with pytest.raises(KeyboardInterrupt):
+        _loop(_Log(), saves, batches=batches(0))
+    assert saves == []  # no step finished: nothing to keep
+
+    def failing(st, step, wait=False):
+        raise RuntimeError("donated buffer")
+
+    with pytest.raises(KeyboardInterrupt):  # a save that fails does not hide the interrupt
+        _loop(_Log(at=1), saves, save=failing)
+    assert "could not save the interrupted state (RuntimeError: donated buffer)" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ Ctrl-C on a real training run (slow tier)
 INTERRUPT_AT = 3
 
 
@@ -241,6 +311,7 @@ def interrupted(tmp_path_factory):
     return wd, rc, out
 
 
+@pytest.mark.slow  # one sdat_dummy compile (~45 s CPU, 108 s beside other jobs), shared by 3 tests
 def test_ctrl_c_exits_130_and_keeps_a_checkpoint(interrupted):
     from mint_jax.tokenizer.checkpoint import load_tokenizer
 
@@ -253,6 +324,7 @@ def test_ctrl_c_exits_130_and_keeps_a_checkpoint(interrupted):
     assert (wd / "data_state" / str(INTERRUPT_AT)).is_dir()  # the data position went with it
 
 
+@pytest.mark.slow  # one sdat_dummy compile (~45 s CPU, 108 s beside other jobs), shared by 3 tests
 def test_resume_with_a_changed_config_is_refused(interrupted):
     wd, _, _ = interrupted
     before = (_steps(wd), (wd / "config.json").read_text())
@@ -265,6 +337,7 @@ def test_resume_with_a_changed_config_is_refused(interrupted):
     assert (_steps(wd), (wd / "config.json").read_text()) == before  # nothing trained or rewritten
 
 
+@pytest.mark.slow  # one sdat_dummy compile (~45 s CPU, 108 s beside other jobs), shared by 3 tests
 def test_resume_after_ctrl_c_continues(interrupted):
     wd, _, _ = interrupted
     rc, out = _train(wd, "--resume", "--steps", str(INTERRUPT_AT + 1))

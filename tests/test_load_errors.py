@@ -285,6 +285,22 @@ def test_policy_resume_with_a_changed_config(tok, tmp_path, capsys):
     assert (wd / "config.json").read_text() == config and list((wd / "checkpoints").iterdir()) == []
 
 
+def test_tokenizer_resume_with_a_changed_config(tmp_path, capsys):
+    """The same for `mint train tokenizer`: the run's config.json has the other codebook mode."""
+    wd = tmp_path / "run"
+    (wd / "checkpoints").mkdir(parents=True)
+    cfg = tokenizer_preset("sdat_dummy", data_root=_root())
+    other = {"paper": "reference", "reference": "paper"}[cfg.sdat.codebook_mode]
+    old = cfg.replace(sdat=dataclasses.replace(cfg.sdat, codebook_mode=other))
+    config = json.dumps({**old.to_dict(), "resumed_from_step": None}, indent=2)
+    (wd / "config.json").write_text(config)
+    argv = ["train", "tokenizer", "--config", "sdat_dummy", "--workdir", str(wd), "--data-root", _root()]
+    assert main([*argv, "--resume", "--steps", "2", "--no-progress"]) == 2
+    line = _one_error_line(capsys)
+    assert f"--resume: the tokenizer config differs from the run in {wd} in ['codebook_mode']" in line
+    assert (wd / "config.json").read_text() == config and list((wd / "checkpoints").iterdir()) == []
+
+
 # ------------------------------------------------------------------ norm_stats.json
 GOOD = {"mean": [0.0, 0.0], "std": [1.0, 1.0], "q01": [-1.0, -1.0], "q99": [1.0, 1.0]}
 
