@@ -93,13 +93,17 @@ def log(*a):
 # Per dataset: the train-shard glob, the action/state sizes and the camera -> flattened key map.
 BASELINE_LAYOUTS = {
     "bridge": dict(
-        shards="*-train.tfrecord-*", state_dim=7,
+        shards="*-train.tfrecord-*",
+        state_dim=7,
         cameras={"primary": "steps/observation/image_0", "wrist": "steps/observation/image_3"},
-        gripper="bridge"),
+        gripper="bridge",
+    ),
     "libero": dict(
-        shards="*-train.tfrecord-*", state_dim=8,
+        shards="*-train.tfrecord-*",
+        state_dim=8,
         cameras={"primary": "steps/observation/image", "wrist": "steps/observation/wrist_image"},
-        gripper="libero"),
+        gripper="libero",
+    ),
 }
 
 
@@ -120,12 +124,20 @@ def _binarize_next_definite(g):
     # number of definite values at or after t, counted from the end
     at_or_after = tf.cumsum(tf.cast(definite, tf.int64), reverse=True)
     k = tf.clip_by_value(n_def - at_or_after, 0, tf.maximum(n_def - 1, 0))
-    return tf.cond(n_def > 0, lambda: tf.where(definite, hard, tf.gather(hard, tf.gather(d_idx, k))),
-                   lambda: hard)
+    return tf.cond(n_def > 0, lambda: tf.where(definite, hard, tf.gather(hard, tf.gather(d_idx, k))), lambda: hard)
 
 
-def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int,
-                  shuffle: bool = True, repeat: bool = True, ids: bool = True) -> tf.data.Dataset:
+def make_baseline(
+    name: str,
+    path: str,
+    stats,
+    *,
+    decoded: bool,
+    batch_size: int,
+    shuffle: bool = True,
+    repeat: bool = True,
+    ids: bool = True,
+) -> tf.data.Dataset:
     """`ids=False` is the minimal variant: no dataset / episode_id / step / episode_length fields."""
     lay = BASELINE_LAYOUTS[name]
     version_dir = _version_dir(path)
@@ -193,8 +205,7 @@ def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int
         return {**frame, "images": images, "image_masks": masks}
 
     def read(path, fname):  # records with their file name and index in the file
-        return tf.data.TFRecordDataset(path).scan(
-            tf.constant(0, tf.int64), lambda i, r: (i + 1, (fname, i, r)))
+        return tf.data.TFRecordDataset(path).scan(tf.constant(0, tf.int64), lambda i, r: (i + 1, (fname, i, r)))
 
     names = [pathlib.Path(f).name for f in files]
     ds = tf.data.Dataset.from_tensor_slices((files, names))
@@ -202,8 +213,7 @@ def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int
         ds = ds.shuffle(len(files), reshuffle_each_iteration=True)
     if repeat:
         ds = ds.repeat()
-    ds = ds.interleave(read, cycle_length=len(files), block_length=1,
-                       num_parallel_calls=tf.data.AUTOTUNE)
+    ds = ds.interleave(read, cycle_length=len(files), block_length=1, num_parallel_calls=tf.data.AUTOTUNE)
     ds = ds.map(to_frames, num_parallel_calls=tf.data.AUTOTUNE).unbatch()
     if shuffle:
         ds = ds.shuffle(SHUFFLE_BUFFER)
@@ -215,25 +225,41 @@ def make_baseline(name: str, path: str, stats, *, decoded: bool, batch_size: int
 
 # ----------------------------------------------------------------------------- mint
 
-def mint_config(path: str, *, decoded: bool, batch_size: int, shuffle: bool = True,
-                repeat: bool = True) -> DataConfig:
-    return DataConfig(datasets=(DatasetSpec(path=path),), horizon=HORIZON, batch_size=batch_size,
-                      normalization="quantile", short_episodes="pad", actions_only=not decoded,
-                      cameras=CAMERAS, image_size=IMAGE_SIZE, shuffle=shuffle, repeat=repeat,
-                      shuffle_buffer=SHUFFLE_BUFFER)
+
+def mint_config(path: str, *, decoded: bool, batch_size: int, shuffle: bool = True, repeat: bool = True) -> DataConfig:
+    return DataConfig(
+        datasets=(DatasetSpec(path=path),),
+        horizon=HORIZON,
+        batch_size=batch_size,
+        normalization="quantile",
+        short_episodes="pad",
+        actions_only=not decoded,
+        cameras=CAMERAS,
+        image_size=IMAGE_SIZE,
+        shuffle=shuffle,
+        repeat=repeat,
+        shuffle_buffer=SHUFFLE_BUFFER,
+    )
 
 
 # ----------------------------------------------------------------------------- checks + timing
 
+
 def check_same_frames(name, path, stats, decoded) -> bool:
     """Unshuffled, one pass: the baseline's frames equal mint's (state, actions, pad, language, images)."""
-    loader = Loader(mint_config(path, decoded=decoded, batch_size=64, shuffle=False, repeat=False),
-                    process_index=0, process_count=1, norm_stats=[stats])
+    loader = Loader(
+        mint_config(path, decoded=decoded, batch_size=64, shuffle=False, repeat=False),
+        process_index=0,
+        process_count=1,
+        norm_stats=[stats],
+    )
     base = make_baseline(name, path, stats, decoded=decoded, batch_size=64, shuffle=False, repeat=False)
     m, b = list(loader), list(base.as_numpy_iterator())
     cat = lambda bs, f: np.concatenate([f(x) for x in bs])  # noqa: E731
-    fields = [lambda x, k=k: x[k] for k in ("state", "actions", "action_is_pad", "language", "dataset",
-                                            "episode_id", "step", "episode_length")]
+    fields = [
+        lambda x, k=k: x[k]
+        for k in ("state", "actions", "action_is_pad", "language", "dataset", "episode_id", "step", "episode_length")
+    ]
     if decoded:
         fields += [lambda x, c=c: x["images"][c] for c in CAMERAS]
         fields += [lambda x, c=c: x["image_masks"][c] for c in CAMERAS]
@@ -288,25 +314,39 @@ def host_info() -> dict:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count()
-    return {"cpu_count": os.cpu_count(), "cpus_usable": usable, "cpu_model": cpu_model,
-            "platform": platform.platform(), "python": platform.python_version(),
-            "loadavg_1m_start": round(os.getloadavg()[0], 2)}
+    return {
+        "cpu_count": os.cpu_count(),
+        "cpus_usable": usable,
+        "cpu_model": cpu_model,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "loadavg_1m_start": round(os.getloadavg()[0], 2),
+    }
 
 
 def main(argv=None) -> int:
     fixtures = pathlib.Path(os.environ.get("MINT_FIXTURES", REPO_ROOT.parent / "shared" / "fixtures"))
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--bridge", default=str(fixtures / "rlds" / "bridge_dataset"))
     p.add_argument("--libero", default=str(fixtures / "rlds" / "libero_10_no_noops"))
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--quick", action="store_true", help="fewer batches and rounds (smoke test)")
     p.add_argument("--repeats", type=int, default=None, help="timed rounds per pipeline (default 3; 1 with --quick)")
     p.add_argument("--warmup", type=int, default=5, help="untimed batches after building the iterator")
-    p.add_argument("--frames-actions", type=int, default=None,
-                   help="frames timed per round, actions-only (default 160000; 9600 with --quick)")
-    p.add_argument("--frames-decoded", type=int, default=None,
-                   help="frames timed per round, decoded (default 1600; 640 with --quick)")
+    p.add_argument(
+        "--frames-actions",
+        type=int,
+        default=None,
+        help="frames timed per round, actions-only (default 160000; 9600 with --quick)",
+    )
+    p.add_argument(
+        "--frames-decoded",
+        type=int,
+        default=None,
+        help="frames timed per round, decoded (default 1600; 640 with --quick)",
+    )
     p.add_argument("--no-check", action="store_true", help="skip the baseline-equals-mint output check")
     args = p.parse_args(argv)
 
@@ -333,12 +373,19 @@ def main(argv=None) -> int:
             if not args.no_check:
                 check[key] = check_same_frames(name, path, stats[name], decoded)
                 log(f"[check] {key}: outputs match = {check[key]}")
-            loader = Loader(mint_config(path, decoded=decoded, batch_size=bs),
-                            process_index=0, process_count=1, norm_stats=[stats[name]])
+            loader = Loader(
+                mint_config(path, decoded=decoded, batch_size=bs),
+                process_index=0,
+                process_count=1,
+                norm_stats=[stats[name]],
+            )
             base = make_baseline(name, path, stats[name], decoded=decoded, batch_size=bs)
             minimal = make_baseline(name, path, stats[name], decoded=decoded, batch_size=bs, ids=False)
-            makers = {"mint": lambda: iter(loader), "baseline": lambda: base.as_numpy_iterator(),
-                      "baseline_minimal": lambda: minimal.as_numpy_iterator()}
+            makers = {
+                "mint": lambda: iter(loader),
+                "baseline": lambda: base.as_numpy_iterator(),
+                "baseline_minimal": lambda: minimal.as_numpy_iterator(),
+            }
             runs, warm, cpu = ({k: [] for k in makers} for _ in range(3))
             for r in range(repeats):
                 order = list(makers) if r % 2 == 0 else list(makers)[::-1]
@@ -347,21 +394,29 @@ def main(argv=None) -> int:
                     runs[which].append(fps)
                     cpu[which].append(cpu_us)
                     warm[which].append(w)
-                    log(f"[{key}] round {r + 1}/{repeats} {which:16s} {fps:10.1f} frames/s "
-                        f"{cpu_us:8.1f} cpu-us/frame (warm-up {w:.2f}s, {n_batches[mode]} batches)")
+                    log(
+                        f"[{key}] round {r + 1}/{repeats} {which:16s} {fps:10.1f} frames/s "
+                        f"{cpu_us:8.1f} cpu-us/frame (warm-up {w:.2f}s, {n_batches[mode]} batches)"
+                    )
             med = {k: statistics.median(v) for k, v in runs.items()}
             m, b = med["mint"], med["baseline"]
-            case = {"dataset": name, "mode": mode, "ratio": round(m / b, 3),
-                    "ratio_vs_minimal": round(m / med["baseline_minimal"], 3),
-                    "timed_batches": n_batches[mode]}
+            case = {
+                "dataset": name,
+                "mode": mode,
+                "ratio": round(m / b, 3),
+                "ratio_vs_minimal": round(m / med["baseline_minimal"], 3),
+                "timed_batches": n_batches[mode],
+            }
             for k in makers:
                 case[f"{k}_fps"] = round(med[k], 1)
                 case[f"{k}_runs"] = [round(x, 1) for x in runs[k]]
                 case[f"{k}_cpu_us_per_frame"] = round(statistics.median(cpu[k]), 1)
             case["warmup_s"] = {k: round(statistics.median(v), 2) for k, v in warm.items()}
             cases.append(case)
-            log(f"[{key}] mint {m:.1f} / baseline {b:.1f} frames/s -> ratio {m / b:.3f} "
-                f"(vs minimal baseline {m / med['baseline_minimal']:.3f})")
+            log(
+                f"[{key}] mint {m:.1f} / baseline {b:.1f} frames/s -> ratio {m / b:.3f} "
+                f"(vs minimal baseline {m / med['baseline_minimal']:.3f})"
+            )
             del loader, base, minimal, makers
             gc.collect()
 

@@ -61,11 +61,27 @@ def log(*a):
 
 def policy_config(setting: str, quick: bool, dtype: str = "bfloat16", remat: str = "nothing_saveable") -> PolicyConfig:
     n_cam, n_tok, _ = SETTINGS[setting]
-    ctx = ContextConfig(vision="paligemma", cameras=CAMS[:n_cam], image_size=(224, 224), patch=14, text="bytes",
-                        max_text_len=n_tok, state_dim=32)
-    return PolicyConfig(context=ctx, backbone="paligemma", paligemma="dummy" if quick else "pi05",
-                        expert="dummy" if quick else "gemma_300m", scales=(1, 2, 4), codebook_size=512, code_dim=32,
-                        intent="codebook", dtype=dtype, remat=remat)
+    ctx = ContextConfig(
+        vision="paligemma",
+        cameras=CAMS[:n_cam],
+        image_size=(224, 224),
+        patch=14,
+        text="bytes",
+        max_text_len=n_tok,
+        state_dim=32,
+    )
+    return PolicyConfig(
+        context=ctx,
+        backbone="paligemma",
+        paligemma="dummy" if quick else "pi05",
+        expert="dummy" if quick else "gemma_300m",
+        scales=(1, 2, 4),
+        codebook_size=512,
+        code_dim=32,
+        intent="codebook",
+        dtype=dtype,
+        remat=remat,
+    )
 
 
 def observation(cfg: PolicyConfig, setting: str, batch: int, seed: int):
@@ -73,10 +89,12 @@ def observation(cfg: PolicyConfig, setting: str, batch: int, seed: int):
     ctx = cfg.context
     masked = SETTINGS[setting][2]
     vocab = 2048 if cfg.paligemma == "dummy" else 257_152
-    obs = {"images": {c: rng.integers(0, 256, (batch, 224, 224, 3), dtype=np.uint8) for c in ctx.cameras},
-           "image_masks": {c: np.full((batch,), not (masked and i == 2)) for i, c in enumerate(ctx.cameras)},
-           "text_ids": rng.integers(1, vocab, (batch, ctx.max_text_len)).astype(np.int32),
-           "text_mask": np.ones((batch, ctx.max_text_len), bool)}
+    obs = {
+        "images": {c: rng.integers(0, 256, (batch, 224, 224, 3), dtype=np.uint8) for c in ctx.cameras},
+        "image_masks": {c: np.full((batch,), not (masked and i == 2)) for i, c in enumerate(ctx.cameras)},
+        "text_ids": rng.integers(1, vocab, (batch, ctx.max_text_len)).astype(np.int32),
+        "text_mask": np.ones((batch, ctx.max_text_len), bool),
+    }
     return jax.device_put(obs)
 
 
@@ -102,7 +120,7 @@ def matmul_peak(quick: bool) -> float:
     a = jnp.ones((n, n), jnp.bfloat16)
     f = jax.jit(lambda x: x @ x)
     t = timed(f, [(a,)], repeats=5 if quick else 20)
-    return 2 * n ** 3 / t
+    return 2 * n**3 / t
 
 
 def init_params(cfg: PolicyConfig, setting: str):
@@ -134,17 +152,23 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
 
     # the production path: every camera slot in one batched SigLIP call (`PaliGemma.embed_prefix`); and the
     # earlier one call per camera, for the comparison
-    vision = jax.jit(lambda p, o: pgm.apply(p, jnp.concatenate([unit(o, c) for c in cfg.context.cameras]),
-                                            method=PaliGemma.embed_images))
-    vision_per_cam = jax.jit(lambda p, o: [pgm.apply(p, unit(o, c), method=PaliGemma.embed_images)
-                                           for c in cfg.context.cameras])
+    vision = jax.jit(
+        lambda p, o: pgm.apply(
+            p, jnp.concatenate([unit(o, c) for c in cfg.context.cameras]), method=PaliGemma.embed_images
+        )
+    )
+    vision_per_cam = jax.jit(
+        lambda p, o: [pgm.apply(p, unit(o, c), method=PaliGemma.embed_images) for c in cfg.context.cameras]
+    )
     prefix = jax.jit(lambda p, o: decode.prefill_context(policy, p, o))
     ctx0 = policy.apply({"params": params}, obs[0], method=Mint4BPolicy.encode_context)
-    llm_prefix = jax.jit(lambda p, x, v: pgm.apply(p, [x, None], prefix_positions(v), prefix_attention(v),
-                                                   method=PaliGemma.llm_call)[1])
-    total = jax.jit(lambda p, o: decode.generate(policy, sdat, p, o, jax.random.PRNGKey(0), sampling=decode.GREEDY)["actions"])
-    res = {"setting": setting, "params": n, "prefix_tokens": int(ctx0[1].shape[1]),
-           "compile_s": {}, "ms": {}}
+    llm_prefix = jax.jit(
+        lambda p, x, v: pgm.apply(p, [x, None], prefix_positions(v), prefix_attention(v), method=PaliGemma.llm_call)[1]
+    )
+    total = jax.jit(
+        lambda p, o: decode.generate(policy, sdat, p, o, jax.random.PRNGKey(0), sampling=decode.GREEDY)["actions"]
+    )
+    res = {"setting": setting, "params": n, "prefix_tokens": int(ctx0[1].shape[1]), "compile_s": {}, "ms": {}}
     res["compile_s"]["total"] = compile_s(total, full, obs[0])
     res["ms"]["total"] = 1e3 * timed(total, [(full, o) for o in obs], repeats)
     log(f"  [{setting}] total {res['ms']['total']:.2f} ms (compile {res['compile_s']['total']:.0f}s)")
@@ -155,15 +179,23 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
     valid, cond, cache = prefix(full, obs[0])
     x = policy.apply({"params": params}, cond, method=Mint4BPolicy.start_inputs)
     for k in range(cfg.num_scales):
-        xk = policy.apply({"params": params}, k, x if k == 0 else
-                          jnp.zeros((1, cfg.scales[k], x.shape[-1]), x.dtype), method=Mint4BPolicy.embed_scale)
-        step = jax.jit(lambda p, xk, v, c, cache, k=k: jnp.argmax(policy.apply(
-            {"params": p}, k, xk, v, c, cache, method=Mint4BPolicy.decode_scale)[0], -1))
+        xk = policy.apply(
+            {"params": params},
+            k,
+            x if k == 0 else jnp.zeros((1, cfg.scales[k], x.shape[-1]), x.dtype),
+            method=Mint4BPolicy.embed_scale,
+        )
+        step = jax.jit(
+            lambda p, xk, v, c, cache, k=k: jnp.argmax(
+                policy.apply({"params": p}, k, xk, v, c, cache, method=Mint4BPolicy.decode_scale)[0], -1
+            )
+        )
         res["ms"][f"scale_{k + 1}"] = 1e3 * timed(step, [(params, xk, valid, cond, cache)], repeats)
         cache = policy.apply({"params": params}, k, xk, valid, cond, cache, method=Mint4BPolicy.decode_scale)[2]
     log(f"  [{setting}] " + " ".join(f"{k} {v:.2f}" for k, v in res["ms"].items()))
     prefix_flops = fl.siglip_forward_flops(pg.siglip, len(cfg.context.cameras)) + fl.gemma_forward_flops(
-        pg.experts[:1], (res["prefix_tokens"],))
+        pg.experts[:1], (res["prefix_tokens"],)
+    )
     res["prefix_tflops"] = prefix_flops / 1e12
     res["prefix_tflop_per_s"] = prefix_flops / (res["ms"]["prefix"] / 1e3) / 1e12
     return res
@@ -180,12 +212,25 @@ def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, rem
     policy, params, n = init_params(cfg, setting)
     scfg = SDATConfig()
     tok = jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, 16, 7)))["params"]
-    optim = OptimConfig(lr=2.5e-4, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=1.0, schedule="warmup_cosine",
-                        warmup_steps=1000, final_lr_factor=0.01, model_ema=0.0)
+    optim = OptimConfig(
+        lr=2.5e-4,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.01,
+        grad_clip=1.0,
+        schedule="warmup_cosine",
+        warmup_steps=1000,
+        final_lr_factor=0.01,
+        model_ema=0.0,
+    )
     struct = struct_of(params)
     tx = _optimizer(optim, struct)
-    state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": jax.jit(tx.init)(params),
-             "rng": jax.random.PRNGKey(0)}
+    state = {
+        "step": jnp.zeros((), jnp.int32),
+        "params": params,
+        "opt_state": jax.jit(tx.init)(params),
+        "rng": jax.random.PRNGKey(0),
+    }
     step = jax.jit(train_step_fn(cfg, scfg, optim, struct, False), donate_argnums=(0,))
     t_start = time.perf_counter()
     n_cam, n_tok, _ = SETTINGS[setting]
@@ -214,12 +259,23 @@ def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, rem
         t = statistics.median(ts)
         f = fl.train_step_flops(fl.mint4b_forward_flops(pg, n_cam, n_tok, cfg.num_action_tokens, 512, 32, b))
         mem = jax.local_devices()[0].memory_stats() or {}
-        rec = {"batch": b, "remat": remat, "fits": True, "step_s": t, "first_call_s": first, "samples_per_s": b / t,
-               "tokens_per_s": b * (n_cam * 256 + n_tok + cfg.num_action_tokens) / t, "model_tflops": f / 1e12,
-               "mfu_datasheet": fl.mfu(f, t), "peak_bytes": mem.get("peak_bytes_in_use"),
-               "loss": float(m["total"])}
-        log(f"  train [{remat}] batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
-            f"MFU {rec['mfu_datasheet']:.3f}, peak {(rec['peak_bytes'] or 0) / 2**30:.1f} GiB")
+        rec = {
+            "batch": b,
+            "remat": remat,
+            "fits": True,
+            "step_s": t,
+            "first_call_s": first,
+            "samples_per_s": b / t,
+            "tokens_per_s": b * (n_cam * 256 + n_tok + cfg.num_action_tokens) / t,
+            "model_tflops": f / 1e12,
+            "mfu_datasheet": fl.mfu(f, t),
+            "peak_bytes": mem.get("peak_bytes_in_use"),
+            "loss": float(m["total"]),
+        }
+        log(
+            f"  train [{remat}] batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
+            f"MFU {rec['mfu_datasheet']:.3f}, peak {(rec['peak_bytes'] or 0) / 2**30:.1f} GiB"
+        )
         out.append(rec)
         dump()
 
@@ -232,14 +288,25 @@ def main():
     ap.add_argument("--train-batches", default="8,16,32")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--train-budget-s", type=float, default=400.0, help="per remat policy")
-    ap.add_argument("--train-remat", default="nothing_saveable",
-                    help="comma-separated Gemma remat policies to measure (models/gemma.py REMAT_POLICIES)")
+    ap.add_argument(
+        "--train-remat",
+        default="nothing_saveable",
+        help="comma-separated Gemma remat policies to measure (models/gemma.py REMAT_POLICIES)",
+    )
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default=None, help="also write the JSON here after every section (partial results survive a kill)")
+    ap.add_argument(
+        "--out", default=None, help="also write the JSON here after every section (partial results survive a kill)"
+    )
     args = ap.parse_args()
     what = args.what.split(",")
-    res = {"benchmark": "mint4b", "device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
-           "jax": jax.__version__, "python": platform.python_version(), "quick": args.quick}
+    res = {
+        "benchmark": "mint4b",
+        "device": str(jax.devices()[0].device_kind),
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "quick": args.quick,
+    }
 
     def dump():
         for r in res.get("train", []):
@@ -260,8 +327,16 @@ def main():
         batches = [int(b) for b in args.train_batches.split(",")]
         res["train"] = []
         for remat in args.train_remat.split(","):
-            train(args.train_setting, args.quick, batches, 2 if args.quick else 5, args.train_budget_s, remat,
-                  res["train"], dump)
+            train(
+                args.train_setting,
+                args.quick,
+                batches,
+                2 if args.quick else 5,
+                args.train_budget_s,
+                remat,
+                res["train"],
+                dump,
+            )
     dump()
     print(json.dumps(res))
 

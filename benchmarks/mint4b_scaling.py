@@ -65,6 +65,7 @@ def _args(argv=None):
 
 # ----------------------------------------------------------------------------------------------- child side
 
+
 def _child(args) -> dict:
     """One size (or one process of a multi-process run): JSON of the measurement."""
     spec = json.loads(args.child)
@@ -82,9 +83,9 @@ def _child(args) -> dict:
     import dataclasses
 
     from mint4b_sharded import batch_shardings, pieces
-    from mint_jax.configs.policy import get_preset
 
     from mint_jax import sharding as sh
+    from mint_jax.configs.policy import get_preset
     from mint_jax.tokenizer.model import SDAT
     from mint_jax.train import flops as fl
     from mint_jax.train.common import host_to_global
@@ -101,8 +102,14 @@ def _child(args) -> dict:
     kind = devices[0].device_kind
     peak = fl.device_peak(kind)
     flops_frame = fl.policy_train_flops_per_frame(pcfg)
-    out = {"size": n, "processes": jax.process_count(), "device_kind": kind, "platform": devices[0].platform,
-           "per_device_batch": spec["batch"], "runs": []}
+    out = {
+        "size": n,
+        "processes": jax.process_count(),
+        "device_kind": kind,
+        "platform": devices[0].platform,
+        "per_device_batch": spec["batch"],
+        "runs": [],
+    }
     init_fn, step, _, scfg = pieces(pcfg, cfg.optim, n * spec["batch"])
     t0 = time.perf_counter()
     # numpy inputs: the same value in every process (a process-local jax.Array could not enter a global jit)
@@ -112,16 +119,26 @@ def _child(args) -> dict:
     out["params"] = int(sum(x.size for x in jax.tree.leaves(state["params"])))
     tok = jax.device_get(jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, 7)))["params"])
     tok = host_to_global(tok, jax.tree.map(lambda _: sh.replicated(mesh), tok))
-    log(f"[size {n}, process {jax.process_index()}/{jax.process_count()}] {out['params'] / 1e9:.3f}B params, "
-        f"init {out['init_s']:.1f}s")
+    log(
+        f"[size {n}, process {jax.process_index()}/{jax.process_count()}] {out['params'] / 1e9:.3f}B params, "
+        f"init {out['init_s']:.1f}s"
+    )
 
     def global_batch(ab, i):
         # the same global values in every process and for every mesh: each device takes its rows
         r = np.random.default_rng(1000 + i)
-        obs = jax.tree.map(lambda s: (r.integers(0, 256, s.shape) if s.dtype == np.uint8 else
-                                      np.ones(s.shape) if s.dtype == np.bool_ else
-                                      r.integers(1, 200, s.shape) if s.dtype == np.int32 else
-                                      r.normal(size=s.shape)).astype(s.dtype), ab["obs"])
+        obs = jax.tree.map(
+            lambda s: (
+                r.integers(0, 256, s.shape)
+                if s.dtype == np.uint8
+                else np.ones(s.shape)
+                if s.dtype == np.bool_
+                else r.integers(1, 200, s.shape)
+                if s.dtype == np.int32
+                else r.normal(size=s.shape)
+            ).astype(s.dtype),
+            ab["obs"],
+        )
         host = {"obs": obs, "actions": r.uniform(-1, 1, ab["actions"].shape).astype(np.float32)}
         return {"tok": tok, **host_to_global(host, jax.tree.map(lambda _: sh.batch_sharding(mesh), host))}
 
@@ -148,18 +165,26 @@ def _child(args) -> dict:
             break
         t = statistics.median(ts)
         stats = jax.local_devices()[0].memory_stats() or {}
-        rec.update(fits=True, step_s=t, samples_per_s=n * b / t, losses=losses,
-                   peak_bytes_per_device=stats.get("peak_bytes_in_use"),
-                   model_tflops=None if flops_frame is None else n * b * flops_frame / 1e12,
-                   mfu=None if flops_frame is None or peak is None else n * b * flops_frame / t / (n * peak))
-        log(f"[size {n}] per-device batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.2f} samples/s, "
+        rec.update(
+            fits=True,
+            step_s=t,
+            samples_per_s=n * b / t,
+            losses=losses,
+            peak_bytes_per_device=stats.get("peak_bytes_in_use"),
+            model_tflops=None if flops_frame is None else n * b * flops_frame / 1e12,
+            mfu=None if flops_frame is None or peak is None else n * b * flops_frame / t / (n * peak),
+        )
+        log(
+            f"[size {n}] per-device batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.2f} samples/s, "
             f"MFU {rec['mfu'] if rec['mfu'] is None else round(rec['mfu'], 3)}, "
-            f"peak {(rec['peak_bytes_per_device'] or 0) / 2**30:.1f} GiB/device")
+            f"peak {(rec['peak_bytes_per_device'] or 0) / 2**30:.1f} GiB/device"
+        )
         out["runs"].append(rec)
     return out
 
 
 # ---------------------------------------------------------------------------------------------- parent side
+
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -168,8 +193,13 @@ def _free_port() -> int:
 
 
 def _spawn(args, spec: dict, env_extra: dict) -> subprocess.Popen:
-    env = {**os.environ, **env_extra, "PYTHONPATH": os.pathsep.join(
-        [str(REPO_ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))}
+    env = {
+        **os.environ,
+        **env_extra,
+        "PYTHONPATH": os.pathsep.join(
+            [str(REPO_ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])
+        ),
+    }
     cmd = [sys.executable, str(HERE), "--child", json.dumps(spec)]
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
 
@@ -185,15 +215,20 @@ def _collect(procs, timeout_s: float) -> list:
             out.append({"error": f"timed out after {timeout_s:.0f}s"})
             continue
         lines = [ln for ln in stdout.splitlines() if ln.startswith("{")]
-        out.append(json.loads(lines[-1]) if p.returncode == 0 and lines else
-                   {"error": f"child exited with {p.returncode}"})
+        out.append(
+            json.loads(lines[-1]) if p.returncode == 0 and lines else {"error": f"child exited with {p.returncode}"}
+        )
     return out
 
 
 def _local_devices(args) -> tuple[int, str, dict]:
     """(device count, platform, env for children) without initialising jax's backend in this process."""
-    probe = subprocess.run([sys.executable, "-c", "import jax; d = jax.devices(); print(len(d), d[0].platform)"],
-                           capture_output=True, text=True, env={**os.environ, **_cpu_env(args.devices)})
+    probe = subprocess.run(
+        [sys.executable, "-c", "import jax; d = jax.devices(); print(len(d), d[0].platform)"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **_cpu_env(args.devices)},
+    )
     count, platform = probe.stdout.split()
     return int(count), platform, (_cpu_env(args.devices) if platform == "cpu" else {})
 
@@ -216,14 +251,27 @@ def main(argv=None) -> dict:
     sizes = [s for s in (int(x) for x in args.sizes.split(",")) if s <= count]
     search_sizes = {int(x) for x in args.search_sizes.split(",") if x}
     search = [int(x) for x in args.search_batches.split(",") if x]
-    log(f"mint4b_scaling: {config} on {count} {platform} device(s); sizes {sizes}, "
-        f"per-device batch {args.per_device_batch}")
-    res = {"benchmark": "mint4b_scaling", "config": config, "platform": platform, "local_devices": count,
-           "per_device_batch": args.per_device_batch, "sizes": {}}
+    log(
+        f"mint4b_scaling: {config} on {count} {platform} device(s); sizes {sizes}, "
+        f"per-device batch {args.per_device_batch}"
+    )
+    res = {
+        "benchmark": "mint4b_scaling",
+        "config": config,
+        "platform": platform,
+        "local_devices": count,
+        "per_device_batch": args.per_device_batch,
+        "sizes": {},
+    }
     for n in sizes:
-        spec = {"config": config, "size": n, "batch": args.per_device_batch, "repeats": args.repeats,
-                "remat": args.remat, "search": [b for b in search if b > args.per_device_batch] if n in search_sizes
-                else []}
+        spec = {
+            "config": config,
+            "size": n,
+            "batch": args.per_device_batch,
+            "repeats": args.repeats,
+            "remat": args.remat,
+            "search": [b for b in search if b > args.per_device_batch] if n in search_sizes else [],
+        }
         [r] = _collect([_spawn(args, spec, env)], args.timeout_s)
         r["searched"] = bool(spec["search"])
         res["sizes"][str(n)] = r
@@ -250,12 +298,22 @@ def main(argv=None) -> dict:
 
 def _multiprocess(args, config: str, n: int, platform: str, single: dict | None) -> dict:
     port = _free_port()
-    spec = {"config": config, "size": n, "batch": args.per_device_batch, "repeats": args.repeats,
-            "remat": args.remat, "processes": n}
+    spec = {
+        "config": config,
+        "size": n,
+        "batch": args.per_device_batch,
+        "repeats": args.repeats,
+        "remat": args.remat,
+        "processes": n,
+    }
     procs = []
     for i in range(n):
-        env = {"MINT_COORDINATOR_ADDRESS": f"127.0.0.1:{port}", "MINT_NUM_PROCESSES": str(n), "MINT_PROCESS_ID": str(i),
-               "NCCL_NVLS_ENABLE": "0"}
+        env = {
+            "MINT_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
+            "MINT_NUM_PROCESSES": str(n),
+            "MINT_PROCESS_ID": str(i),
+            "NCCL_NVLS_ENABLE": "0",
+        }
         if platform == "cpu":  # one fake device per process, whatever the parent's XLA_FLAGS say
             flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f]
             env["XLA_FLAGS"] = " ".join(flags + ["--xla_force_host_platform_device_count=1"])

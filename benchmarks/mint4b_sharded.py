@@ -42,8 +42,9 @@ def _args():
 
 ARGS = _args() if __name__ == "__main__" else None
 if ARGS is not None and "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               f" --xla_force_host_platform_device_count={ARGS.devices}").strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={ARGS.devices}"
+    ).strip()
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
@@ -67,10 +68,22 @@ def pieces(pcfg, optim, batch: int):
     from mint_jax.train.policy import _optimizer, train_step_fn
 
     horizon = 16 if pcfg.code_dim == 32 else 8
-    scfg = SDATConfig(horizon=horizon, codebook_size=pcfg.codebook_size, code_dim=pcfg.code_dim, scales=pcfg.scales,
-                      **({} if horizon == 16 else {"ch": 24, "ch_mult": (1, 2), "num_res_blocks": 1,
-                                                   "layout": ActionLayout.single_arm(gripper_threshold=0.5,
-                                                                                     gripper_values=(0.0, 1.0))}))
+    scfg = SDATConfig(
+        horizon=horizon,
+        codebook_size=pcfg.codebook_size,
+        code_dim=pcfg.code_dim,
+        scales=pcfg.scales,
+        **(
+            {}
+            if horizon == 16
+            else {
+                "ch": 24,
+                "ch_mult": (1, 2),
+                "num_res_blocks": 1,
+                "layout": ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
+            }
+        ),
+    )
     policy = build_policy(pcfg)
     obs1 = dummy_observation(pcfg, 1)
     tf_in = jnp.zeros((1, pcfg.num_action_tokens - pcfg.scales[0], pcfg.code_dim), jnp.float32)
@@ -98,9 +111,8 @@ def batch_shardings(mesh, ab):
 
 
 def compile_check(args) -> dict:
-    from mint_jax.configs.policy import get_preset
-
     from mint_jax import sharding as sh
+    from mint_jax.configs.policy import get_preset
 
     cfg = get_preset(args.config)
     pcfg = cfg.policy
@@ -113,8 +125,10 @@ def compile_check(args) -> dict:
     n_params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(abstract["params"]))
     total = sh.tree_bytes(abstract)
     per_dev = sh.bytes_per_device(abstract, shardings)
-    log(f"{args.config}: {n_params / 1e9:.3f}B params, state {total / 2**30:.1f} GiB total, "
-        f"{per_dev / 2**30:.2f} GiB per device on {dict(mesh.shape)}")
+    log(
+        f"{args.config}: {n_params / 1e9:.3f}B params, state {total / 2**30:.1f} GiB total, "
+        f"{per_dev / 2**30:.2f} GiB per device on {dict(mesh.shape)}"
+    )
     t0 = time.perf_counter()
     with sh.use_mesh(mesh):
         jax.jit(init_fn, in_shardings=sh.replicated(mesh), out_shardings=shardings).lower(key).compile()
@@ -124,19 +138,30 @@ def compile_check(args) -> dict:
     compiled = sh.jit_train_step(step, shardings, batch_shardings(mesh, ab), mesh).lower(abstract, ab).compile()
     t_step = time.perf_counter() - t0
     mem = compiled.memory_analysis()
-    mem = {k: int(getattr(mem, k)) for k in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes",
-                                             "alias_size_in_bytes") if mem is not None and hasattr(mem, k)}
+    mem = {
+        k: int(getattr(mem, k))
+        for k in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes", "alias_size_in_bytes")
+        if mem is not None and hasattr(mem, k)
+    }
     log(f"  train step compiled in {t_step:.0f}s; XLA per-device memory {mem}")
-    return {"config": args.config, "mesh": dict(mesh.shape), "batch": args.batch, "params": n_params,
-            "state_bytes_total": total, "state_bytes_per_device": per_dev, "per_device_over_total": per_dev / total,
-            "xla_memory_per_device": mem, "compile_s": {"init": t_init, "train_step": t_step},
-            "device_kind": jax.devices()[0].device_kind, "jax": jax.__version__}
+    return {
+        "config": args.config,
+        "mesh": dict(mesh.shape),
+        "batch": args.batch,
+        "params": n_params,
+        "state_bytes_total": total,
+        "state_bytes_per_device": per_dev,
+        "per_device_over_total": per_dev / total,
+        "xla_memory_per_device": mem,
+        "compile_s": {"init": t_init, "train_step": t_step},
+        "device_kind": jax.devices()[0].device_kind,
+        "jax": jax.__version__,
+    }
 
 
 def check_losses(args) -> dict:
-    from mint_jax.configs.policy import get_preset
-
     from mint_jax import sharding as sh
+    from mint_jax.configs.policy import get_preset
 
     cfg = get_preset("mint4b_dummy")
     d, f = (int(x) for x in args.mesh.split("x"))
@@ -148,16 +173,26 @@ def check_losses(args) -> dict:
 
     def batch(i):
         r = np.random.default_rng(i)
-        obs = jax.tree.map(lambda s: (r.integers(0, 256, s.shape) if s.dtype == np.uint8 else
-                                      np.ones(s.shape) if s.dtype == np.bool_ else
-                                      r.integers(1, 200, s.shape) if s.dtype == np.int32 else
-                                      r.normal(size=s.shape)).astype(s.dtype), ab["obs"])
+        obs = jax.tree.map(
+            lambda s: (
+                r.integers(0, 256, s.shape)
+                if s.dtype == np.uint8
+                else np.ones(s.shape)
+                if s.dtype == np.bool_
+                else r.integers(1, 200, s.shape)
+                if s.dtype == np.int32
+                else r.normal(size=s.shape)
+            ).astype(s.dtype),
+            ab["obs"],
+        )
         return {"tok": tok, "obs": obs, "actions": r.uniform(-1, 1, ab["actions"].shape).astype(np.float32)}
 
     del rng
     losses = {}
     for name, mesh_shape in (("one_device", (1, 1)), (args.mesh, (d, f))):
-        mesh = sh.make_mesh(data=mesh_shape[0], fsdp=mesh_shape[1], devices=jax.devices()[:mesh_shape[0] * mesh_shape[1]])
+        mesh = sh.make_mesh(
+            data=mesh_shape[0], fsdp=mesh_shape[1], devices=jax.devices()[: mesh_shape[0] * mesh_shape[1]]
+        )
         state, shardings = sh.init_sharded(init_fn, jax.random.PRNGKey(0), mesh=mesh, min_size_mb=0.0)
         fn = sh.jit_train_step(step, shardings, batch_shardings(mesh, ab), mesh)
         out = []

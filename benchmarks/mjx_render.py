@@ -92,8 +92,12 @@ def parse(argv):
     p.add_argument("--gl-shadows", action="store_true", help="also time mujoco_gl with MuJoCo's default flags")
     p.add_argument("--skip", default="", help="comma-separated of gl,raycam,warp")
     p.add_argument("--no-raycam-mjx", action="store_true", help="skip the plain-mjx.ray reference at N=1")
-    p.add_argument("--ray-chunk", type=int, default=None,
-                   help="RayCamera rays per lax.map step (default: 128, smaller for large N)")
+    p.add_argument(
+        "--ray-chunk",
+        type=int,
+        default=None,
+        help="RayCamera rays per lax.map step (default: 128, smaller for large N)",
+    )
     p.add_argument("--repeats", type=int, default=None, help="timed repeats (default 5; 2 quick)")
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--min-time", type=float, default=None, help="seconds per timed repeat (default 0.5; 0.1 quick)")
@@ -121,8 +125,10 @@ def timed(fn, args_, *, warmup: int, repeats: int, min_time: float, label: str) 
         jax.block_until_ready(out)
         runs.append((time.perf_counter() - t0) / n)
     sec = statistics.median(runs)
-    log(f"[{label}] {sec * 1e3:9.3f} ms/call ({n} calls x {repeats} repeats, "
-        f"spread {min(runs) * 1e3:.3f}-{max(runs) * 1e3:.3f} ms)")
+    log(
+        f"[{label}] {sec * 1e3:9.3f} ms/call ({n} calls x {repeats} repeats, "
+        f"spread {min(runs) * 1e3:.3f}-{max(runs) * 1e3:.3f} ms)"
+    )
     return {"sec": sec, "runs_ms": [round(r * 1e3, 4) for r in runs], "calls_per_repeat": n}
 
 
@@ -138,7 +144,7 @@ def scene_states(m, seed: int):
     q[:, :7] += rng.normal(scale=0.05, size=(K_STATES, 7))
     for name in ("cube_a", "cube_b"):
         adr = m.jnt_qposadr[m.body_jntadr[m.body(name).id]]
-        q[:, adr:adr + 2] += rng.uniform(-0.06, 0.06, (K_STATES, 2))
+        q[:, adr : adr + 2] += rng.uniform(-0.06, 0.06, (K_STATES, 2))
     d = mujoco.MjData(m)
     mocap = np.tile(d.mocap_pos[None], (K_STATES, 1, 1)) if m.nmocap else np.zeros((K_STATES, 0, 3))
     mocap[..., :2] += rng.uniform(-0.05, 0.05, mocap[..., :2].shape)
@@ -176,10 +182,20 @@ def bench_gl(args, m, q, mocap, results, skipped, out_of_time):
                 skipped.append(f"{label}: {type(e).__name__}: {str(e)[:300]}")
                 return
             sec = res["sec"] / T
-            results.append({"renderer": "mujoco_gl", "variant": vname, "backend": render.backend(),
-                            "size": [s, s], "envs": 1, "frames_per_call": T,
-                            "frames_per_s": round(1 / sec, 2), "ms_per_frame": round(sec * 1e3, 4),
-                            "setup_s": round(setup, 3), "runs_ms_per_call": res["runs_ms"]})
+            results.append(
+                {
+                    "renderer": "mujoco_gl",
+                    "variant": vname,
+                    "backend": render.backend(),
+                    "size": [s, s],
+                    "envs": 1,
+                    "frames_per_call": T,
+                    "frames_per_s": round(1 / sec, 2),
+                    "ms_per_frame": round(sec * 1e3, 4),
+                    "setup_s": round(setup, 3),
+                    "runs_ms_per_call": res["runs_ms"],
+                }
+            )
 
 
 def bench_raycam(args, m, q, mocap, env_counts, results, skipped, out_of_time, on_cpu):
@@ -208,7 +224,7 @@ def bench_raycam(args, m, q, mocap, env_counts, results, skipped, out_of_time, o
             continue
         cam = RayCamera(m, "front", size, method=method)
         F = int(cam.tri_geom.size)
-        budget = 2 ** 24 if on_cpu else 2 ** 27  # elements of one (rays x envs x 3F) intermediate
+        budget = 2**24 if on_cpu else 2**27  # elements of one (rays x envs x 3F) intermediate
         cam.chunk = chunk = args.ray_chunk or int(max(8, min(128, budget // max(1, n * 3 * F))))
         ds = jax.tree.map(lambda x: x[jnp.arange(n) % len(q)], stacked)
         fn = jax.jit(jax.vmap(cam.render, in_axes=(None, 0)))
@@ -216,18 +232,31 @@ def bench_raycam(args, m, q, mocap, env_counts, results, skipped, out_of_time, o
             t0 = time.perf_counter()
             compiled = fn.lower(mx, ds).compile()
             compile_s = time.perf_counter() - t0
-            res = timed(compiled, (mx, ds), warmup=args.warmup, repeats=args.repeats, min_time=args.min_time,
-                        label=label)
+            res = timed(
+                compiled, (mx, ds), warmup=args.warmup, repeats=args.repeats, min_time=args.min_time, label=label
+            )
         except Exception as e:  # noqa: BLE001 - e.g. out of memory at large N
             log(f"[{label}] failed: {type(e).__name__}: {str(e)[:300]}")
             skipped.append(f"{label}: {type(e).__name__}: {str(e)[:300]}")
             continue
         depth, gid, _ = compiled(mx, ds)
-        results.append({"renderer": "raycam", "method": method, "size": list(size), "envs": n,
-                        "frames_per_s": round(n / res["sec"], 2), "ms_per_frame": round(res["sec"] / n * 1e3, 4),
-                        "ms_per_call": round(res["sec"] * 1e3, 4), "compile_s": round(compile_s, 2),
-                        "chunk": chunk, "triangles": F, "hit_fraction": round(float(jnp.mean(gid >= 0)), 4),
-                        "runs_ms_per_call": res["runs_ms"], "calls_per_repeat": res["calls_per_repeat"]})
+        results.append(
+            {
+                "renderer": "raycam",
+                "method": method,
+                "size": list(size),
+                "envs": n,
+                "frames_per_s": round(n / res["sec"], 2),
+                "ms_per_frame": round(res["sec"] / n * 1e3, 4),
+                "ms_per_call": round(res["sec"] * 1e3, 4),
+                "compile_s": round(compile_s, 2),
+                "chunk": chunk,
+                "triangles": F,
+                "hit_fraction": round(float(jnp.mean(gid >= 0)), 4),
+                "runs_ms_per_call": res["runs_ms"],
+                "calls_per_repeat": res["calls_per_repeat"],
+            }
+        )
 
 
 def bench_warp(args, m, q, mocap, env_counts, results, skipped, out_of_time, extras):
@@ -236,6 +265,7 @@ def bench_warp(args, m, q, mocap, env_counts, results, skipped, out_of_time, ext
 
         warp.config.quiet = True  # its banner and per-kernel lines go to stdout otherwise
         import mujoco.mjx.warp as mjxw
+
         if not mjxw.WARP_INSTALLED:
             raise ImportError("mujoco.mjx.warp.WARP_INSTALLED is False")
     except Exception as e:  # noqa: BLE001
@@ -265,9 +295,16 @@ def bench_warp(args, m, q, mocap, env_counts, results, skipped, out_of_time, ext
 
             ds = jax.jit(lambda i: jax.vmap(mjx.forward, in_axes=(None, 0))(mx, jax.vmap(make)(i)))(jnp.arange(n))
             jax.block_until_ready(ds.qpos)
-            rc = mjx.create_render_context(mjm=m, nworld=n, cam_res=(size[1], size[0]), render_rgb=True,
-                                           render_depth=True, cam_active=["front"], enabled_geom_groups=[0, 1, 2],
-                                           use_shadows=False)
+            rc = mjx.create_render_context(
+                mjm=m,
+                nworld=n,
+                cam_res=(size[1], size[0]),
+                render_rgb=True,
+                render_depth=True,
+                cam_active=["front"],
+                enabled_geom_groups=[0, 1, 2],
+                use_shadows=False,
+            )
             setup_s = time.perf_counter() - t0
 
             rcp = rc.pytree()
@@ -282,17 +319,28 @@ def bench_warp(args, m, q, mocap, env_counts, results, skipped, out_of_time, ext
             t0 = time.perf_counter()
             rgb, _, _ = jax.block_until_ready(step(ds))
             first_s = time.perf_counter() - t0
-            res = timed(lambda: step(ds)[0], (), warmup=args.warmup, repeats=args.repeats, min_time=args.min_time,
-                        label=label)
+            res = timed(
+                lambda: step(ds)[0], (), warmup=args.warmup, repeats=args.repeats, min_time=args.min_time, label=label
+            )
         except Exception as e:  # noqa: BLE001
             log(f"[{label}] failed: {type(e).__name__}: {str(e)[:300]}")
             skipped.append(f"{label}: {type(e).__name__}: {str(e)[:300]}")
             continue
-        results.append({"renderer": "warp", "size": list(size), "envs": n,
-                        "frames_per_s": round(n / res["sec"], 2), "ms_per_frame": round(res["sec"] / n * 1e3, 4),
-                        "ms_per_call": round(res["sec"] * 1e3, 4), "compile_s": round(first_s, 2),
-                        "setup_s": round(setup_s, 2), "mean_rgb": round(float(np.asarray(rgb).mean()), 2),
-                        "runs_ms_per_call": res["runs_ms"], "calls_per_repeat": res["calls_per_repeat"]})
+        results.append(
+            {
+                "renderer": "warp",
+                "size": list(size),
+                "envs": n,
+                "frames_per_s": round(n / res["sec"], 2),
+                "ms_per_frame": round(res["sec"] / n * 1e3, 4),
+                "ms_per_call": round(res["sec"] * 1e3, 4),
+                "compile_s": round(first_s, 2),
+                "setup_s": round(setup_s, 2),
+                "mean_rgb": round(float(np.asarray(rgb).mean()), 2),
+                "runs_ms_per_call": res["runs_ms"],
+                "calls_per_repeat": res["calls_per_repeat"],
+            }
+        )
 
 
 def main(argv=None) -> int:
@@ -322,8 +370,10 @@ def run(args) -> dict:
 
     dev = jax.devices()[0]
     on_cpu = dev.platform == "cpu"
-    log(f"[setup] {dev.platform} {dev.device_kind}; jax {jax.__version__}; mujoco {mujoco.__version__}; "
-        f"envs {env_counts}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    log(
+        f"[setup] {dev.platform} {dev.device_kind}; jax {jax.__version__}; mujoco {mujoco.__version__}; "
+        f"envs {env_counts}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}"
+    )
     m = scene.build_model()
     q, mocap = scene_states(m, args.seed)
 
@@ -351,15 +401,27 @@ def run(args) -> dict:
         pass
     result = {
         "benchmark": "mjx_render",
-        "device": dev.device_kind, "platform": dev.platform, "device_count": jax.device_count(),
-        "cpu": cpu_name, "cpu_count": os.cpu_count(),
-        "jax_version": jax.__version__, "jaxlib_version": version("jaxlib"), "mujoco_version": mujoco.__version__,
-        "mujoco_mjx_version": version("mujoco-mjx"), "python": platform.python_version(),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""), "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "device": dev.device_kind,
+        "platform": dev.platform,
+        "device_count": jax.device_count(),
+        "cpu": cpu_name,
+        "cpu_count": os.cpu_count(),
+        "jax_version": jax.__version__,
+        "jaxlib_version": version("jaxlib"),
+        "mujoco_version": mujoco.__version__,
+        "mujoco_mjx_version": version("mujoco-mjx"),
+        "python": platform.python_version(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "scene": {"nq": m.nq, "ngeom": m.ngeom, "nmeshface": int(m.nmeshface), "camera": "front", "states": K_STATES},
-        "timing": {"repeats": args.repeats, "warmup": args.warmup, "min_time_s": args.min_time,
-                   "statistic": "median over repeats of (elapsed / calls) after block_until_ready"},
-        "quick": args.quick, "full": args.full,
+        "timing": {
+            "repeats": args.repeats,
+            "warmup": args.warmup,
+            "min_time_s": args.min_time,
+            "statistic": "median over repeats of (elapsed / calls) after block_until_ready",
+        },
+        "quick": args.quick,
+        "full": args.full,
         "results": results,
         "skipped": skipped,
         **extras,

@@ -106,8 +106,7 @@ def physics(env, n: int, segment: int, repeats: int):
 
     fn = jax.jit(seg, donate_argnums=0)
     tid = jnp.arange(n, dtype=jnp.int32) % len(env.tasks)
-    s = jax.device_put(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n), tid),
-                       jax.devices()[0])
+    s = jax.device_put(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n), tid), jax.devices()[0])
     first, sec, _ = timed(fn, s, repeats)
     return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": n * segment / sec}
 
@@ -115,13 +114,23 @@ def physics(env, n: int, segment: int, repeats: int):
 def with_policy(policy, env, n: int, segment: int, repeats: int, replan_every: int):
     from mint_jax.eval.mjx import EvalConfig, Evaluator
 
-    cfg = EvalConfig(num_envs=n, env_batch=n, episodes_per_task=max(1, n // 4), segment=segment, record_envs=1,
-                     replan_every=replan_every)
+    cfg = EvalConfig(
+        num_envs=n,
+        env_batch=n,
+        episodes_per_task=max(1, n // 4),
+        segment=segment,
+        record_envs=1,
+        replan_every=replan_every,
+    )
     ev = Evaluator(policy, cfg, env=env)
     first, sec, _ = timed(ev.segment, ev.init_carry(0), repeats)
     steps = n * cfg.steps_per_call
-    return {"compile_and_first_s": round(first, 2), "s_per_call": sec, "env_steps_per_s": steps / sec,
-            "policy_calls_per_s": steps / replan_every / sec}
+    return {
+        "compile_and_first_s": round(first, 2),
+        "s_per_call": sec,
+        "env_steps_per_s": steps / sec,
+        "policy_calls_per_s": steps / replan_every / sec,
+    }
 
 
 def policy_parts(policy, n: int, repeats: int):
@@ -145,7 +154,10 @@ def policy_parts(policy, n: int, repeats: int):
     fhat = dec(params, ctx)["fhat"]
     tp = {"params": params["tokenizer"]}
     progs = {
-        "generate": (jax.jit(lambda p, o: decode.generate(model, sdat, p, o, rng, sampling=g)["actions"]), (params, obs)),
+        "generate": (
+            jax.jit(lambda p, o: decode.generate(model, sdat, p, o, rng, sampling=g)["actions"]),
+            (params, obs),
+        ),
         "context_prefill": (jax.jit(lambda p, o: decode.prefill_context(model, p, o)[2]), (params, obs)),
         "scales_and_sdat": (jax.jit(lambda p, c: dec(p, c)["actions"]), (params, ctx)),
         "sdat_decoder": (jax.jit(lambda t, f: sdat.apply(t, f, method=SDAT.decode_latent)), (tp, fhat)),
@@ -167,12 +179,21 @@ def caps_env(spec: str, impl: str = "jax", max_envs: int = 8192):
     p, g = (-1, -1) if spec == "none" else (tuple(int(x) for x in spec.split(":")) + (-1,))[:2]
     env = sim_env.TabletopEnv(DEFAULT_SUITE, max_contact_points=p, max_geom_pairs=g, impl=impl, max_envs=max_envs)
     if impl == "warp":
-        return env, {"impl": impl, "naconmax": max_envs * sim_env.CONTACTS_PER_ENV,
-                     "njmax": sim_env.CONSTRAINTS_PER_ENV}
+        return env, {
+            "impl": impl,
+            "naconmax": max_envs * sim_env.CONTACTS_PER_ENV,
+            "njmax": sim_env.CONSTRAINTS_PER_ENV,
+        }
     from mujoco import mjx
+
     d = mjx.make_data(env.mjx_model)
-    return env, {"impl": impl, "max_contact_points": p, "max_geom_pairs": g,
-                 "contacts": int(d._impl.contact.dist.shape[0]), "constraint_rows": int(d._impl.efc_J.shape[0])}
+    return env, {
+        "impl": impl,
+        "max_contact_points": p,
+        "max_geom_pairs": g,
+        "contacts": int(d._impl.contact.dist.shape[0]),
+        "constraint_rows": int(d._impl.efc_J.shape[0]),
+    }
 
 
 def mujoco_c(env, seconds: float):
@@ -181,7 +202,7 @@ def mujoco_c(env, seconds: float):
     m = env.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(jax.device_get(env._home))
-    d.ctrl[:control.ARM] = d.qpos[:control.ARM]
+    d.ctrl[: control.ARM] = d.qpos[: control.ARM]
     mujoco.mj_forward(m, d)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
@@ -200,22 +221,43 @@ def main():
     ap.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     ap.add_argument("--skip-policy", action="store_true")
     ap.add_argument("--skip-physics", action="store_true")
-    ap.add_argument("--policy", default="mint30m", choices=("mint30m", "mint30m_sim"),
-                    help="mint30m: MINT-30M with the instruction as context tokens; mint30m_sim: the "
-                         "quickstart's 1M-parameter policy (instruction as FiLM only) and its SDAT")
+    ap.add_argument(
+        "--policy",
+        default="mint30m",
+        choices=("mint30m", "mint30m_sim"),
+        help="mint30m: MINT-30M with the instruction as context tokens; mint30m_sim: the "
+        "quickstart's 1M-parameter policy (instruction as FiLM only) and its SDAT",
+    )
     ap.add_argument("--quick", action="store_true", help="CPU smoke sizes and a tiny policy")
-    ap.add_argument("--mujoco-c-seconds", type=float, default=None, help="MuJoCo C baseline duration (default 5; quick 2)")
-    ap.add_argument("--policy-parts", action="store_true",
-                    help="also time the policy alone at each N: generate, context + prefill, scales, SDAT decoder")
-    ap.add_argument("--contact-caps", default="none",
-                    help="comma-separated MJX collision caps to time the physics with: none | P | P:G "
-                         "(max_contact_points P, max_geom_pairs G), e.g. none,12,12:3")
-    ap.add_argument("--policy-caps", default=None, help="caps of the policy runs (default: the first of --contact-caps)")
-    ap.add_argument("--impl", default="jax", choices=("jax", "warp"),
-                    help="MJX backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang)")
-    ap.add_argument("--replan-every", default="1",
-                    help="comma-separated control steps per policy call in the policy runs (the reference: 4); "
-                         "none: no policy-in-the-loop runs")
+    ap.add_argument(
+        "--mujoco-c-seconds", type=float, default=None, help="MuJoCo C baseline duration (default 5; quick 2)"
+    )
+    ap.add_argument(
+        "--policy-parts",
+        action="store_true",
+        help="also time the policy alone at each N: generate, context + prefill, scales, SDAT decoder",
+    )
+    ap.add_argument(
+        "--contact-caps",
+        default="none",
+        help="comma-separated MJX collision caps to time the physics with: none | P | P:G "
+        "(max_contact_points P, max_geom_pairs G), e.g. none,12,12:3",
+    )
+    ap.add_argument(
+        "--policy-caps", default=None, help="caps of the policy runs (default: the first of --contact-caps)"
+    )
+    ap.add_argument(
+        "--impl",
+        default="jax",
+        choices=("jax", "warp"),
+        help="MJX backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang)",
+    )
+    ap.add_argument(
+        "--replan-every",
+        default="1",
+        help="comma-separated control steps per policy call in the policy runs (the reference: 4); "
+        "none: no policy-in-the-loop runs",
+    )
     args = ap.parse_args()
 
     sizes = [int(x) for x in (args.sizes or ("1,16,64" if args.quick else "1,64,1024,4096,8192")).split(",")]
@@ -225,15 +267,28 @@ def main():
     replans = [] if args.replan_every == "none" else [int(x) for x in args.replan_every.split(",")]
     if args.impl == "warp":
         import warp
+
         warp.config.quiet = True  # its banner goes to stdout, which carries the JSON line
     envs = {v: caps_env(v, args.impl, max(sizes)) for v in dict.fromkeys(variants + [policy_caps])}
     env = envs[policy_caps][0]
     dev = jax.devices()[0]
-    out = {"benchmark": "mjx_rollout", "device": dev.device_kind, "platform": dev.platform,
-           "jax": jax.__version__, "mujoco": mujoco.__version__, "impl": args.impl, "python": platform.python_version(),
-           "segment": segment, "dtype": args.dtype, "policy_preset": args.policy, "substeps_per_env_step": 10, "quick": args.quick,
-           "contact_caps": {v: info for v, (_, info) in envs.items()}, "policy_caps": policy_caps,
-           "replan_every": replans}
+    out = {
+        "benchmark": "mjx_rollout",
+        "device": dev.device_kind,
+        "platform": dev.platform,
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "impl": args.impl,
+        "python": platform.python_version(),
+        "segment": segment,
+        "dtype": args.dtype,
+        "policy_preset": args.policy,
+        "substeps_per_env_step": 10,
+        "quick": args.quick,
+        "contact_caps": {v: info for v, (_, info) in envs.items()},
+        "policy_caps": policy_caps,
+        "replan_every": replans,
+    }
     log(f"[mjx_rollout] {dev.device_kind}: MuJoCo C baseline ...")
     out["mujoco_c"] = mujoco_c(env, args.mujoco_c_seconds or (2.0 if args.quick else 5.0))
     log(f"[mujoco_c] {out['mujoco_c']['env_steps_per_s']:,.0f} env-steps/s")
@@ -247,7 +302,9 @@ def main():
         for v in variants if not args.skip_physics else ():
             try:
                 r = physics(envs[v][0], n, segment, args.repeats)
-                log(f"[physics caps={v} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)")
+                log(
+                    f"[physics caps={v} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)"
+                )
             except Exception as e:  # e.g. out of memory at the largest N: keep the other figures
                 r = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
                 log(f"[physics caps={v} N={n}] failed: {e}")
@@ -257,8 +314,10 @@ def main():
         for k in replans if policy is not None else ():
             try:
                 r = with_policy(policy, env, n, segment, args.repeats, k)
-                log(f"[policy caps={policy_caps} replan={k} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s "
-                    f"(compile {r['compile_and_first_s']} s)")
+                log(
+                    f"[policy caps={policy_caps} replan={k} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s "
+                    f"(compile {r['compile_and_first_s']} s)"
+                )
             except Exception as e:
                 r = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
                 log(f"[policy replan={k} N={n}] failed: {e}")

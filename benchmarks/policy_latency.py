@@ -75,10 +75,13 @@ def observations(cfg: PolicyConfig, batch: int, seed: int):
     words = ["pick", "up", "the", "black", "bowl", "and", "place", "it", "on", "plate", "drawer", "open"]
     prompts = [" ".join(rng.choice(words, 12))[: ctx.max_text_len] for _ in range(batch)]
     ids, mask = encode_texts(prompts, ctx.max_text_len)
-    obs = {"images": {c: rng.integers(0, 256, (batch, h, w, 3), dtype=np.uint8) for c in ctx.cameras},
-           "image_masks": {c: np.ones((batch,), bool) for c in ctx.cameras},
-           "state": rng.normal(size=(batch, ctx.state_dim)).astype(np.float32),
-           "text_ids": ids, "text_mask": mask}
+    obs = {
+        "images": {c: rng.integers(0, 256, (batch, h, w, 3), dtype=np.uint8) for c in ctx.cameras},
+        "image_masks": {c: np.ones((batch,), bool) for c in ctx.cameras},
+        "state": rng.normal(size=(batch, ctx.state_dim)).astype(np.float32),
+        "text_ids": ids,
+        "text_mask": mask,
+    }
     return jax.device_put(obs)
 
 
@@ -141,6 +144,7 @@ def programs(policy, sdat, sampling):
             logits, _, cache = policy.apply(pp, k, x, valid, cond, cache, method=MintPolicy.decode_scale)
             idx = smp.sample_tokens(logits, rng, method=sampling.method, top_k=sampling.top_k)
             return sdat.apply(tp, k, fhat, idx, method=SDAT.accumulate), cache
+
         return fn
 
     progs = {"total": jax.jit(total), "context": jax.jit(context), "scales": jax.jit(scales)}
@@ -187,34 +191,63 @@ def main():
                 ctx_k = (ctxs[0][0], ctxs[0][1], cache)
                 step_inputs[k + 1] = [(params, ctx_k, xk, fhat, r) for r in rngs]
                 fhat, cache = progs[f"scale_{k + 1}"](params, ctx_k, xk, fhat, rngs[0])
-            inputs = {"total": [(params, o, r) for o, r in zip(obs_sets, rngs)],
-                      "context": [(params, o) for o in obs_sets],
-                      "scales": [(params, ctx, r) for ctx, r in zip(ctxs, rngs)]}
+            inputs = {
+                "total": [(params, o, r) for o, r in zip(obs_sets, rngs)],
+                "context": [(params, o) for o in obs_sets],
+                "scales": [(params, ctx, r) for ctx, r in zip(ctxs, rngs)],
+            }
             for k in range(pcfg.num_scales):
                 inputs[f"scale_{k + 1}"] = step_inputs[k + 1]
             for name, fn in progs.items():
                 t0 = time.perf_counter()
                 fn.lower(*inputs[name][0]).compile()
                 compile_s = time.perf_counter() - t0
-                sec, runs = time_calls(fn, inputs[name], repeats=repeats, warmup=args.warmup,
-                                       per_call=(b == 1), min_time=args.min_time)
-                r = {"dtype": dname, "batch": b, "program": name, "ms": round(sec * 1e3, 4),
-                     "chunks_per_s": round(b / sec, 1), "compile_s": round(compile_s, 2),
-                     "spread_ms": [round(min(runs) * 1e3, 4), round(max(runs) * 1e3, 4)],
-                     "statistic": "median single-call latency" if b == 1 else "median time per call, back-to-back"}
+                sec, runs = time_calls(
+                    fn, inputs[name], repeats=repeats, warmup=args.warmup, per_call=(b == 1), min_time=args.min_time
+                )
+                r = {
+                    "dtype": dname,
+                    "batch": b,
+                    "program": name,
+                    "ms": round(sec * 1e3, 4),
+                    "chunks_per_s": round(b / sec, 1),
+                    "compile_s": round(compile_s, 2),
+                    "spread_ms": [round(min(runs) * 1e3, 4), round(max(runs) * 1e3, 4)],
+                    "statistic": "median single-call latency" if b == 1 else "median time per call, back-to-back",
+                }
                 results.append(r)
-                log(f"[{dname} B={b:<4} {name:<8}] {r['ms']:9.3f} ms  {r['chunks_per_s']:>10,.1f} chunks/s  "
-                    f"(compile {compile_s:.1f}s)")
+                log(
+                    f"[{dname} B={b:<4} {name:<8}] {r['ms']:9.3f} ms  {r['chunks_per_s']:>10,.1f} chunks/s  "
+                    f"(compile {compile_s:.1f}s)"
+                )
     head = {}
     for r in results:
         if r["program"] in ("total", "context", "scales"):
             key = f"{r['program']}_{r['dtype']}_B{r['batch']}"
-            head[key + ("_ms" if r["batch"] == 1 else "_chunks_per_s")] = r["ms"] if r["batch"] == 1 else r["chunks_per_s"]
-    print(json.dumps({"benchmark": "policy_latency", "device": dev.device_kind, "platform": dev.platform,
-                      "jax_version": jax.__version__, "python": platform.python_version(), "quick": args.quick,
-                      "config": {"policy": "mint30m_libero" if not args.quick else "quick", **meta,
-                                 "sampling": "top_k 3", "scales": list(pcfg.scales), "sdat": "released (H16, 512x32)"},
-                      "headline": head, "results": results}))
+            head[key + ("_ms" if r["batch"] == 1 else "_chunks_per_s")] = (
+                r["ms"] if r["batch"] == 1 else r["chunks_per_s"]
+            )
+    print(
+        json.dumps(
+            {
+                "benchmark": "policy_latency",
+                "device": dev.device_kind,
+                "platform": dev.platform,
+                "jax_version": jax.__version__,
+                "python": platform.python_version(),
+                "quick": args.quick,
+                "config": {
+                    "policy": "mint30m_libero" if not args.quick else "quick",
+                    **meta,
+                    "sampling": "top_k 3",
+                    "scales": list(pcfg.scales),
+                    "sdat": "released (H16, 512x32)",
+                },
+                "headline": head,
+                "results": results,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

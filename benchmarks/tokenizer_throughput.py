@@ -145,8 +145,9 @@ def cpu_flops_per_chunk(fn, params, x, batch: int, n: int = 64) -> float | None:
     return f / n if f else None
 
 
-def time_program(fn, params, inputs, *, warmup: int, repeats: int, min_time: float, label: str,
-                 cpu_flops: bool = False) -> dict:
+def time_program(
+    fn, params, inputs, *, warmup: int, repeats: int, min_time: float, label: str, cpu_flops: bool = False
+) -> dict:
     """Compile fn(params, x) for inputs[0]'s shapes, then time it; see the module docstring."""
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(params, inputs[0]).compile()
@@ -172,10 +173,19 @@ def time_program(fn, params, inputs, *, warmup: int, repeats: int, min_time: flo
         jax.block_until_ready(out)
         runs.append((time.perf_counter() - t0) / n)
     sec = statistics.median(runs)
-    log(f"[{label}] {sec * 1e3:9.4f} ms/call  (compile {compile_s:5.1f}s, {n} calls x {repeats} repeats, "
-        f"spread {min(runs) * 1e3:.4f}-{max(runs) * 1e3:.4f} ms)")
-    return {"sec": sec, "runs_ms": [round(r * 1e3, 5) for r in runs], "calls_per_repeat": n,
-            "compile_s": round(compile_s, 2), "flops": flops, "backend_flops": backend_flops, "compiled": compiled}
+    log(
+        f"[{label}] {sec * 1e3:9.4f} ms/call  (compile {compile_s:5.1f}s, {n} calls x {repeats} repeats, "
+        f"spread {min(runs) * 1e3:.4f}-{max(runs) * 1e3:.4f} ms)"
+    )
+    return {
+        "sec": sec,
+        "runs_ms": [round(r * 1e3, 5) for r in runs],
+        "calls_per_repeat": n,
+        "compile_s": round(compile_s, 2),
+        "flops": flops,
+        "backend_flops": backend_flops,
+        "compiled": compiled,
+    }
 
 
 def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int = 25) -> dict:
@@ -188,7 +198,9 @@ def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int
     for i in range(calls):
         jax.block_until_ready(fn(params, inputs[i % len(inputs)]))
     jax.profiler.stop_trace()
-    files = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True), key=lambda p: pathlib.Path(p).stat().st_mtime)
+    files = sorted(
+        glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True), key=lambda p: pathlib.Path(p).stat().st_mtime
+    )
     if not files:
         return {"error": "no xplane.pb written"}
     data = ProfileData.from_file(files[-1])
@@ -212,11 +224,19 @@ def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int
         "calls": calls,
         "device_kernel_us_per_call": round(total / calls / 1e3, 2),
         "kernels_per_call": round(sum(n_kernels.values()) / calls, 1),
-        "top_kernels": [{"name": k[:160], "us_per_call": round(v / calls / 1e3, 2), "share": round(v / total, 4),
-                         "launches_per_call": round(n_kernels[k] / calls, 1)}
-                        for k, v in by_name.most_common(top)],
-        "top_hlo_ops": [{"op": k[:160], "us_per_call": round(v / calls / 1e3, 2), "share": round(v / total, 4)}
-                        for k, v in by_op.most_common(top)],
+        "top_kernels": [
+            {
+                "name": k[:160],
+                "us_per_call": round(v / calls / 1e3, 2),
+                "share": round(v / total, 4),
+                "launches_per_call": round(n_kernels[k] / calls, 1),
+            }
+            for k, v in by_name.most_common(top)
+        ],
+        "top_hlo_ops": [
+            {"op": k[:160], "us_per_call": round(v / calls / 1e3, 2), "share": round(v / total, 4)}
+            for k, v in by_op.most_common(top)
+        ],
     }
 
 
@@ -232,10 +252,18 @@ def main(argv=None) -> int:
     p.add_argument("--breakdown", action="store_true", help="time the round trip's pieces at the largest batch")
     p.add_argument("--profile", default=None, metavar="DIR", help="trace the largest-batch round trip into DIR")
     p.add_argument("--detail-dtypes", default="fp32,bf16", help="dtypes that --breakdown / --profile cover")
-    p.add_argument("--budget-s", type=float, default=None,
-                   help="skip the cases still to run once this many seconds have passed (listed in 'skipped')")
-    p.add_argument("--cpu-flops", choices=("auto", "on", "off"), default="auto",
-                   help="count FLOPs on a CPU compile of each program (auto: when the device is not a CPU)")
+    p.add_argument(
+        "--budget-s",
+        type=float,
+        default=None,
+        help="skip the cases still to run once this many seconds have passed (listed in 'skipped')",
+    )
+    p.add_argument(
+        "--cpu-flops",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="count FLOPs on a CPU compile of each program (auto: when the device is not a CPU)",
+    )
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
@@ -259,8 +287,9 @@ def main(argv=None) -> int:
     init_a = jnp.asarray(random_actions(cfg, 2, args.seed))
     params = jax.jit(lambda r, a: SDAT(cfg).init(r, a)["params"])(jax.random.PRNGKey(args.seed), init_a)
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(params))
-    actions = {b: [jax.device_put(random_actions(cfg, b, args.seed + 1 + i)) for i in range(N_INPUT_SETS)]
-               for b in batches}
+    actions = {
+        b: [jax.device_put(random_actions(cfg, b, args.seed + 1 + i)) for i in range(N_INPUT_SETS)] for b in batches
+    }
 
     results, skipped, encoders, extras, roundtrips = [], [], {}, {}, {}
     big = max(batches)
@@ -283,21 +312,36 @@ def main(argv=None) -> int:
                     inputs = [enc(params, a) for a in actions[b]]
                 else:
                     inputs = actions[b]
-                r = time_program(getattr(progs, mode), params, inputs, warmup=args.warmup, repeats=repeats,
-                                 min_time=min_time, label=f"{mode:9s} {dname} B={b}", cpu_flops=cpu_count)
+                r = time_program(
+                    getattr(progs, mode),
+                    params,
+                    inputs,
+                    warmup=args.warmup,
+                    repeats=repeats,
+                    min_time=min_time,
+                    label=f"{mode:9s} {dname} B={b}",
+                    cpu_flops=cpu_count,
+                )
                 if mode == "encode":
                     encoders[dname, b] = r["compiled"]
                 if mode == "roundtrip" and b == big:
                     roundtrips[dname] = r["compiled"]
                 fpc = r["flops"] / b if r["flops"] else None
-                results.append({
-                    "mode": mode, "dtype": dname, "batch": b,
-                    "chunks_per_s": round(b / r["sec"], 1), "ms_per_call": round(r["sec"] * 1e3, 5),
-                    "runs_ms": r["runs_ms"], "calls_per_repeat": r["calls_per_repeat"],
-                    "flops_per_chunk": round(fpc) if fpc else None,
-                    "backend_flops_per_chunk": round(r["backend_flops"] / b) if r["backend_flops"] else None,
-                    "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None,
-                    "compile_s": r["compile_s"]})
+                results.append(
+                    {
+                        "mode": mode,
+                        "dtype": dname,
+                        "batch": b,
+                        "chunks_per_s": round(b / r["sec"], 1),
+                        "ms_per_call": round(r["sec"] * 1e3, 5),
+                        "runs_ms": r["runs_ms"],
+                        "calls_per_repeat": r["calls_per_repeat"],
+                        "flops_per_chunk": round(fpc) if fpc else None,
+                        "backend_flops_per_chunk": round(r["backend_flops"] / b) if r["backend_flops"] else None,
+                        "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None,
+                        "compile_s": r["compile_s"],
+                    }
+                )
 
         if dname not in args.detail_dtypes.split(","):
             continue
@@ -305,11 +349,21 @@ def main(argv=None) -> int:
             # each piece is fed what the previous piece computed from the same actions
             pieces, inputs = {}, actions[big]
             for name in ("latent", "quantize", "dequantize", "decode_latent"):
-                r = time_program(getattr(progs, name), params, inputs, warmup=args.warmup, repeats=repeats,
-                                 min_time=min_time, label=f"{name:13s} {dname} B={big}", cpu_flops=cpu_count)
-                pieces[name] = {"ms_per_call": round(r["sec"] * 1e3, 5),
-                                "flops_per_chunk": round(r["flops"] / big) if r["flops"] else None,
-                                "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None}
+                r = time_program(
+                    getattr(progs, name),
+                    params,
+                    inputs,
+                    warmup=args.warmup,
+                    repeats=repeats,
+                    min_time=min_time,
+                    label=f"{name:13s} {dname} B={big}",
+                    cpu_flops=cpu_count,
+                )
+                pieces[name] = {
+                    "ms_per_call": round(r["sec"] * 1e3, 5),
+                    "flops_per_chunk": round(r["flops"] / big) if r["flops"] else None,
+                    "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None,
+                }
                 inputs = [r["compiled"](params, x) for x in inputs]
             extras.setdefault("breakdown", {})[f"{dname}_B{big}"] = pieces
         if args.profile and not out_of_time(f"profile {dname}"):
@@ -317,8 +371,10 @@ def main(argv=None) -> int:
             prof = profile_kernels(fn, params, actions[big], f"{args.profile}/{dname}_B{big}")
             extras.setdefault("profile", {})[f"roundtrip_{dname}_B{big}"] = prof
             for k in prof.get("top_kernels", [])[:12]:
-                log(f"[profile {dname}] {k['us_per_call']:9.2f} us {k['share']:6.1%} "
-                    f"x{k['launches_per_call']:<5} {k['name'][:100]}")
+                log(
+                    f"[profile {dname}] {k['us_per_call']:9.2f} us {k['share']:6.1%} "
+                    f"x{k['launches_per_call']:<5} {k['name'][:100]}"
+                )
 
     # bf16 vs fp32 agreement of the token indices (same params, same actions)
     b = min((x for x in batches if x >= 64), default=big)
@@ -326,27 +382,48 @@ def main(argv=None) -> int:
         i32, i16 = encoders["fp32", b](params, actions[b][0]), encoders["bf16", b](params, actions[b][0])
         extras["bf16_vs_fp32_index_agreement"] = {
             f"scale_{k + 1}": round(float(np.mean(np.asarray(x) == np.asarray(y))), 4)
-            for k, (x, y) in enumerate(zip(i32, i16))} | {"batch": b}
+            for k, (x, y) in enumerate(zip(i32, i16))
+        } | {"batch": b}
 
     def pick(mode, dtype, batch):
-        return next((r["chunks_per_s"] for r in results
-                     if (r["mode"], r["dtype"], r["batch"]) == (mode, dtype, batch)), None)
+        return next(
+            (r["chunks_per_s"] for r in results if (r["mode"], r["dtype"], r["batch"]) == (mode, dtype, batch)), None
+        )
 
     result = {
         "benchmark": "tokenizer_throughput",
-        "device": dev.device_kind, "platform": dev.platform, "device_count": jax.device_count(),
-        "jax_version": jax.__version__, "jaxlib_version": importlib.metadata.version("jaxlib"),
-        "flax_version": flax.__version__, "python": platform.python_version(),
+        "device": dev.device_kind,
+        "platform": dev.platform,
+        "device_count": jax.device_count(),
+        "jax_version": jax.__version__,
+        "jaxlib_version": importlib.metadata.version("jaxlib"),
+        "flax_version": flax.__version__,
+        "python": platform.python_version(),
         "default_matmul_precision": jax.config.jax_default_matmul_precision,
-        "config": {"horizon": cfg.horizon, "action_dim": cfg.action_dim, "ch": cfg.ch, "ch_mult": list(cfg.ch_mult),
-                   "codebook": [cfg.codebook_size, cfg.code_dim], "scales": list(cfg.scales),
-                   "latent_len": cfg.latent_len, "params": int(n_params), "weights": "random init"},
-        "flops_source": ("XLA cost_analysis()['flops'] of each program compiled for the CPU on 64 chunks (the GPU "
-                         "count omits cuDNN convolutions; it is kept as backend_flops_per_chunk)") if cpu_count else
-                        "XLA compiled.cost_analysis()['flops'] of each timed program / batch",
-        "timing": {"repeats": repeats, "warmup": args.warmup, "min_time_s": min_time,
-                   "statistic": "median over repeats of (elapsed / calls) after block_until_ready",
-                   "input_sets": N_INPUT_SETS},
+        "config": {
+            "horizon": cfg.horizon,
+            "action_dim": cfg.action_dim,
+            "ch": cfg.ch,
+            "ch_mult": list(cfg.ch_mult),
+            "codebook": [cfg.codebook_size, cfg.code_dim],
+            "scales": list(cfg.scales),
+            "latent_len": cfg.latent_len,
+            "params": int(n_params),
+            "weights": "random init",
+        },
+        "flops_source": (
+            "XLA cost_analysis()['flops'] of each program compiled for the CPU on 64 chunks (the GPU "
+            "count omits cuDNN convolutions; it is kept as backend_flops_per_chunk)"
+        )
+        if cpu_count
+        else "XLA compiled.cost_analysis()['flops'] of each timed program / batch",
+        "timing": {
+            "repeats": repeats,
+            "warmup": args.warmup,
+            "min_time_s": min_time,
+            "statistic": "median over repeats of (elapsed / calls) after block_until_ready",
+            "input_sets": N_INPUT_SETS,
+        },
         "quick": args.quick,
         "headline": {f"roundtrip_{d}_B{big}_chunks_per_s": pick("roundtrip", d, big) for d in dtypes},
         "results": results,

@@ -17,13 +17,12 @@ Before training, compute statistics once per dataset and point `norm_stats` at t
 from __future__ import annotations
 
 import os
-from typing import Callable
+from collections.abc import Callable
 
 from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 
-LIBERO_SUITES = ("libero_10_no_noops", "libero_spatial_no_noops", "libero_object_no_noops",
-                 "libero_goal_no_noops")
+LIBERO_SUITES = ("libero_10_no_noops", "libero_spatial_no_noops", "libero_object_no_noops", "libero_goal_no_noops")
 
 
 def _root(data_root: str | None) -> str:
@@ -39,9 +38,12 @@ def bridge(data_root: str | None = None) -> DataConfig:
     """
     r = _root(data_root)
     return DataConfig(
-        datasets=(DatasetSpec(f"{r}/bridge_dataset", split="train",
-                              norm_stats=f"{r}/norm_stats/bridge.json"),),
-        horizon=16, batch_size=256, cameras=("primary", "wrist"), short_episodes="pad")
+        datasets=(DatasetSpec(f"{r}/bridge_dataset", split="train", norm_stats=f"{r}/norm_stats/bridge.json"),),
+        horizon=16,
+        batch_size=256,
+        cameras=("primary", "wrist"),
+        short_episodes="pad",
+    )
 
 
 def libero(data_root: str | None = None) -> DataConfig:
@@ -49,9 +51,11 @@ def libero(data_root: str | None = None) -> DataConfig:
     trains one policy jointly on all (~270k samples, 30k iterations, LIBERO H=16)."""
     r = _root(data_root)
     return DataConfig(
-        datasets=tuple(DatasetSpec(f"{r}/{s}", norm_stats=f"{r}/norm_stats/libero.json")
-                       for s in LIBERO_SUITES),
-        horizon=16, batch_size=64, cameras=("primary", "wrist"))
+        datasets=tuple(DatasetSpec(f"{r}/{s}", norm_stats=f"{r}/norm_stats/libero.json") for s in LIBERO_SUITES),
+        horizon=16,
+        batch_size=64,
+        cameras=("primary", "wrist"),
+    )
 
 
 def sim(data_root: str | None = None) -> DataConfig:
@@ -59,8 +63,15 @@ def sim(data_root: str | None = None) -> DataConfig:
     language, no cameras (the quickstart's data), chunks of H = 8 (`sdat_sim`). Episodes end just
     after success, so short ones are 'hold'-padded like any other chunk past an episode's end."""
     r = _root(data_root)
-    return DataConfig(datasets=(DatasetSpec(f"{r}/mint_sim"),), horizon=8, batch_size=64, cameras=(),
-                      short_episodes="pad", shuffle_buffer=20_000, parallel_reads=4)
+    return DataConfig(
+        datasets=(DatasetSpec(f"{r}/mint_sim"),),
+        horizon=8,
+        batch_size=64,
+        cameras=(),
+        short_episodes="pad",
+        shuffle_buffer=20_000,
+        parallel_reads=4,
+    )
 
 
 def libero_actions(data_root: str | None = None) -> DataConfig:
@@ -74,12 +85,21 @@ def dummy(data_root: str | None = None) -> DataConfig:
     `data_root` defaults to `$MINT_FIXTURES/rlds` (or ../shared/fixtures/rlds).
     """
     r = data_root or os.path.join(os.environ.get("MINT_FIXTURES", "../shared/fixtures"), "rlds")
-    return DataConfig(datasets=(DatasetSpec(f"{r}/libero_10_no_noops"),), horizon=8, batch_size=4,
-                      image_size=(64, 64), shuffle_buffer=64)
+    return DataConfig(
+        datasets=(DatasetSpec(f"{r}/libero_10_no_noops"),),
+        horizon=8,
+        batch_size=4,
+        image_size=(64, 64),
+        shuffle_buffer=64,
+    )
 
 
 PRESETS: dict[str, Callable[..., DataConfig]] = {
-    "bridge": bridge, "libero": libero, "libero_actions": libero_actions, "sim": sim, "dummy": dummy,
+    "bridge": bridge,
+    "libero": libero,
+    "libero_actions": libero_actions,
+    "sim": sim,
+    "dummy": dummy,
 }
 
 

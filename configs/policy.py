@@ -26,27 +26,50 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Callable
+from collections.abc import Callable
 
 from mint_jax.configs import data as data_presets
-
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import ContextConfig, PolicyConfig
 from mint_jax.train.config import OptimConfig, PolicyTrainConfig
 
 
 def mint30m_optim(warmup_steps: int = 1000) -> OptimConfig:
-    return OptimConfig(lr=3e-4, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=2.0, schedule="warmup_cosine",
-                       warmup_steps=warmup_steps, warmup_start_factor=0.0, final_lr_factor=0.3,
-                       model_ema=0.999, model_ema_warmup=True)
+    return OptimConfig(
+        lr=3e-4,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.01,
+        grad_clip=2.0,
+        schedule="warmup_cosine",
+        warmup_steps=warmup_steps,
+        warmup_start_factor=0.0,
+        final_lr_factor=0.3,
+        model_ema=0.999,
+        model_ema_warmup=True,
+    )
 
 
 def mint30m_policy(**kw) -> PolicyConfig:
-    ctx = kw.pop("context", ContextConfig(image_size=(224, 224), patch=16, vision_width=256, text="bytes",
-                                          max_text_len=128, state_dim=8))
-    return PolicyConfig(context=ctx, width=256, depth=8, num_heads=12, head_dim=32, mlp_dim=1024,
-                        conditioning="film", scales=(1, 2, 4), codebook_size=512, code_dim=32,
-                        start_token="cond", intent="hidden", **kw)
+    ctx = kw.pop(
+        "context",
+        ContextConfig(image_size=(224, 224), patch=16, vision_width=256, text="bytes", max_text_len=128, state_dim=8),
+    )
+    return PolicyConfig(
+        context=ctx,
+        width=256,
+        depth=8,
+        num_heads=12,
+        head_dim=32,
+        mlp_dim=1024,
+        conditioning="film",
+        scales=(1, 2, 4),
+        codebook_size=512,
+        code_dim=32,
+        start_token="cond",
+        intent="hidden",
+        **kw,
+    )
 
 
 def mint30m_libero(data_root: str | None = None) -> PolicyTrainConfig:
@@ -58,9 +81,18 @@ def mint30m_libero(data_root: str | None = None) -> PolicyTrainConfig:
     Expected: not measured here (the paper reports 97.4% average LIBERO success for MINT-30M with its
     frozen pretrained encoders: `mint30m_libero_paper`)."""
     data = data_presets.libero(data_root).replace(batch_size=128, image_size=(224, 224))
-    return PolicyTrainConfig(name="mint30m_libero", policy=mint30m_policy(), data=data, optim=mint30m_optim(),
-                             tokenizer=None, steps=100_000, log_every=100, checkpoint_every=5_000,
-                             eval_every=5_000, eval_batch=128)
+    return PolicyTrainConfig(
+        name="mint30m_libero",
+        policy=mint30m_policy(),
+        data=data,
+        optim=mint30m_optim(),
+        tokenizer=None,
+        steps=100_000,
+        log_every=100,
+        checkpoint_every=5_000,
+        eval_every=5_000,
+        eval_batch=128,
+    )
 
 
 def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
@@ -75,9 +107,18 @@ def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     frames/s: a host with 16+ cores). Expected metric: not measured here (the paper reports downstream
     success after Bridge pretraining, no loss target)."""
     data = data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224))
-    return PolicyTrainConfig(name="mint30m_bridge", policy=mint30m_policy(), data=data, optim=mint30m_optim(),
-                             tokenizer=None, steps=200_000, log_every=100, checkpoint_every=5_000,
-                             eval_every=10_000, eval_batch=128)
+    return PolicyTrainConfig(
+        name="mint30m_bridge",
+        policy=mint30m_policy(),
+        data=data,
+        optim=mint30m_optim(),
+        tokenizer=None,
+        steps=200_000,
+        log_every=100,
+        checkpoint_every=5_000,
+        eval_every=10_000,
+        eval_batch=128,
+    )
 
 
 def _weights(name: str) -> str:
@@ -91,9 +132,16 @@ def mint30m_libero_paper(data_root: str | None = None) -> PolicyTrainConfig:
     `$MINT_WEIGHTS/bert-base-uncased`; any BERT-family folder with tokenizer.json works, e.g. MiniLM).
     Weights are not downloadable from here: put them there yourself. Expected: not measured here."""
     base = mint30m_libero(data_root)
-    ctx = dataclasses.replace(base.policy.context, vision="siglip+dinov2", patch=14,
-                              vision_encoder_path=_weights("pi05_base"), dinov2_path=_weights("dinov2-large"),
-                              text="bert", text_encoder_path=_weights("bert-base-uncased"), max_text_len=64)
+    ctx = dataclasses.replace(
+        base.policy.context,
+        vision="siglip+dinov2",
+        patch=14,
+        vision_encoder_path=_weights("pi05_base"),
+        dinov2_path=_weights("dinov2-large"),
+        text="bert",
+        text_encoder_path=_weights("bert-base-uncased"),
+        max_text_len=64,
+    )
     return base.replace(name="mint30m_libero_paper", policy=base.policy.replace(context=ctx))
 
 
@@ -105,10 +153,22 @@ def mint30m_zero_libero(data_root: str | None = None) -> PolicyTrainConfig:
 
 
 def _dummy_policy(**kw) -> PolicyConfig:
-    ctx = ContextConfig(image_size=(64, 64), patch=16, vision_width=32, text=kw.pop("text", "bytes"),
-                        max_text_len=96, state_dim=8)
-    return PolicyConfig(context=ctx, width=64, depth=2, num_heads=4, head_dim=16, mlp_dim=128,
-                        conditioning="film", scales=(1, 2, 4), codebook_size=64, code_dim=8, **kw)
+    ctx = ContextConfig(
+        image_size=(64, 64), patch=16, vision_width=32, text=kw.pop("text", "bytes"), max_text_len=96, state_dim=8
+    )
+    return PolicyConfig(
+        context=ctx,
+        width=64,
+        depth=2,
+        num_heads=4,
+        head_dim=16,
+        mlp_dim=128,
+        conditioning="film",
+        scales=(1, 2, 4),
+        codebook_size=64,
+        code_dim=8,
+        **kw,
+    )
 
 
 def mint30m_dummy(data_root: str | None = None) -> PolicyTrainConfig:
@@ -119,11 +179,29 @@ def mint30m_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     `mint train policy --config mint30m_dummy --workdir /tmp/mint30m_dummy --tokenizer /tmp/sdat_dummy`.
     Measured: see tests/test_policy_train.py (the overfitting check) and the README."""
     data = data_presets.dummy(data_root).replace(batch_size=16)
-    optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.0, grad_clip=2.0, schedule="constant",
-                        model_ema=0.9, model_ema_warmup=True)
-    return PolicyTrainConfig(name="mint30m_dummy", policy=_dummy_policy(), data=data, optim=optim,
-                             tokenizer=None, steps=300, log_every=50, checkpoint_every=300, eval_every=0,
-                             eval_batch=32, augment=True)
+    optim = OptimConfig(
+        lr=1e-3,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.0,
+        grad_clip=2.0,
+        schedule="constant",
+        model_ema=0.9,
+        model_ema_warmup=True,
+    )
+    return PolicyTrainConfig(
+        name="mint30m_dummy",
+        policy=_dummy_policy(),
+        data=data,
+        optim=optim,
+        tokenizer=None,
+        steps=300,
+        log_every=50,
+        checkpoint_every=300,
+        eval_every=0,
+        eval_batch=32,
+        augment=True,
+    )
 
 
 def mint30m_zero_dummy(data_root: str | None = None) -> PolicyTrainConfig:
@@ -134,9 +212,20 @@ def mint30m_zero_dummy(data_root: str | None = None) -> PolicyTrainConfig:
 def _sim_policy(width: int, depth: int, heads: int, mlp: int, codebook: int, code_dim: int) -> PolicyConfig:
     # the instruction conditions through FiLM only (`text_tokens=False`): the context is one state token
     ctx = ContextConfig(vision="none", text="bytes", max_text_len=64, text_tokens=False, state_dim=16)
-    return PolicyConfig(context=ctx, width=width, depth=depth, num_heads=heads, head_dim=width // heads,
-                        mlp_dim=mlp, conditioning="film", scales=(1, 2, 4), codebook_size=codebook,
-                        code_dim=code_dim, start_token="cond", intent="hidden")
+    return PolicyConfig(
+        context=ctx,
+        width=width,
+        depth=depth,
+        num_heads=heads,
+        head_dim=width // heads,
+        mlp_dim=mlp,
+        conditioning="film",
+        scales=(1, 2, 4),
+        codebook_size=codebook,
+        code_dim=code_dim,
+        start_token="cond",
+        intent="hidden",
+    )
 
 
 def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainConfig:
@@ -149,50 +238,112 @@ def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainC
     the MJX success rate: 82.3% average over lift / place / push / stack (24 episodes each, 2-core CPU,
     2026-12-20; README), above the 80% goal."""
     data = data_presets.sim(data_root).replace(batch_size=64)
-    optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=2.0, schedule="warmup_cosine",
-                        warmup_steps=50, warmup_start_factor=0.0, final_lr_factor=0.1,
-                        model_ema=0.99, model_ema_warmup=True)
-    return PolicyTrainConfig(name="mint30m_sim", policy=_sim_policy(128, 4, 4, 512, 128, 16), data=data,
-                             optim=optim, tokenizer=None, steps=steps, log_every=100, checkpoint_every=steps,
-                             keep_checkpoints=1, eval_every=0, eval_batch=128, augment=False)
+    optim = OptimConfig(
+        lr=1e-3,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.01,
+        grad_clip=2.0,
+        schedule="warmup_cosine",
+        warmup_steps=50,
+        warmup_start_factor=0.0,
+        final_lr_factor=0.1,
+        model_ema=0.99,
+        model_ema_warmup=True,
+    )
+    return PolicyTrainConfig(
+        name="mint30m_sim",
+        policy=_sim_policy(128, 4, 4, 512, 128, 16),
+        data=data,
+        optim=optim,
+        tokenizer=None,
+        steps=steps,
+        log_every=100,
+        checkpoint_every=steps,
+        keep_checkpoints=1,
+        eval_every=0,
+        eval_batch=128,
+        augment=False,
+    )
 
 
 def mint30m_sim_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     """`mint30m_sim` at test size (width 32, 1 layer, 20 steps; tests/test_quickstart.py)."""
-    return mint30m_sim(data_root, steps=20).replace(name="mint30m_sim_dummy",
-                                                    policy=_sim_policy(32, 1, 2, 64, 128, 16), eval_batch=32)
+    return mint30m_sim(data_root, steps=20).replace(
+        name="mint30m_sim_dummy", policy=_sim_policy(32, 1, 2, 64, 128, 16), eval_batch=32
+    )
 
 
 # ------------------------------------------------------------------------------ MINT-4B
 def mint4b_optim(steps: int) -> OptimConfig:
     """REF's 4B optimiser: AdamW lr 2.5e-4, betas (0.9, 0.95), wd 0.01, clip 1.0, 1000 warm-up steps, cosine
     to 2.5e-6 (final factor 0.01). No parameter EMA copy (13 GB of float32 at 4B; REF keeps none)."""
-    return OptimConfig(lr=2.5e-4, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=1.0, schedule="warmup_cosine",
-                       warmup_steps=min(1000, steps // 10), warmup_start_factor=0.0, final_lr_factor=0.01,
-                       model_ema=0.0)
+    return OptimConfig(
+        lr=2.5e-4,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.01,
+        grad_clip=1.0,
+        schedule="warmup_cosine",
+        warmup_steps=min(1000, steps // 10),
+        warmup_start_factor=0.0,
+        final_lr_factor=0.01,
+        model_ema=0.0,
+    )
 
 
-def mint4b_policy(paligemma: str = "pi05", *, cameras=("primary", "wrist"), tokenizer_model: str | None = None,
-                  **kw) -> PolicyConfig:
+def mint4b_policy(
+    paligemma: str = "pi05", *, cameras=("primary", "wrist"), tokenizer_model: str | None = None, **kw
+) -> PolicyConfig:
     """PaliGemma (SigLIP So400m/14 + Gemma-2B) + Gemma-300M expert, π0.5's prompt with the 256-bin state
     (state padded to 32, as openpi), up to 200 prompt tokens, SDAT codebook 512 x 32, scales 1/2/4,
     greedy decoding and codebook intent (REF's 4B), bf16 compute with float32 params."""
     text = "paligemma" if tokenizer_model else "bytes"
-    ctx = ContextConfig(vision="paligemma", cameras=tuple(cameras), image_size=(224, 224), patch=14, text=text,
-                        text_encoder_path=tokenizer_model, max_text_len=200, state_dim=32, prompt_format="pi05")
-    return PolicyConfig(context=ctx, backbone="paligemma", paligemma=paligemma,
-                        expert="gemma_300m" if paligemma == "pi05" else "dummy", scales=(1, 2, 4),
-                        codebook_size=512, code_dim=32, intent="codebook", start_token="learned",
-                        dtype="bfloat16", **kw)
+    ctx = ContextConfig(
+        vision="paligemma",
+        cameras=tuple(cameras),
+        image_size=(224, 224),
+        patch=14,
+        text=text,
+        text_encoder_path=tokenizer_model,
+        max_text_len=200,
+        state_dim=32,
+        prompt_format="pi05",
+    )
+    return PolicyConfig(
+        context=ctx,
+        backbone="paligemma",
+        paligemma=paligemma,
+        expert="gemma_300m" if paligemma == "pi05" else "dummy",
+        scales=(1, 2, 4),
+        codebook_size=512,
+        code_dim=32,
+        intent="codebook",
+        start_token="learned",
+        dtype="bfloat16",
+        **kw,
+    )
 
 
 def _mint4b_run(name: str, data, steps: int = 100_000) -> PolicyTrainConfig:
     """The full-size MINT-4B run on `data`: π0.5 init and PaliGemma's tokenizer from $MINT_WEIGHTS, FSDP over
     all local devices."""
     pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
-    return PolicyTrainConfig(name=name, policy=pol, data=data, optim=mint4b_optim(steps), tokenizer=None, steps=steps,
-                             log_every=100, checkpoint_every=5_000, eval_every=5_000, eval_batch=64, augment=True,
-                             init_from_openpi=_weights("pi05_base"), fsdp=-1)
+    return PolicyTrainConfig(
+        name=name,
+        policy=pol,
+        data=data,
+        optim=mint4b_optim(steps),
+        tokenizer=None,
+        steps=steps,
+        log_every=100,
+        checkpoint_every=5_000,
+        eval_every=5_000,
+        eval_batch=64,
+        augment=True,
+        init_from_openpi=_weights("pi05_base"),
+        fsdp=-1,
+    )
 
 
 def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
@@ -233,17 +384,34 @@ def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     pol = mint4b_policy("dummy").replace(codebook_size=64, code_dim=8, dtype="float32")
     pol = pol.replace(context=dataclasses.replace(pol.context, max_text_len=160, state_dim=8))
     optim = OptimConfig(lr=1e-3, b1=0.9, b2=0.95, weight_decay=0.0, grad_clip=1.0, schedule="constant", model_ema=0.0)
-    return PolicyTrainConfig(name="mint4b_dummy", policy=pol, data=data, optim=optim, tokenizer=None, steps=20,
-                             log_every=5, checkpoint_every=20, eval_every=0, eval_batch=8, augment=False,
-                             fsdp_min_size_mb=1 / 32)
+    return PolicyTrainConfig(
+        name="mint4b_dummy",
+        policy=pol,
+        data=data,
+        optim=optim,
+        tokenizer=None,
+        steps=20,
+        log_every=5,
+        checkpoint_every=20,
+        eval_every=0,
+        eval_batch=8,
+        augment=False,
+        fsdp_min_size_mb=1 / 32,
+    )
 
 
 PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
-    "mint4b_bridge": mint4b_bridge, "mint4b_libero": mint4b_libero, "mint4b_dummy": mint4b_dummy,
-    "mint30m_sim": mint30m_sim, "mint30m_sim_dummy": mint30m_sim_dummy,
-    "mint30m_libero": mint30m_libero, "mint30m_libero_paper": mint30m_libero_paper, "mint30m_bridge": mint30m_bridge,
+    "mint4b_bridge": mint4b_bridge,
+    "mint4b_libero": mint4b_libero,
+    "mint4b_dummy": mint4b_dummy,
+    "mint30m_sim": mint30m_sim,
+    "mint30m_sim_dummy": mint30m_sim_dummy,
+    "mint30m_libero": mint30m_libero,
+    "mint30m_libero_paper": mint30m_libero_paper,
+    "mint30m_bridge": mint30m_bridge,
     "mint30m_zero_libero": mint30m_zero_libero,
-    "mint30m_dummy": mint30m_dummy, "mint30m_zero_dummy": mint30m_zero_dummy,
+    "mint30m_dummy": mint30m_dummy,
+    "mint30m_zero_dummy": mint30m_zero_dummy,
 }
 
 

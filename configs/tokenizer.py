@@ -40,10 +40,9 @@ all of them together, unless `--norm-stats FILE`).
 from __future__ import annotations
 
 import os
-from typing import Callable
+from collections.abc import Callable
 
 from mint_jax.configs import data as data_presets
-
 from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.config import ActionLayout, SDATConfig
@@ -55,15 +54,33 @@ BATCH = 1024
 
 def paper_optim() -> OptimConfig:
     """The paper's SDAT table (all benchmarks)."""
-    return OptimConfig(lr=3e-5, b1=0.9, b2=0.95, weight_decay=0.01, grad_clip=0.0, schedule="constant",
-                       model_ema=0.99, model_ema_warmup=True)
+    return OptimConfig(
+        lr=3e-5,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.01,
+        grad_clip=0.0,
+        schedule="constant",
+        model_ema=0.99,
+        model_ema_warmup=True,
+    )
 
 
 def reference_optim(warmup_steps: int) -> OptimConfig:
     """The released trainer; `warmup_steps` = one epoch of the data at the batch size."""
-    return OptimConfig(lr=3e-4, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
-                       schedule="warmup_cosine", warmup_steps=warmup_steps, warmup_start_factor=0.005,
-                       final_lr_factor=0.3, model_ema=0.99, model_ema_warmup=True)
+    return OptimConfig(
+        lr=3e-4,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.005,
+        grad_clip=10.0,
+        schedule="warmup_cosine",
+        warmup_steps=warmup_steps,
+        warmup_start_factor=0.005,
+        final_lr_factor=0.3,
+        model_ema=0.99,
+        model_ema_warmup=True,
+    )
 
 
 def _sdat(recipe: str, **kw) -> SDATConfig:
@@ -94,10 +111,17 @@ def sdat_libero(data_root: str | None = None, recipe: str = "paper") -> Tokenize
     20k steps. Expected result: not measured here (the paper reports policy success rates, not
     tokenizer reconstruction numbers)."""
     return TokenizerTrainConfig(
-        name="sdat_libero", recipe=recipe,
+        name="sdat_libero",
+        recipe=recipe,
         sdat=_sdat(recipe, horizon=16, codebook_size=512, code_dim=32, scales=(1, 2, 4)),
-        data=_actions(data_presets.libero(data_root), 16), optim=_optim(recipe, 264),
-        steps=20_000, log_every=100, checkpoint_every=2_000, keep_checkpoints=3, eval_chunks=4096)
+        data=_actions(data_presets.libero(data_root), 16),
+        optim=_optim(recipe, 264),
+        steps=20_000,
+        log_every=100,
+        checkpoint_every=2_000,
+        keep_checkpoints=3,
+        eval_chunks=4096,
+    )
 
 
 def sdat_calvin(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
@@ -108,13 +132,23 @@ def sdat_calvin(data_root: str | None = None, recipe: str = "paper") -> Tokenize
     pass `--dataset DIR` (the default path `$MINT_DATA/calvin_abc` is a placeholder). Warmup: ~1,000
     steps (an estimate: ~1M chunks per epoch). Expected result: not measured here."""
     return TokenizerTrainConfig(
-        name="sdat_calvin", recipe=recipe,
-        sdat=_sdat(recipe, horizon=32, ch_mult=(1, 2, 4, 8), codebook_size=512, code_dim=32,
-                   scales=(1, 2, 3, 4)),
-        data=DataConfig(datasets=(DatasetSpec(f"{_root(data_root)}/calvin_abc"),), horizon=32,
-                        batch_size=BATCH, actions_only=True, short_episodes="pad"),
-        optim=_optim(recipe, 1_000), steps=20_000, log_every=100, checkpoint_every=2_000,
-        keep_checkpoints=3, eval_chunks=4096)
+        name="sdat_calvin",
+        recipe=recipe,
+        sdat=_sdat(recipe, horizon=32, ch_mult=(1, 2, 4, 8), codebook_size=512, code_dim=32, scales=(1, 2, 3, 4)),
+        data=DataConfig(
+            datasets=(DatasetSpec(f"{_root(data_root)}/calvin_abc"),),
+            horizon=32,
+            batch_size=BATCH,
+            actions_only=True,
+            short_episodes="pad",
+        ),
+        optim=_optim(recipe, 1_000),
+        steps=20_000,
+        log_every=100,
+        checkpoint_every=2_000,
+        keep_checkpoints=3,
+        eval_chunks=4096,
+    )
 
 
 def sdat_metaworld(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
@@ -125,12 +159,23 @@ def sdat_metaworld(data_root: str | None = None, recipe: str = "paper") -> Token
     bridge/libero layout and pass `--dataset DIR` (default path `$MINT_DATA/metaworld_mt50` is a
     placeholder). Warmup ~300 steps (an estimate). Expected result: not measured here."""
     return TokenizerTrainConfig(
-        name="sdat_metaworld", recipe=recipe,
+        name="sdat_metaworld",
+        recipe=recipe,
         sdat=_sdat(recipe, horizon=16, codebook_size=256, code_dim=32, scales=(1, 2, 4)),
-        data=DataConfig(datasets=(DatasetSpec(f"{_root(data_root)}/metaworld_mt50"),), horizon=16,
-                        batch_size=BATCH, actions_only=True, short_episodes="pad"),
-        optim=_optim(recipe, 300), steps=10_000, log_every=100, checkpoint_every=1_000,
-        keep_checkpoints=3, eval_chunks=4096)
+        data=DataConfig(
+            datasets=(DatasetSpec(f"{_root(data_root)}/metaworld_mt50"),),
+            horizon=16,
+            batch_size=BATCH,
+            actions_only=True,
+            short_episodes="pad",
+        ),
+        optim=_optim(recipe, 300),
+        steps=10_000,
+        log_every=100,
+        checkpoint_every=1_000,
+        keep_checkpoints=3,
+        eval_chunks=4096,
+    )
 
 
 def sdat_bridge(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
@@ -143,10 +188,17 @@ def sdat_bridge(data_root: str | None = None, recipe: str = "paper") -> Tokenize
     on an H100 (`benchmarks/tokenizer_throughput.py`), so a train step is ~8 ms of compute and 50k steps
     ~7 min; the actions-only input pipeline (51M chunks) bounds it instead. Expected result: not measured."""
     return TokenizerTrainConfig(
-        name="sdat_bridge", recipe=recipe,
+        name="sdat_bridge",
+        recipe=recipe,
         sdat=_sdat(recipe, horizon=16, codebook_size=1024, code_dim=64, scales=(1, 2, 3, 4)),
-        data=_actions(data_presets.bridge(data_root), 16), optim=_optim(recipe, 2_250),
-        steps=50_000, log_every=100, checkpoint_every=5_000, keep_checkpoints=3, eval_chunks=4096)
+        data=_actions(data_presets.bridge(data_root), 16),
+        optim=_optim(recipe, 2_250),
+        steps=50_000,
+        log_every=100,
+        checkpoint_every=5_000,
+        keep_checkpoints=3,
+        eval_chunks=4096,
+    )
 
 
 def sdat_dummy(data_root: str | None = None, recipe: str = "custom") -> TokenizerTrainConfig:
@@ -166,19 +218,50 @@ def sdat_dummy(data_root: str | None = None, recipe: str = "custom") -> Tokenize
     0.273 for x̂_1 / x̂_2 / x̂_3. ~36 s of which ~25 s compile, then ~750 chunks/s.
     tests/test_tokenizer_train.py checks the fall and the per-scale order."""
     r = data_root or os.path.join(os.environ.get("MINT_FIXTURES", "../shared/fixtures"), "rlds")
-    sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
-                      codebook_size=64, code_dim=8, scales=(1, 2, 4),
-                      codebook_mode="reference" if recipe == "reference" else "paper")
+    sdat = SDATConfig(
+        horizon=8,
+        layout=LAYOUT,
+        ch=24,
+        ch_mult=(1, 2),
+        num_res_blocks=1,
+        codebook_size=64,
+        code_dim=8,
+        scales=(1, 2, 4),
+        codebook_mode="reference" if recipe == "reference" else "paper",
+    )
     if recipe == "custom":
-        optim = OptimConfig(lr=2e-3, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
-                            schedule="warmup_cosine", warmup_steps=5, final_lr_factor=0.3)
+        optim = OptimConfig(
+            lr=2e-3,
+            b1=0.9,
+            b2=0.95,
+            weight_decay=0.005,
+            grad_clip=10.0,
+            schedule="warmup_cosine",
+            warmup_steps=5,
+            final_lr_factor=0.3,
+        )
     else:
         optim = _optim(recipe, 6)
-    data = DataConfig(datasets=(DatasetSpec(f"{r}/libero_10_no_noops"),), horizon=8, batch_size=32,
-                      actions_only=True, shuffle_buffer=256, parallel_reads=2)
-    return TokenizerTrainConfig(name="sdat_dummy", recipe=recipe, sdat=sdat, data=data, optim=optim,
-                                steps=200, log_every=10, checkpoint_every=100, keep_checkpoints=2,
-                                eval_chunks=128)
+    data = DataConfig(
+        datasets=(DatasetSpec(f"{r}/libero_10_no_noops"),),
+        horizon=8,
+        batch_size=32,
+        actions_only=True,
+        shuffle_buffer=256,
+        parallel_reads=2,
+    )
+    return TokenizerTrainConfig(
+        name="sdat_dummy",
+        recipe=recipe,
+        sdat=sdat,
+        data=data,
+        optim=optim,
+        steps=200,
+        log_every=10,
+        checkpoint_every=100,
+        keep_checkpoints=2,
+        eval_chunks=128,
+    )
 
 
 def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 2000) -> TokenizerTrainConfig:
@@ -214,15 +297,43 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
     Expected: ≈ 0.0055 MSE at the last scale, pos dims ≳ 0.93 explained, after ≈ 2.5 minutes on
     2 CPU cores (4,000 steps: ≈ 0.0025 and ≳ 0.95 in ≈ 4 minutes)."""
-    sdat = SDATConfig(horizon=8, layout=LAYOUT, ch=24, ch_mult=(1, 2), num_res_blocks=1,
-                      codebook_size=128, code_dim=16, scales=(1, 2, 4), codebook_mode="paper",
-                      dead_code_threshold=1.0, branch_weights=(0.0, 0.0, 0.05), init_gain=1.0)
-    optim = OptimConfig(lr=2e-3, b1=0.9, b2=0.95, weight_decay=0.005, grad_clip=10.0,
-                        schedule="warmup_cosine", warmup_steps=20, final_lr_factor=0.1)
+    sdat = SDATConfig(
+        horizon=8,
+        layout=LAYOUT,
+        ch=24,
+        ch_mult=(1, 2),
+        num_res_blocks=1,
+        codebook_size=128,
+        code_dim=16,
+        scales=(1, 2, 4),
+        codebook_mode="paper",
+        dead_code_threshold=1.0,
+        branch_weights=(0.0, 0.0, 0.05),
+        init_gain=1.0,
+    )
+    optim = OptimConfig(
+        lr=2e-3,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.005,
+        grad_clip=10.0,
+        schedule="warmup_cosine",
+        warmup_steps=20,
+        final_lr_factor=0.1,
+    )
     data = data_presets.sim(data_root).replace(actions_only=True, batch_size=64)
-    return TokenizerTrainConfig(name="sdat_sim", recipe=recipe, sdat=sdat, data=data, optim=optim,
-                                steps=steps, log_every=100, checkpoint_every=steps, keep_checkpoints=1,
-                                eval_chunks=512)
+    return TokenizerTrainConfig(
+        name="sdat_sim",
+        recipe=recipe,
+        sdat=sdat,
+        data=data,
+        optim=optim,
+        steps=steps,
+        log_every=100,
+        checkpoint_every=steps,
+        keep_checkpoints=1,
+        eval_chunks=512,
+    )
 
 
 def sdat_sim_dummy(data_root: str | None = None, recipe: str = "custom") -> TokenizerTrainConfig:
@@ -231,8 +342,13 @@ def sdat_sim_dummy(data_root: str | None = None, recipe: str = "custom") -> Toke
 
 
 PRESETS: dict[str, Callable[..., TokenizerTrainConfig]] = {
-    "sdat_libero": sdat_libero, "sdat_calvin": sdat_calvin, "sdat_metaworld": sdat_metaworld,
-    "sdat_bridge": sdat_bridge, "sdat_dummy": sdat_dummy, "sdat_sim": sdat_sim, "sdat_sim_dummy": sdat_sim_dummy,
+    "sdat_libero": sdat_libero,
+    "sdat_calvin": sdat_calvin,
+    "sdat_metaworld": sdat_metaworld,
+    "sdat_bridge": sdat_bridge,
+    "sdat_dummy": sdat_dummy,
+    "sdat_sim": sdat_sim,
+    "sdat_sim_dummy": sdat_sim_dummy,
 }
 
 

@@ -27,8 +27,9 @@ class _SourcePresetsFinder(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name != "mint_jax.configs":
             return None
-        return importlib.util.spec_from_file_location(name, _SOURCE_PRESETS / "__init__.py",
-                                                      submodule_search_locations=[str(_SOURCE_PRESETS)])
+        return importlib.util.spec_from_file_location(
+            name, _SOURCE_PRESETS / "__init__.py", submodule_search_locations=[str(_SOURCE_PRESETS)]
+        )
 
 
 if not (_HERE / "configs").is_dir() and (_SOURCE_PRESETS / "policy.py").is_file():

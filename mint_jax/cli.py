@@ -40,9 +40,17 @@ def _key_mapping(pairs):
 def _specs(args):
     from mint_jax.data.config import DatasetSpec
 
-    return [DatasetSpec(path=p, split=args.split, layout=args.layout, keys=_key_mapping(args.keys),
-                        gripper_open=args.gripper_open, gripper_closed=args.gripper_closed)
-            for p in args.dataset]
+    return [
+        DatasetSpec(
+            path=p,
+            split=args.split,
+            layout=args.layout,
+            keys=_key_mapping(args.keys),
+            gripper_open=args.gripper_open,
+            gripper_closed=args.gripper_closed,
+        )
+        for p in args.dataset
+    ]
 
 
 def cmd_data_inspect(args) -> int:
@@ -55,9 +63,11 @@ def cmd_data_inspect(args) -> int:
         print(json.dumps(info))
         return 0
     print(f"{info['dataset']} ({info['layout']} layout) at {info['path']}, split '{info['split']}'")
-    print(f"  episodes {info['num_episodes']}, steps {info['num_steps']}, frames {info['num_frames']} "
-          f"(episode length {info['episode_length']['min']}-{info['episode_length']['max']}, "
-          f"mean {info['episode_length']['mean']:.1f}); {info['num_files']} files")
+    print(
+        f"  episodes {info['num_episodes']}, steps {info['num_steps']}, frames {info['num_frames']} "
+        f"(episode length {info['episode_length']['min']}-{info['episode_length']['max']}, "
+        f"mean {info['episode_length']['mean']:.1f}); {info['num_files']} files"
+    )
     print(f"  cameras {info['cameras']}, state dim {info['state_dim']}")
     print(f"  {info['num_instructions']} instructions, e.g.:")
     for s in info["sample_instructions"]:
@@ -78,23 +88,28 @@ def cmd_data_stats(args) -> int:
     datasets = [open_dataset(s) for s in _specs(args)]
     stats = compute_norm_stats(datasets, state_min_range=args.state_min_range)
     stats.save(args.out)
-    print(f"wrote {args.out}: {stats.metadata['num_frames']} frames from "
-          f"{', '.join(d.name for d in datasets)}")
+    print(f"wrote {args.out}: {stats.metadata['num_frames']} frames from {', '.join(d.name for d in datasets)}")
     return 0
 
 
 def _add_dataset_args(p, multiple: bool):
-    p.add_argument("--dataset", required=True, action="append" if multiple else None,
-                   help="RLDS dataset folder (e.g. .../bridge_dataset or .../libero_10_no_noops)"
-                   + (" (repeat for several)" if multiple else ""))
+    p.add_argument(
+        "--dataset",
+        required=True,
+        action="append" if multiple else None,
+        help="RLDS dataset folder (e.g. .../bridge_dataset or .../libero_10_no_noops)"
+        + (" (repeat for several)" if multiple else ""),
+    )
     p.add_argument("--split", default="train", help="TFDS split, slices allowed (default: train)")
     p.add_argument("--layout", default="auto", help="auto | bridge | libero | generic")
-    p.add_argument("--keys", nargs="*", metavar="NAME=PATH",
-                   help="generic layout: action=... state=... [language=...] [image.CAM=...] "
-                   "(paths inside steps, '/'-separated)")
+    p.add_argument(
+        "--keys",
+        nargs="*",
+        metavar="NAME=PATH",
+        help="generic layout: action=... state=... [language=...] [image.CAM=...] (paths inside steps, '/'-separated)",
+    )
     p.add_argument("--gripper-open", type=float, default=1.0, help="generic: raw gripper value for open")
-    p.add_argument("--gripper-closed", type=float, default=0.0,
-                   help="generic: raw gripper value for closed")
+    p.add_argument("--gripper-closed", type=float, default=0.0, help="generic: raw gripper value for closed")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -112,9 +127,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = dsub.add_parser("stats", help="mean/std/q01/q99 of state and actions -> norm_stats.json")
     _add_dataset_args(p, multiple=True)
     p.add_argument("--out", required=True, help="output JSON (openpi norm_stats.json layout)")
-    p.add_argument("--state-min-range", type=float, default=0.0, metavar="R",
-                   help="widen state q01..q99 ranges narrower than R (dataset units) to R: near-constant "
-                        "dims are then not noise amplifiers (default 0: off)")
+    p.add_argument(
+        "--state-min-range",
+        type=float,
+        default=0.0,
+        metavar="R",
+        help="widen state q01..q99 ranges narrower than R (dataset units) to R: near-constant "
+        "dims are then not noise amplifiers (default 0: off)",
+    )
     p.set_defaults(func=cmd_data_stats)
 
     # Other command groups register themselves (each module owns its commands).

@@ -32,8 +32,7 @@ class MintError(Exception):
 class DataError(MintError):
     """A dataset cannot be read or does not match what its layout promises."""
 
-    def __init__(self, message: str, *, path: str | None = None, key: str | None = None,
-                 episode: str | None = None):
+    def __init__(self, message: str, *, path: str | None = None, key: str | None = None, episode: str | None = None):
         parts = []
         if path:
             parts.append(str(path))
@@ -48,4 +47,3 @@ class DataError(MintError):
 
 class ConfigError(MintError):
     """An unknown preset, option value or inconsistent combination of options."""
-

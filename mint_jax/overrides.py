@@ -169,19 +169,26 @@ def _resolve(cfg, o: Override) -> tuple[tuple, Any]:
             parts.append(name)
         elif isinstance(obj, tuple) and obj and all(dataclasses.is_dataclass(x) for x in obj):
             if not (name.isdigit() and int(name) < len(obj)):
-                raise ConfigError(f"{o.label}: {here} holds {len(obj)} {type(obj[0]).__name__}s: index it by "
-                                  f"0..{len(obj) - 1}, got '{name}'")
+                raise ConfigError(
+                    f"{o.label}: {here} holds {len(obj)} {type(obj[0]).__name__}s: index it by "
+                    f"0..{len(obj) - 1}, got '{name}'"
+                )
             obj, tp = obj[int(name)], type(obj[int(name)])
             parts.append(int(name))
         else:
-            raise ConfigError(f"{o.label}: {here} is a value of type {_type_name(tp)}, not a config: it has no "
-                              f"field '{name}'")
+            raise ConfigError(
+                f"{o.label}: {here} is a value of type {_type_name(tp)}, not a config: it has no field '{name}'"
+            )
     if dataclasses.is_dataclass(obj):
-        raise ConfigError(f"{o.label}: {o.path} is a config ({type(obj).__name__}): set its fields one by one, "
-                          f"e.g. {o.path}.{_fields(type(obj))[0].name}=...")
+        raise ConfigError(
+            f"{o.label}: {o.path} is a config ({type(obj).__name__}): set its fields one by one, "
+            f"e.g. {o.path}.{_fields(type(obj))[0].name}=..."
+        )
     if isinstance(obj, tuple) and obj and all(dataclasses.is_dataclass(x) for x in obj):
-        raise ConfigError(f"{o.label}: {o.path} is a tuple of {type(obj[0]).__name__} configs: set the fields of "
-                          f"one item, e.g. {o.path}.0.{_fields(type(obj[0]))[0].name}=...")
+        raise ConfigError(
+            f"{o.label}: {o.path} is a tuple of {type(obj[0]).__name__} configs: set the fields of "
+            f"one item, e.g. {o.path}.0.{_fields(type(obj[0]))[0].name}=..."
+        )
     return tuple(parts), tp
 
 
@@ -226,8 +233,9 @@ def _from_text(text: str, tp, o: Override) -> Any:
     try:
         return _parse(text, tp)
     except _Bad as e:
-        raise ConfigError(f"{o.label}: {o.path} expects {_type_name(tp)}, got '{text}'"
-                          + (f" ({e})" if str(e) else "")) from None
+        raise ConfigError(
+            f"{o.label}: {o.path} expects {_type_name(tp)}, got '{text}'" + (f" ({e})" if str(e) else "")
+        ) from None
 
 
 def _parse(text, tp) -> Any:
@@ -332,7 +340,7 @@ def _tokens(text: str) -> list:
             j = text.find(c, i + 1)
             if j < 0:
                 raise _Bad(f"unclosed quote {c}")
-            out.append(_Quoted(text[i + 1: j]))
+            out.append(_Quoted(text[i + 1 : j]))
             i = j + 1
             continue
         if c in "[](),":
@@ -393,8 +401,9 @@ def _check(value, tp, o: Override) -> Any:
     try:
         return _typed(value, tp)
     except _Bad as e:
-        raise ConfigError(f"{o.label}: {o.path} expects {_type_name(tp)}, got {value!r}"
-                          + (f" ({e})" if str(e) else "")) from None
+        raise ConfigError(
+            f"{o.label}: {o.path} expects {_type_name(tp)}, got {value!r}" + (f" ({e})" if str(e) else "")
+        ) from None
 
 
 def _typed(value, tp) -> Any:

@@ -17,8 +17,7 @@ import pathlib
 import shutil
 import time
 
-DEFAULTS = dict(episodes=80, demo_noise=0.0, tokenizer_steps=2000, policy_steps=3000, num_envs=96,
-                episodes_per_task=24)
+DEFAULTS = dict(episodes=80, demo_noise=0.0, tokenizer_steps=2000, policy_steps=3000, num_envs=96, episodes_per_task=24)
 DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
 
 
@@ -28,8 +27,10 @@ def _say(msg: str):
 
 def _stage(name: str, out: pathlib.Path, done_marker: pathlib.Path, fn, timings: dict):
     if done_marker.exists():
-        _say(f"{name}: found {done_marker.relative_to(out.parent) if out.parent in done_marker.parents else done_marker}"
-             ", skipped")
+        _say(
+            f"{name}: found {done_marker.relative_to(out.parent) if out.parent in done_marker.parents else done_marker}"
+            ", skipped"
+        )
         timings[name] = None
         return
     _say(f"{name} ...")
@@ -39,16 +40,34 @@ def _stage(name: str, out: pathlib.Path, done_marker: pathlib.Path, fn, timings:
     _say(f"{name}: {timings[name]:.0f} s")
 
 
-def run(out="runs/quickstart", *, tasks=None, episodes=None, demo_noise=None, tokenizer_steps=None,
-        policy_steps=None, num_envs=None, episodes_per_task=None, dummy: bool = False, overwrite: bool = False,
-        seed: int = 0, progress: bool = True) -> dict:
+def run(
+    out="runs/quickstart",
+    *,
+    tasks=None,
+    episodes=None,
+    demo_noise=None,
+    tokenizer_steps=None,
+    policy_steps=None,
+    num_envs=None,
+    episodes_per_task=None,
+    dummy: bool = False,
+    overwrite: bool = False,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
     from mint_jax.configs.policy import get_preset as policy_preset
     from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
     from mint_jax.sim import tasks as sim_tasks
 
     p = dict(DUMMY if dummy else DEFAULTS)
-    for k, v in dict(episodes=episodes, demo_noise=demo_noise, tokenizer_steps=tokenizer_steps,
-                     policy_steps=policy_steps, num_envs=num_envs, episodes_per_task=episodes_per_task).items():
+    for k, v in dict(
+        episodes=episodes,
+        demo_noise=demo_noise,
+        tokenizer_steps=tokenizer_steps,
+        policy_steps=policy_steps,
+        num_envs=num_envs,
+        episodes_per_task=episodes_per_task,
+    ).items():
         if v is not None:
             p[k] = v
     task_names = tuple(tasks or sim_tasks.DEFAULT_SUITE)
@@ -81,8 +100,7 @@ def run(out="runs/quickstart", *, tasks=None, episodes=None, demo_noise=None, to
     _stage("tokenizer", out, sdat_dir / "eval" / "metrics.json", sdat, timings)
 
     pcfg = policy_preset("mint30m_sim_dummy" if dummy else "mint30m_sim").with_datasets([str(demos_dir)])
-    pcfg = pcfg.replace(steps=p["policy_steps"], checkpoint_every=p["policy_steps"], tokenizer=str(sdat_dir),
-                        seed=seed)
+    pcfg = pcfg.replace(steps=p["policy_steps"], checkpoint_every=p["policy_steps"], tokenizer=str(sdat_dir), seed=seed)
 
     def policy():
         from mint_jax.train.policy import train
@@ -96,8 +114,9 @@ def run(out="runs/quickstart", *, tasks=None, episodes=None, demo_noise=None, to
         from mint_jax.eval.report import write_all
         from mint_jax.policy.api import Policy
 
-        ecfg = EvalConfig(tasks=task_names, num_envs=p["num_envs"], episodes_per_task=p["episodes_per_task"],
-                          seed=seed + 1)
+        ecfg = EvalConfig(
+            tasks=task_names, num_envs=p["num_envs"], episodes_per_task=p["episodes_per_task"], seed=seed + 1
+        )
         ev = Evaluator(Policy.load(pol_dir), ecfg)
         res = ev.run(progress=progress)
         write_all(res, ev.env, eval_dir)
@@ -122,56 +141,97 @@ def write_report(out: pathlib.Path, info: dict) -> pathlib.Path:
     if info["dummy"]:
         lines += ["**Dummy run** (seconds-scale smoke test): the numbers below mean nothing.", ""]
     avg = res["average_success"]
-    lines += [f"Average success over {len(res['tasks'])} tasks: **{100 * avg:.1f}%** "
-              f"({'meets' if avg >= 0.8 else 'below'} the 80% goal).", "",
-              "| task | instruction | success | 95% CI | episodes | mean length | horizon |",
-              "|---|---|---|---|---|---|---|"]
+    lines += [
+        f"Average success over {len(res['tasks'])} tasks: **{100 * avg:.1f}%** "
+        f"({'meets' if avg >= 0.8 else 'below'} the 80% goal).",
+        "",
+        "| task | instruction | success | 95% CI | episodes | mean length | horizon |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, t in res["tasks"].items():
-        lines.append(f"| {name} | {t['instruction']} | {100 * t['success_rate']:.1f}% | "
-                     f"{100 * t['ci95'][0]:.0f}–{100 * t['ci95'][1]:.0f}% | {t['episodes']} | "
-                     f"{t['mean_length']:.0f} | {t['horizon']} |")
+        lines.append(
+            f"| {name} | {t['instruction']} | {100 * t['success_rate']:.1f}% | "
+            f"{100 * t['ci95'][0]:.0f}–{100 * t['ci95'][1]:.0f}% | {t['episodes']} | "
+            f"{t['mean_length']:.0f} | {t['horizon']} |"
+        )
     ex = info.get("expert", {})
-    lines += ["", "Scripted experts (demonstrations kept): "
-              + ", ".join(f"{k} {v['successes']}/{v['attempts']}" for k, v in ex.items()) + ".", ""]
+    lines += [
+        "",
+        "Scripted experts (demonstrations kept): "
+        + ", ".join(f"{k} {v['successes']}/{v['attempts']}" for k, v in ex.items())
+        + ".",
+        "",
+    ]
     lines += ["## Stages", "", "| stage | seconds |", "|---|---|"]
     for k, v in info["timings_s"].items():
         lines.append(f"| {k} | {'(cached)' if v is None else f'{v:.0f}'} |")
     mse = tok.get("reconstruction", {}).get("mse")
     lines += ["", "## Tokenizer (SDAT)", ""]
     if mse is not None:
-        lines.append("Partial-reconstruction MSE after scales 1..k (normalised units): "
-                     + ", ".join(f"{v:.4f}" for v in mse))
+        lines.append(
+            "Partial-reconstruction MSE after scales 1..k (normalised units): " + ", ".join(f"{v:.4f}" for v in mse)
+        )
     ex = tok.get("reconstruction", {}).get("explained_per_dim") or {}
     if ex:
-        lines.append("Variance explained per action dim by all scales (1 − MSE / variance; ≈ 0 = the tokenizer "
-                     "ignores that dim): " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in ex.items() if v is not None))
+        lines.append(
+            "Variance explained per action dim by all scales (1 − MSE / variance; ≈ 0 = the tokenizer "
+            "ignores that dim): " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in ex.items() if v is not None)
+        )
     if "codebook" in tok:
         lines.append(f"Codes used per scale: {tok['codebook'].get('used_codes')}")
-    lines += ["", _img(out / "sdat" / "eval" / "reconstructions.png", out, "per-scale reconstructions"), "",
-              _img(out / "sdat" / "eval" / "band_energy.png", out, "spectral energy per scale"), "",
-              "## Policy", "",
-              "Held-batch metrics (EMA params, greedy): " + ", ".join(
-                  f"{k.removeprefix('eval_')} {v:.3f}" for k, v in pol.items()
-                  if k.startswith("eval_") and isinstance(v, (int, float))), "",
-              _img(out / "policy" / "eval" / "actions.png", out, "decoded actions vs demonstrations"), "",
-              "## MJX evaluation", "",
-              _img(out / "eval" / "success.png", out, "success per task"), "",
-              _img(out / "eval" / "rollouts.gif", out, "rollouts"), "",
-              f"Evaluation config: `{json.dumps(res['config'])}`", "",
-              f"Evaluation timing: `{json.dumps(res['timing'])}`", ""]
+    lines += [
+        "",
+        _img(out / "sdat" / "eval" / "reconstructions.png", out, "per-scale reconstructions"),
+        "",
+        _img(out / "sdat" / "eval" / "band_energy.png", out, "spectral energy per scale"),
+        "",
+        "## Policy",
+        "",
+        "Held-batch metrics (EMA params, greedy): "
+        + ", ".join(
+            f"{k.removeprefix('eval_')} {v:.3f}"
+            for k, v in pol.items()
+            if k.startswith("eval_") and isinstance(v, (int, float))
+        ),
+        "",
+        _img(out / "policy" / "eval" / "actions.png", out, "decoded actions vs demonstrations"),
+        "",
+        "## MJX evaluation",
+        "",
+        _img(out / "eval" / "success.png", out, "success per task"),
+        "",
+        _img(out / "eval" / "rollouts.gif", out, "rollouts"),
+        "",
+        f"Evaluation config: `{json.dumps(res['config'])}`",
+        "",
+        f"Evaluation timing: `{json.dumps(res['timing'])}`",
+        "",
+    ]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
 
 
 def cmd_quickstart(args) -> int:
-    info = run(args.out, tasks=args.task, episodes=args.episodes, demo_noise=args.demo_noise,
-               tokenizer_steps=args.tokenizer_steps, policy_steps=args.policy_steps, num_envs=args.num_envs,
-               episodes_per_task=args.episodes_per_task, dummy=args.dummy, overwrite=args.overwrite, seed=args.seed,
-               progress=not args.no_progress)
+    info = run(
+        args.out,
+        tasks=args.task,
+        episodes=args.episodes,
+        demo_noise=args.demo_noise,
+        tokenizer_steps=args.tokenizer_steps,
+        policy_steps=args.policy_steps,
+        num_envs=args.num_envs,
+        episodes_per_task=args.episodes_per_task,
+        dummy=args.dummy,
+        overwrite=args.overwrite,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
     res = json.loads((pathlib.Path(args.out) / "eval" / "results.json").read_text())
-    print(f"mint: quickstart average success {100 * res['average_success']:.1f}% in "
-          f"{info['timings_s']['total']:.0f} s -> {pathlib.Path(args.out) / 'report.md'}")
+    print(
+        f"mint: quickstart average success {100 * res['average_success']:.1f}% in "
+        f"{info['timings_s']['total']:.0f} s -> {pathlib.Path(args.out) / 'report.md'}"
+    )
     return 0
 
 

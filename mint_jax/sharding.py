@@ -70,6 +70,7 @@ Rules = Sequence[tuple[str, PartitionSpec | None]]
 
 # ----------------------------------------------------------------------------------------- mesh
 
+
 def make_mesh(data: int = -1, fsdp: int = 1, devices: Sequence[Any] | None = None) -> Mesh:
     """Mesh of shape (data, fsdp) over `devices` (default: `jax.devices()`, all processes).
 
@@ -89,19 +90,16 @@ def make_mesh(data: int = -1, fsdp: int = 1, devices: Sequence[Any] | None = Non
     if data == -1 or fsdp == -1:
         known = fsdp if data == -1 else data
         if n % known:
-            raise ConfigError(f"make_mesh: {'fsdp' if data == -1 else 'data'}={known} does not divide "
-                              f"the {n} devices")
+            raise ConfigError(f"make_mesh: {'fsdp' if data == -1 else 'data'}={known} does not divide the {n} devices")
         data, fsdp = (n // known, known) if data == -1 else (known, n // known)
     if data * fsdp != n:
-        raise ConfigError(f"make_mesh: data x fsdp = {data} x {fsdp} = {data * fsdp} does not equal "
-                          f"the {n} devices")
+        raise ConfigError(f"make_mesh: data x fsdp = {data} x {fsdp} = {data * fsdp} does not equal the {n} devices")
     # Plain reshape of the process-ordered device list (deterministic on every host). Topology-aware
     # orderings (mesh_utils) only matter on TPU slices, which this project does not target yet.
     # Axis types are pinned to Auto (sharding decided by the compiler from our in/out shardings and
     # constraints): `jax.make_mesh` already defaults to Explicit axes on jax 0.10, which changes the
     # semantics of every op (shardings become part of the types); `Mesh`'s own default may follow.
-    return Mesh(np.asarray(devices, dtype=object).reshape(data, fsdp), AXES,
-                axis_types=(AxisType.Auto,) * len(AXES))
+    return Mesh(np.asarray(devices, dtype=object).reshape(data, fsdp), AXES, axis_types=(AxisType.Auto,) * len(AXES))
 
 
 def _itemsize(dtype) -> int:
@@ -116,6 +114,7 @@ def _axis_sizes(mesh: Mesh | Mapping[str, int]) -> dict[str, int]:
 
 
 # ------------------------------------------------------------------------------ parameter rules
+
 
 def path_str(path) -> str:
     """'/'-joined key path: {'a': {'b': x}} -> 'a/b'; tuples / optax states give indices / names."""
@@ -145,13 +144,19 @@ def _check_spec(what: str, shape: tuple[int, ...], spec: PartitionSpec, sizes: d
                 raise ConfigError(f"{what}: mesh axis '{a}' is not one of {tuple(sizes)}")
         k = math.prod(sizes[a] for a in axes)
         if dim % k:
-            raise ConfigError(f"{what}: {spec} splits a dimension of size {dim} (shape {shape}) "
-                              f"into {k} parts")
+            raise ConfigError(f"{what}: {spec} splits a dimension of size {dim} (shape {shape}) into {k} parts")
 
 
-def leaf_spec(path: str, shape: Sequence[int], itemsize: int, sizes: Mapping[str, int], *,
-              min_size_mb: float = 4.0, rules: Rules = (), scanned: str | None = SCANNED
-              ) -> PartitionSpec:
+def leaf_spec(
+    path: str,
+    shape: Sequence[int],
+    itemsize: int,
+    sizes: Mapping[str, int],
+    *,
+    min_size_mb: float = 4.0,
+    rules: Rules = (),
+    scanned: str | None = SCANNED,
+) -> PartitionSpec:
     """The PartitionSpec of one leaf (see the module docstring for the rules, in order)."""
     shape = tuple(int(d) for d in shape)
     for pattern, spec in rules:
@@ -171,8 +176,9 @@ def leaf_spec(path: str, shape: Sequence[int], itemsize: int, sizes: Mapping[str
     return PartitionSpec(*([None] * axis + [FSDP] + [None] * (len(shape) - axis - 1)))
 
 
-def param_specs(tree, mesh: Mesh | Mapping[str, int], *, min_size_mb: float = 4.0,
-                rules: Rules = (), scanned: str | None = SCANNED):
+def param_specs(
+    tree, mesh: Mesh | Mapping[str, int], *, min_size_mb: float = 4.0, rules: Rules = (), scanned: str | None = SCANNED
+):
     """Tree of PartitionSpec for `tree` (arrays or `jax.ShapeDtypeStruct`s: only shapes are read).
 
     `mesh` may also be a mapping of axis sizes ({"data": 8, "fsdp": 8}) to plan a layout for devices
@@ -182,8 +188,15 @@ def param_specs(tree, mesh: Mesh | Mapping[str, int], *, min_size_mb: float = 4.
     sizes = _axis_sizes(mesh)
 
     def one(path, x):
-        return leaf_spec(path_str(path), np.shape(x), _itemsize(x.dtype), sizes,
-                         min_size_mb=min_size_mb, rules=rules, scanned=scanned)
+        return leaf_spec(
+            path_str(path),
+            np.shape(x),
+            _itemsize(x.dtype),
+            sizes,
+            min_size_mb=min_size_mb,
+            rules=rules,
+            scanned=scanned,
+        )
 
     return jax.tree_util.tree_map_with_path(one, tree)
 
@@ -195,8 +208,7 @@ def param_shardings(tree, mesh: Mesh, **kwargs):
 
 def to_shardings(specs, mesh: Mesh):
     """Tree of PartitionSpec -> tree of NamedSharding on `mesh`."""
-    return jax.tree.map(lambda s: NamedSharding(mesh, s), specs,
-                        is_leaf=lambda s: isinstance(s, PartitionSpec))
+    return jax.tree.map(lambda s: NamedSharding(mesh, s), specs, is_leaf=lambda s: isinstance(s, PartitionSpec))
 
 
 def bytes_per_device(tree, shardings, mesh: Mesh | Mapping[str, int] | None = None) -> int:
@@ -234,7 +246,8 @@ def tree_bytes(tree) -> int:
 # --------------------------------------------------------------------- logical activation axes
 
 _CONTEXT: contextvars.ContextVar[tuple[Mesh, Mapping[str, Any]] | None] = contextvars.ContextVar(
-    "mint_jax_sharding_mesh", default=None)
+    "mint_jax_sharding_mesh", default=None
+)
 
 
 @contextlib.contextmanager
@@ -257,8 +270,9 @@ def current_mesh() -> Mesh | None:
     return None if ctx is None else ctx[0]
 
 
-def logical_spec(logical_axes: Sequence[str | None], mesh: Mesh,
-                 logical_rules: Mapping[str, Any] | None = None) -> PartitionSpec:
+def logical_spec(
+    logical_axes: Sequence[str | None], mesh: Mesh, logical_rules: Mapping[str, Any] | None = None
+) -> PartitionSpec:
     """Logical axis names -> PartitionSpec on `mesh` (mesh axes the mesh lacks are dropped)."""
     rules = LOGICAL_RULES if logical_rules is None else logical_rules
     entries = []
@@ -283,14 +297,14 @@ def constrain(x, logical_axes: Sequence[str | None]):
         return x
     mesh, rules = ctx
     if len(logical_axes) != np.ndim(x):
-        raise ConfigError(f"constrain: logical axes {tuple(logical_axes)} for an array of shape "
-                          f"{np.shape(x)}")
+        raise ConfigError(f"constrain: logical axes {tuple(logical_axes)} for an array of shape {np.shape(x)}")
     spec = logical_spec(logical_axes, mesh, rules)
     _check_spec(f"constrain{tuple(logical_axes)}", tuple(np.shape(x)), spec, dict(mesh.shape))
     return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
 
 
 # ------------------------------------------------------------------------- inputs, init, steps
+
 
 def batch_sharding(mesh: Mesh) -> NamedSharding:
     """Inputs: the leading (batch) axis split over ("data", "fsdp") (the "batch" logical rule)."""
@@ -301,8 +315,9 @@ def replicated(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec())
 
 
-def init_sharded(init_fn: Callable, *args, mesh: Mesh, min_size_mb: float = 4.0, rules: Rules = (),
-                 scanned: str | None = SCANNED):
+def init_sharded(
+    init_fn: Callable, *args, mesh: Mesh, min_size_mb: float = 4.0, rules: Rules = (), scanned: str | None = SCANNED
+):
     """Create `init_fn(*args)` (e.g. a train state {params, opt_state, step}) directly sharded.
 
     Shapes come from `jax.eval_shape`; every leaf of the result gets `param_specs`' rule for its own
@@ -317,17 +332,22 @@ def init_sharded(init_fn: Callable, *args, mesh: Mesh, min_size_mb: float = 4.0,
     return state, shardings
 
 
-def jit_train_step(step_fn: Callable, state_shardings, batch_shardings, mesh: Mesh, *,
-                   metrics_sharding=None, donate: bool = True):
+def jit_train_step(
+    step_fn: Callable, state_shardings, batch_shardings, mesh: Mesh, *, metrics_sharding=None, donate: bool = True
+):
     """jit `step_fn(state, batch) -> (state, metrics)` with explicit shardings, tracing it inside
     `use_mesh(mesh)` so that the model's `constrain` calls apply. The state is donated (its buffers
     are reused for the new state: do not use the old `state` after the call). Metrics default to
     replicated."""
+
     def traced(state, batch):
         with use_mesh(mesh):
             return step_fn(state, batch)
 
     metrics_sharding = replicated(mesh) if metrics_sharding is None else metrics_sharding
-    return jax.jit(traced, in_shardings=(state_shardings, batch_shardings),
-                   out_shardings=(state_shardings, metrics_sharding),
-                   donate_argnums=(0,) if donate else ())
+    return jax.jit(
+        traced,
+        in_shardings=(state_shardings, batch_shardings),
+        out_shardings=(state_shardings, metrics_sharding),
+        donate_argnums=(0,) if donate else (),
+    )

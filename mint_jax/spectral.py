@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _dct64(n: int) -> np.ndarray:
     t = np.arange(n)[None, :]
     k = np.arange(n)[:, None]
@@ -73,7 +73,7 @@ def lowpass_mask(n: int, m: int) -> np.ndarray:
     return np.arange(n) < m
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _area64(n_out: int, n_in: int) -> np.ndarray:
     m = np.zeros((n_out, n_in))
     for i in range(n_out):
@@ -90,7 +90,7 @@ def area_matrix(n_out: int, n_in: int, dtype=np.float32) -> np.ndarray:
     return _area64(n_out, n_in).astype(dtype)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _linear64(n_out: int, n_in: int) -> np.ndarray:
     m = np.zeros((n_out, n_in))
     scale = n_in / n_out

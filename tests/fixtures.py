@@ -52,8 +52,8 @@ def untrained_tokenizer(directory, data_root: str):
     frozen tokenizer policy-training tests need."""
     import jax
     import jax.numpy as jnp
-    from mint_jax.configs.tokenizer import get_preset
 
+    from mint_jax.configs.tokenizer import get_preset
     from mint_jax.data import open_dataset
     from mint_jax.data.stats import compute_norm_stats
     from mint_jax.tokenizer.checkpoint import save_tokenizer

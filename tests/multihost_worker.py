@@ -21,9 +21,16 @@ from mint_jax.data.config import DataConfig, DatasetSpec  # noqa: E402
 from mint_jax.data.pipeline import Loader  # noqa: E402
 
 GLOBAL_BATCH = 8
-cfg = DataConfig(datasets=(DatasetSpec(dataset, split=split),), horizon=8, batch_size=GLOBAL_BATCH,
-                 actions_only=True, normalization="none", short_episodes="pad", shuffle=False,
-                 repeat=False)
+cfg = DataConfig(
+    datasets=(DatasetSpec(dataset, split=split),),
+    horizon=8,
+    batch_size=GLOBAL_BATCH,
+    actions_only=True,
+    normalization="none",
+    short_episodes="pad",
+    shuffle=False,
+    repeat=False,
+)
 one_pass = Loader(cfg)  # process index/count come from jax
 assert (one_pass.process_index, one_pass.process_count) == (pid, nproc)
 frames = []
@@ -45,6 +52,15 @@ for i, batch in zip(range(3), train.global_batches(sharding)):
     local_sums.append(float(sum(np.asarray(x).sum() for x in local)))
 
 with open(out, "w") as f:
-    json.dump({"frames": frames, "mode": mode, "shapes": shapes, "local_sums": local_sums,
-               "global_sums": global_sums, "devices": jax.device_count()}, f)
+    json.dump(
+        {
+            "frames": frames,
+            "mode": mode,
+            "shapes": shapes,
+            "local_sums": local_sums,
+            "global_sums": global_sums,
+            "devices": jax.device_count(),
+        },
+        f,
+    )
 jax.distributed.shutdown()

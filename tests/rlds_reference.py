@@ -52,24 +52,29 @@ def octo_binarize(g: np.ndarray) -> np.ndarray:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def raw_episodes(name: str, split: str = "train") -> tuple[dict, ...]:
     """Raw episodes in TFDS file order: dicts of numpy arrays, images still JPEG bytes."""
     builder = tfds.builder_from_directory(str(rlds_path(name) / "1.0.0"))
-    ds = builder.as_dataset(split=split, shuffle_files=False,
-                            decoders={"steps": tfds.decode.SkipDecoding()},
-                            read_config=tfds.ReadConfig(add_tfds_id=True))
+    ds = builder.as_dataset(
+        split=split,
+        shuffle_files=False,
+        decoders={"steps": tfds.decode.SkipDecoding()},
+        read_config=tfds.ReadConfig(add_tfds_id=True),
+    )
     out = []
     for ep in ds.as_numpy_iterator():
         steps, obs = ep["steps"], ep["steps"]["observation"]
-        out.append({
-            "episode_id": ep["tfds_id"],
-            "action": np.asarray(steps["action"], np.float32),
-            "state": np.asarray(obs["state"], np.float32),
-            "language": list(steps["language_instruction"]),
-            "images": {k: list(obs[k]) for k in CAMERAS[name].values()},
-            "metadata": {k: v for k, v in ep.get("episode_metadata", {}).items()},
-        })
+        out.append(
+            {
+                "episode_id": ep["tfds_id"],
+                "action": np.asarray(steps["action"], np.float32),
+                "state": np.asarray(obs["state"], np.float32),
+                "language": list(steps["language_instruction"]),
+                "images": {k: list(obs[k]) for k in CAMERAS[name].values()},
+                "metadata": {k: v for k, v in ep.get("episode_metadata", {}).items()},
+            }
+        )
     return tuple(out)
 
 
@@ -94,7 +99,7 @@ def canonical_reference(name: str, raw: dict) -> dict:
     }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def canonical(name: str, split: str = "train") -> dict:
     """{episode_id (bytes): canonical reference episode}."""
     return {r["episode_id"]: canonical_reference(name, r) for r in raw_episodes(name, split)}
@@ -136,6 +141,5 @@ def frames_of(batches) -> dict:
         for j in range(len(b["step"])):
             key = (b["dataset"][j], b["episode_id"][j], int(b["step"][j]))
             assert key not in out, f"frame {key} seen twice"
-            out[key] = {k: ({c: v[j] for c, v in b[k].items()} if isinstance(b[k], dict) else b[k][j])
-                        for k in b}
+            out[key] = {k: ({c: v[j] for c, v in b[k].items()} if isinstance(b[k], dict) else b[k][j]) for k in b}
     return out

@@ -27,12 +27,12 @@ ITEMS = ("params", "tokenizer", "train_state", "assets")  # mint_jax/train/polic
 
 # param -> (shape, dtype, the array axis split over "fsdp" by sharding.py's rules at 4 KiB on 8 devices), by hand
 PARAMS = {
-    "layers/w": ((2, 16, 64), "float32", 2),       # 8 KiB: the largest axis divisible by 8 (not the layer axis)
+    "layers/w": ((2, 16, 64), "float32", 2),  # 8 KiB: the largest axis divisible by 8 (not the layer axis)
     "layers/only_layer_axis": ((8, 3, 171), "float32", 0),  # 16 KiB: the layer axis is the only divisible one
-    "embed": ((128, 16), "bfloat16", 0),           # 4 KiB: exactly the threshold
-    "head/kernel": ((64, 8), "float32", None),     # 2 KiB: under the threshold
+    "embed": ((128, 16), "bfloat16", 0),  # 4 KiB: exactly the threshold
+    "head/kernel": ((64, 8), "float32", None),  # 2 KiB: under the threshold
     "head/bias": ((64,), "float32", None),
-    "odd": ((6, 250), "float32", None),            # 5.9 KiB but no axis divisible by 8
+    "odd": ((6, 250), "float32", None),  # 5.9 KiB but no axis divisible by 8
 }
 
 
@@ -64,11 +64,21 @@ def host_state() -> dict:
 
     params = _nest({k: rand(shape, dtype) for k, (shape, dtype, _) in PARAMS.items()})
     opt_state = make_optimizer(OptimConfig()).init(params)
-    opt_state = jax.tree.map(lambda x: gen.integers(1, 1000, np.shape(x)).astype(x.dtype)
-                             if np.issubdtype(x.dtype, np.integer) else rand(np.shape(x), str(x.dtype)), opt_state)
-    return {"step": np.int32(STEP), "params": params, "opt_state": jax.tree.map(np.asarray, opt_state),
-            "ema_params": _nest({k: rand(shape, dtype) for k, (shape, dtype, _) in PARAMS.items()}),
-            "rng": np.asarray([12345, 678], np.uint32)}
+    opt_state = jax.tree.map(
+        lambda x: (
+            gen.integers(1, 1000, np.shape(x)).astype(x.dtype)
+            if np.issubdtype(x.dtype, np.integer)
+            else rand(np.shape(x), str(x.dtype))
+        ),
+        opt_state,
+    )
+    return {
+        "step": np.int32(STEP),
+        "params": params,
+        "opt_state": jax.tree.map(np.asarray, opt_state),
+        "ema_params": _nest({k: rand(shape, dtype) for k, (shape, dtype, _) in PARAMS.items()}),
+        "rng": np.asarray([12345, 678], np.uint32),
+    }
 
 
 def expected_spec(path: str) -> list:
@@ -102,8 +112,11 @@ def _shards_match(live, host) -> bool:
     """Every shard on this process's devices holds exactly the host value's slice."""
     import jax
 
-    return all(_same(s.data, np.asarray(h)[s.index])
-               for x, h in zip(jax.tree.leaves(live), jax.tree.leaves(host)) for s in x.addressable_shards)
+    return all(
+        _same(s.data, np.asarray(h)[s.index])
+        for x, h in zip(jax.tree.leaves(live), jax.tree.leaves(host))
+        for s in x.addressable_shards
+    )
 
 
 def _local_shards(tree) -> dict:
@@ -114,8 +127,10 @@ def _local_shards(tree) -> dict:
 
     out = {}
     for p, x in jax.tree_util.tree_leaves_with_path(tree):
-        idx = {tuple((s.start or 0, x.shape[i] if s.stop is None else s.stop) for i, s in enumerate(sh_.index))
-               for sh_ in x.addressable_shards}
+        idx = {
+            tuple((s.start or 0, x.shape[i] if s.stop is None else s.stop) for i, s in enumerate(sh_.index))
+            for sh_ in x.addressable_shards
+        }
         out[sh.path_str(p)] = sorted([list(r) for r in i] for i in idx)
     return out
 
@@ -143,25 +158,33 @@ def main(role, pid, nproc, port, workdir, out):
     host = host_state()
     shardings = sh.param_shardings(host, mesh, min_size_mb=MIN_SIZE_MB)
     mgr = manager(pathlib.Path(workdir) / "checkpoints", max_to_keep=3, item_names=ITEMS)
-    rec = {"process_count": jax.process_count(), "devices": jax.device_count(),
-           "local_devices": jax.local_device_count(), "mesh": dict(mesh.shape)}
+    rec = {
+        "process_count": jax.process_count(),
+        "devices": jax.device_count(),
+        "local_devices": jax.local_device_count(),
+        "mesh": dict(mesh.shape),
+    }
     if role == "save":
         state = host_to_global(host, shardings)
         rec["saved_layout"] = _layout(state)
         rec["saved_shards_match"] = _shards_match(state, host)
         rec["local_shards"] = _local_shards(state)
-        tok = host_to_global({"codebook": np.arange(12, dtype=np.float32).reshape(3, 4)},
-                             {"codebook": sh.replicated(mesh)})
-        rec["saved_step"] = save_train_state(mgr, state, {"source": {"kind": "test"}}, extra={"tokenizer": tok},
-                                             wait=True)
+        tok = host_to_global(
+            {"codebook": np.arange(12, dtype=np.float32).reshape(3, 4)}, {"codebook": sh.replicated(mesh)}
+        )
+        rec["saved_step"] = save_train_state(
+            mgr, state, {"source": {"kind": "test"}}, extra={"tokenizer": tok}, wait=True
+        )
     mgr.close()  # restore through a fresh manager: from what is on disk
     mgr = manager(pathlib.Path(workdir) / "checkpoints", max_to_keep=3, create=False, item_names=ITEMS)
     target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), host)
     restored_host = restore_train_state(mgr, target, mgr.latest_step())
     mgr.close()
     rec["restored_step"] = int(restored_host["step"])
-    rec["restored_equal"] = {sh.path_str(p): _same(a, b) for (p, a), b in
-                             zip(jax.tree_util.tree_leaves_with_path(restored_host), jax.tree.leaves(host))}
+    rec["restored_equal"] = {
+        sh.path_str(p): _same(a, b)
+        for (p, a), b in zip(jax.tree_util.tree_leaves_with_path(restored_host), jax.tree.leaves(host))
+    }
     rec["restored_treedef_equal"] = jax.tree.structure(restored_host) == jax.tree.structure(host)
     rec["digest_saved"], rec["digest_restored"] = digest(host), digest(restored_host)
     restored = host_to_global(restored_host, shardings)

@@ -38,8 +38,10 @@ D_IN, D_H, D_OUT, BATCH, STEPS = 16, 64, 3, 16, 5
 
 def init_params(rng):
     k0, k1, k2 = jax.random.split(rng, 3)
-    dense = lambda k, i, o: {"kernel": jax.random.normal(k, (i, o)) / np.sqrt(i),  # noqa: E731
-                             "bias": jnp.full((o,), 0.1)}
+    dense = lambda k, i, o: {
+        "kernel": jax.random.normal(k, (i, o)) / np.sqrt(i),  # noqa: E731
+        "bias": jnp.full((o,), 0.1),
+    }
     return {"dense_0": dense(k0, D_IN, D_H), "dense_1": dense(k1, D_H, D_H), "out": dense(k2, D_H, D_OUT)}
 
 
@@ -68,8 +70,13 @@ def train_step(state, batch):
 
 
 data_rng = np.random.default_rng(0)
-batches = [{"x": data_rng.normal(size=(BATCH, D_IN)).astype(np.float32),
-            "y": data_rng.normal(size=(BATCH, D_OUT)).astype(np.float32)} for _ in range(STEPS)]
+batches = [
+    {
+        "x": data_rng.normal(size=(BATCH, D_IN)).astype(np.float32),
+        "y": data_rng.normal(size=(BATCH, D_OUT)).astype(np.float32),
+    }
+    for _ in range(STEPS)
+]
 rng = jax.random.key(0)
 
 # one device, no mesh (constrain is a no-op)
@@ -85,10 +92,10 @@ single_params = jax.device_get(state["params"])
 # 2 x 4 mesh: state created sharded, batch split over (data, fsdp)
 mesh = sh.make_mesh(data=2, fsdp=4)
 state, shardings = sh.init_sharded(init_state, rng, mesh=mesh, min_size_mb=0)
-out["init_placed"] = all(x.sharding.is_equivalent_to(s, x.ndim)
-                         for x, s in zip(jax.tree.leaves(state), jax.tree.leaves(shardings)))
-out["init_specs"] = {sh.path_str(p): list(x.sharding.spec)
-                     for p, x in jax.tree_util.tree_flatten_with_path(state)[0]}
+out["init_placed"] = all(
+    x.sharding.is_equivalent_to(s, x.ndim) for x, s in zip(jax.tree.leaves(state), jax.tree.leaves(shardings))
+)
+out["init_specs"] = {sh.path_str(p): list(x.sharding.spec) for p, x in jax.tree_util.tree_flatten_with_path(state)[0]}
 bsh = sh.batch_sharding(mesh)
 out["batch_spec"] = list(bsh.spec)
 step = sh.jit_train_step(train_step, shardings, bsh, mesh)
@@ -99,14 +106,16 @@ for b in batches:
     state, m = step(state, jax.device_put(b, bsh))
     mesh_losses.append(float(m["loss"]))
 out["single_losses"], out["mesh_losses"] = single_losses, mesh_losses
-out["final_specs"] = {sh.path_str(p): list(x.sharding.spec)
-                      for p, x in jax.tree_util.tree_flatten_with_path(state["params"])[0]}
+out["final_specs"] = {
+    sh.path_str(p): list(x.sharding.spec) for p, x in jax.tree_util.tree_flatten_with_path(state["params"])[0]
+}
 k = state["params"]["dense_1"]["kernel"]
 out["dense_1_shard_shapes"] = sorted({tuple(s.data.shape) for s in k.addressable_shards})
 out["dense_1_bytes_per_device"] = sh.bytes_per_device(k, shardings["params"]["dense_1"]["kernel"])
-out["max_param_diff"] = max(float(np.max(np.abs(np.asarray(a) - b)))
-                            for a, b in zip(jax.tree.leaves(jax.device_get(state["params"])),
-                                            jax.tree.leaves(single_params)))
+out["max_param_diff"] = max(
+    float(np.max(np.abs(np.asarray(a) - b)))
+    for a, b in zip(jax.tree.leaves(jax.device_get(state["params"])), jax.tree.leaves(single_params))
+)
 out["step"] = int(state["step"])
 
 with open(sys.argv[1], "w") as f:

@@ -22,9 +22,11 @@ def experts(n: int, seed: int, names: list, out: str):
     for name in names:
         keep += [e for e in eps if e.task == name][:2]
     demos.write_demos(keep, out, num_shards=2)
-    np.savez(f"{out}/episodes.npz", **{f"{i}_{k}": getattr(e, k) for i, e in enumerate(keep)
-                                       for k in ("state", "action", "phase")},
-             tasks=np.array([e.task for e in keep]))
+    np.savez(
+        f"{out}/episodes.npz",
+        **{f"{i}_{k}": getattr(e, k) for i, e in enumerate(keep) for k in ("state", "action", "phase")},
+        tasks=np.array([e.task for e in keep]),
+    )
     return {"stats": stats, "phases_seen": {k: sorted(v) for k, v in phases.items()}, "written": len(keep)}
 
 
@@ -35,8 +37,11 @@ def noisy(n: int, seed: int, noise: float):
     out = {}
     for name, sigma in (("clean", 0.0), ("noisy", noise)):
         eps, stats = demos.collect(["lift"], n, seed=seed, batch_envs=n, progress=False, noise=sigma)
-        out[name] = {"stats": stats["lift"], "state": [e.state.tolist() for e in eps],
-                     "action": [e.action.tolist() for e in eps]}
+        out[name] = {
+            "stats": stats["lift"],
+            "state": [e.state.tolist() for e in eps],
+            "action": [e.action.tolist() for e in eps],
+        }
     return out
 
 
@@ -55,8 +60,9 @@ def mjx_vs_c(steps: int = 12):
     s = jax.jit(env.reset)(jax.random.PRNGKey(0))  # eager, mjx.forward dispatches (and compiles) op by op
     q0 = np.asarray(s.pipeline_state.qpos)
     rng = np.random.default_rng(0)
-    ctrls = np.concatenate([q0[:7] + np.cumsum(rng.normal(scale=0.002, size=(steps, 7)), 0),
-                            np.full((steps, 1), 255.0)], 1).astype(np.float32)
+    ctrls = np.concatenate(
+        [q0[:7] + np.cumsum(rng.normal(scale=0.002, size=(steps, 7)), 0), np.full((steps, 1), 255.0)], 1
+    ).astype(np.float32)
     mx = env.mjx_model
     d = s.pipeline_state
 
@@ -72,11 +78,16 @@ def mjx_vs_c(steps: int = 12):
 
     # MJX's static contact slots: the default scene's, and the scene capped at 12 contacts
     capped = mjx.make_data(mjx.put_model(scene.build_model(12, -1)))
-    return {"max_abs_qpos_diff": float(diff.max()), "arm_diff": float(diff[:, :7].max()),
-            "finger_diff": float(diff[:, 7:9].max()), "cube_diff": float(diff[:, 9:].max()),
-            "arm_motion": float(np.abs(ref[-1, :7] - q0[:7]).max()),
-            "contacts": int(d._impl.contact.dist.shape[0]), "contacts_capped": int(capped._impl.contact.dist.shape[0]),
-            "max_contact_points": scene.MAX_CONTACT_POINTS}
+    return {
+        "max_abs_qpos_diff": float(diff.max()),
+        "arm_diff": float(diff[:, :7].max()),
+        "finger_diff": float(diff[:, 7:9].max()),
+        "cube_diff": float(diff[:, 9:].max()),
+        "arm_motion": float(np.abs(ref[-1, :7] - q0[:7]).max()),
+        "contacts": int(d._impl.contact.dist.shape[0]),
+        "contacts_capped": int(capped._impl.contact.dist.shape[0]),
+        "max_contact_points": scene.MAX_CONTACT_POINTS,
+    }
 
 
 def warp_vs_c(steps: int = 3):
@@ -120,17 +131,28 @@ def warp_vs_c(steps: int = 3):
     fresh = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), 2), jnp.arange(2))
     mixed = env.where(jnp.array([True, False]), fresh, both)
     q = lambda st: np.asarray(st.pipeline_state.qpos)  # noqa: E731
-    out["where_picks"] = bool(np.array_equal(q(mixed)[0], q(fresh)[0]) and np.array_equal(q(mixed)[1], q(both)[1])
-                              and not np.array_equal(q(fresh)[0], q(both)[0]))
+    out["where_picks"] = bool(
+        np.array_equal(q(mixed)[0], q(fresh)[0])
+        and np.array_equal(q(mixed)[1], q(both)[1])
+        and not np.array_equal(q(fresh)[0], q(both)[0])
+    )
     shared = [a.shape for a in jax.tree.leaves(both.pipeline_state) if a.ndim and a.shape[0] != 2]
     out["leaves_without_env_axis"] = len(shared)
-    pcfg = PolicyConfig(context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM), width=32, depth=1,
-                        num_heads=2, head_dim=16, mlp_dim=64)
+    pcfg = PolicyConfig(
+        context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM),
+        width=32,
+        depth=1,
+        num_heads=2,
+        head_dim=16,
+        mlp_dim=64,
+    )
     scfg = SDATConfig()
     pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)
     tp = SDAT(scfg).init(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, scfg.action_dim)))["params"]
-    ev = Evaluator(Policy(pp, tp, pcfg, scfg), EvalConfig(tasks=("lift", "push"), num_envs=2, episodes_per_task=1,
-                                                           segment=4, replan_every=2, impl="warp"))
+    ev = Evaluator(
+        Policy(pp, tp, pcfg, scfg),
+        EvalConfig(tasks=("lift", "push"), num_envs=2, episodes_per_task=1, segment=4, replan_every=2, impl="warp"),
+    )
     carry = jax.block_until_ready(ev.segment(ev.init_carry(0)))
     out["eval_steps"] = int(np.asarray(carry[0].info["t"]).min())
     out["eval_finite"] = bool(np.isfinite(np.asarray(carry[0].obs)).all())

@@ -20,9 +20,16 @@ from mint_jax.models.bert import (
 from mint_jax.models.wordpiece import WordPieceTokenizer
 from tests.fixtures import require_module
 
-TEXTS = ["pick up the black bowl between the plate and the ramekin and place it on the plate",
-         "Hello, World!", "naïve café — déjà vu 東京", "LIVING_ROOM_SCENE2 put both the alphabet soup", "hi",
-         "hello", "unaffable xyzzyplugh 123.45", "  open\tthe top drawer\nof the cabinet  "]
+TEXTS = [
+    "pick up the black bowl between the plate and the ramekin and place it on the plate",
+    "Hello, World!",
+    "naïve café — déjà vu 東京",
+    "LIVING_ROOM_SCENE2 put both the alphabet soup",
+    "hi",
+    "hello",
+    "unaffable xyzzyplugh 123.45",
+    "  open\tthe top drawer\nof the cabinet  ",
+]
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +75,11 @@ def numpy_bert(model_dir, ids, mask):
     gelu = np.vectorize(lambda v: 0.5 * v * (1.0 + erf(v / np.sqrt(2.0))))
     b, l = ids.shape
     e = pre + "embeddings."
-    x = w[e + "word_embeddings.weight"][ids] + w[e + "position_embeddings.weight"][:l][None] \
+    x = (
+        w[e + "word_embeddings.weight"][ids]
+        + w[e + "position_embeddings.weight"][:l][None]
         + w[e + "token_type_embeddings.weight"][0]
+    )
     x = ln(x, e + "LayerNorm")
     bias = np.where(mask, 0.0, np.finfo(np.float64).min)[:, None, None, :]
     for i in range(c["num_hidden_layers"]):
@@ -120,16 +130,20 @@ def test_weights_must_match_the_config(model_dir, tmp_path):
     from safetensors.numpy import load_file, save_file
 
     cfg = BertConfig.from_dir(model_dir)
-    like = jax.eval_shape(lambda: Bert(cfg).init(jax.random.PRNGKey(0), jnp.zeros((1, 4), jnp.int32),
-                                                 jnp.ones((1, 4), bool))["params"])
+    like = jax.eval_shape(
+        lambda: Bert(cfg).init(jax.random.PRNGKey(0), jnp.zeros((1, 4), jnp.int32), jnp.ones((1, 4), bool))["params"]
+    )
     assert load_bert_params(model_dir, like).keys() == like.keys()
     w = load_file(str(model_dir / "model.safetensors"))
     w["encoder.layer.2.intermediate.dense.weight"] = w["encoder.layer.2.intermediate.dense.weight"][:100]
     del w["encoder.layer.5.output.dense.bias"]
     save_file(w, str(tmp_path / "model.safetensors"))
     shutil.copy(model_dir / "config.json", tmp_path / "config.json")
-    with pytest.raises(BertWeightsError, match=r"missing \['encoder_layer_5/output_dense/bias'\].*"
-                                               r"encoder_layer_2/intermediate_dense/kernel"):
+    with pytest.raises(
+        BertWeightsError,
+        match=r"missing \['encoder_layer_5/output_dense/bias'\].*"
+        r"encoder_layer_2/intermediate_dense/kernel",
+    ):
         load_bert_params(tmp_path, like)
 
 
@@ -143,13 +157,15 @@ def test_policy_with_frozen_bert(model_dir):
     from mint_jax.train.policy import frozen_labels, num_params
 
     ctx = ContextConfig(vision="none", text="bert", text_encoder_path=str(model_dir), max_text_len=16, state_dim=4)
-    cfg = PolicyConfig(context=ctx, width=32, depth=1, num_heads=2, head_dim=8, mlp_dim=32, codebook_size=16,
-                       code_dim=4)
+    cfg = PolicyConfig(
+        context=ctx, width=32, depth=1, num_heads=2, head_dim=8, mlp_dim=32, codebook_size=16, code_dim=4
+    )
     params = init_policy_params(cfg, jax.random.PRNGKey(0))
     bert = params["context"]["text_encoder"]["bert"]
     real = load_bert_params(model_dir)
-    np.testing.assert_array_equal(bert["encoder_layer_0"]["output_dense"]["kernel"],
-                                  real["encoder_layer_0"]["output_dense"]["kernel"])
+    np.testing.assert_array_equal(
+        bert["encoder_layer_0"]["output_dense"]["kernel"], real["encoder_layer_0"]["output_dense"]["kernel"]
+    )
     labels = frozen_labels(params)
     assert all(jax.tree.leaves(labels["context"]["text_encoder"]))
     assert not any(jax.tree.leaves(labels["transformer"]))

@@ -19,9 +19,17 @@ from tests.fixtures import rlds_path
 
 
 def _frames(name, horizon, pad_mode="hold", short="error", batch_size=64):
-    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(name))),), horizon=horizon,
-                     batch_size=batch_size, normalization="none", actions_only=True, shuffle=False,
-                     repeat=False, pad_mode=pad_mode, short_episodes=short)
+    cfg = DataConfig(
+        datasets=(DatasetSpec(str(rlds_path(name))),),
+        horizon=horizon,
+        batch_size=batch_size,
+        normalization="none",
+        actions_only=True,
+        shuffle=False,
+        repeat=False,
+        pad_mode=pad_mode,
+        short_episodes=short,
+    )
     return ref.frames_of(Loader(cfg, process_index=0, process_count=1))
 
 
@@ -40,7 +48,7 @@ def _check_chunks(name, frames, horizon, pad_mode, episodes=None):
         np.testing.assert_array_equal(f["action_is_pad"], np.arange(t, t + horizon) >= T)
         np.testing.assert_array_equal(f["action_is_pad"], is_pad)
         real = min(horizon, T - t)
-        np.testing.assert_array_equal(f["actions"][:real], a[t:t + horizon], err_msg=f"{eid} t={t}")
+        np.testing.assert_array_equal(f["actions"][:real], a[t : t + horizon], err_msg=f"{eid} t={t}")
         np.testing.assert_array_equal(f["actions"], chunk, err_msg=f"{eid} t={t} pad={pad_mode}")
         n_pad += int(is_pad.sum())
     assert n_pad > 0

@@ -1,8 +1,8 @@
 """Data presets: every preset builds a valid DataConfig; the dummy twin runs end to end."""
 
 import pytest
-from mint_jax.configs.data import PRESETS, get_preset
 
+from mint_jax.configs.data import PRESETS, get_preset
 from mint_jax.data import Loader
 from mint_jax.errors import ConfigError
 from tests.fixtures import fixtures_root, rlds_path

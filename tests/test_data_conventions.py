@@ -21,10 +21,14 @@ from mint_jax.errors import ConfigError
 from tests import rlds_reference as ref
 from tests.fixtures import rlds_path
 
-SPLITS = [(ref.BRIDGE, "train"), (ref.BRIDGE, "val"), (ref.LIBERO_10, "train"),
-          (ref.LIBERO_SPATIAL, "train")]
-LIBERO_KEYS = {"action": "action", "state": "observation/state", "image.primary": "observation/image",
-               "image.wrist": "observation/wrist_image", "language": "language_instruction"}
+SPLITS = [(ref.BRIDGE, "train"), (ref.BRIDGE, "val"), (ref.LIBERO_10, "train"), (ref.LIBERO_SPATIAL, "train")]
+LIBERO_KEYS = {
+    "action": "action",
+    "state": "observation/state",
+    "image.primary": "observation/image",
+    "image.wrist": "observation/wrist_image",
+    "language": "language_instruction",
+}
 
 
 def _mint_episodes(spec: DatasetSpec, with_images: bool = True) -> dict:
@@ -33,7 +37,7 @@ def _mint_episodes(spec: DatasetSpec, with_images: bool = True) -> dict:
     return {e["episode_id"]: e for e in eps}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mint_canonical(name: str, split: str = "train") -> dict:
     return _mint_episodes(DatasetSpec(str(rlds_path(name)), split=split))
 
@@ -112,8 +116,12 @@ def test_bridge_first_six_dims_unchanged():
 def test_bridge_camera_mapping():
     for raw in ref.raw_episodes(ref.BRIDGE, "train"):
         g = mint_canonical(ref.BRIDGE)[raw["episode_id"]]
-        for cam, key in [("primary", "image_0"), ("secondary", "image_1"), ("tertiary", "image_2"),
-                         ("wrist", "image_3")]:
+        for cam, key in [
+            ("primary", "image_0"),
+            ("secondary", "image_1"),
+            ("tertiary", "image_2"),
+            ("wrist", "image_3"),
+        ]:
             assert list(g["images"][cam]) == raw["images"][key][:-1]
 
 
@@ -142,7 +150,7 @@ def test_libero_gripper_mapping(name):
         assert set(np.unique(g_raw).tolist()) == {-1.0, 1.0}
         g = mint_canonical(name)[raw["episode_id"]]["actions"]
         np.testing.assert_array_equal(g[g_raw == -1.0, 6], 1.0)  # -1 = open -> 1
-        np.testing.assert_array_equal(g[g_raw == 1.0, 6], 0.0)   # +1 = close -> 0
+        np.testing.assert_array_equal(g[g_raw == 1.0, 6], 0.0)  # +1 = close -> 0
         np.testing.assert_array_equal(g[:, :6], raw["action"][:, :6])
         assert len(g) == len(raw["action"]), "LIBERO keeps every step"
         seen |= set(np.unique(g[:, 6]).tolist())
@@ -163,8 +171,9 @@ def test_libero_state_and_cameras(name):
         assert list(g["language"]) == raw["language"]
 
 
-@pytest.mark.parametrize("name,layout", [(ref.BRIDGE, "bridge"), (ref.LIBERO_10, "libero"),
-                                         (ref.LIBERO_SPATIAL, "libero")])
+@pytest.mark.parametrize(
+    "name,layout", [(ref.BRIDGE, "bridge"), (ref.LIBERO_10, "libero"), (ref.LIBERO_SPATIAL, "libero")]
+)
 def test_layout_auto_detection(name, layout):
     d = open_dataset(DatasetSpec(str(rlds_path(name)), layout="auto"))
     assert d.layout is standardize.LAYOUTS[layout]
@@ -209,8 +218,9 @@ def test_to_dataset_actions_inverts_libero_numpy(name):
         np.testing.assert_array_equal(back, raw["action"])
         # Batched chunks [N, H, 7] work too.
         chunks = np.stack([canon[:4], canon[-4:]])
-        np.testing.assert_array_equal(to_dataset_actions(chunks, standardize.LIBERO),
-                                      np.stack([raw["action"][:4], raw["action"][-4:]]))
+        np.testing.assert_array_equal(
+            to_dataset_actions(chunks, standardize.LIBERO), np.stack([raw["action"][:4], raw["action"][-4:]])
+        )
 
 
 @pytest.mark.parametrize("name", ref.LIBEROS)
@@ -239,9 +249,17 @@ def test_to_dataset_actions_bridge_and_bad_shape():
 
 @pytest.fixture(scope="module")
 def bridge_image_frames():
-    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(ref.BRIDGE))),), horizon=2, batch_size=32,
-                     normalization="none", actions_only=False, shuffle=False, repeat=False,
-                     cameras=("primary", "secondary", "tertiary", "wrist"), image_size=(256, 256))
+    cfg = DataConfig(
+        datasets=(DatasetSpec(str(rlds_path(ref.BRIDGE))),),
+        horizon=2,
+        batch_size=32,
+        normalization="none",
+        actions_only=False,
+        shuffle=False,
+        repeat=False,
+        cameras=("primary", "secondary", "tertiary", "wrist"),
+        image_size=(256, 256),
+    )
     return ref.frames_of(Loader(cfg, process_index=0, process_count=1))
 
 
@@ -274,10 +292,18 @@ def test_bridge_has_image_flags_ignored(bridge_image_frames):
 
 def test_libero_missing_camera_is_zeros_and_masked():
     # Mixed with Bridge (which has a 'secondary' view), LIBERO frames get zeros + mask False there.
-    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(ref.LIBERO_SPATIAL))),
-                               DatasetSpec(str(rlds_path(ref.BRIDGE)))), horizon=2, state_dim=8,
-                     batch_size=64, normalization="none", actions_only=False, shuffle=False,
-                     repeat=False, cameras=("primary", "secondary", "wrist"), image_size=(64, 64))
+    cfg = DataConfig(
+        datasets=(DatasetSpec(str(rlds_path(ref.LIBERO_SPATIAL))), DatasetSpec(str(rlds_path(ref.BRIDGE)))),
+        horizon=2,
+        state_dim=8,
+        batch_size=64,
+        normalization="none",
+        actions_only=False,
+        shuffle=False,
+        repeat=False,
+        cameras=("primary", "secondary", "wrist"),
+        image_size=(64, 64),
+    )
     frames = ref.frames_of(Loader(cfg, process_index=0, process_count=1))
     libero = {k: f for k, f in frames.items() if f["dataset"] == b"libero_spatial"}
     assert len(libero) == sum(len(e["actions"]) for e in ref.canonical(ref.LIBERO_SPATIAL).values())
@@ -291,8 +317,11 @@ def test_libero_missing_camera_is_zeros_and_masked():
 
 
 def test_camera_in_no_dataset_is_an_error():
-    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(ref.LIBERO_SPATIAL))),),
-                     cameras=("primary", "secondary"), normalization="none")
+    cfg = DataConfig(
+        datasets=(DatasetSpec(str(rlds_path(ref.LIBERO_SPATIAL))),),
+        cameras=("primary", "secondary"),
+        normalization="none",
+    )
     with pytest.raises(ConfigError, match="secondary"):
         Loader(cfg, process_index=0, process_count=1)
 
@@ -303,10 +332,23 @@ def test_camera_in_no_dataset_is_an_error():
 def test_generic_layout_fields_match_libero():
     lay = generic_layout(LIBERO_KEYS, gripper_open=-1, gripper_closed=1)
     lib = standardize.LIBERO
-    assert (lay.action_key, lay.state_key, dict(lay.cameras), lay.language_key, lay.gripper,
-            lay.binarize_gripper, lay.drop_last_step) == (
-        lib.action_key, lib.state_key, dict(lib.cameras), lib.language_key, lib.gripper,
-        lib.binarize_gripper, lib.drop_last_step)
+    assert (
+        lay.action_key,
+        lay.state_key,
+        dict(lay.cameras),
+        lay.language_key,
+        lay.gripper,
+        lay.binarize_gripper,
+        lay.drop_last_step,
+    ) == (
+        lib.action_key,
+        lib.state_key,
+        dict(lib.cameras),
+        lib.language_key,
+        lib.gripper,
+        lib.binarize_gripper,
+        lib.drop_last_step,
+    )
 
 
 def _assert_episodes_equal(a: dict, b: dict):
@@ -330,10 +372,8 @@ def test_generic_layout_reproduces_libero_output():
     assert open_dataset(spec).layout.name == "generic"
     _assert_episodes_equal(_mint_episodes(spec), libero)
     # (b) standardize.generic_layout swapped into an opened dataset
-    d = dataclasses.replace(open_dataset(path),
-                            layout=generic_layout(LIBERO_KEYS, gripper_open=-1, gripper_closed=1))
-    eps = {e["episode_id"]: e for e in iterate_numpy(canonical_episodes(d, with_images=True),
-                                                     d.source.files)}
+    d = dataclasses.replace(open_dataset(path), layout=generic_layout(LIBERO_KEYS, gripper_open=-1, gripper_closed=1))
+    eps = {e["episode_id"]: e for e in iterate_numpy(canonical_episodes(d, with_images=True), d.source.files)}
     _assert_episodes_equal(eps, libero)
 
 

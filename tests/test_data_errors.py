@@ -25,10 +25,19 @@ def _episode(t, *, action_dim=7, state_dim=8, nan_at=None, inf_at=None, cams=("i
     obs = {c: np.full((t, 16, 16, 3), 90, np.uint8) for c in cams}
     obs["state"] = rng.normal(size=(t, state_dim)).astype(np.float32)
     last = np.arange(t) == t - 1
-    return {"steps": {"observation": obs, "action": a, "language_instruction": ["pick it"] * t,
-                      "reward": last.astype(np.float32), "discount": np.ones(t, np.float32),
-                      "is_first": np.arange(t) == 0, "is_last": last, "is_terminal": last},
-            "episode_metadata": {"file_path": "/gen/demo.hdf5"}}
+    return {
+        "steps": {
+            "observation": obs,
+            "action": a,
+            "language_instruction": ["pick it"] * t,
+            "reward": last.astype(np.float32),
+            "discount": np.ones(t, np.float32),
+            "is_first": np.arange(t) == 0,
+            "is_last": last,
+            "is_terminal": last,
+        },
+        "episode_metadata": {"file_path": "/gen/demo.hdf5"},
+    }
 
 
 def _write(tmp_path, name, episodes, **feat):
@@ -38,9 +47,13 @@ def _write(tmp_path, name, episodes, **feat):
 
 
 def _cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "mint_jax.cli", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, env={"PYTHONPATH": str(REPO_ROOT),
-                                                               "PATH": "/usr/bin:/bin"})
+    return subprocess.run(
+        [sys.executable, "-m", "mint_jax.cli", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(REPO_ROOT), "PATH": "/usr/bin:/bin"},
+    )
 
 
 def _assert_clean_failure(res, *needles, out=None):
@@ -78,9 +91,19 @@ def test_truncated_tfrecord(tmp_path, libero_copy):
     data = shard.read_bytes()
     shard.write_bytes(data[: len(data) * 3 // 5])
     with pytest.raises(DataError, match="corrupt or truncated TFRecord") as e:
-        list(Loader(DataConfig(datasets=(DatasetSpec(str(libero_copy)),), actions_only=True,
-                               normalization="none", repeat=False, short_episodes="pad"),
-                    process_index=0, process_count=1))
+        list(
+            Loader(
+                DataConfig(
+                    datasets=(DatasetSpec(str(libero_copy)),),
+                    actions_only=True,
+                    normalization="none",
+                    repeat=False,
+                    short_episodes="pad",
+                ),
+                process_index=0,
+                process_count=1,
+            )
+        )
     assert shard.name in str(e.value)
     res, out = _stats(tmp_path, libero_copy)
     _assert_clean_failure(res, shard.name, "truncated", out=out)
@@ -89,7 +112,7 @@ def test_truncated_tfrecord(tmp_path, libero_copy):
 def test_corrupt_tfrecord(tmp_path, libero_copy):
     shard = _shard(libero_copy, 0)
     data = bytearray(shard.read_bytes())
-    data[len(data) // 2: len(data) // 2 + 64] = bytes(64)  # breaks the record's CRC
+    data[len(data) // 2 : len(data) // 2 + 64] = bytes(64)  # breaks the record's CRC
     shard.write_bytes(bytes(data))
     res, out = _stats(tmp_path, libero_copy)
     _assert_clean_failure(res, shard.name, "corrupt", out=out)
@@ -108,10 +131,10 @@ def test_missing_feature_key(tmp_path):
     # A LIBERO-looking dataset without a state: the libero layout names the missing key.
     root = _write(tmp_path, "nostate", [_episode(20)], state_dim=8)
     with pytest.raises(DataError, match="steps/observation/joint_state"):
-        open_dataset(DatasetSpec(str(root), layout="generic",
-                                 keys={"action": "action", "state": "observation/joint_state"}))
-    res, out = _stats(tmp_path, root, "--layout", "generic", "--keys", "action=action",
-                      "state=observation/proprio")
+        open_dataset(
+            DatasetSpec(str(root), layout="generic", keys={"action": "action", "state": "observation/joint_state"})
+        )
+    res, out = _stats(tmp_path, root, "--layout", "generic", "--keys", "action=action", "state=observation/proprio")
     _assert_clean_failure(res, "features.json", "steps/observation/proprio", out=out)
 
 
@@ -126,14 +149,19 @@ def test_non_finite_actions(tmp_path, bad):
     root = _write(tmp_path, "nan", [_episode(20), _episode(24), _episode(22, **bad)])
     res, out = _stats(tmp_path, root)
     # Episode 3 of 3 lands in the second shard as its record 1.
-    _assert_clean_failure(res, "nan-train.tfrecord-00001-of-00002", "episode", "__1", "non-finite",
-                          out=out)
+    _assert_clean_failure(res, "nan-train.tfrecord-00001-of-00002", "episode", "__1", "non-finite", out=out)
 
 
 def test_episode_shorter_than_horizon(tmp_path):
     root = _write(tmp_path, "short", [_episode(20), _episode(5), _episode(20)])
-    cfg = DataConfig(datasets=(DatasetSpec(str(root)),), horizon=16, actions_only=True,
-                     normalization="none", repeat=False, shuffle=False)
+    cfg = DataConfig(
+        datasets=(DatasetSpec(str(root)),),
+        horizon=16,
+        actions_only=True,
+        normalization="none",
+        repeat=False,
+        shuffle=False,
+    )
     with pytest.raises(DataError) as e:
         list(Loader(cfg, process_index=0, process_count=1))
     msg = str(e.value)
@@ -141,10 +169,8 @@ def test_episode_shorter_than_horizon(tmp_path):
     assert "short-train.tfrecord-00001-of-00002__0" in msg
     assert "5 steps" in msg and "H=16" in msg and "short_episodes='drop'" in msg
     # The documented escape hatches work on the same data.
-    n_drop = sum(len(b["step"]) for b in Loader(cfg.replace(short_episodes="drop"),
-                                                 process_index=0, process_count=1))
-    n_pad = sum(len(b["step"]) for b in Loader(cfg.replace(short_episodes="pad"),
-                                                process_index=0, process_count=1))
+    n_drop = sum(len(b["step"]) for b in Loader(cfg.replace(short_episodes="drop"), process_index=0, process_count=1))
+    n_pad = sum(len(b["step"]) for b in Loader(cfg.replace(short_episodes="pad"), process_index=0, process_count=1))
     assert (n_drop, n_pad) == (40, 45)
 
 
@@ -155,8 +181,7 @@ def test_empty_dataset(tmp_path):
 
 
 def test_unknown_layout(tmp_path):
-    root = _write(tmp_path, "odd", [_episode(20, state_dim=5, cams=("rgb",))], state_dim=5,
-                  cams=("rgb",))
+    root = _write(tmp_path, "odd", [_episode(20, state_dim=5, cams=("rgb",))], state_dim=5, cams=("rgb",))
     res, out = _stats(tmp_path, root)
     _assert_clean_failure(res, "unknown layout", "features.json", "--layout generic", out=out)
     not_rlds = tmp_path / "not_rlds"

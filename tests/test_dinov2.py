@@ -18,8 +18,18 @@ from mint_jax.models.dinov2 import (
     resize_matrix,
 )
 
-CFG = dict(model_type="dinov2", hidden_size=32, num_hidden_layers=2, num_attention_heads=2, mlp_ratio=4,
-           patch_size=14, image_size=518, layer_norm_eps=1e-6, layerscale_value=1.0, hidden_act="gelu")
+CFG = dict(
+    model_type="dinov2",
+    hidden_size=32,
+    num_hidden_layers=2,
+    num_attention_heads=2,
+    mlp_ratio=4,
+    patch_size=14,
+    image_size=518,
+    layer_norm_eps=1e-6,
+    layerscale_value=1.0,
+    hidden_act="gelu",
+)
 
 
 def pil_resize(a2d: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -32,7 +42,7 @@ def pil_resize(a2d: np.ndarray, h: int, w: int) -> np.ndarray:
 def test_resize_matrix_matches_pillow(n_in, n_out):
     x = np.random.default_rng(0).normal(size=(n_in, 5))
     ours = resize_matrix(n_in, n_out) @ x
-    ref = np.stack([pil_resize(np.repeat(x[:, j:j + 1], 3, axis=1), n_out, 3)[:, 1] for j in range(5)], 1)
+    ref = np.stack([pil_resize(np.repeat(x[:, j : j + 1], 3, axis=1), n_out, 3)[:, 1] for j in range(5)], 1)
     np.testing.assert_allclose(ours, ref, atol=1e-5)
 
 
@@ -45,14 +55,23 @@ def model_dir(tmp_path_factory):
     D, L = CFG["hidden_size"], CFG["num_hidden_layers"]
     g = CFG["image_size"] // CFG["patch_size"]
     r = lambda *s, scale=0.2: (rng.normal(size=s) * scale).astype(np.float32)  # noqa: E731
-    w = {"embeddings.cls_token": r(1, 1, D), "embeddings.mask_token": r(1, D),
-         "embeddings.position_embeddings": r(1, 1 + g * g, D),
-         "embeddings.patch_embeddings.projection.weight": r(D, 3, 14, 14, scale=0.05),
-         "embeddings.patch_embeddings.projection.bias": r(D), "layernorm.weight": 1 + r(D), "layernorm.bias": r(D)}
+    w = {
+        "embeddings.cls_token": r(1, 1, D),
+        "embeddings.mask_token": r(1, D),
+        "embeddings.position_embeddings": r(1, 1 + g * g, D),
+        "embeddings.patch_embeddings.projection.weight": r(D, 3, 14, 14, scale=0.05),
+        "embeddings.patch_embeddings.projection.bias": r(D),
+        "layernorm.weight": 1 + r(D),
+        "layernorm.bias": r(D),
+    }
     for i in range(L):
         p = f"encoder.layer.{i}."
-        for n in ("attention.attention.query", "attention.attention.key", "attention.attention.value",
-                  "attention.output.dense"):
+        for n in (
+            "attention.attention.query",
+            "attention.attention.key",
+            "attention.attention.value",
+            "attention.output.dense",
+        ):
             w[p + n + ".weight"], w[p + n + ".bias"] = r(D, D), r(D)
         w[p + "mlp.fc1.weight"], w[p + "mlp.fc1.bias"] = r(4 * D, D), r(4 * D)
         w[p + "mlp.fc2.weight"], w[p + "mlp.fc2.bias"] = r(D, 4 * D), r(D)
@@ -122,17 +141,28 @@ def test_policy_with_frozen_dinov2(model_dir):
     from mint_jax.policy.weights import init_policy_params
     from mint_jax.train.policy import frozen_labels
 
-    ctx = ContextConfig(vision="dinov2", dinov2_path=str(model_dir), image_size=(112, 112), patch=14,
-                        cameras=("primary",), text="none", state_dim=4)
-    cfg = PolicyConfig(context=ctx, width=32, depth=1, num_heads=2, head_dim=8, mlp_dim=32, codebook_size=16,
-                       code_dim=4)
+    ctx = ContextConfig(
+        vision="dinov2",
+        dinov2_path=str(model_dir),
+        image_size=(112, 112),
+        patch=14,
+        cameras=("primary",),
+        text="none",
+        state_dim=4,
+    )
+    cfg = PolicyConfig(
+        context=ctx, width=32, depth=1, num_heads=2, head_dim=8, mlp_dim=32, codebook_size=16, code_dim=4
+    )
     params = init_policy_params(cfg, jax.random.PRNGKey(0))
     enc = params["context"]["dinov2_encoder"]["dinov2"]
-    np.testing.assert_array_equal(enc["encoder_layer_1"]["mlp_fc1"]["kernel"],
-                                  load_dinov2_params(model_dir)["encoder_layer_1"]["mlp_fc1"]["kernel"])
+    np.testing.assert_array_equal(
+        enc["encoder_layer_1"]["mlp_fc1"]["kernel"],
+        load_dinov2_params(model_dir)["encoder_layer_1"]["mlp_fc1"]["kernel"],
+    )
     assert all(jax.tree.leaves(frozen_labels(params)["context"]["dinov2_encoder"]))
-    ctx_tokens, valid, _ = jax.jit(lambda p, o: MintPolicy(cfg).apply({"params": p}, o, method=MintPolicy.encode_context))(
-        params, jax.tree.map(jnp.asarray, dummy_observation(cfg, 2)))
+    ctx_tokens, valid, _ = jax.jit(
+        lambda p, o: MintPolicy(cfg).apply({"params": p}, o, method=MintPolicy.encode_context)
+    )(params, jax.tree.map(jnp.asarray, dummy_observation(cfg, 2)))
     assert ctx_tokens.shape == (2, 64 + 1, 32) and bool(valid.all())
 
 
@@ -143,8 +173,16 @@ def test_siglip_plus_dinov2_concatenates_patch_features(model_dir):
     from tests.fixtures import fixture_path
 
     sig = str(fixture_path("openpi_pi05_tiny", "pi05_tiny_base"))
-    ctx = ContextConfig(vision="siglip+dinov2", vision_encoder_path=sig, dinov2_path=str(model_dir),
-                        image_size=(224, 224), patch=14, cameras=("primary",), text="none", state_dim=0)
+    ctx = ContextConfig(
+        vision="siglip+dinov2",
+        vision_encoder_path=sig,
+        dinov2_path=str(model_dir),
+        image_size=(224, 224),
+        patch=14,
+        cameras=("primary",),
+        text="none",
+        state_dim=0,
+    )
     imgs = jnp.asarray(np.random.default_rng(0).integers(0, 256, (1, 224, 224, 3)).astype(np.uint8))
     enc = ContextEncoder(ctx, 16)
     obs = {"images": {"primary": imgs}, "image_masks": {"primary": jnp.ones(1, bool)}}

@@ -59,8 +59,9 @@ def test_logger_reports_mfu(tmp_path):
 
     from mint_jax.train.logging import TrainLogger
 
-    log = TrainLogger(tmp_path, total_steps=4, log_every=2, progress=False, tensorboard=False,
-                      flops_per_item=1e9, peak_flops=1e12)
+    log = TrainLogger(
+        tmp_path, total_steps=4, log_every=2, progress=False, tensorboard=False, flops_per_item=1e9, peak_flops=1e12
+    )
     for step in range(1, 5):
         log.step(step, {"total": jnp.float32(1.0)}, batch_size=8)
     log.close()

@@ -65,19 +65,34 @@ def _run(fx, pg_params, dtype, ref_name):
         jmask = jnp.asarray(ref["joint/attn_mask"])
         jvalid = jnp.concatenate([valid, jnp.asarray(ref["suffix/input_mask"])], axis=1)
         (jp, js), _ = pg.apply(params, [x, sfx], prefix_positions(jvalid), jmask, cond, method=PaliGemma.llm_call)
-        (_, cs), _ = pg.apply(params, [None, sfx], jnp.asarray(ref["cached/positions"]),
-                              jnp.asarray(ref["cached/attn_mask"]), cond, kv, method=PaliGemma.llm_call)
+        (_, cs), _ = pg.apply(
+            params,
+            [None, sfx],
+            jnp.asarray(ref["cached/positions"]),
+            jnp.asarray(ref["cached/attn_mask"]),
+            cond,
+            kv,
+            method=PaliGemma.llm_call,
+        )
         return x, valid, pos, out, kv, jp, js, cs
 
     x, valid, pos, out, kv, jp, js, cs = fwd(params)
     np.testing.assert_array_equal(np.asarray(valid), ref["prefix/input_mask"])
     np.testing.assert_array_equal(np.asarray(pos), ref["prefix/positions"])
     rows = ref["prefix/input_mask"]
-    return ref, rows, {"prefix/tokens": (x, rows), "prefix/llm_out": (out, rows),
-                       "prefix/kv_cache_k": (kv[0], (slice(None),) + (rows,)),
-                       "prefix/kv_cache_v": (kv[1], (slice(None),) + (rows,)),
-                       "joint/prefix_out": (jp, rows), "joint/suffix_out": (js, None),
-                       "cached/suffix_out": (cs, None)}
+    return (
+        ref,
+        rows,
+        {
+            "prefix/tokens": (x, rows),
+            "prefix/llm_out": (out, rows),
+            "prefix/kv_cache_k": (kv[0], (slice(None),) + (rows,)),
+            "prefix/kv_cache_v": (kv[1], (slice(None),) + (rows,)),
+            "joint/prefix_out": (jp, rows),
+            "joint/suffix_out": (js, None),
+            "cached/suffix_out": (cs, None),
+        },
+    )
 
 
 def test_prefix_joint_cached_float32(fx, pg_params):
@@ -97,13 +112,18 @@ def test_prefix_joint_cached_bfloat16(fx, pg_params):
 def test_real_pi05_llm_tree(fx):
     """eval_shape of our mixture Gemma with π0.5's sizes gives exactly the real `PaliGemma/llm` tree."""
     real = json.loads((fx / "param_tree_real_pi05.json").read_text())
-    want = {k[len("PaliGemma/llm/"):]: tuple(v["shape"]) for k, v in real.items() if k.startswith("PaliGemma/llm/")}
+    want = {k[len("PaliGemma/llm/") :]: tuple(v["shape"]) for k, v in real.items() if k.startswith("PaliGemma/llm/")}
     llm = gemma.Gemma((gemma.get_config("gemma_2b"), gemma.get_config("gemma_300m")), adarms=(False, True))
 
     def init():
         x0, x1 = jnp.zeros((1, 4, 2048)), jnp.zeros((1, 2, 1024))
-        return llm.init(jax.random.PRNGKey(0), [x0, x1], jnp.zeros((1, 6), jnp.int32), jnp.ones((1, 6, 6), bool),
-                        [None, jnp.zeros((1, 1024))])["params"]
+        return llm.init(
+            jax.random.PRNGKey(0),
+            [x0, x1],
+            jnp.zeros((1, 6), jnp.int32),
+            jnp.ones((1, 6, 6), bool),
+            [None, jnp.zeros((1, 1024))],
+        )["params"]
 
     def init_embed():
         return llm.init(jax.random.PRNGKey(0), jnp.zeros((1, 2), jnp.int32), method=gemma.Gemma.embed)["params"]
@@ -126,8 +146,10 @@ def test_rope_is_a_rotation():
     np.testing.assert_allclose(y[:, 0], x[:, 0], rtol=1e-6)  # position 0 is the identity
     # relative: <rope(q, i), rope(k, j)> depends on i - j only
     q, k = x[:1, :1], x[1:, :1]
-    dots = [float(jnp.sum(gemma.apply_rope(q, jnp.array([[i]])) * gemma.apply_rope(k, jnp.array([[i + 2]]))))
-            for i in range(3)]
+    dots = [
+        float(jnp.sum(gemma.apply_rope(q, jnp.array([[i]])) * gemma.apply_rope(k, jnp.array([[i + 2]]))))
+        for i in range(3)
+    ]
     np.testing.assert_allclose(dots, dots[0], rtol=1e-4)
 
 
@@ -141,7 +163,8 @@ def test_mask_shape_and_expert_errors():
         gemma.get_config("gemma_7b")
     with pytest.raises(ConfigError, match="condition is missing"):
         gemma.Gemma((cfg, cfg), adarms=(False, True), remat="none", vocab_size=16).init(
-            jax.random.PRNGKey(0), [x, x], jnp.zeros((1, 6), jnp.int32), jnp.ones((1, 6, 6), bool))
+            jax.random.PRNGKey(0), [x, x], jnp.zeros((1, 6), jnp.int32), jnp.ones((1, 6, 6), bool)
+        )
 
 
 def test_remat_policies_agree():

@@ -22,21 +22,43 @@ def _sh(script, *args, check=True):
 
 
 def test_local_dry_run():
-    out = _sh("local.sh", "--num-processes", "3", "--devices-per-process", "2", "--port", "4567", "--dry-run",
-              "--", *CMD).stdout.splitlines()
+    out = _sh(
+        "local.sh", "--num-processes", "3", "--devices-per-process", "2", "--port", "4567", "--dry-run", "--", *CMD
+    ).stdout.splitlines()
     assert len(out) == 3
     for i, line in enumerate(out):
-        assert line.startswith("JAX_PLATFORMS=cpu XLA_FLAGS=--xla_force_host_platform_device_count=2 "
-                               f"MINT_COORDINATOR_ADDRESS=127.0.0.1:4567 MINT_NUM_PROCESSES=3 MINT_PROCESS_ID={i} ")
+        assert line.startswith(
+            "JAX_PLATFORMS=cpu XLA_FLAGS=--xla_force_host_platform_device_count=2 "
+            f"MINT_COORDINATOR_ADDRESS=127.0.0.1:4567 MINT_NUM_PROCESSES=3 MINT_PROCESS_ID={i} "
+        )
         assert line.rstrip().endswith(r"--workdir /runs/m\ 4b --resume")
 
 
 def test_slurm_dry_run_per_gpu_and_per_host():
-    s = _sh("slurm.sh", "--nodes", "4", "--gpus-per-node", "8", "--partition", "gpu", "--time", "2:00:00",
-            "--dry-run", "--", *CMD).stdout
-    for want in ("#SBATCH --nodes=4", "#SBATCH --ntasks-per-node=8", "#SBATCH --gpus-per-node=8",
-                 "#SBATCH --partition=gpu", "#SBATCH --time=2:00:00", "#SBATCH --requeue",
-                 f"cd {REPO_ROOT}", r"srun --kill-on-bad-exit=1 --gpus-per-task=1 .venv/bin/mint train policy"):
+    s = _sh(
+        "slurm.sh",
+        "--nodes",
+        "4",
+        "--gpus-per-node",
+        "8",
+        "--partition",
+        "gpu",
+        "--time",
+        "2:00:00",
+        "--dry-run",
+        "--",
+        *CMD,
+    ).stdout
+    for want in (
+        "#SBATCH --nodes=4",
+        "#SBATCH --ntasks-per-node=8",
+        "#SBATCH --gpus-per-node=8",
+        "#SBATCH --partition=gpu",
+        "#SBATCH --time=2:00:00",
+        "#SBATCH --requeue",
+        f"cd {REPO_ROOT}",
+        r"srun --kill-on-bad-exit=1 --gpus-per-task=1 .venv/bin/mint train policy",
+    ):
         assert want in s, want
     assert "--account" not in s
     h = _sh("slurm.sh", "--nodes", "2", "--per-host", "--dry-run", "--", *CMD).stdout
@@ -44,8 +66,9 @@ def test_slurm_dry_run_per_gpu_and_per_host():
 
 
 def test_tpu_and_single_host_dry_run():
-    t = _sh("tpu.sh", "--tpu", "v5p-64", "--zone", "us-east5-a", "--workdir", "/home/me/mint_jax", "--dry-run",
-            "--", *CMD).stdout
+    t = _sh(
+        "tpu.sh", "--tpu", "v5p-64", "--zone", "us-east5-a", "--workdir", "/home/me/mint_jax", "--dry-run", "--", *CMD
+    ).stdout
     assert t.startswith("gcloud compute tpus tpu-vm ssh v5p-64 --zone us-east5-a --worker=all --command ")
     assert "cd\\ /home/me/mint_jax\\ \\&\\&\\ .venv/bin/mint" in t
     s = _sh("single_host.sh", "--gpus", "0,1", "--dry-run", "--", *CMD).stdout
@@ -60,23 +83,51 @@ def test_usage_errors():
 
 
 def test_local_starts_processes_that_find_each_other(tmp_path):
-    code = ("import jax; from mint_jax.train.distributed import initialize; s = initialize(); "
-            "print('RESULT', s.source, jax.process_index(), jax.process_count(), jax.device_count(), "
-            "jax.local_device_count())")
-    p = _sh("local.sh", "--num-processes", "2", "--devices-per-process", "2", "--log-dir", str(tmp_path),
-            "--", sys.executable, "-c", code)
+    code = (
+        "import jax; from mint_jax.train.distributed import initialize; s = initialize(); "
+        "print('RESULT', s.source, jax.process_index(), jax.process_count(), jax.device_count(), "
+        "jax.local_device_count())"
+    )
+    p = _sh(
+        "local.sh",
+        "--num-processes",
+        "2",
+        "--devices-per-process",
+        "2",
+        "--log-dir",
+        str(tmp_path),
+        "--",
+        sys.executable,
+        "-c",
+        code,
+    )
     assert "RESULT explicit 0 2 4 2" in p.stdout
     assert "RESULT explicit 1 2 4 2" in (tmp_path / "process_1.log").read_text()
-    bad = _sh("local.sh", "--num-processes", "2", "--log-dir", str(tmp_path / "bad"), "--",
-              sys.executable, "-c", "import os, sys; sys.exit(3 if os.environ['MINT_PROCESS_ID'] == '1' else 0)",
-              check=False)
+    bad = _sh(
+        "local.sh",
+        "--num-processes",
+        "2",
+        "--log-dir",
+        str(tmp_path / "bad"),
+        "--",
+        sys.executable,
+        "-c",
+        "import os, sys; sys.exit(3 if os.environ['MINT_PROCESS_ID'] == '1' else 0)",
+        check=False,
+    )
     assert bad.returncode == 3 and "a process failed" in bad.stderr
 
 
 def test_detect():
     assert dist.detect({}) is None
-    s = dist.detect({"MINT_COORDINATOR_ADDRESS": "10.0.0.1:1234", "MINT_NUM_PROCESSES": "4", "MINT_PROCESS_ID": "3",
-                     "MINT_LOCAL_DEVICE_IDS": "0,1"})
+    s = dist.detect(
+        {
+            "MINT_COORDINATOR_ADDRESS": "10.0.0.1:1234",
+            "MINT_NUM_PROCESSES": "4",
+            "MINT_PROCESS_ID": "3",
+            "MINT_LOCAL_DEVICE_IDS": "0,1",
+        }
+    )
     assert s == dist.ClusterSpec("explicit", "10.0.0.1:1234", 4, 3, (0, 1))
     assert dist.detect({"SLURM_JOB_ID": "7", "SLURM_STEP_ID": "0", "SLURM_STEP_NUM_TASKS": "16"}).source == "slurm"
     assert dist.detect({"SLURM_JOB_ID": "7", "SLURM_NTASKS": "16"}) is None  # the batch script, not an srun step

@@ -24,12 +24,45 @@ import re
 import tomllib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-LAYERS = {"errors": 0, "spectral": 0, "sharding": 0, "files": 0, "overrides": 0, "models": 0, "data": 0, "interop": 1, "tokenizer": 1,
-          "policy": 2, "train": 3, "eval": 3, "sim": 3, "configs": 4, "cli": 5, "commands": 5, "quickstart": 5}
+LAYERS = {
+    "errors": 0,
+    "spectral": 0,
+    "sharding": 0,
+    "files": 0,
+    "overrides": 0,
+    "models": 0,
+    "data": 0,
+    "interop": 1,
+    "tokenizer": 1,
+    "policy": 2,
+    "train": 3,
+    "eval": 3,
+    "sim": 3,
+    "configs": 4,
+    "cli": 5,
+    "commands": 5,
+    "quickstart": 5,
+}
 # imported inside functions on purpose: optional extras, or slow to load and needed by few commands
-LAZY_OK = ("tensorflow", "tensorflow_datasets", "mujoco", "warp", "wandb", "matplotlib", "PIL", "torch",
-           "safetensors", "tokenizers", "sentencepiece", "tqdm", "scipy", "brax", "tensorboardX",
-           "mint_jax.data._tf", "mint_jax.sim.mjx_import")
+LAZY_OK = (
+    "tensorflow",
+    "tensorflow_datasets",
+    "mujoco",
+    "warp",
+    "wandb",
+    "matplotlib",
+    "PIL",
+    "torch",
+    "safetensors",
+    "tokenizers",
+    "sentencepiece",
+    "tqdm",
+    "scipy",
+    "brax",
+    "tensorboardX",
+    "mint_jax.data._tf",
+    "mint_jax.sim.mjx_import",
+)
 # per module: `sim/flags.py` sets XLA_FLAGS, which jax reads once, when it is first imported
 LAZY_IN = {"mint_jax.sim.flags": ("jax", "warnings", "importlib.metadata")}
 
@@ -87,8 +120,9 @@ def _imports(mod: str):
 
 
 def _graph(top_only: bool = False):
-    return {m: {t for t, _, inner in _imports(m) if t in MODULES and t != m and not (top_only and inner)}
-            for m in MODULES}
+    return {
+        m: {t for t, _, inner in _imports(m) if t in MODULES and t != m and not (top_only and inner)} for m in MODULES
+    }
 
 
 def _needs_tensorflow() -> set[str]:
@@ -111,14 +145,23 @@ TF_MODULES = _needs_tensorflow()
 
 
 def test_no_upward_import():
-    bad = [f"{MODULES[m].relative_to(ROOT)}:{line} imports {t} (layer {_layer(m)} -> {_layer(t)})"
-           for m in MODULES for t, line, _ in _imports(m) if t in MODULES and _layer(t) > _layer(m)]
+    bad = [
+        f"{MODULES[m].relative_to(ROOT)}:{line} imports {t} (layer {_layer(m)} -> {_layer(t)})"
+        for m in MODULES
+        for t, line, _ in _imports(m)
+        if t in MODULES and _layer(t) > _layer(m)
+    ]
     assert not bad, "imports that run up the layers:\n" + "\n".join(bad)
 
 
 def test_interop_reads_only():
-    bad = [f"{MODULES[m].relative_to(ROOT)}:{line} imports {t}" for m in MODULES if m.startswith("mint_jax.interop")
-           for t, line, _ in _imports(m) if t in MODULES and _layer(t) > 1]
+    bad = [
+        f"{MODULES[m].relative_to(ROOT)}:{line} imports {t}"
+        for m in MODULES
+        if m.startswith("mint_jax.interop")
+        for t, line, _ in _imports(m)
+        if t in MODULES and _layer(t) > 1
+    ]
     assert not bad, "interop/ only reads foreign formats:\n" + "\n".join(bad)
 
 
@@ -130,7 +173,7 @@ def test_no_import_circle():
         stack.append(m)
         for t in sorted(graph[m]):
             if state.get(t) == 1:
-                circles.append(stack[stack.index(t):] + [t])
+                circles.append(stack[stack.index(t) :] + [t])
             elif t not in state:
                 visit(t)
         stack.pop()

@@ -20,23 +20,53 @@ from mint_jax.train.policy import frozen_labels
 from tests.fixtures import fixture_path
 
 CAMS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
-SDAT_CFG = SDATConfig(horizon=8, layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
-                      ch=24, ch_mult=(1, 2), num_res_blocks=1, codebook_size=32, code_dim=8, scales=(1, 2, 4))
+SDAT_CFG = SDATConfig(
+    horizon=8,
+    layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
+    ch=24,
+    ch_mult=(1, 2),
+    num_res_blocks=1,
+    codebook_size=32,
+    code_dim=8,
+    scales=(1, 2, 4),
+)
 
 
 def cfg4b(**kw) -> PolicyConfig:
-    ctx = ContextConfig(vision="paligemma", cameras=CAMS, image_size=(224, 224), patch=14, text="bytes",
-                        max_text_len=96, state_dim=8, prompt_format="pi05")
-    return PolicyConfig(context=ctx, backbone="paligemma", paligemma="dummy", expert="dummy", scales=(1, 2, 4),
-                        codebook_size=32, code_dim=8, intent="codebook", **kw)
+    ctx = ContextConfig(
+        vision="paligemma",
+        cameras=CAMS,
+        image_size=(224, 224),
+        patch=14,
+        text="bytes",
+        max_text_len=96,
+        state_dim=8,
+        prompt_format="pi05",
+    )
+    return PolicyConfig(
+        context=ctx,
+        backbone="paligemma",
+        paligemma="dummy",
+        expert="dummy",
+        scales=(1, 2, 4),
+        codebook_size=32,
+        code_dim=8,
+        intent="codebook",
+        **kw,
+    )
 
 
 def observation(cfg, b=2, seed=0):
     rng = np.random.default_rng(seed)
     imgs = {c: rng.integers(0, 256, (b, 224, 224, 3), dtype=np.uint8) for c in CAMS}
     im_masks = {c: np.array([True, c != "right_wrist_0_rgb"] + [True] * (b - 2)) for c in CAMS}
-    obs = make_observation(cfg, images=imgs, image_masks=im_masks, state=rng.uniform(-1, 1, (b, 8)),
-                           prompt=["pick up the black bowl", "open the drawer"][:b] + ["go"] * (b - 2))
+    obs = make_observation(
+        cfg,
+        images=imgs,
+        image_masks=im_masks,
+        state=rng.uniform(-1, 1, (b, 8)),
+        prompt=["pick up the black bowl", "open the drawer"][:b] + ["go"] * (b - 2),
+    )
     return jax.tree.map(jnp.asarray, obs)
 
 
@@ -60,8 +90,9 @@ def test_cached_decode_equals_joint_pass(tok_params, adarms):
     if adarms:
         p["adarms_cond"] = jax.random.normal(jax.random.PRNGKey(3), p["adarms_cond"].shape)
     obs = observation(cfg)
-    out = decode.generate_fn(policy, SDAT(SDAT_CFG), decode.GREEDY)({"policy": p, "tokenizer": tok_params}, obs,
-                                                                   jax.random.PRNGKey(0))
+    out = decode.generate_fn(policy, SDAT(SDAT_CFG), decode.GREEDY)(
+        {"policy": p, "tokenizer": tok_params}, obs, jax.random.PRNGKey(0)
+    )
     logits, _ = jax.jit(policy.apply)({"params": p}, obs, out["next_inputs"])
     cached = jnp.concatenate(out["logits"], axis=1)
     np.testing.assert_allclose(np.asarray(cached), np.asarray(logits), rtol=2e-4, atol=2e-4)
@@ -117,8 +148,9 @@ def test_init_from_openpi_is_bit_identical(fx, layout):
         n_same += 1
     assert n_same == 23 + 9  # the SigLIP leaves + the expert-0 LLM leaves of the π0.5 tree
     # the fresh expert is untouched; sos / heads too
-    np.testing.assert_array_equal(p["PaliGemma"]["llm"]["layers"]["mlp_1"]["linear"],
-                                  fresh["PaliGemma"]["llm"]["layers"]["mlp_1"]["linear"])
+    np.testing.assert_array_equal(
+        p["PaliGemma"]["llm"]["layers"]["mlp_1"]["linear"], fresh["PaliGemma"]["llm"]["layers"]["mlp_1"]["linear"]
+    )
     np.testing.assert_array_equal(p["code_out_proj"]["kernel"], fresh["code_out_proj"]["kernel"])
 
 
@@ -127,8 +159,10 @@ def test_init_expert_from_openpi(fx):
     cfg = cfg4b(expert_adarms=True)
     p = init_from_openpi(init_policy_params(cfg, jax.random.PRNGKey(1)), path, expert=True)
     src = load_params(path, subtree=("PaliGemma",), dtype=None)
-    np.testing.assert_array_equal(p["PaliGemma"]["llm"]["layers"]["pre_ffw_norm_1"]["Dense_0"]["kernel"],
-                                  src["llm"]["layers"]["pre_ffw_norm_1"]["Dense_0"]["kernel"])
+    np.testing.assert_array_equal(
+        p["PaliGemma"]["llm"]["layers"]["pre_ffw_norm_1"]["Dense_0"]["kernel"],
+        src["llm"]["layers"]["pre_ffw_norm_1"]["Dense_0"]["kernel"],
+    )
     # a plain-RMSNorm expert cannot take π0.5's adaRMS expert: the error names the path
     with pytest.raises(OpenpiCheckpointError, match="no 'llm/final_norm_1/scale'"):
         init_from_openpi(init_policy_params(cfg4b(), jax.random.PRNGKey(1)), path, expert=True)
@@ -139,8 +173,11 @@ def test_bad_checkpoints(fx, tmp_path):
     p = init_policy_params(cfg4b(), jax.random.PRNGKey(1))
     bad = jax.tree.map(lambda x: x, p)
     bad["PaliGemma"]["img"]["embedding"]["kernel"] = np.zeros((14, 14, 3, 48), np.float32)
-    with pytest.raises(OpenpiCheckpointError, match=r"PaliGemma/img/embedding/kernel has shape \(14, 14, 3, 32\) "
-                                                    r"in the checkpoint, the model needs \(14, 14, 3, 48\)"):
+    with pytest.raises(
+        OpenpiCheckpointError,
+        match=r"PaliGemma/img/embedding/kernel has shape \(14, 14, 3, 32\) "
+        r"in the checkpoint, the model needs \(14, 14, 3, 48\)",
+    ):
         init_from_openpi(bad, path)
     with pytest.raises(OpenpiCheckpointError, match="no openpi 'params' item"):
         init_from_openpi(p, tmp_path)
@@ -148,14 +185,17 @@ def test_bad_checkpoints(fx, tmp_path):
 
 def test_freeze_labels():
     p = jax.eval_shape(lambda: init_policy_params(cfg4b(), jax.random.PRNGKey(1), load_pretrained=False))
-    flat = {"/".join(k.key for k in kp): v for kp, v in
-            jax.tree_util.tree_flatten_with_path(frozen_labels(p, "backbone"))[0]}
+    flat = {
+        "/".join(k.key for k in kp): v
+        for kp, v in jax.tree_util.tree_flatten_with_path(frozen_labels(p, "backbone"))[0]
+    }
     assert flat["PaliGemma/img/embedding/kernel"] and flat["PaliGemma/llm/embedder/input_embedding"]
     assert flat["PaliGemma/llm/layers/mlp/linear"] and flat["PaliGemma/llm/final_norm/scale"]
     assert not flat["PaliGemma/llm/layers/mlp_1/linear"] and not flat["PaliGemma/llm/final_norm_1/scale"]
     assert not flat["sos"] and not flat["code_out_proj/kernel"]
-    vis = {"/".join(k.key for k in kp): v for kp, v in
-           jax.tree_util.tree_flatten_with_path(frozen_labels(p, "vision"))[0]}
+    vis = {
+        "/".join(k.key for k in kp): v for kp, v in jax.tree_util.tree_flatten_with_path(frozen_labels(p, "vision"))[0]
+    }
     assert vis["PaliGemma/img/embedding/kernel"] and not vis["PaliGemma/llm/layers/mlp/linear"]
     assert not any(jax.tree.leaves(frozen_labels(p, "none")))
 
@@ -173,8 +213,13 @@ def test_train_steps_reduce_loss(tok_params):
     from mint_jax.train.policy import _optimizer
 
     tx = _optimizer(optim, struct_of(params), cfg.freeze)
-    state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": tx.init(params),
-             "ema_params": params, "rng": jax.random.PRNGKey(0)}
+    state = {
+        "step": jnp.zeros((), jnp.int32),
+        "params": params,
+        "opt_state": tx.init(params),
+        "ema_params": params,
+        "rng": jax.random.PRNGKey(0),
+    }
     obs = observation(cfg)
     actions = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (2, 8, 7)), jnp.float32)
     losses = []
@@ -182,8 +227,9 @@ def test_train_steps_reduce_loss(tok_params):
         state, m = step(state, tok_params, obs, actions, np.int32(6))
         losses.append(float(m["total"]))
     assert np.isfinite(losses).all() and losses[-1] < losses[0] * 0.7, losses
-    np.testing.assert_array_equal(state["params"]["PaliGemma"]["img"]["embedding"]["kernel"],
-                                  params["PaliGemma"]["img"]["embedding"]["kernel"])  # frozen
+    np.testing.assert_array_equal(
+        state["params"]["PaliGemma"]["img"]["embedding"]["kernel"], params["PaliGemma"]["img"]["embedding"]["kernel"]
+    )  # frozen
 
 
 def test_convert_openpi_cli(fx, tmp_path):
@@ -194,8 +240,16 @@ def test_convert_openpi_cli(fx, tmp_path):
     from mint_jax.cli import main
 
     out = tmp_path / "m4b_init"
-    args = ["convert", "openpi", "--checkpoint", str(fx / "checkpoints/pi05_tiny_fixture/fixture/0"), "--out",
-            str(out), "--config", "mint4b_dummy"]
+    args = [
+        "convert",
+        "openpi",
+        "--checkpoint",
+        str(fx / "checkpoints/pi05_tiny_fixture/fixture/0"),
+        "--out",
+        str(out),
+        "--config",
+        "mint4b_dummy",
+    ]
     assert main(args) == 0
     got = load_params(out, dtype=None)
     src = load_params(fx / "pi05_tiny_base", dtype=None)["PaliGemma"]
@@ -213,5 +267,18 @@ def test_convert_openpi_cli(fx, tmp_path):
     assert meta["policy_config"]["backbone"] == "paligemma" and meta["params_from_checkpoint"] > 0
     assert (out / "assets").is_dir()
     assert main(args) == 2  # exists: refused with a one-line error
-    assert main(["convert", "openpi", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "x"),
-                 "--config", "mint4b_dummy"]) == 2
+    assert (
+        main(
+            [
+                "convert",
+                "openpi",
+                "--checkpoint",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "x"),
+                "--config",
+                "mint4b_dummy",
+            ]
+        )
+        == 2
+    )

@@ -24,16 +24,34 @@ def _free_port() -> int:
 
 def _run_two_hosts(tmp_path, dataset, split):
     port = _free_port()
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
-           "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO_ROOT)}
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "JAX_PLATFORMS": "cpu",
+        "PYTHONPATH": str(REPO_ROOT),
+    }
     procs, outs = [], []
     for pid in range(2):
         out = tmp_path / f"host{pid}.json"
         outs.append(out)
-        procs.append(subprocess.Popen(
-            [sys.executable, str(REPO_ROOT / "tests" / "multihost_worker.py"), str(pid), "2",
-             str(port), str(dataset), split, str(out)],
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    str(REPO_ROOT / "tests" / "multihost_worker.py"),
+                    str(pid),
+                    "2",
+                    str(port),
+                    str(dataset),
+                    split,
+                    str(out),
+                ],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+        )
     for p in procs:
         try:
             log, _ = p.communicate(timeout=240)
@@ -49,14 +67,20 @@ def _all_frames(dataset, split):
     from mint_jax.data import DatasetSpec, canonical_episodes, open_dataset
 
     d = open_dataset(DatasetSpec(str(dataset), split=split))
-    return {(ep["episode_id"].decode(), int(s))
-            for ep in canonical_episodes(d, with_images=False).as_numpy_iterator() for s in ep["step"]}
+    return {
+        (ep["episode_id"].decode(), int(s))
+        for ep in canonical_episodes(d, with_images=False).as_numpy_iterator()
+        for s in ep["step"]
+    }
 
 
-@pytest.mark.parametrize("name,split,mode", [
-    ("libero_10_no_noops", "train", "file"),      # 2 shards, 2 hosts: one file each
-    ("bridge_dataset", "train[:5]", "element"),   # sliced split: exact episode ranges per host
-])
+@pytest.mark.parametrize(
+    "name,split,mode",
+    [
+        ("libero_10_no_noops", "train", "file"),  # 2 shards, 2 hosts: one file each
+        ("bridge_dataset", "train[:5]", "element"),  # sliced split: exact episode ranges per host
+    ],
+)
 def test_two_hosts_disjoint_complete(tmp_path, name, split, mode):
     dataset = rlds_path(name)
     hosts = _run_two_hosts(tmp_path, dataset, split)
@@ -73,5 +97,4 @@ def test_two_hosts_disjoint_complete(tmp_path, name, split, mode):
     # The global reduction sees both hosts' data: it equals the sum of the two local parts.
     for b in range(3):
         assert hosts[0]["global_sums"][b] == hosts[1]["global_sums"][b]
-        assert hosts[0]["global_sums"][b] == pytest.approx(
-            hosts[0]["local_sums"][b] + hosts[1]["local_sums"][b])
+        assert hosts[0]["global_sums"][b] == pytest.approx(hosts[0]["local_sums"][b] + hosts[1]["local_sums"][b])

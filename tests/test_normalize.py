@@ -42,9 +42,11 @@ def _openpi_norm(x, s: Stats, mode):
 def test_mode_none_is_identity(xp):
     x = _x()
     xx = xp.asarray(x) if xp is not tf else tf.constant(x)
-    for y in (normalize(xx, _stats(), "none", binary_dims=GRIPPER, xp=xp),
-              normalize(xx, None, "quantile", xp=xp),
-              unnormalize(xx, _stats(), "none", binary_dims=GRIPPER, xp=xp)):
+    for y in (
+        normalize(xx, _stats(), "none", binary_dims=GRIPPER, xp=xp),
+        normalize(xx, None, "quantile", xp=xp),
+        unnormalize(xx, _stats(), "none", binary_dims=GRIPPER, xp=xp),
+    ):
         np.testing.assert_array_equal(np.asarray(y), x)
 
 
@@ -81,8 +83,7 @@ def test_binary_dims_never_normalized(mode, xp):
     y = np.asarray(normalize(xx, s, mode, binary_dims=GRIPPER, clip=True, xp=xp))
     np.testing.assert_array_equal(y[..., 6], x[..., 6])
     assert not np.allclose(y[..., :6], x[..., :6])
-    np.testing.assert_allclose(y[..., :6], np.asarray(normalize(x, s, mode, clip=True))[..., :6],
-                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(y[..., :6], np.asarray(normalize(x, s, mode, clip=True))[..., :6], rtol=1e-5, atol=1e-5)
     yy = y if xp is np else (jnp.asarray(y) if xp is jnp else tf.constant(y))
     back = np.asarray(unnormalize(yy, s, mode, binary_dims=GRIPPER, xp=xp))
     np.testing.assert_array_equal(back[..., 6], x[..., 6])
@@ -92,8 +93,12 @@ def test_binary_dims_never_normalized(mode, xp):
 def test_round_trip(mode):
     s = _stats()
     x64 = _x().astype(np.float64)
-    np.testing.assert_allclose(unnormalize(normalize(x64, s, mode, binary_dims=GRIPPER), s, mode,
-                                           binary_dims=GRIPPER), x64, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        unnormalize(normalize(x64, s, mode, binary_dims=GRIPPER), s, mode, binary_dims=GRIPPER),
+        x64,
+        rtol=1e-12,
+        atol=1e-12,
+    )
     x32 = _x()
     for xp, wrap in ((np, np.asarray), (jnp, jnp.asarray), (tf, tf.constant)):
         back = unnormalize(normalize(wrap(x32), s, mode, xp=xp), s, mode, xp=xp)
@@ -131,8 +136,9 @@ def test_unknown_mode_raises():
 @pytest.fixture(scope="module")
 def openpi():
     root = fixture_path("openpi_pi05_tiny")
-    ns = NormStats.load(root / "checkpoints" / "pi05_tiny_fixture" / "fixture" / "0" / "assets"
-                        / "fixture_robot" / "norm_stats.json")
+    ns = NormStats.load(
+        root / "checkpoints" / "pi05_tiny_fixture" / "fixture" / "0" / "assets" / "fixture_robot" / "norm_stats.json"
+    )
     return ns, dict(np.load(root / "reference_transforms.npz"))
 
 
@@ -182,9 +188,16 @@ def test_pipeline_normalizes_state_and_actions(mode, clip):
     """Loader output = independent stats + formula applied to independent canonical chunks (H=4,
     pad 'hold'); gripper dim untouched; state normalised in every dim; only quantile clips."""
     name, h = ref.LIBERO_SPATIAL, 4
-    cfg = DataConfig(datasets=(DatasetSpec(str(rlds_path(name))),), horizon=h, batch_size=64,
-                     normalization=mode, clip_normalized=clip, actions_only=True, shuffle=False,
-                     repeat=False)
+    cfg = DataConfig(
+        datasets=(DatasetSpec(str(rlds_path(name))),),
+        horizon=h,
+        batch_size=64,
+        normalization=mode,
+        clip_normalized=clip,
+        actions_only=True,
+        shuffle=False,
+        repeat=False,
+    )
     frames = ref.frames_of(Loader(cfg, process_index=0, process_count=1))
     state, actions = ref.all_frames([name])
     s_state, s_act = _ref_stats(state), _ref_stats(actions)
@@ -208,9 +221,14 @@ def test_pipeline_normalizes_state_and_actions(mode, clip):
 
 def test_min_range_widens_only_near_constant_dims():
     rng = np.random.default_rng(0)
-    x = np.stack([rng.uniform(0.4, 0.6, 5000),                   # a cube's x: 20 cm of spread
-                  0.02 + rng.uniform(-3e-4, 3e-4, 5000),         # a resting cube's height: contact noise
-                  np.full(5000, 0.001)], axis=1)                 # the target's height: constant
+    x = np.stack(
+        [
+            rng.uniform(0.4, 0.6, 5000),  # a cube's x: 20 cm of spread
+            0.02 + rng.uniform(-3e-4, 3e-4, 5000),  # a resting cube's height: contact noise
+            np.full(5000, 0.001),
+        ],
+        axis=1,
+    )  # the target's height: constant
     plain, wide = Stats.of(x), Stats.of(x, min_range=0.01)
     np.testing.assert_array_equal(wide.q01[0], plain.q01[0])
     np.testing.assert_array_equal(wide.q99[0], plain.q99[0])

@@ -37,8 +37,9 @@ def test_float(text, want):
     assert lr == want and isinstance(lr, float)
 
 
-@pytest.mark.parametrize("text, want", [("true", True), ("False", False), ("yes", True), ("off", False),
-                                        ("1", True), ("0", False)])
+@pytest.mark.parametrize(
+    "text, want", [("true", True), ("False", False), ("yes", True), ("off", False), ("1", True), ("0", False)]
+)
 def test_bool(text, want):
     assert _set(TOK, f"data.shuffle={text}").data.shuffle is want
 
@@ -79,17 +80,22 @@ def test_tuples_single_empty_fixed_and_nested():
     assert _set(TOK, "data.image_size=64,32").data.image_size == (64, 32)
     with pytest.raises(ConfigError, match=r"data.image_size expects tuple\[int, int\], got '1,2,3' \(2 items, got 3\)"):
         _set(TOK, "data.image_size=1,2,3")
-    groups = _set(TOK, "sdat.layout.groups=[[pos,[0,1,2]],[\"rot, all\",[3,4,5]]]").sdat.layout.groups
+    groups = _set(TOK, 'sdat.layout.groups=[[pos,[0,1,2]],["rot, all",[3,4,5]]]').sdat.layout.groups
     assert groups == (("pos", (0, 1, 2)), ("rot, all", (3, 4, 5)))
-    for bad, why in (("[1,2", "unbalanced"), ("1,,2", "empty item"), ("[1][2]", "missing comma"),
-                     ("[[1]]", "a list where a single value belongs")):
+    for bad, why in (
+        ("[1,2", "unbalanced"),
+        ("1,,2", "empty item"),
+        ("[1][2]", "missing comma"),
+        ("[[1]]", "a list where a single value belongs"),
+    ):
         with pytest.raises(ConfigError, match=why):
             _set(POL, f"policy.scales={bad}")
 
 
 def test_mapping_and_tuple_items():
-    cfg = _set(TOK, 'data.datasets.0.keys={"action": "action", "state": "observation/state"}',
-               "data.datasets.0.weight=2")
+    cfg = _set(
+        TOK, 'data.datasets.0.keys={"action": "action", "state": "observation/state"}', "data.datasets.0.weight=2"
+    )
     spec = cfg.data.datasets[0]
     assert spec.keys == {"action": "action", "state": "observation/state"} and spec.weight == 2.0
     assert _set(TOK, "data.datasets.0.keys=none").data.datasets[0].keys is None
@@ -144,8 +150,11 @@ def test_validation_errors_name_the_override():
         _set(TOK, "optim.lr=-1")
     with pytest.raises(ConfigError, match=r"^--set data.batch_size=0: DataConfig.batch_size must be >= 1"):
         _set(TOK, "data.batch_size=0")
-    with pytest.raises(ConfigError, match=r"^--set policy.context.vision=tiny: ContextConfig.vision='tiny' is not "
-                                          r"one of \('small', "):
+    with pytest.raises(
+        ConfigError,
+        match=r"^--set policy.context.vision=tiny: ContextConfig.vision='tiny' is not "
+        r"one of \('small', ",
+    ):
         _set(POL, "policy.context.vision=tiny")
     with pytest.raises(ConfigError, match="ratio must be in"):
         _set(_Outer(), "ratio=2")
@@ -167,8 +176,11 @@ def test_unknown_fields_list_the_fields_and_suggest():
     msg = str(e.value)
     assert msg.startswith("--set optim.lrr=1e-4: unknown field 'optim.lrr': optim (OptimConfig) has fields lr, b1,")
     assert msg.endswith("did you mean 'optim.lr'?")
-    with pytest.raises(ConfigError, match=r"unknown field 'lr': TokenizerTrainConfig has fields name, sdat, .*"
-                                          r"did you mean 'optim.lr'\?"):
+    with pytest.raises(
+        ConfigError,
+        match=r"unknown field 'lr': TokenizerTrainConfig has fields name, sdat, .*"
+        r"did you mean 'optim.lr'\?",
+    ):
         _set(TOK, "lr=1e-4")
     with pytest.raises(ConfigError, match=r"did you mean 'data.batch_size'\?"):
         _set(POL, "data.batchsize=8")
@@ -183,13 +195,19 @@ def test_malformed_overrides():
         _set(TOK, "optim..lr=1")
     with pytest.raises(ConfigError, match="optim.lr is a value of type float, not a config: it has no field 'x'"):
         _set(TOK, "optim.lr.x=1")
-    with pytest.raises(ConfigError, match=r"sdat.layout is a config \(ActionLayout\): set its fields one by one, "
-                                          r"e.g. sdat.layout.groups="):
+    with pytest.raises(
+        ConfigError,
+        match=r"sdat.layout is a config \(ActionLayout\): set its fields one by one, "
+        r"e.g. sdat.layout.groups=",
+    ):
         _set(TOK, "sdat.layout=single_arm")
     with pytest.raises(ConfigError, match="data.datasets is a tuple of DatasetSpec configs"):
         _set(TOK, "data.datasets=/data/x")
-    for text, why in (("steps=1.5", "steps expects int, got '1.5'"), ("data.shuffle=maybe", r"\(true or false\)"),
-                      ("optim.lr=fast", "optim.lr expects float")):
+    for text, why in (
+        ("steps=1.5", "steps expects int, got '1.5'"),
+        ("data.shuffle=maybe", r"\(true or false\)"),
+        ("optim.lr=fast", "optim.lr expects float"),
+    ):
         with pytest.raises(ConfigError, match=why):
             _set(TOK, text)
 
@@ -203,8 +221,9 @@ def test_typed_values_are_checked():
         apply(TOK, [Override.typed("steps", True)])
 
 
-PRESETS = [("tokenizer", n) for n in sorted(tokenizer_presets.PRESETS)] + \
-          [("policy", n) for n in sorted(policy_presets.PRESETS)]
+PRESETS = [("tokenizer", n) for n in sorted(tokenizer_presets.PRESETS)] + [
+    ("policy", n) for n in sorted(policy_presets.PRESETS)
+]
 
 
 @pytest.mark.parametrize("kind, name", PRESETS)
@@ -227,15 +246,25 @@ def _effective(*argv):
     return train_commands.effective_config(args, args.train_command)[1]
 
 
-TOKENIZER_ALIASES = [("--steps", "7", "steps"), ("--seed", "3", "seed"),
-                     ("--checkpoint-every", "2", "checkpoint_every"),
-                     ("--log-every", "2", "log_every"), ("--batch-size", "8", "data.batch_size"),
-                     ("--data-streams", "2", "data.streams"), ("--eval-chunks", "0", "eval_chunks"),
-                     ("--codebook-mode", "reference", "sdat.codebook_mode")]
-POLICY_ALIASES = [("--steps", "7", "steps"), ("--batch-size", "2", "data.batch_size"),
-                  ("--eval-every", "5", "eval_every"),
-                  ("--tokenizer", "/ckpt/sdat", "tokenizer"), ("--fsdp", "2", "fsdp"),
-                  ("--init-from-openpi", "/w/pi05", "init_from_openpi"), ("--freeze", "vision", "policy.freeze")]
+TOKENIZER_ALIASES = [
+    ("--steps", "7", "steps"),
+    ("--seed", "3", "seed"),
+    ("--checkpoint-every", "2", "checkpoint_every"),
+    ("--log-every", "2", "log_every"),
+    ("--batch-size", "8", "data.batch_size"),
+    ("--data-streams", "2", "data.streams"),
+    ("--eval-chunks", "0", "eval_chunks"),
+    ("--codebook-mode", "reference", "sdat.codebook_mode"),
+]
+POLICY_ALIASES = [
+    ("--steps", "7", "steps"),
+    ("--batch-size", "2", "data.batch_size"),
+    ("--eval-every", "5", "eval_every"),
+    ("--tokenizer", "/ckpt/sdat", "tokenizer"),
+    ("--fsdp", "2", "fsdp"),
+    ("--init-from-openpi", "/w/pi05", "init_from_openpi"),
+    ("--freeze", "vision", "policy.freeze"),
+]
 
 
 @pytest.mark.parametrize("flag, value, path", TOKENIZER_ALIASES)
@@ -254,12 +283,14 @@ def test_policy_alias_equals_set(flag, value, path):
 
 def test_switches_and_norm_stats_equal_set():
     base = ("policy", "--config", "mint4b_dummy", "--init-from-openpi", "/w/pi05")
-    assert _effective(*base, "--expert-from-openpi") == \
-        _effective(*base, "--set", "policy.expert_adarms=true", "--set", "expert_from_openpi=true")
+    assert _effective(*base, "--expert-from-openpi") == _effective(
+        *base, "--set", "policy.expert_adarms=true", "--set", "expert_from_openpi=true"
+    )
     assert _effective(*base, "--no-openpi-init") == _effective(*base, "--set", "init_from_openpi=none")
     two = ("tokenizer", "--config", "sdat_dummy", "--dataset", "/d/a", "--dataset", "/d/b")
-    assert _effective(*two, "--norm-stats", "/s.json") == \
-        _effective(*two, "--set", "data.datasets.0.norm_stats=/s.json", "--set", "data.datasets.1.norm_stats=/s.json")
+    assert _effective(*two, "--norm-stats", "/s.json") == _effective(
+        *two, "--set", "data.datasets.0.norm_stats=/s.json", "--set", "data.datasets.1.norm_stats=/s.json"
+    )
 
 
 def _old_policy_config(args):
@@ -267,8 +298,11 @@ def _old_policy_config(args):
     cfg = policy_presets.get_preset(args.config, data_root=args.data_root)
     if args.dataset:
         cfg = cfg.with_datasets(args.dataset)
-    over = {k: getattr(args, k) for k in ("steps", "seed", "checkpoint_every", "log_every", "eval_every")
-            if getattr(args, k) is not None}
+    over = {
+        k: getattr(args, k)
+        for k in ("steps", "seed", "checkpoint_every", "log_every", "eval_every")
+        if getattr(args, k) is not None
+    }
     if args.batch_size is not None:
         over["data"] = cfg.data.replace(batch_size=args.batch_size)
     if args.data_streams is not None:
@@ -288,13 +322,37 @@ def _old_policy_config(args):
     return cfg.replace(tokenizer=args.tokenizer or cfg.tokenizer)  # was passed to train(), which does this
 
 
-@pytest.mark.parametrize("argv", [
-    ("--steps", "9", "--batch-size", "2", "--data-streams", "2", "--seed", "1", "--log-every", "3",
-     "--eval-every", "4"),
-    ("--init-from-openpi", "/w/pi05", "--expert-from-openpi", "--freeze", "backbone", "--fsdp", "-1"),
-    ("--init-from-openpi", "/w/pi05", "--no-openpi-init", "--tokenizer", "/t", "--dataset", "/d/a",
-     "--checkpoint-every", "5"),
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        (
+            "--steps",
+            "9",
+            "--batch-size",
+            "2",
+            "--data-streams",
+            "2",
+            "--seed",
+            "1",
+            "--log-every",
+            "3",
+            "--eval-every",
+            "4",
+        ),
+        ("--init-from-openpi", "/w/pi05", "--expert-from-openpi", "--freeze", "backbone", "--fsdp", "-1"),
+        (
+            "--init-from-openpi",
+            "/w/pi05",
+            "--no-openpi-init",
+            "--tokenizer",
+            "/t",
+            "--dataset",
+            "/d/a",
+            "--checkpoint-every",
+            "5",
+        ),
+    ],
+)
 def test_alias_flags_behave_as_before(argv):
     args = _args("policy", "--config", "mint4b_dummy", *argv)
     assert train_commands.effective_config(args, "policy")[1] == _old_policy_config(args)
@@ -302,8 +360,18 @@ def test_alias_flags_behave_as_before(argv):
 
 def test_print_config_is_the_applied_config(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "mint_jax.train.tokenizer", None)  # importing the trainer would fail
-    argv = ["train", "tokenizer", "--config", "sdat_dummy", "--steps", "5", "--set", "optim.lr=1e-4",
-            "--set", "sdat.layout.gripper_threshold=0.25"]
+    argv = [
+        "train",
+        "tokenizer",
+        "--config",
+        "sdat_dummy",
+        "--steps",
+        "5",
+        "--set",
+        "optim.lr=1e-4",
+        "--set",
+        "sdat.layout.gripper_threshold=0.25",
+    ]
     assert cli.main(argv + ["--print-config"]) == 0
     printed = json.loads(capsys.readouterr().out)
     cfg = _effective(*argv[1:])
@@ -318,28 +386,69 @@ def test_the_trainer_gets_the_effective_config(capsys, monkeypatch, tmp_path):
     stub.train = lambda cfg, workdir, **kw: seen.update(cfg=cfg, workdir=workdir, kw=kw) or {"trained_steps": 0}
     monkeypatch.setitem(sys.modules, "mint_jax.train.policy", stub)
     monkeypatch.setattr("mint_jax.train.distributed.initialize_from_args", lambda args: None)
-    argv = ["train", "policy", "--config", "mint30m_dummy", "--workdir", str(tmp_path), "--tokenizer", "/t",
-            "--batch-size", "2", "--set", "optim.lr=1e-4", "--set", "policy.label_smoothing=0.1"]
+    argv = [
+        "train",
+        "policy",
+        "--config",
+        "mint30m_dummy",
+        "--workdir",
+        str(tmp_path),
+        "--tokenizer",
+        "/t",
+        "--batch-size",
+        "2",
+        "--set",
+        "optim.lr=1e-4",
+        "--set",
+        "policy.label_smoothing=0.1",
+    ]
     assert cli.main(argv) == 0
     assert seen["cfg"] == _effective(*argv[1:]) and seen["workdir"] == str(tmp_path)
     assert "tokenizer" not in seen["kw"]
     line = capsys.readouterr().out.splitlines()[0]
-    assert line == (f"mint: config mint30m_dummy with data.batch_size=2, optim.lr=0.0001, policy.label_smoothing=0.1, "
-                    f"tokenizer=/t; the full config goes to {tmp_path / 'config.json'}")
+    assert line == (
+        f"mint: config mint30m_dummy with data.batch_size=2, optim.lr=0.0001, policy.label_smoothing=0.1, "
+        f"tokenizer=/t; the full config goes to {tmp_path / 'config.json'}"
+    )
 
 
-@pytest.mark.parametrize("argv, why", [
-    (["train", "tokenizer", "--config", "sdat_dummy", "--set", "optim.lrr=1", "--print-config"],
-     "--set optim.lrr=1: unknown field 'optim.lrr'"),
-    (["train", "policy", "--config", "mint30m_dummy", "--workdir", "w", "--set", "steps"], "--set expects KEY=VALUE"),
-    (["train", "policy", "--config", "mint30m_dummy", "--workdir", "w", "--set", "steps=0"],
-     "--set steps=0: steps must be >= 1, got 0"),
-    (["train", "policy", "--config", "mint30m_dummy", "--workdir", "w", "--batch-size", "0"],
-     "--batch-size 0: DataConfig.batch_size must be >= 1, got 0"),
-    (["train", "policy", "--config", "mint30m_dummy"], "--workdir is required"),
-    (["convert", "openpi", "--checkpoint", "c", "--out", "o", "--config", "mint4b_dummy", "--set", "policy.nope=1"],
-     "--set policy.nope=1: unknown field 'policy.nope'"),
-])
+@pytest.mark.parametrize(
+    "argv, why",
+    [
+        (
+            ["train", "tokenizer", "--config", "sdat_dummy", "--set", "optim.lrr=1", "--print-config"],
+            "--set optim.lrr=1: unknown field 'optim.lrr'",
+        ),
+        (
+            ["train", "policy", "--config", "mint30m_dummy", "--workdir", "w", "--set", "steps"],
+            "--set expects KEY=VALUE",
+        ),
+        (
+            ["train", "policy", "--config", "mint30m_dummy", "--workdir", "w", "--set", "steps=0"],
+            "--set steps=0: steps must be >= 1, got 0",
+        ),
+        (
+            ["train", "policy", "--config", "mint30m_dummy", "--workdir", "w", "--batch-size", "0"],
+            "--batch-size 0: DataConfig.batch_size must be >= 1, got 0",
+        ),
+        (["train", "policy", "--config", "mint30m_dummy"], "--workdir is required"),
+        (
+            [
+                "convert",
+                "openpi",
+                "--checkpoint",
+                "c",
+                "--out",
+                "o",
+                "--config",
+                "mint4b_dummy",
+                "--set",
+                "policy.nope=1",
+            ],
+            "--set policy.nope=1: unknown field 'policy.nope'",
+        ),
+    ],
+)
 def test_bad_set_exits_2(argv, why, capsys, monkeypatch):
     monkeypatch.delenv("MINT_DEBUG", raising=False)
     monkeypatch.setattr("mint_jax.train.distributed.initialize_from_args", lambda args: pytest.fail("initialised"))

@@ -71,8 +71,8 @@ def test_ids_are_sentencepiece_encoding_of_openpi_strings(tok, sp, ref_format):
     np.testing.assert_array_equal(ids, want05)
 
     ids, mask = tok.tokenize(TASK)
-    np.testing.assert_array_equal(ids[:len(want0)], want0)
-    assert (ids[len(want0):] == 0).all()
+    np.testing.assert_array_equal(ids[: len(want0)], want0)
+    assert (ids[len(want0) :] == 0).all()
     np.testing.assert_array_equal(mask, np.arange(48) < len(want0))
 
 
@@ -80,8 +80,11 @@ def test_libero_policy_prompt_reproduced(fx, tok, sp):
     """openpi's LIBERO policy (pi05_libero: discrete_state_input=False) tokenised the prompt in π0
     format with the stand-in tokenizer; the state does not enter the prompt."""
     ref = np.load(fx / "reference_policy_libero.npz")
-    prompt, want_ids, want_mask = (str(ref["example/prompt"]), ref["model_input/tokenized_prompt"],
-                                   ref["model_input/tokenized_prompt_mask"])
+    prompt, want_ids, want_mask = (
+        str(ref["example/prompt"]),
+        ref["model_input/tokenized_prompt"],
+        ref["model_input/tokenized_prompt_mask"],
+    )
     assert want_ids.max() < sp.get_piece_size() == 400  # ids of the stand-in, not of the 2048-vocab model
     assert sp.decode(want_ids[want_mask].tolist()) == prompt + "\n"
     ids, mask = tok.tokenize(prompt)
@@ -123,8 +126,23 @@ def test_state_bins():
     np.testing.assert_array_equal(discretize_state(edges), np.arange(256))  # an edge opens its bin
     np.testing.assert_array_equal(discretize_state(np.nextafter(edges, -np.inf)), np.arange(256) - 1)
     np.testing.assert_array_equal(discretize_state(np.nextafter(edges[1:], np.inf)), np.arange(1, 256))
-    vals = np.array([-1.0, 1.0, 0.999, np.float32(0.999), 1.5, -2.0, np.nextafter(-1.0, -2), np.nextafter(1.0, 0),
-                     0.0, -0.5, 0.25, 1 - 1 / 128, np.nextafter(1 - 1 / 128, 0)])
+    vals = np.array(
+        [
+            -1.0,
+            1.0,
+            0.999,
+            np.float32(0.999),
+            1.5,
+            -2.0,
+            np.nextafter(-1.0, -2),
+            np.nextafter(1.0, 0),
+            0.0,
+            -0.5,
+            0.25,
+            1 - 1 / 128,
+            np.nextafter(1 - 1 / 128, 0),
+        ]
+    )
     np.testing.assert_array_equal(discretize_state(vals), [0, 255, 255, 255, 255, -1, -1, 255, 128, 64, 160, 255, 254])
     # float32 input bins exactly as openpi's np.digitize on the float32 array does.
     rng = np.random.default_rng(0)

@@ -43,8 +43,11 @@ MIX = lambda: (_spec(ref.LIBERO_10, weight=3.0), _spec(ref.LIBERO_SPATIAL, weigh
 def seeded_batches():
     kw = dict(shuffle=True, repeat=True, actions_only=False, image_size=(32, 32), batch_size=8)
     n = 5
-    return (_take(_loader(*MIX(), seed=7, **kw), n), _take(_loader(*MIX(), seed=7, **kw), n),
-            _take(_loader(*MIX(), seed=8, **kw), n))
+    return (
+        _take(_loader(*MIX(), seed=7, **kw), n),
+        _take(_loader(*MIX(), seed=7, **kw), n),
+        _take(_loader(*MIX(), seed=8, **kw), n),
+    )
 
 
 def _assert_batches_equal(a, b):
@@ -69,6 +72,7 @@ def test_same_seed_same_batches(seeded_batches):
 
 def test_different_seed_different_order(seeded_batches):
     first, _, other = seeded_batches
+
     def order(bs):
         return [(e, int(s)) for b in bs for e, s in zip(b["episode_id"], b["step"])]
 
@@ -102,11 +106,16 @@ def test_mixing_by_weight(weights, share):
 def test_one_pass_covers_every_frame_once(shuffle):
     loader = _loader(*MIX(), shuffle=shuffle, repeat=False, actions_only=True, batch_size=32)
     batches = list(loader)
-    counts = collections.Counter((d, e, int(s)) for b in batches
-                                 for d, e, s in zip(b["dataset"], b["episode_id"], b["step"]))
+    counts = collections.Counter(
+        (d, e, int(s)) for b in batches for d, e, s in zip(b["dataset"], b["episode_id"], b["step"])
+    )
     assert set(counts.values()) == {1}
-    expected = {(ref.BUILDER_NAMES[n].encode(), eid, t) for n in ref.LIBEROS
-                for eid, ep in ref.canonical(n).items() for t in range(len(ep["actions"]))}
+    expected = {
+        (ref.BUILDER_NAMES[n].encode(), eid, t)
+        for n in ref.LIBEROS
+        for eid, ep in ref.canonical(n).items()
+        for t in range(len(ep["actions"]))
+    }
     assert set(counts) == expected
     total = _n_frames(*ref.LIBEROS)
     assert sum(counts.values()) == total == 181 + 167
@@ -123,8 +132,10 @@ def test_one_pass_bridge_val_split():
 
 def test_repeat_loops_past_one_epoch():
     total = _n_frames(ref.LIBERO_SPATIAL)
-    batches = _take(_loader(_spec(ref.LIBERO_SPATIAL), shuffle=False, repeat=True,
-                            actions_only=True, batch_size=64), 2 * total // 64 + 1)
+    batches = _take(
+        _loader(_spec(ref.LIBERO_SPATIAL), shuffle=False, repeat=True, actions_only=True, batch_size=64),
+        2 * total // 64 + 1,
+    )
     assert all(len(b["step"]) == 64 for b in batches)
     keys = collections.Counter((e, int(s)) for b in batches for e, s in zip(b["episode_id"], b["step"]))
     assert len(keys) == total and max(keys.values()) >= 2
@@ -134,8 +145,9 @@ def test_repeat_loops_past_one_epoch():
 
 
 def _check_format(b, bsz, h, s_dim, cams=None, size=None):
-    expected = {"dataset", "episode_id", "language", "step", "episode_length", "state", "actions",
-                "action_is_pad"} | ({"images", "image_masks"} if cams else set())
+    expected = {"dataset", "episode_id", "language", "step", "episode_length", "state", "actions", "action_is_pad"} | (
+        {"images", "image_masks"} if cams else set()
+    )
     assert set(b) == expected
     for k in ("dataset", "episode_id", "language"):
         assert b[k].shape == (bsz,) and all(isinstance(v, bytes) for v in b[k]), k
@@ -152,9 +164,17 @@ def _check_format(b, bsz, h, s_dim, cams=None, size=None):
 
 
 def test_batch_format_with_images():
-    loader = _loader(_spec(ref.LIBERO_10), horizon=5, batch_size=6, actions_only=False,
-                     cameras=("primary", "wrist"), image_size=(48, 64), shuffle=True, repeat=True,
-                     normalization="quantile")
+    loader = _loader(
+        _spec(ref.LIBERO_10),
+        horizon=5,
+        batch_size=6,
+        actions_only=False,
+        cameras=("primary", "wrist"),
+        image_size=(48, 64),
+        shuffle=True,
+        repeat=True,
+        normalization="quantile",
+    )
     for b in _take(loader, 2):
         _check_format(b, 6, 5, 8, ("primary", "wrist"), (48, 64))
         assert b["image_masks"]["primary"].all() and b["image_masks"]["wrist"].all()
@@ -162,14 +182,14 @@ def test_batch_format_with_images():
 
 
 def test_batch_format_actions_only():
-    for b in _take(_loader(_spec(ref.BRIDGE), horizon=3, batch_size=5, actions_only=True,
-                           shuffle=False, repeat=True), 2):
+    for b in _take(
+        _loader(_spec(ref.BRIDGE), horizon=3, batch_size=5, actions_only=True, shuffle=False, repeat=True), 2
+    ):
         _check_format(b, 5, 3, 7)
 
 
 def test_step_and_episode_length_values():
-    frames = ref.frames_of(_loader(_spec(ref.BRIDGE), shuffle=False, repeat=False, actions_only=True,
-                                   batch_size=64))
+    frames = ref.frames_of(_loader(_spec(ref.BRIDGE), shuffle=False, repeat=False, actions_only=True, batch_size=64))
     canon = ref.canonical(ref.BRIDGE)
     for (d, eid, t), f in frames.items():
         assert d == b"bridge_dataset"
@@ -183,8 +203,15 @@ def test_step_and_episode_length_values():
 
 @pytest.mark.parametrize("state_dim", [8, 10])
 def test_state_padding_bridge_plus_libero(state_dim):
-    loader = _loader(_spec(ref.BRIDGE), _spec(ref.LIBERO_10), state_dim=state_dim, shuffle=False,
-                     repeat=False, actions_only=True, batch_size=64)
+    loader = _loader(
+        _spec(ref.BRIDGE),
+        _spec(ref.LIBERO_10),
+        state_dim=state_dim,
+        shuffle=False,
+        repeat=False,
+        actions_only=True,
+        batch_size=64,
+    )
     assert loader.state_dim == state_dim
     frames = ref.frames_of(loader)
     assert len(frames) == _n_frames(ref.BRIDGE, ref.LIBERO_10)
@@ -194,18 +221,26 @@ def test_state_padding_bridge_plus_libero(state_dim):
         seen.add(name)
         raw_state = ref.canonical(name)[eid]["state"][t]
         assert f["state"].shape == (state_dim,)
-        np.testing.assert_array_equal(f["state"][:len(raw_state)], raw_state)
-        assert np.all(f["state"][len(raw_state):] == 0.0)
+        np.testing.assert_array_equal(f["state"][: len(raw_state)], raw_state)
+        assert np.all(f["state"][len(raw_state) :] == 0.0)
     assert seen == {ref.BRIDGE, ref.LIBERO_10}
 
 
 def test_state_padding_with_normalization_pads_after_normalizing():
-    loader = _loader(_spec(ref.BRIDGE), _spec(ref.LIBERO_10), state_dim=8, shuffle=False,
-                     repeat=False, actions_only=True, batch_size=64, normalization="quantile")
+    loader = _loader(
+        _spec(ref.BRIDGE),
+        _spec(ref.LIBERO_10),
+        state_dim=8,
+        shuffle=False,
+        repeat=False,
+        actions_only=True,
+        batch_size=64,
+        normalization="quantile",
+    )
     b = next(iter(loader))
     bridge = b["dataset"] == b"bridge_dataset"
     assert bridge.any() and (~bridge).any()
-    assert np.all(b["state"][bridge, 7] == 0.0)   # the padded dim stays exactly zero
+    assert np.all(b["state"][bridge, 7] == 0.0)  # the padded dim stays exactly zero
     assert np.abs(b["state"]).max() <= 1.0
 
 
@@ -224,14 +259,17 @@ def test_state_dim_too_small(state_dim):
 # ------------------------------------------------------------------------- config validation
 
 
-@pytest.mark.parametrize("field,value,match", [
-    ("normalization", "minmax", "normalization"),
-    ("pad_mode", "edge", "pad_mode"),
-    ("short_episodes", "skip", "short_episodes"),
-    ("horizon", 0, "horizon"),
-    ("horizon", -3, "horizon"),
-    ("batch_size", 0, "batch_size"),
-])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("normalization", "minmax", "normalization"),
+        ("pad_mode", "edge", "pad_mode"),
+        ("short_episodes", "skip", "short_episodes"),
+        ("horizon", 0, "horizon"),
+        ("horizon", -3, "horizon"),
+        ("batch_size", 0, "batch_size"),
+    ],
+)
 def test_config_rejects_bad_values(field, value, match):
     with pytest.raises(ConfigError, match=match) as e:
         DataConfig(datasets=(DatasetSpec("/nowhere"),), **{field: value})
@@ -254,8 +292,7 @@ def test_config_replace_validates():
 
 
 def test_loader_rejects_indivisible_batch():
-    cfg = DataConfig(datasets=(_spec(ref.LIBERO_10),), batch_size=8, normalization="none",
-                     actions_only=True)
+    cfg = DataConfig(datasets=(_spec(ref.LIBERO_10),), batch_size=8, normalization="none", actions_only=True)
     with pytest.raises(ConfigError, match="divisible"):
         Loader(cfg, process_index=0, process_count=3)
 

@@ -19,7 +19,7 @@ def _three_chunks(seed=0):
     rng = np.random.default_rng(seed)
     chunks = rng.normal(size=(3, H, D)).astype(np.float32)
     intents = rng.normal(size=(3, C)).astype(np.float32) * np.array([[1.0], [3.0], [0.5]], np.float32)
-    confs = np.array([0.01, 0.7, 1.3], np.float32)    # clipped to 0.05 and 1 by Light
+    confs = np.array([0.01, 0.7, 1.3], np.float32)  # clipped to 0.05 and 1 by Light
     starts = np.array([0, 4, 8])
     return chunks, intents, confs, starts
 
@@ -33,7 +33,7 @@ def _fill(chunks, intents, confs, starts, capacity=4):
 
 def _hand_weights(intents, confs, starts, t, now, *, T, offset, use_conf, lam):
     unit = intents / np.linalg.norm(intents, axis=-1, keepdims=True)
-    sim = unit @ unit[-1]                                   # reference intent: the newest chunk
+    sim = unit @ unit[-1]  # reference intent: the newest chunk
     w = np.exp((sim - offset) / T)
     if use_conf:
         w = w * np.clip(confs, 0.05, 1.0)
@@ -45,17 +45,18 @@ def _hand_weights(intents, confs, starts, t, now, *, T, offset, use_conf, lam):
 @pytest.mark.parametrize("preset", ["light", "mint4b"])
 def test_intent_weights_match_hand_computation(preset):
     cfg = getattr(EnsembleConfig, preset)(rebinarize_gripper=False)
-    hand = dict(light=dict(T=0.5, offset=1.0, use_conf=True, lam=0.03),
-                mint4b=dict(T=0.1, offset=0.0, use_conf=False, lam=0.0))[preset]
+    hand = dict(
+        light=dict(T=0.5, offset=1.0, use_conf=True, lam=0.03), mint4b=dict(T=0.1, offset=0.0, use_conf=False, lam=0.0)
+    )[preset]
     chunks, intents, confs, starts = _three_chunks()
     state = _fill(chunks, intents, confs, starts)
     assert int(state.step) == 8
-    for t in (8, 9, 11, 12, 15):                           # from t=12 the first chunk no longer covers t
+    for t in (8, 9, 11, 12, 15):  # from t=12 the first chunk no longer covers t
         action, w = ens.action_at(state, t, cfg)
         want_w = _hand_weights(intents.astype(np.float64), confs, starts, t, 8, **hand)
         got_w = np.asarray(w)[:3]
         np.testing.assert_allclose(got_w, want_w, rtol=1e-5, atol=1e-7)
-        assert np.asarray(w)[3] == 0.0                     # the empty slot
+        assert np.asarray(w)[3] == 0.0  # the empty slot
         rows = np.stack([chunks[c, min(max(t - starts[c], 0), H - 1)] for c in range(3)])
         np.testing.assert_allclose(np.asarray(action), want_w @ rows, rtol=1e-5, atol=1e-6)
     # t=12: exactly the chunks starting at 4 and 8 take part
@@ -90,8 +91,14 @@ class RefLoop:
         self.T, self.lam, self.light, self.items, self.step = T, lam, light, [], 0
 
     def add(self, chunk, intent, conf):
-        self.items.append(dict(a=chunk.astype(np.float64), i=intent / np.linalg.norm(intent),
-                               c=float(np.clip(conf, 0.05, 1.0)), s=self.step))
+        self.items.append(
+            dict(
+                a=chunk.astype(np.float64),
+                i=intent / np.linalg.norm(intent),
+                c=float(np.clip(conf, 0.05, 1.0)),
+                s=self.step,
+            )
+        )
         while self.items and self.items[0]["s"] + H <= self.step:
             self.items.pop(0)
 
@@ -128,7 +135,7 @@ def test_rollout_matches_the_reference_loop(preset):
         wrapper.add(chunk, intent, conf)
         st = wrapper.state
         live = sorted(np.asarray(st.starts)[np.asarray(st.valid)].tolist())
-        assert live == [it["s"] for it in ref.items]      # same chunks alive, none lost to the ring
+        assert live == [it["s"] for it in ref.items]  # same chunks alive, none lost to the ring
         np.testing.assert_allclose(np.asarray(wrapper.act(4)), ref.act(4), rtol=1e-5, atol=1e-5)
     assert wrapper.now == ref.step == 32
 
@@ -155,7 +162,7 @@ def test_expired_chunks_are_dropped_and_ignored():
 def test_ring_buffer_overwrites_the_oldest_when_full():
     rng = np.random.default_rng(0)
     state = ens.init(2, H, D, C)
-    for s in (0, 1, 2):                  # all still live at step 2, capacity 2
+    for s in (0, 1, 2):  # all still live at step 2, capacity 2
         state = ens.add(state, np.full((H, D), s, np.float32), rng.normal(size=C), 1.0, s)
     assert sorted(np.asarray(state.starts).tolist()) == [1, 2] and np.all(np.asarray(state.valid))
     np.testing.assert_allclose(np.linalg.norm(np.asarray(state.intents), axis=-1), 1.0, rtol=1e-6)
@@ -189,7 +196,7 @@ def test_temporal_mode_matches_act():
         want_w = np.zeros(4)
         want_w[covering] = w
         np.testing.assert_allclose(np.asarray(got_w), want_w, rtol=1e-6)
-    assert len([c for c in range(3) if 0 <= 13 - starts[c] < H]) == 2   # t=13 really drops one
+    assert len([c for c in range(3) if 0 <= 13 - starts[c] < H]) == 2  # t=13 really drops one
 
 
 def test_gripper_rebinarised_after_averaging():
@@ -243,7 +250,7 @@ def test_jit_and_vmap_over_envs_equal_a_python_loop():
         wrapper.add(chunks[k], intents[k], confs[k])
     np.testing.assert_allclose(np.asarray(wrapper.act(4)), np.asarray(got_a), rtol=1e-6)
 
-    for env in range(e):                                    # eager, one env at a time
+    for env in range(e):  # eager, one env at a time
         s = ens.init(3, H, D, C)
         for k in range(n_chunks):
             s = ens.add(s, chunks[k, env], intents[k, env], confs[k, env], 4 * k)
@@ -256,8 +263,7 @@ def test_jit_and_vmap_over_envs_equal_a_python_loop():
 
 
 def test_wrapper_needs_a_chunk_and_resets():
-    w = ens.Ensembler(EnsembleConfig.light(gripper_dims=(3,)), capacity=2, horizon=H, action_dim=D,
-                      intent_dim=C)
+    w = ens.Ensembler(EnsembleConfig.light(gripper_dims=(3,)), capacity=2, horizon=H, action_dim=D, intent_dim=C)
     with pytest.raises(ConfigError):
         w.act(4)
     w.add(np.zeros((H, D), np.float32), np.ones(C, np.float32))

@@ -43,7 +43,7 @@ def test_golden_mask_cumsum_form_on_valid_rows():
     m = np.asarray(masks.make_att_2d_masks(pad, masks.att_masks(3, (1, 2, 4))))[0]
     valid_rows = pad[0]
     np.testing.assert_array_equal(m[valid_rows], GOLDEN[valid_rows])
-    assert not m[~valid_rows].any()   # openpi also blanks padded query rows
+    assert not m[~valid_rows].any()  # openpi also blanks padded query rows
 
 
 @pytest.mark.parametrize("scales", [(1, 2, 4), (1, 2, 3, 4, 8), (4,), (2, 2), (1, 1, 1)])
@@ -51,8 +51,8 @@ def test_cumsum_form_equals_level_form(scales):
     rng = np.random.default_rng(sum(scales) * 7 + len(scales))
     b, c = 6, 5
     ctx = rng.random((b, c)) < 0.6
-    ctx[0] = True            # one fully valid row
-    ctx[1] = False           # and one without any context
+    ctx[0] = True  # one fully valid row
+    ctx[1] = False  # and one without any context
     t = c + sum(scales)
     lvl = masks.level_ids(c, scales)
     pad = np.concatenate([ctx, np.ones((b, sum(scales)), bool)], axis=1)

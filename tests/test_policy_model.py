@@ -23,15 +23,24 @@ from mint_jax.policy.weights import init_policy_params
 from mint_jax.tokenizer.config import ActionLayout, SDATConfig
 from mint_jax.tokenizer.model import SDAT
 
-SDAT_CFG = SDATConfig(horizon=8, layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
-                      ch=24, ch_mult=(1, 2), num_res_blocks=1, codebook_size=32, code_dim=8, scales=(1, 2, 4))
+SDAT_CFG = SDATConfig(
+    horizon=8,
+    layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
+    ch=24,
+    ch_mult=(1, 2),
+    num_res_blocks=1,
+    codebook_size=32,
+    code_dim=8,
+    scales=(1, 2, 4),
+)
 B = 3
 
 
 def tiny(**kw) -> PolicyConfig:
     ctx = kw.pop("context", ContextConfig(image_size=(32, 32), patch=8, vision_width=16, state_dim=5, max_text_len=24))
-    return PolicyConfig(context=ctx, width=32, depth=2, num_heads=3, head_dim=8, mlp_dim=48, codebook_size=32,
-                        code_dim=8, **kw)
+    return PolicyConfig(
+        context=ctx, width=32, depth=2, num_heads=3, head_dim=8, mlp_dim=48, codebook_size=32, code_dim=8, **kw
+    )
 
 
 def observation(cfg: PolicyConfig, seed=0):
@@ -57,8 +66,11 @@ def randomized(params, scale=0.05, seed=0):
     out = []
     for (path, x), k in zip(leaves, keys):
         name = jax.tree_util.keystr(path)
-        out.append(x + scale * jax.random.normal(k, x.shape) if ("modulation" in name or "start_embedding" in name
-                                                                  or "bias" in name) else x)
+        out.append(
+            x + scale * jax.random.normal(k, x.shape)
+            if ("modulation" in name or "start_embedding" in name or "bias" in name)
+            else x
+        )
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
@@ -76,9 +88,12 @@ VARIANTS = {
     "film": {},
     "adaln": {"conditioning": "adaln"},
     # no conditioning, the learned start token and the codebook intent (MINT-4B's choices), no language
-    "none_learned_zero": {"conditioning": "none", "start_token": "learned", "intent": "codebook",
-                          "context": ContextConfig(image_size=(32, 32), patch=8, vision_width=16, state_dim=5,
-                                                   text="none")},
+    "none_learned_zero": {
+        "conditioning": "none",
+        "start_token": "learned",
+        "intent": "codebook",
+        "context": ContextConfig(image_size=(32, 32), patch=8, vision_width=16, state_dim=5, text="none"),
+    },
     "state_only": {"context": ContextConfig(vision="none", text="none", state_dim=5)},
 }
 
@@ -103,8 +118,7 @@ def test_cached_decode_equals_full_pass(variant, tok_params):
     dim = cfg.code_dim if cfg.intent == "codebook" else cfg.width
     assert out["intent"].shape == (B, dim)
     if cfg.intent == "hidden":
-        np.testing.assert_allclose(np.asarray(out["intent"]), np.asarray(hidden[:, :cfg.scales[0]].mean(1)),
-                                   atol=1e-5)
+        np.testing.assert_allclose(np.asarray(out["intent"]), np.asarray(hidden[:, : cfg.scales[0]].mean(1)), atol=1e-5)
     conf = np.asarray(out["confidence"])
     assert ((conf >= 0) & (conf <= 1)).all()
 
@@ -163,7 +177,9 @@ def test_sampling_and_best_of_n(tok_params):
     obs = observation(cfg)
     greedy = decode.generate_fn(policy, sdat, decode.GREEDY)(params, obs, jax.random.PRNGKey(0))
     # greedy candidates are all the same: best-of-4 = greedy
-    bon = decode.generate_fn(policy, sdat, dataclasses.replace(decode.GREEDY, best_of=4))(params, obs, jax.random.PRNGKey(0))
+    bon = decode.generate_fn(policy, sdat, dataclasses.replace(decode.GREEDY, best_of=4))(
+        params, obs, jax.random.PRNGKey(0)
+    )
     for a, b in zip(bon["idx"], greedy["idx"]):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert bon["best_of_index"].shape == (B,)
@@ -171,8 +187,10 @@ def test_sampling_and_best_of_n(tok_params):
     s = decode.SamplingConfig(method="temperature", temperature=3.0, best_of=6)
     out = decode.generate_fn(policy, sdat, s)(params, obs, jax.random.PRNGKey(1))
     one = decode.SamplingConfig(method="temperature", temperature=3.0)
-    confs = [np.asarray(decode.generate_fn(policy, sdat, one)(params, obs, k)["confidence"])
-             for k in jax.random.split(jax.random.PRNGKey(9), 6)]
+    confs = [
+        np.asarray(decode.generate_fn(policy, sdat, one)(params, obs, k)["confidence"])
+        for k in jax.random.split(jax.random.PRNGKey(9), 6)
+    ]
     assert np.asarray(out["confidence"]).shape == (B,)
     assert (np.asarray(out["confidence"]) >= np.min(confs, axis=0) - 1e-6).all()
     # different keys give different samples at a high temperature

@@ -10,7 +10,7 @@ from mint_jax.errors import ConfigError
 from mint_jax.policy import sampling
 
 DRAWS = 20_000
-LOGITS = np.array([2.0, 0.5, 1.5, -1.0, 1.0, 0.0, -2.0, 0.8], np.float32)   # V = 8
+LOGITS = np.array([2.0, 0.5, 1.5, -1.0, 1.0, 0.0, -2.0, 0.8], np.float32)  # V = 8
 
 
 def _softmax(x):
@@ -30,8 +30,7 @@ def test_greedy_is_argmax():
     assert got.shape == (3, 5) and got.dtype == jnp.int32
     np.testing.assert_array_equal(np.asarray(got), x.argmax(-1))
     # top-k with k = 1 is greedy too (no key needed), whatever the key
-    np.testing.assert_array_equal(np.asarray(sampling.sample_tokens(x, None, method="top_k", top_k=1)),
-                                  x.argmax(-1))
+    np.testing.assert_array_equal(np.asarray(sampling.sample_tokens(x, None, method="top_k", top_k=1)), x.argmax(-1))
 
 
 def test_temperature_frequencies():
@@ -56,7 +55,7 @@ def test_top_k_support_and_frequencies():
 
 
 def test_top_k_keeps_ties_at_the_kth_value():
-    x = np.array([3.0, 1.0, 1.0, 0.0], np.float32)   # k=2: the two 1.0s tie for 2nd place
+    x = np.array([3.0, 1.0, 1.0, 0.0], np.float32)  # k=2: the two 1.0s tie for 2nd place
     freq = _draw("top_k", logits=x, top_k=2)
     assert freq[3] == 0.0 and freq[1] > 0 and freq[2] > 0
 
@@ -165,16 +164,16 @@ def test_best_of_n_over_keys():
 
     def sample_fn(key):
         k1, k2 = jax.random.split(key)
-        noisy = logits + 2.0 * jax.random.normal(k2, logits.shape)   # a per-key model output
+        noisy = logits + 2.0 * jax.random.normal(k2, logits.shape)  # a per-key model output
         ids = sampling.sample_tokens(noisy, k1, method="top_k", top_k=3)
         return {"ids": ids, "logits": noisy}, sampling.confidence(noisy)
 
     @jax.jit
-    def run(key):   # the best-of-N pick and all N candidates, from the same keys
+    def run(key):  # the best-of-N pick and all N candidates, from the same keys
         return sampling.best_of_n_keys(sample_fn, key, 6), jax.vmap(sample_fn)(jax.random.split(key, 6))
 
     (best, conf, idx), (cands, confs) = run(jax.random.key(7))
     assert int(idx) == int(np.argmax(np.asarray(confs)))
     np.testing.assert_allclose(float(conf), float(np.max(np.asarray(confs))), rtol=1e-6)
     np.testing.assert_array_equal(np.asarray(best["ids"]), np.asarray(cands["ids"][int(idx)]))
-    assert len(set(np.asarray(confs).tolist())) == 6   # the keys really gave different candidates
+    assert len(set(np.asarray(confs).tolist())) == 6  # the keys really gave different candidates

@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from mint_jax.configs.policy import get_preset
 
 from mint_jax.cli import main
+from mint_jax.configs.policy import get_preset
 from mint_jax.data.normalize import stats_from_asset
 from mint_jax.policy.frozen_tokenizer import load_frozen_tokenizer
 from tests.fixtures import fixtures_root, rlds_path, untrained_tokenizer
@@ -62,9 +62,26 @@ def test_overfits_a_small_set(tokenizer_dir):
 
 
 def _train(workdir, tokenizer, *extra) -> int:
-    return main(["train", "policy", "--config", "mint30m_dummy", "--workdir", str(workdir), "--tokenizer",
-                 str(tokenizer), "--data-root", _root(), "--batch-size", "4", "--log-every", "1",
-                 "--no-progress", *extra])
+    return main(
+        [
+            "train",
+            "policy",
+            "--config",
+            "mint30m_dummy",
+            "--workdir",
+            str(workdir),
+            "--tokenizer",
+            str(tokenizer),
+            "--data-root",
+            _root(),
+            "--batch-size",
+            "4",
+            "--log-every",
+            "1",
+            "--no-progress",
+            *extra,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +110,11 @@ def test_inference_api(run):
     p = Policy.load(run)
     rng = np.random.default_rng(0)
     img = lambda: rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)  # noqa: E731
-    obs = {"images": {"primary": img(), "wrist": img()}, "state": rng.normal(size=8).astype(np.float32),
-           "prompt": "put the bowl on the plate"}
+    obs = {
+        "images": {"primary": img(), "wrist": img()},
+        "state": rng.normal(size=8).astype(np.float32),
+        "prompt": "put the bowl on the plate",
+    }
     acts = [p.infer(obs) for _ in range(6)]
     assert all(a.shape == (7,) and np.isfinite(a).all() for a in acts)
     assert {float(a[6]) for a in acts} <= {0.0, 1.0}  # gripper re-binarised, dataset units
@@ -114,14 +134,19 @@ def test_intent_injection(run):
     demo = np.concatenate([rng.normal(scale=0.3, size=(20, 6)), (np.arange(20) > 9)[:, None]], 1).astype(np.float32)
     inj = IntentInjector.from_demo(p, demo, strategy="time")
     assert inj.tokens[0].shape == (20, 1)
-    obs = {"images": {"primary": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
-                      "wrist": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)},
-           "state": rng.normal(size=8).astype(np.float32), "prompt": "open the drawer"}
+    obs = {
+        "images": {
+            "primary": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
+            "wrist": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
+        },
+        "state": rng.normal(size=8).astype(np.float32),
+        "prompt": "open the drawer",
+    }
     m = p.observation(obs)
     free = p.sample(m, rng=jax.random.PRNGKey(0))
     for t in (0, 12, 99):
         forced = inj.forced(t)
-        assert np.array_equal(forced[0], inj.tokens[0][min(t, 19):min(t, 19) + 1])
+        assert np.array_equal(forced[0], inj.tokens[0][min(t, 19) : min(t, 19) + 1])
         out = p.sample(m, forced=forced, rng=jax.random.PRNGKey(0))
         assert np.array_equal(out["idx"][0], forced[0])
     other = (free["idx"][0] + 1) % p.cfg.codebook_size
@@ -162,9 +187,32 @@ def test_mint4b_dummy_cli_from_openpi(tmp_path, tokenizer_dir):
 
     pi05 = fixture_path("openpi_pi05_tiny", "pi05_tiny_base")
     wd = tmp_path / "m4b"
-    assert main(["train", "policy", "--config", "mint4b_dummy", "--workdir", str(wd), "--tokenizer", str(tokenizer_dir),
-                 "--data-root", _root(), "--steps", "3", "--log-every", "1", "--no-progress",
-                 "--init-from-openpi", str(pi05), "--freeze", "vision"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "policy",
+                "--config",
+                "mint4b_dummy",
+                "--workdir",
+                str(wd),
+                "--tokenizer",
+                str(tokenizer_dir),
+                "--data-root",
+                _root(),
+                "--steps",
+                "3",
+                "--log-every",
+                "1",
+                "--no-progress",
+                "--init-from-openpi",
+                str(pi05),
+                "--freeze",
+                "vision",
+            ]
+        )
+        == 0
+    )
     recs = [json.loads(x) for x in (wd / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in recs] == [1, 2, 3] and all(np.isfinite(r["total"]) for r in recs)
     p = Policy.load(wd)
@@ -173,6 +221,11 @@ def test_mint4b_dummy_cli_from_openpi(tmp_path, tokenizer_dir):
     np.testing.assert_array_equal(np.asarray(got["embedding"]["kernel"]), src["embedding"]["kernel"])
     rng = np.random.default_rng(0)
     img = lambda: rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)  # noqa: E731
-    a = p.infer({"images": {"primary": img(), "wrist": img()}, "state": rng.normal(size=8).astype(np.float32),
-                 "prompt": "put the bowl on the plate"})
+    a = p.infer(
+        {
+            "images": {"primary": img(), "wrist": img()},
+            "state": rng.normal(size=8).astype(np.float32),
+            "prompt": "put the bowl on the plate",
+        }
+    )
     assert a.shape == (7,) and np.isfinite(a).all()

@@ -13,9 +13,26 @@ from tests.fixtures import REPO_ROOT
 
 def test_quickstart_dummy_end_to_end(tmp_path):
     out = tmp_path / "qs"
-    r = subprocess.run([sys.executable, "-m", "mint_jax.cli", "quickstart", "--dummy", "--out", str(out),
-                        "--task", "lift", "--task", "push", "--no-progress"],
-                       cwd=REPO_ROOT, capture_output=True, text=True, timeout=1500)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mint_jax.cli",
+            "quickstart",
+            "--dummy",
+            "--out",
+            str(out),
+            "--task",
+            "lift",
+            "--task",
+            "push",
+            "--no-progress",
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=1500,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     res = json.loads((out / "eval" / "results.json").read_text())
     assert set(res["tasks"]) == {"lift", "push"}
@@ -28,8 +45,12 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     report = (out / "report.md").read_text()
     assert "| lift |" in report and "| push |" in report and "Dummy run" in report
     assert "Variance explained per action dim" in report and "pos[1]" in report
-    for f in ("eval/success.png", "sdat/eval/reconstructions.png", "sdat/eval/band_energy.png",
-              "policy/eval/actions.png"):
+    for f in (
+        "eval/success.png",
+        "sdat/eval/reconstructions.png",
+        "sdat/eval/band_energy.png",
+        "policy/eval/actions.png",
+    ):
         assert (out / f).stat().st_size > 1000, f
     gif = out / "eval" / "rollouts.gif"
     assert gif.exists() and gif.stat().st_size > 1000
@@ -38,17 +59,57 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     with Image.open(gif) as im:
         assert im.n_frames > 1
     # cached stages: a second run only rewrites the report
-    r2 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "quickstart", "--dummy", "--out", str(out),
-                         "--task", "lift", "--task", "push", "--no-progress"],
-                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
+    r2 = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mint_jax.cli",
+            "quickstart",
+            "--dummy",
+            "--out",
+            str(out),
+            "--task",
+            "lift",
+            "--task",
+            "push",
+            "--no-progress",
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r2.returncode == 0 and r2.stdout.count("skipped") == 4, r2.stdout[-2000:]
 
     # one-shot intent injection as an eval mode: the quickstart's policy, its own demo of `lift`
     inj = tmp_path / "inject"
-    r3 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "eval", "mjx", "--checkpoint", str(out / "policy"),
-                         "--task", "lift", "--num-envs", "2", "--episodes-per-task", "1", "--inject",
-                         "--inject-demos", str(out / "demos"), "--out", str(inj), "--no-progress"],
-                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
+    r3 = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mint_jax.cli",
+            "eval",
+            "mjx",
+            "--checkpoint",
+            str(out / "policy"),
+            "--task",
+            "lift",
+            "--num-envs",
+            "2",
+            "--episodes-per-task",
+            "1",
+            "--inject",
+            "--inject-demos",
+            str(out / "demos"),
+            "--out",
+            str(inj),
+            "--no-progress",
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r3.returncode == 0, r3.stdout[-2000:] + r3.stderr[-4000:]
     res = json.loads((inj / "results.json").read_text())
     assert res["config"]["inject"] and res["tasks"]["lift"]["episodes"] == 2
@@ -58,7 +119,7 @@ def test_quickstart_dummy_end_to_end(tmp_path):
 
     policy = Policy.load(out / "policy")
     demo = read_demos(out / "demos", ["lift"])["lift"]
-    want = np.asarray(IntentInjector.from_demo(policy, demo).tokens[0])       # (T, n_1) per demo step
+    want = np.asarray(IntentInjector.from_demo(policy, demo).tokens[0])  # (T, n_1) per demo step
     for rec in res["recorded"]:
         got = np.asarray(rec["intent_tokens"])
         assert rec["task"] == "lift" and len(got) == rec["length"] > 0
@@ -69,10 +130,36 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     # and executed for 4 steps before the next plan, is exactly the expert's own closed-loop actions, so it
     # solves what the expert solves; the policy side plans only on every 4th step (recorded s1 tokens)
     orc = tmp_path / "oracle"
-    r4 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "eval", "mjx", "--checkpoint", str(out / "policy"),
-                         "--task", "lift", "--num-envs", "2", "--episodes-per-task", "1", "--actor", "expert",
-                         "--ensemble", "none", "--replan-every", "4", "--out", str(orc), "--no-progress"],
-                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
+    r4 = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mint_jax.cli",
+            "eval",
+            "mjx",
+            "--checkpoint",
+            str(out / "policy"),
+            "--task",
+            "lift",
+            "--num-envs",
+            "2",
+            "--episodes-per-task",
+            "1",
+            "--actor",
+            "expert",
+            "--ensemble",
+            "none",
+            "--replan-every",
+            "4",
+            "--out",
+            str(orc),
+            "--no-progress",
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r4.returncode == 0, r4.stdout[-2000:] + r4.stderr[-4000:]
     res = json.loads((orc / "results.json").read_text())
     assert res["config"]["actor"] == "expert" and res["config"]["replan_every"] == 4
@@ -85,10 +172,32 @@ def test_quickstart_dummy_end_to_end(tmp_path):
 
     # the tokenizer oracle: the same chunks through the checkpoint's SDAT round trip; its planned s1
     # tokens are codebook indices
-    r5 = subprocess.run([sys.executable, "-m", "mint_jax.cli", "eval", "mjx", "--checkpoint", str(out / "policy"),
-                         "--task", "lift", "--num-envs", "1", "--episodes-per-task", "1", "--actor", "expert_sdat",
-                         "--out", str(orc / "sdat"), "--no-progress"],
-                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
+    r5 = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mint_jax.cli",
+            "eval",
+            "mjx",
+            "--checkpoint",
+            str(out / "policy"),
+            "--task",
+            "lift",
+            "--num-envs",
+            "1",
+            "--episodes-per-task",
+            "1",
+            "--actor",
+            "expert_sdat",
+            "--out",
+            str(orc / "sdat"),
+            "--no-progress",
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r5.returncode == 0, r5.stdout[-2000:] + r5.stderr[-4000:]
     res = json.loads((orc / "sdat" / "results.json").read_text())
     assert res["config"]["actor"] == "expert_sdat" and res["tasks"]["lift"]["episodes"] == 1

@@ -30,18 +30,19 @@ from tests.fixtures import REPO_ROOT
 
 def _run(code: str, env_extra: dict, drop=(), timeout=240) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in drop} | env_extra
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, env=env, capture_output=True, text=True,
-                       timeout=timeout)
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=timeout
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     line = [x for x in r.stdout.splitlines() if x.startswith("RESULT ")][-1]
-    return json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT ") :])
 
 
 def _moving_cube_qpos():
     m = scene.build_model()
     q = np.tile(scene.home_qpos(m), (2, 1))
     adr = m.jnt_qposadr[m.body_jntadr[m.body("cube_a").id]]
-    q[1, adr:adr + 2] += [0.08, -0.15]
+    q[1, adr : adr + 2] += [0.08, -0.15]
     return m, q
 
 
@@ -108,6 +109,7 @@ def test_render_frames_gl_backend(gl):
 def test_schematic_fallback_when_gl_fails(monkeypatch):
     """With the GL context failing (forced here): 'auto' warns once and draws exactly the schematic,
     'mujoco' raises naming the failure, and later 'auto' calls go straight to the schematic."""
+
     def no_gl(*_):
         raise RuntimeError("no display")
 

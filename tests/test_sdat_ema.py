@@ -11,8 +11,19 @@ V, C = 6, 3
 
 
 def _cfg(**kw):
-    return SDATConfig(horizon=8, ch=24, ch_mult=(1, 2), codebook_size=V, code_dim=C, scales=(1, 2, 4),
-                      codebook_mode="paper", ema_decay=0.9, ema_eps=1e-3, dropout=0.0, **kw)
+    return SDATConfig(
+        horizon=8,
+        ch=24,
+        ch_mult=(1, 2),
+        codebook_size=V,
+        code_dim=C,
+        scales=(1, 2, 4),
+        codebook_mode="paper",
+        ema_decay=0.9,
+        ema_eps=1e-3,
+        dropout=0.0,
+        **kw,
+    )
 
 
 def _out(rng):
@@ -21,7 +32,12 @@ def _out(rng):
     u2 = rng.normal(size=(4, 2, C)).astype(np.float32)
     i1 = np.array([[0], [0], [2], [5]], np.int32)
     i2 = np.array([[2, 2], [0, 1], [1, 1], [5, 0]], np.int32)
-    return {"idx": [jnp.asarray(i1), jnp.asarray(i2)], "rest_down": [jnp.asarray(u1), jnp.asarray(u2)]}, (u1, u2, i1, i2)
+    return {"idx": [jnp.asarray(i1), jnp.asarray(i2)], "rest_down": [jnp.asarray(u1), jnp.asarray(u2)]}, (
+        u1,
+        u2,
+        i1,
+        i2,
+    )
 
 
 def test_ema_update_matches_hand_computation():
@@ -61,8 +77,9 @@ def test_statistics_are_summed_across_devices():
     state = ema.init_state(cfg, codebook)
     whole, _ = ema.update(cfg, state, codebook, out)
     shards = jax.tree_util.tree_map(lambda x: x.reshape(2, x.shape[0] // 2, *x.shape[1:]), out)
-    per_dev, _ = jax.vmap(lambda o: ema.update(cfg, state, codebook, o, axis_name="devices"),
-                          axis_name="devices")(shards)
+    per_dev, _ = jax.vmap(lambda o: ema.update(cfg, state, codebook, o, axis_name="devices"), axis_name="devices")(
+        shards
+    )
     np.testing.assert_allclose(np.asarray(per_dev[0]), np.asarray(whole), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(np.asarray(per_dev[1]), np.asarray(whole), rtol=1e-6, atol=1e-7)
 

@@ -14,8 +14,19 @@ from mint_jax.tokenizer.model import SDAT
 
 
 def _cfg(layout, **kw):
-    return SDATConfig(horizon=8, layout=layout, ch=24, ch_mult=(1, 2), num_res_blocks=1, d_embed=4,
-                      codebook_size=32, code_dim=8, scales=(1, 2, 4), dropout=0.1, **kw)
+    return SDATConfig(
+        horizon=8,
+        layout=layout,
+        ch=24,
+        ch_mult=(1, 2),
+        num_res_blocks=1,
+        d_embed=4,
+        codebook_size=32,
+        code_dim=8,
+        scales=(1, 2, 4),
+        dropout=0.1,
+        **kw,
+    )
 
 
 LAYOUTS = {"single_arm": ActionLayout.single_arm(), "bimanual": ActionLayout.bimanual()}
@@ -76,8 +87,8 @@ def test_raw_to_actions_puts_dims_back_in_place():
     n = len(cfg.layout.continuous_dims)
     raw = np.zeros((1, 8, cfg.layout.output_dim), np.float32)
     raw[..., :n] = np.arange(n)  # continuous outputs in branch order
-    raw[..., n + 1] = 5.0         # left gripper: class 1
-    raw[..., n + 2] = 5.0         # right gripper: class 0
+    raw[..., n + 1] = 5.0  # left gripper: class 1
+    raw[..., n + 2] = 5.0  # right gripper: class 0
     act = np.asarray(raw_to_actions(cfg, jnp.asarray(raw)))[0, 0]
     np.testing.assert_array_equal(act[list(cfg.layout.continuous_dims)], np.arange(n))
     assert act[6] == 1.0 and act[13] == -1.0

@@ -91,16 +91,25 @@ def test_decode_from_indices_and_teacher_forcing(ref):
 def test_loss_terms(ref, forward):
     cfg, _, io = ref
     _, t = sdat_loss(cfg, forward, jnp.asarray(io["inputs"]))
-    pairs = {"vq": "loss_vq", "l1_pos": "loss_l1_pos", "l1_rot": "loss_l1_rot", "ce_grip": "loss_ce_grip",
-             "rec": "loss_rec", "l2": "loss_l2", "spectral": "loss_dct", "total": "loss_total",
-             "l1_cont": "loss_rec_l1_logged"}
+    pairs = {
+        "vq": "loss_vq",
+        "l1_pos": "loss_l1_pos",
+        "l1_rot": "loss_l1_rot",
+        "ce_grip": "loss_ce_grip",
+        "rec": "loss_rec",
+        "l2": "loss_l2",
+        "spectral": "loss_dct",
+        "total": "loss_total",
+        "l1_cont": "loss_rec_l1_logged",
+    }
     pairs.update({f"spectral_s{k + 1}": f"loss_dct_s{k + 1}" for k in range(K)})
     for ours, theirs in pairs.items():
         assert rel(t[ours], io[theirs]) < FWD_TOL, ours
 
 
-@pytest.mark.parametrize("term,ours", [("vq", "vq"), ("rec", "rec"), ("l2", "l2"), ("dct", "spectral"),
-                                       ("total", "total")])
+@pytest.mark.parametrize(
+    "term,ours", [("vq", "vq"), ("rec", "rec"), ("l2", "l2"), ("dct", "spectral"), ("total", "total")]
+)
 def test_gradients_and_reach(ref, term, ours):
     cfg, params, io = ref
     m, a = SDAT(cfg), jnp.asarray(io["inputs"])

@@ -16,8 +16,8 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
-from mint_jax.configs.tokenizer import get_preset
 
+from mint_jax.configs.tokenizer import get_preset
 from mint_jax.errors import ConfigError
 from mint_jax.tokenizer.losses import sdat_loss
 from mint_jax.tokenizer.model import SDAT
@@ -44,6 +44,7 @@ def test_sim_loss_has_no_continuous_l1_but_keeps_the_gripper_ce(sim_sdat):
     def continuous_grad(sdat):  # d loss / d (final reconstruction), the partials held fixed
         def f(x):
             return sdat_loss(sdat, {**out, "xhat": x}, a)[0]
+
         return np.asarray(jax.grad(f)(out["xhat"]))
 
     # the continuous outputs' gradient is the L2 term's alone, 2 (x - a) / numel; with the L1 it is not
@@ -61,8 +62,11 @@ def test_init_gain_scales_every_conv_kernel(sim_sdat):
 
     def kernels(gain):
         p = SDAT(dataclasses.replace(sim_sdat, init_gain=gain)).init(jax.random.PRNGKey(0), a)["params"]
-        return {jax.tree_util.keystr(k): np.asarray(v)
-                for k, v in jax.tree_util.tree_leaves_with_path(p) if k[-1].key == "kernel"}
+        return {
+            jax.tree_util.keystr(k): np.asarray(v)
+            for k, v in jax.tree_util.tree_leaves_with_path(p)
+            if k[-1].key == "kernel"
+        }
 
     small, large = kernels(0.1), kernels(1.0)
     convs = [k for k in small if "embed" not in k and "head" not in k]  # the patchwise MLPs keep their init

@@ -35,12 +35,24 @@ def _free_port() -> int:
 
 def _run(workdir, role: str, nproc: int, devices: int) -> list[dict]:
     port = _free_port()
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}", "JAX_PLATFORMS": "cpu",
-           "CUDA_VISIBLE_DEVICES": "", "PYTHONPATH": str(REPO_ROOT)}
+    env = {
+        **os.environ,
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+        "JAX_PLATFORMS": "cpu",
+        "CUDA_VISIBLE_DEVICES": "",
+        "PYTHONPATH": str(REPO_ROOT),
+    }
     outs = [workdir / f"{role}_{nproc}_{pid}.json" for pid in range(nproc)]
-    procs = [subprocess.Popen([sys.executable, str(WORKER), role, str(pid), str(nproc), str(port), str(workdir),
-                               str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for pid, out in enumerate(outs)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(WORKER), role, str(pid), str(nproc), str(port), str(workdir), str(out)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for pid, out in enumerate(outs)
+    ]
     for p in procs:
         try:
             log, _ = p.communicate(timeout=300)

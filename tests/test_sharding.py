@@ -38,11 +38,13 @@ def _real_pi05_tree():
 
 
 def _flat_specs(specs):
-    return {sh.path_str(p): s for p, s in
-            jax.tree_util.tree_flatten_with_path(specs, is_leaf=lambda s: isinstance(s, P))[0]}
+    return {
+        sh.path_str(p): s for p, s in jax.tree_util.tree_flatten_with_path(specs, is_leaf=lambda s: isinstance(s, P))[0]
+    }
 
 
 # ------------------------------------------------------------------------------ this process
+
 
 def test_make_mesh_one_device_and_errors():
     devs = jax.devices()[:1]
@@ -63,13 +65,14 @@ def test_real_pi05_specs_and_bytes_per_device():
     specs = _flat_specs(sh.param_specs(tree, FSDP8))
     assert set(specs) == set(paths)
     expect = {  # big weights: split along their largest fsdp-divisible axis, not the layer axis
-        "PaliGemma/llm/embedder/input_embedding": P("fsdp", None),                      # (257152, 2048)
-        "PaliGemma/llm/layers/mlp/gating_einsum": P(None, None, None, "fsdp"),          # (18, 2, 2048, 16384)
-        "PaliGemma/llm/layers/attn/q_einsum/w": P(None, None, "fsdp", None),            # (18, 8, 2048, 256)
-        "PaliGemma/llm/layers/attn/kv_einsum_1/w": P(None, None, None, "fsdp", None),   # (18, 2, 1, 1024, 256)
+        "PaliGemma/llm/embedder/input_embedding": P("fsdp", None),  # (257152, 2048)
+        "PaliGemma/llm/layers/mlp/gating_einsum": P(None, None, None, "fsdp"),  # (18, 2, 2048, 16384)
+        "PaliGemma/llm/layers/attn/q_einsum/w": P(None, None, "fsdp", None),  # (18, 8, 2048, 256)
+        "PaliGemma/llm/layers/attn/kv_einsum_1/w": P(None, None, None, "fsdp", None),  # (18, 2, 1, 1024, 256)
         "PaliGemma/img/Transformer/encoderblock/MlpBlock_0/Dense_0/kernel": P(None, None, "fsdp"),
-        "PaliGemma/img/Transformer/encoderblock/MultiHeadDotProductAttention_0/key/kernel":
-            P(None, "fsdp", None, None),                                                # (27, 1152, 16, 72)
+        "PaliGemma/img/Transformer/encoderblock/MultiHeadDotProductAttention_0/key/kernel": P(
+            None, "fsdp", None, None
+        ),  # (27, 1152, 16, 72)
     }
     for path, spec in expect.items():
         assert specs[path] == spec, (path, specs[path])
@@ -89,8 +92,11 @@ def test_real_pi05_specs_and_bytes_per_device():
     # the whole train state: AdamW's mu / nu mirror the params and get the same layout
     import optax
 
-    state = {"params": tree, "opt_state": jax.eval_shape(optax.adamw(1e-4).init, tree),
-             "step": jax.ShapeDtypeStruct((), jnp.int32)}
+    state = {
+        "params": tree,
+        "opt_state": jax.eval_shape(optax.adamw(1e-4).init, tree),
+        "step": jax.ShapeDtypeStruct((), jnp.int32),
+    }
     state_specs = sh.param_specs(state, FSDP8)
     assert _flat_specs(state_specs)["opt_state/0/mu/PaliGemma/llm/layers/mlp/linear"] == P(None, "fsdp", None)
     assert sh.tree_bytes(state) == pytest.approx(3 * total, rel=1e-6)
@@ -101,17 +107,22 @@ def test_real_pi05_specs_and_bytes_per_device():
 
 def test_rules_scanned_axis_and_thresholds():
     s = lambda *shape: jax.ShapeDtypeStruct(shape, np.float32)  # noqa: E731
-    tree = {"layers": {"w": s(64, 8), "only_layer_axis": s(16, 3)}, "head": {"w": s(64, 8)},
-            "odd": s(1001, 999), "small": s(64, 8)}
+    tree = {
+        "layers": {"w": s(64, 8), "only_layer_axis": s(16, 3)},
+        "head": {"w": s(64, 8)},
+        "odd": s(1001, 999),
+        "small": s(64, 8),
+    }
     specs = _flat_specs(sh.param_specs(tree, FSDP8, min_size_mb=0))
-    assert specs["layers/w"] == P(None, "fsdp")              # scanned: the layer axis only as a last resort
+    assert specs["layers/w"] == P(None, "fsdp")  # scanned: the layer axis only as a last resort
     assert specs["layers/only_layer_axis"] == P("fsdp", None)
-    assert specs["head/w"] == P("fsdp", None)                # not scanned: simply the largest axis
-    assert specs["odd"] == P()                               # no axis divisible by 8
-    big = _flat_specs(sh.param_specs(tree, FSDP8))           # default 4 MiB threshold
+    assert specs["head/w"] == P("fsdp", None)  # not scanned: simply the largest axis
+    assert specs["odd"] == P()  # no axis divisible by 8
+    big = _flat_specs(sh.param_specs(tree, FSDP8))  # default 4 MiB threshold
     assert big["head/w"] == P() and big["small"] == P()
-    ruled = _flat_specs(sh.param_specs(tree, FSDP8, min_size_mb=0,
-                                       rules=[(r"^head/", P(None, "fsdp")), (r"small$", None)]))
+    ruled = _flat_specs(
+        sh.param_specs(tree, FSDP8, min_size_mb=0, rules=[(r"^head/", P(None, "fsdp")), (r"small$", None)])
+    )
     assert ruled["head/w"] == P(None, "fsdp") and ruled["small"] == P() and ruled["layers/w"] == P(None, "fsdp")
     with pytest.raises(ConfigError, match=r"'odd'.*size 1001"):
         sh.param_specs(tree, FSDP8, rules=[("odd", P("fsdp"))])
@@ -139,13 +150,23 @@ def test_constrain_is_a_noop_without_mesh():
 
 # ------------------------------------------------------------------------------ 8 fake devices
 
+
 @pytest.fixture(scope="module")
 def worker(tmp_path_factory):
     out = tmp_path_factory.mktemp("sharding") / "out.json"
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=8",
-           "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO_ROOT)}
-    r = subprocess.run([sys.executable, str(REPO_ROOT / "tests" / "sharding_worker.py"), str(out)],
-                       env=env, capture_output=True, text=True, timeout=300)
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=8",
+        "JAX_PLATFORMS": "cpu",
+        "PYTHONPATH": str(REPO_ROOT),
+    }
+    r = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "tests" / "sharding_worker.py"), str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, (r.stdout + r.stderr)[-4000:]
     return json.loads(out.read_text())
 
@@ -162,10 +183,10 @@ def test_meshes_on_8_devices(worker):
 def test_init_sharded_places_state(worker):
     assert worker["init_placed"]
     specs = worker["init_specs"]
-    assert specs["params/dense_0/kernel"] == [None, "fsdp"]      # (16, 64)
-    assert specs["params/dense_1/kernel"] == ["fsdp", None]      # (64, 64): ties -> first axis
-    assert specs["params/out/kernel"] == ["fsdp", None]          # (64, 3)
-    assert specs["params/out/bias"] == []                        # (3,): no axis divides 4
+    assert specs["params/dense_0/kernel"] == [None, "fsdp"]  # (16, 64)
+    assert specs["params/dense_1/kernel"] == ["fsdp", None]  # (64, 64): ties -> first axis
+    assert specs["params/out/kernel"] == ["fsdp", None]  # (64, 3)
+    assert specs["params/out/bias"] == []  # (3,): no axis divides 4
     assert specs["opt_state/0/mu/dense_0/kernel"] == [None, "fsdp"]
     assert specs["opt_state/0/nu/dense_1/bias"] == ["fsdp"]
     assert specs["opt_state/0/count"] == [] and specs["step"] == []

@@ -39,9 +39,10 @@ def test_real_so400m_tree_shapes(fx):
     import json
 
     real = json.loads((fx / "param_tree_real_pi05.json").read_text())
-    want = {k[len("PaliGemma/img/"):]: tuple(v["shape"]) for k, v in real.items() if k.startswith("PaliGemma/img/")}
-    shapes = jax.eval_shape(lambda: SigLIP(SigLIPConfig.so400m()).init(jax.random.PRNGKey(0),
-                                                                       jnp.zeros((1, 224, 224, 3)))["params"])
+    want = {k[len("PaliGemma/img/") :]: tuple(v["shape"]) for k, v in real.items() if k.startswith("PaliGemma/img/")}
+    shapes = jax.eval_shape(
+        lambda: SigLIP(SigLIPConfig.so400m()).init(jax.random.PRNGKey(0), jnp.zeros((1, 224, 224, 3)))["params"]
+    )
     have = {"/".join(k.key for k in kp): tuple(v.shape) for kp, v in jax.tree_util.tree_flatten_with_path(shapes)[0]}
     assert have == want
 
@@ -62,23 +63,40 @@ def test_policy_with_frozen_siglip(fx):
     from mint_jax.train.policy import frozen_labels
 
     path = str(fx / "pi05_tiny_base")
-    ctx = ContextConfig(vision="siglip", vision_encoder_path=path, image_size=(224, 224), patch=14,
-                        cameras=("primary",), text="none", state_dim=4)
-    cfg = PolicyConfig(context=ctx, width=32, depth=1, num_heads=2, head_dim=8, mlp_dim=32, codebook_size=16,
-                       code_dim=4)
+    ctx = ContextConfig(
+        vision="siglip",
+        vision_encoder_path=path,
+        image_size=(224, 224),
+        patch=14,
+        cameras=("primary",),
+        text="none",
+        state_dim=4,
+    )
+    cfg = PolicyConfig(
+        context=ctx, width=32, depth=1, num_heads=2, head_dim=8, mlp_dim=32, codebook_size=16, code_dim=4
+    )
     params = init_policy_params(cfg, jax.random.PRNGKey(0))
     enc = params["context"]["vision_encoder"]
     assert "head" not in enc  # pre-logit features are used
     src = load_params(path, subtree=("PaliGemma", "img"))
     np.testing.assert_array_equal(enc["embedding"]["kernel"], src["embedding"]["kernel"])
     assert all(jax.tree.leaves(frozen_labels(params)["context"]["vision_encoder"]))
-    scfg = SDATConfig(horizon=8, layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
-                      ch=24, ch_mult=(1, 2), num_res_blocks=1, codebook_size=16, code_dim=4, scales=(1, 2, 4))
+    scfg = SDATConfig(
+        horizon=8,
+        layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
+        ch=24,
+        ch_mult=(1, 2),
+        num_res_blocks=1,
+        codebook_size=16,
+        code_dim=4,
+        scales=(1, 2, 4),
+    )
     tok = jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, 8, 7)))["params"]
     obs = dummy_observation(cfg, 2)
     obs["images"]["primary"] = np.asarray(np.load(fx / "inputs.npz")["image/base_0_rgb"])
     out = decode.generate_fn(MintPolicy(cfg), SDAT(scfg), decode.GREEDY)(
-        {"policy": params, "tokenizer": tok}, jax.tree.map(jnp.asarray, obs), jax.random.PRNGKey(0))
+        {"policy": params, "tokenizer": tok}, jax.tree.map(jnp.asarray, obs), jax.random.PRNGKey(0)
+    )
     assert out["actions"].shape == (2, 8, 7) and np.isfinite(np.asarray(out["actions"])).all()
 
 

@@ -16,11 +16,17 @@ from tests.fixtures import REPO_ROOT
 
 def _worker(*args, timeout=900):
     env = {**os.environ, "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false", "JAX_PLATFORMS": "cpu"}
-    r = subprocess.run([sys.executable, "-m", "tests.sim_worker", *args], cwd=REPO_ROOT, env=env,
-                       capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run(
+        [sys.executable, "-m", "tests.sim_worker", *args],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     line = [x for x in r.stdout.splitlines() if x.startswith("RESULT ")][-1]
-    return json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT ") :])
 
 
 def test_mjx_matches_mujoco_c():
@@ -36,8 +42,10 @@ def test_warp_backend_matches_mujoco_c_and_runs_the_evaluator():
     try:
         import warp  # noqa: F401
     except ImportError as e:  # a failure, not a skip: `make test` installs it
-        pytest.fail(f"warp-lang is not installed ({e}); MJX's Warp backend needs it: pip install -e '.[test,warp]' "
-                    "(make test does)")
+        pytest.fail(
+            f"warp-lang is not installed ({e}); MJX's Warp backend needs it: pip install -e '.[test,warp]' "
+            "(make test does)"
+        )
     out = _worker("warp")
     # Warp follows MuJoCo C even where the wrist servos saturate; MJX-JAX drifts there (see mjx_vs_c)
     assert out["warp_vs_c"] < 5e-4, out  # float32 kernels vs float64 C, over 3 control steps
@@ -111,13 +119,24 @@ def test_demos_round_trip_through_the_data_layer(expert_run):
     from mint_jax.data.config import DataConfig
     from mint_jax.data.pipeline import Loader
 
-    cfg = DataConfig(datasets=(DatasetSpec(str(out)),), horizon=8, batch_size=8, cameras=(), shuffle=False,
-                     repeat=False, short_episodes="pad", normalization="none")
+    cfg = DataConfig(
+        datasets=(DatasetSpec(str(out)),),
+        horizon=8,
+        batch_size=8,
+        cameras=(),
+        shuffle=False,
+        repeat=False,
+        short_episodes="pad",
+        normalization="none",
+    )
     batch = next(iter(Loader(cfg)))
     assert batch["state"].shape == (8, tasks.STATE_DIM) and batch["actions"].shape == (8, 8, 7)
     s0, n = int(batch["step"][0]), len(ref["tasks"])
-    assert any(np.allclose(batch["actions"][0], ref[f"{i}_action"][s0:s0 + 8], atol=1e-6)
-               for i in range(n) if len(ref[f"{i}_action"]) >= s0 + 8)
+    assert any(
+        np.allclose(batch["actions"][0], ref[f"{i}_action"][s0 : s0 + 8], atol=1e-6)
+        for i in range(n)
+        if len(ref[f"{i}_action"]) >= s0 + 8
+    )
 
 
 def _state(grip, opening, a, b, target):
@@ -129,6 +148,7 @@ def test_success_detection_on_hand_set_states():
     h = tasks.CUBE_HALF
     t = [0.6, -0.1, 0.0]
     far = [0.4, 0.2, h]
+
     def ok(name, s):
         t = tasks.get_task(name)
         return bool(tasks.success(t.kind_id, s, t.swap_cubes))
@@ -136,14 +156,14 @@ def test_success_detection_on_hand_set_states():
     assert ok("lift", _state([0.5, 0, 0.15], 0.04, [0.5, 0, 0.13], far, t))
     assert not ok("lift", _state([0.5, 0, 0.15], 0.04, [0.5, 0, h], far, t))
     assert ok("place", _state([0.6, -0.1, 0.12], 0.08, [0.61, -0.09, h], far, t))
-    assert not ok("place", _state([0.6, -0.1, 0.12], 0.08, [0.66, -0.1, h], far, t))      # 6 cm off
-    assert not ok("place", _state([0.6, -0.1, 0.03], 0.0, [0.6, -0.1, 0.05], far, t))     # still held up
+    assert not ok("place", _state([0.6, -0.1, 0.12], 0.08, [0.66, -0.1, h], far, t))  # 6 cm off
+    assert not ok("place", _state([0.6, -0.1, 0.03], 0.0, [0.6, -0.1, 0.05], far, t))  # still held up
     assert ok("push", _state([0.55, -0.1, h], 0.0, [0.63, -0.1, h], far, t))
     assert not ok("push", _state([0.55, -0.1, h], 0.0, [0.66, -0.1, h], far, t))
     b = [0.5, 0.1, h]
     assert ok("stack", _state([0.5, 0.1, 0.15], 0.08, [0.505, 0.1, 3 * h], b, t))
-    assert not ok("stack", _state([0.5, 0.1, 0.15], 0.08, [0.53, 0.1, 3 * h], b, t))       # 3 cm off
-    assert not ok("stack", _state([0.5, 0.1, 3 * h], 0.03, [0.5, 0.1, 3 * h], b, t))       # not released
+    assert not ok("stack", _state([0.5, 0.1, 0.15], 0.08, [0.53, 0.1, 3 * h], b, t))  # 3 cm off
+    assert not ok("stack", _state([0.5, 0.1, 3 * h], 0.03, [0.5, 0.1, 3 * h], b, t))  # not released
     # a new combination: the green cube on the target
     assert ok("place_green", _state([0.6, -0.1, 0.12], 0.08, far, [0.61, -0.09, h], t))
     assert not ok("place_green", _state([0.6, -0.1, 0.12], 0.08, [0.61, -0.09, h], far, t))
@@ -162,9 +182,9 @@ def test_grasp_and_release_end_on_the_fingers_not_a_step_count():
         s = _state(at_cube, opening, cube, far, t)
         return int(tasks.expert_action(kind, s, phase, t_in_phase)[1])
 
-    assert nxt(2, 0.080) == 2 and nxt(2, 0.060) == 2            # closing: hold
+    assert nxt(2, 0.080) == 2 and nxt(2, 0.060) == 2  # closing: hold
     assert nxt(2, 0.036) == 3 and nxt(2, 0.036, kind=tasks.LIFT) == 3  # closed on the cube: lift, at once
-    assert nxt(6, 0.050) == 6 and nxt(6, 0.075) == 7            # opening / open: retreat
+    assert nxt(6, 0.050) == 6 and nxt(6, 0.075) == 7  # opening / open: retreat
     # the timeout still moves a hold on whose fingers never get there
     assert nxt(2, 0.060, tasks.HOLD_TIMEOUT) == 3 and nxt(6, 0.050, tasks.HOLD_TIMEOUT) == 7
     # and the gripper command is the hold's (closed while grasping, open while releasing)
@@ -199,7 +219,7 @@ def test_controller_holds_on_zero_and_moves_on_command():
 
     g0 = d.site_xpos[ids.grip_site].copy()
     g1 = run([0, 0, 0, 0, 0, 0, 1], 20)
-    assert np.abs(g1 - g0).max() < 1e-3, g1 - g0                 # held within 1 mm for 1 s
+    assert np.abs(g1 - g0).max() < 1e-3, g1 - g0  # held within 1 mm for 1 s
     g2 = run([0.01, 0, 0, 0, 0, 0, 1], 10)
     assert 0.02 < g2[0] - g1[0] < 0.1 and np.abs(g2[1:] - g1[1:]).max() < 5e-3, g2 - g1
 

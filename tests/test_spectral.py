@@ -11,12 +11,13 @@ from mint_jax import spectral
 def test_dct_matches_scipy_and_is_orthonormal(n):
     d = spectral.dct_matrix(n, np.float64)
     np.testing.assert_allclose(d, scipy.fft.dct(np.eye(n), axis=0, norm="ortho"), atol=1e-12)
-    np.testing.assert_allclose(spectral.idct_matrix(n, np.float64),
-                               scipy.fft.idct(np.eye(n), axis=0, norm="ortho"), atol=1e-12)
+    np.testing.assert_allclose(
+        spectral.idct_matrix(n, np.float64), scipy.fft.idct(np.eye(n), axis=0, norm="ortho"), atol=1e-12
+    )
     np.testing.assert_allclose(d @ d.T, np.eye(n), atol=1e-12)
     x = np.random.default_rng(n).normal(size=(n, 5))
     # Parseval: MSE on coefficients == MSE in time
-    np.testing.assert_allclose(np.mean((d @ x) ** 2), np.mean(x ** 2), rtol=1e-12)
+    np.testing.assert_allclose(np.mean((d @ x) ** 2), np.mean(x**2), rtol=1e-12)
 
 
 def test_dct_matches_the_reference_trainer_matrix():
@@ -94,8 +95,9 @@ def test_reference_goldens():
     np.testing.assert_allclose(lin([2], 4), [2, 2, 2, 2])
     np.testing.assert_allclose(area([1, 2, 3, 5], 2), [1.5, 4])
     np.testing.assert_allclose(area([1, 2, 3, 5], 1), [2.75])
-    np.testing.assert_allclose(area(np.arange(16), 13),
-                               [0.5, 1.5, 2.5, 3.5, 5, 6.5, 7.5, 8.5, 10, 11.5, 12.5, 13.5, 14.5])
+    np.testing.assert_allclose(
+        area(np.arange(16), 13), [0.5, 1.5, 2.5, 3.5, 5, 6.5, 7.5, 8.5, 10, 11.5, 12.5, 13.5, 14.5]
+    )
 
 
 def test_phi_selection_goldens():
@@ -104,7 +106,13 @@ def test_phi_selection_goldens():
     from mint_jax.tokenizer.config import ActionLayout, SDATConfig
 
     assert [SDATConfig().phi_index(k) for k in range(3)] == [0, 1, 2]
-    var = SDATConfig(horizon=16, ch_mult=(8,), ch=8, scales=(1, 2, 3, 4, 5, 6, 8, 10, 13, 16),
-                     share_quant_resi=4, patchwise=False,
-                     layout=ActionLayout(groups=(("all", tuple(range(7))),), grippers=()))
+    var = SDATConfig(
+        horizon=16,
+        ch_mult=(8,),
+        ch=8,
+        scales=(1, 2, 3, 4, 5, 6, 8, 10, 13, 16),
+        share_quant_resi=4,
+        patchwise=False,
+        layout=ActionLayout(groups=(("all", tuple(range(7))),), grippers=()),
+    )
     assert [var.phi_index(k) for k in range(10)] == [0, 0, 1, 1, 1, 2, 2, 3, 3, 3]

@@ -25,8 +25,12 @@ FIELDS = ("mean", "std", "q01", "q99")
 
 def _expected(frames: np.ndarray) -> dict:
     x = np.asarray(frames, np.float64)
-    return {"mean": x.mean(axis=0), "std": np.sqrt(((x - x.mean(axis=0)) ** 2).mean(axis=0)),
-            "q01": np.quantile(x, 0.01, axis=0), "q99": np.quantile(x, 0.99, axis=0)}
+    return {
+        "mean": x.mean(axis=0),
+        "std": np.sqrt(((x - x.mean(axis=0)) ** 2).mean(axis=0)),
+        "q01": np.quantile(x, 0.01, axis=0),
+        "q99": np.quantile(x, 0.99, axis=0),
+    }
 
 
 def _assert_stats(stats, frames: np.ndarray):
@@ -41,8 +45,13 @@ def _open(name, split="train"):
     return open_dataset(DatasetSpec(str(rlds_path(name)), split=split))
 
 
-CASES = [((ref.BRIDGE,), "train"), ((ref.BRIDGE,), "val"), ((ref.LIBERO_10,), "train"),
-         ((ref.LIBERO_SPATIAL,), "train"), ((ref.LIBERO_10, ref.LIBERO_SPATIAL), "train")]
+CASES = [
+    ((ref.BRIDGE,), "train"),
+    ((ref.BRIDGE,), "val"),
+    ((ref.LIBERO_10,), "train"),
+    ((ref.LIBERO_SPATIAL,), "train"),
+    ((ref.LIBERO_10, ref.LIBERO_SPATIAL), "train"),
+]
 
 
 @pytest.fixture(scope="module", params=CASES, ids=["+".join(n) + f"-{s}" for n, s in CASES])
@@ -126,8 +135,16 @@ def test_save_writes_openpi_layout_and_load_round_trips(tmp_path):
 
 
 def test_load_reads_openpi_written_norm_stats():
-    path = fixture_path("openpi_pi05_tiny", "checkpoints", "pi05_tiny_fixture", "fixture", "0", "assets",
-                        "fixture_robot", "norm_stats.json")
+    path = fixture_path(
+        "openpi_pi05_tiny",
+        "checkpoints",
+        "pi05_tiny_fixture",
+        "fixture",
+        "0",
+        "assets",
+        "fixture_robot",
+        "norm_stats.json",
+    )
     raw = json.loads(path.read_text())["norm_stats"]
     ns = NormStats.load(path)
     assert ns.state.dim == 8 and ns.actions.dim == 7

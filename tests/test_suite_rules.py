@@ -24,8 +24,10 @@ CONFTEST = "from tests.conftest import pytest_make_collect_report, pytest_runtes
 def _run(pytester, monkeypatch, required: bool):
     monkeypatch.setenv("MINT_REQUIRE_FIXTURES", "1" if required else "0")
     pytester.makeconftest(CONFTEST)
-    pytester.makepyfile(test_suite=SUITE, test_module_skip="import pytest\npytest.importorskip('no_such_pkg')\n"
-                        "def test_never():\n    pass\n")
+    pytester.makepyfile(
+        test_suite=SUITE,
+        test_module_skip="import pytest\npytest.importorskip('no_such_pkg')\ndef test_never():\n    pass\n",
+    )
     return pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist", "--continue-on-collection-errors")
 
 

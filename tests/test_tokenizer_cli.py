@@ -1,6 +1,5 @@
 """`mint convert sdat-torch`, `mint tokenizer encode|decode`, and their bad-input errors."""
 
-
 import numpy as np
 import pytest
 
@@ -30,14 +29,42 @@ def test_convert_encode_decode_round_trip(ckpt, ref_files, tmp_path):
     _, _, io = ref_files
     acts = tmp_path / "a.npy"
     np.save(acts, io["inputs"])
-    assert main(["tokenizer", "encode", "--checkpoint", str(ckpt), "--actions", str(acts),
-                 "--out", str(tmp_path / "t.npz"), "--batch-size", "10"]) == 0
+    assert (
+        main(
+            [
+                "tokenizer",
+                "encode",
+                "--checkpoint",
+                str(ckpt),
+                "--actions",
+                str(acts),
+                "--out",
+                str(tmp_path / "t.npz"),
+                "--batch-size",
+                "10",
+            ]
+        )
+        == 0
+    )
     tok = np.load(tmp_path / "t.npz")
     for k in (1, 2, 3):
         assert tok[f"idx_s{k}"].dtype == np.int32
         np.testing.assert_array_equal(tok[f"idx_s{k}"], io[f"idx_s{k}"])
-    assert main(["tokenizer", "decode", "--checkpoint", str(ckpt), "--tokens", str(tmp_path / "t.npz"),
-                 "--out", str(tmp_path / "d.npz")]) == 0
+    assert (
+        main(
+            [
+                "tokenizer",
+                "decode",
+                "--checkpoint",
+                str(ckpt),
+                "--tokens",
+                str(tmp_path / "t.npz"),
+                "--out",
+                str(tmp_path / "d.npz"),
+            ]
+        )
+        == 0
+    )
     dec = np.load(tmp_path / "d.npz")
     np.testing.assert_allclose(dec["actions"], io["action_from_idx"], rtol=0, atol=1e-5)
     assert set(np.unique(dec["actions"][..., 6])) <= {-1.0, 1.0}
@@ -49,8 +76,12 @@ def test_convert_encode_decode_round_trip(ckpt, ref_files, tmp_path):
 def test_wrong_action_shape(ckpt, tmp_path, capsys, shape, needle):
     np.save(tmp_path / "a.npy", np.zeros(shape, np.float32))
     out = tmp_path / "t.npz"
-    assert main(["tokenizer", "encode", "--checkpoint", str(ckpt), "--actions", str(tmp_path / "a.npy"),
-                 "--out", str(out)]) == 2
+    assert (
+        main(
+            ["tokenizer", "encode", "--checkpoint", str(ckpt), "--actions", str(tmp_path / "a.npy"), "--out", str(out)]
+        )
+        == 2
+    )
     err = _err(capsys)
     assert needle in err and str(shape) in err and "Traceback" not in err
     assert not out.exists()
@@ -60,8 +91,21 @@ def test_nan_actions(ckpt, tmp_path, capsys):
     a = np.zeros((3, 16, 7), np.float32)
     a[1, 5, 2] = np.nan
     np.save(tmp_path / "a.npy", a)
-    assert main(["tokenizer", "encode", "--checkpoint", str(ckpt), "--actions", str(tmp_path / "a.npy"),
-                 "--out", str(tmp_path / "t.npz")]) == 2
+    assert (
+        main(
+            [
+                "tokenizer",
+                "encode",
+                "--checkpoint",
+                str(ckpt),
+                "--actions",
+                str(tmp_path / "a.npy"),
+                "--out",
+                str(tmp_path / "t.npz"),
+            ]
+        )
+        == 2
+    )
     err = _err(capsys)
     assert "non-finite" in err and "chunk 1, step 5, dim 2" in err
     assert not (tmp_path / "t.npz").exists()
@@ -69,13 +113,43 @@ def test_nan_actions(ckpt, tmp_path, capsys):
 
 def test_bad_tokens(ckpt, tmp_path, capsys):
     np.savez(tmp_path / "t.npz", idx_s1=np.zeros((2, 1), np.int32), idx_s2=np.zeros((2, 2), np.int32))
-    assert main(["tokenizer", "decode", "--checkpoint", str(ckpt), "--tokens", str(tmp_path / "t.npz"),
-                 "--out", str(tmp_path / "d.npz")]) == 2
+    assert (
+        main(
+            [
+                "tokenizer",
+                "decode",
+                "--checkpoint",
+                str(ckpt),
+                "--tokens",
+                str(tmp_path / "t.npz"),
+                "--out",
+                str(tmp_path / "d.npz"),
+            ]
+        )
+        == 2
+    )
     assert "idx_s3" in _err(capsys)
-    np.savez(tmp_path / "t.npz", idx_s1=np.zeros((2, 1), np.int32), idx_s2=np.zeros((2, 2), np.int32),
-             idx_s3=np.full((2, 4), 600, np.int32))
-    assert main(["tokenizer", "decode", "--checkpoint", str(ckpt), "--tokens", str(tmp_path / "t.npz"),
-                 "--out", str(tmp_path / "d.npz")]) == 2
+    np.savez(
+        tmp_path / "t.npz",
+        idx_s1=np.zeros((2, 1), np.int32),
+        idx_s2=np.zeros((2, 2), np.int32),
+        idx_s3=np.full((2, 4), 600, np.int32),
+    )
+    assert (
+        main(
+            [
+                "tokenizer",
+                "decode",
+                "--checkpoint",
+                str(ckpt),
+                "--tokens",
+                str(tmp_path / "t.npz"),
+                "--out",
+                str(tmp_path / "d.npz"),
+            ]
+        )
+        == 2
+    )
     assert "outside [0, 512)" in _err(capsys)
     assert not (tmp_path / "d.npz").exists()
 
@@ -112,19 +186,38 @@ def test_pickle_needs_flag_and_existing_output_needs_overwrite(ref_files, ckpt, 
     sd, cfg, _ = ref_files
     pth = tmp_path / "m.pth"
     pth.write_bytes(b"not really a pickle")
-    assert main(["convert", "sdat-torch", "--state-dict", str(pth), "--config", str(cfg),
-                 "--out", str(tmp_path / "o")]) == 2
+    assert (
+        main(["convert", "sdat-torch", "--state-dict", str(pth), "--config", str(cfg), "--out", str(tmp_path / "o")])
+        == 2
+    )
     assert "--allow-pickle" in _err(capsys)
     assert main(["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--out", str(ckpt)]) == 2
     assert "--overwrite" in _err(capsys)
-    assert main(["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--out", str(ckpt),
-                 "--overwrite"]) == 0
+    assert (
+        main(
+            ["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--out", str(ckpt), "--overwrite"]
+        )
+        == 0
+    )
 
 
 def test_missing_checkpoint(tmp_path, capsys):
     np.save(tmp_path / "a.npy", np.zeros((1, 16, 7), np.float32))
-    assert main(["tokenizer", "encode", "--checkpoint", str(tmp_path / "nope"), "--actions",
-                 str(tmp_path / "a.npy"), "--out", str(tmp_path / "t.npz")]) == 2
+    assert (
+        main(
+            [
+                "tokenizer",
+                "encode",
+                "--checkpoint",
+                str(tmp_path / "nope"),
+                "--actions",
+                str(tmp_path / "a.npy"),
+                "--out",
+                str(tmp_path / "t.npz"),
+            ]
+        )
+        == 2
+    )
     assert "no such checkpoint directory" in _err(capsys)
 
 
@@ -135,8 +228,21 @@ def test_safetensors_state_dict(ref_files, tmp_path):
     sd = {k: np.ascontiguousarray(v) for k, v in np.load(sd_path).items()}
     save_file(sd, str(tmp_path / "sd.safetensors"))
     out = tmp_path / "ck"
-    assert main(["convert", "sdat-torch", "--state-dict", str(tmp_path / "sd.safetensors"), "--config", str(cfg),
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "convert",
+                "sdat-torch",
+                "--state-dict",
+                str(tmp_path / "sd.safetensors"),
+                "--config",
+                str(cfg),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     from mint_jax.tokenizer.api import Tokenizer
 
     idx = Tokenizer.load(out).encode(io["inputs"][:4])

@@ -20,8 +20,17 @@ H = 8
 
 def _cfg(**kw):
     # ch*ch_mult must divide by the 3 patchwise branches and by the 8 GroupNorm groups
-    return SDATConfig(horizon=H, ch=24, ch_mult=(1, 2), num_res_blocks=1, codebook_size=16, code_dim=8,
-                      scales=(1, 2, 4), dropout=0.0, **kw)
+    return SDATConfig(
+        horizon=H,
+        ch=24,
+        ch_mult=(1, 2),
+        num_res_blocks=1,
+        codebook_size=16,
+        code_dim=8,
+        scales=(1, 2, 4),
+        dropout=0.0,
+        **kw,
+    )
 
 
 def _raw(cfg, cont, grip_logits):
@@ -54,8 +63,10 @@ def test_config_validates_and_covers_the_layout():
 # ---------------------------------------------------------------------------- codebook
 def test_codebook_stats_hand_computation():
     V = 4
-    idx = [np.array([[0], [0], [0], [0]]),            # one code
-           np.array([[0, 1], [1, 0], [2, 3], [3, 2]])]  # uniform over all 4
+    idx = [
+        np.array([[0], [0], [0], [0]]),  # one code
+        np.array([[0, 1], [1, 0], [2, 3], [3, 2]]),
+    ]  # uniform over all 4
     s = metrics.codebook_stats(idx, V)
     assert s["used_codes"] == [1, 4] and s["usage"] == [0.25, 1.0]
     assert s["perplexity"][0] == pytest.approx(1.0)
@@ -84,7 +95,7 @@ def test_scale_errors_match_numpy():
     out = metrics.scale_errors(cfg, parts, a)
     for k, x in enumerate(parts):
         e = x[..., :6] - a[..., :6]
-        assert out["mse"][k] == pytest.approx(np.mean(e ** 2), rel=1e-12)
+        assert out["mse"][k] == pytest.approx(np.mean(e**2), rel=1e-12)
         assert out["l1"][k] == pytest.approx(np.mean(np.abs(e)), rel=1e-12)
         assert out["mse_per_group"]["pos"][k] == pytest.approx(np.mean(e[..., :3] ** 2), rel=1e-12)
         assert out["l1_per_group"]["rot"][k] == pytest.approx(np.mean(np.abs(e[..., 3:6])), rel=1e-12)
@@ -104,15 +115,20 @@ def test_explained_per_dim_flags_an_ignored_dim():
     x = _perfect(cfg, a)
     x[..., 1] = a[..., 1].mean()
     half = _perfect(cfg, a)
-    half[..., 0] = 0.5 * (a[..., 0] + a[..., 0].mean())         # error (a - mean) / 2: explains 3/4
+    half[..., 0] = 0.5 * (a[..., 0] + a[..., 0].mean())  # error (a - mean) / 2: explains 3/4
     out = metrics.scale_errors(cfg, [x, half, _perfect(cfg, a)], a)
     ex = out["explained_per_dim"]
     assert ex["pos[1]"][0] == pytest.approx(0.0, abs=1e-12) and ex["pos[0]"][0] == pytest.approx(1.0)
     assert ex["pos[0]"][1] == pytest.approx(0.75) and ex["pos[1]"][1] == pytest.approx(1.0)
     assert ex["rot[2]"] is None and all(v[2] == pytest.approx(1.0) for v in ex.values() if v is not None)
     # the batched evaluation accumulates the same sums
-    both = metrics._error_finalize(cfg, metrics._add_sums(metrics._error_sums(cfg, [x[:3], half[:3], x[:3]], a[:3]),
-                                                          metrics._error_sums(cfg, [x[3:], half[3:], x[3:]], a[3:])))
+    both = metrics._error_finalize(
+        cfg,
+        metrics._add_sums(
+            metrics._error_sums(cfg, [x[:3], half[:3], x[:3]], a[:3]),
+            metrics._error_sums(cfg, [x[3:], half[3:], x[3:]], a[3:]),
+        ),
+    )
     assert both["explained_per_dim"]["pos[1]"][0] == pytest.approx(0.0, abs=1e-12)
     assert both["explained_per_dim"]["pos[0]"][1] == pytest.approx(0.75)
 
@@ -121,14 +137,14 @@ def test_scale_errors_uses_branch_order_and_threshold():
     # continuous groups listed out of dim order: raw channels follow the branch order
     from mint_jax.tokenizer.config import ActionLayout
 
-    lay = ActionLayout(groups=(("rot", (3, 4, 5)), ("pos", (0, 1, 2))), grippers=(6,), gripper_threshold=0.5,
-                       gripper_values=(0.0, 1.0))
+    lay = ActionLayout(
+        groups=(("rot", (3, 4, 5)), ("pos", (0, 1, 2))), grippers=(6,), gripper_threshold=0.5, gripper_values=(0.0, 1.0)
+    )
     cfg = _cfg(layout=lay)
     rng = np.random.default_rng(2)
     a = rng.normal(size=(3, H, 7))
     a[..., 6] = rng.random((3, H))
-    raw = np.concatenate([a[..., 3:6], a[..., 0:3] + 1.0,
-                          np.stack([0.5 - a[..., 6], a[..., 6] - 0.5], -1)], -1)
+    raw = np.concatenate([a[..., 3:6], a[..., 0:3] + 1.0, np.stack([0.5 - a[..., 6], a[..., 6] - 0.5], -1)], -1)
     out = metrics.scale_errors(cfg, [raw] * 3, a)
     assert out["mse_per_group"]["rot"] == [0.0] * 3
     assert out["mse_per_group"]["pos"] == pytest.approx([1.0] * 3)
@@ -212,8 +228,11 @@ def model():
     a = _actions(rng, 7).astype(np.float32)
     # random parameters of the model's shapes (eval_shape traces without compiling an init):
     # kernels ~ N(0, 1/fan_in), norm scales 1, biases 0, codebook N(0, 1)
-    shapes = jax.eval_shape(lambda k, x: SDAT(cfg).init(k, x, method=lambda m, y: m.decode_indices(m.encode(y))),
-                            jax.random.PRNGKey(0), a[:1])["params"]
+    shapes = jax.eval_shape(
+        lambda k, x: SDAT(cfg).init(k, x, method=lambda m, y: m.decode_indices(m.encode(y))),
+        jax.random.PRNGKey(0),
+        a[:1],
+    )["params"]
     prng = np.random.default_rng(7)
 
     def fill(path, leaf):
@@ -235,10 +254,21 @@ def test_evaluate_batched_matches_pure_pieces(model):
     json.dumps(res, allow_nan=False)
     assert res["num_chunks"] == 7 and res["scales"] == [1, 2, 4]
     K = cfg.num_scales
-    for sec, keys in (("codebook", ("usage", "perplexity", "used_codes", "top_code_share")),
-                      ("reconstruction", ("mse", "l1", "gripper_acc")),
-                      ("spectral", ("explained", "explained_increment", "contribution_share",
-                                    "contribution_vs_target", "contribution_centroid", "explained_all"))):
+    for sec, keys in (
+        ("codebook", ("usage", "perplexity", "used_codes", "top_code_share")),
+        ("reconstruction", ("mse", "l1", "gripper_acc")),
+        (
+            "spectral",
+            (
+                "explained",
+                "explained_increment",
+                "contribution_share",
+                "contribution_vs_target",
+                "contribution_centroid",
+                "explained_all",
+            ),
+        ),
+    ):
         for key in keys:
             assert len(res[sec][key]) == K, (sec, key)
     for g in ("pos", "rot"):
@@ -248,8 +278,9 @@ def test_evaluate_batched_matches_pure_pieces(model):
     # the same forward run by hand on the same batch shape, the ragged tail padded with zeros
     # (not evaluate's padding): the padding must not reach any metric
     fwd = metrics.encode_partials_fn(cfg)
+
     def padded(s):
-        return np.concatenate([a[s:s + 3], np.zeros((3 - len(a[s:s + 3]), H, 7), np.float32)])
+        return np.concatenate([a[s : s + 3], np.zeros((3 - len(a[s : s + 3]), H, 7), np.float32)])
 
     outs = [jax.device_get(fwd(params, padded(s))) for s in (0, 3, 6)]
     idx = [np.concatenate([o[0][k] for o in outs])[:7] for k in range(K)]
@@ -259,14 +290,13 @@ def test_evaluate_batched_matches_pure_pieces(model):
     ref_err = metrics.scale_errors(cfg, parts, a)
     ref_band = metrics.band_energy(cfg, parts, a)
     np.testing.assert_allclose(res["reconstruction"]["mse"], ref_err["mse"], rtol=1e-12)
-    np.testing.assert_allclose(res["reconstruction"]["l1_per_group"]["rot"], ref_err["l1_per_group"]["rot"],
-                               rtol=1e-12)
+    np.testing.assert_allclose(res["reconstruction"]["l1_per_group"]["rot"], ref_err["l1_per_group"]["rot"], rtol=1e-12)
     assert res["reconstruction"]["gripper_acc"] == ref_err["gripper_acc"]
     np.testing.assert_allclose(_arr(res["spectral"]["explained"]), _arr(ref_band["explained"]), rtol=1e-12)
-    np.testing.assert_allclose(_arr(res["spectral"]["contribution_share"]), _arr(ref_band["contribution_share"]),
-                               rtol=1e-12)
-    np.testing.assert_allclose(res["spectral"]["contribution_centroid"], ref_band["contribution_centroid"],
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        _arr(res["spectral"]["contribution_share"]), _arr(ref_band["contribution_share"]), rtol=1e-12
+    )
+    np.testing.assert_allclose(res["spectral"]["contribution_centroid"], ref_band["contribution_centroid"], rtol=1e-12)
     # a random-init tokenizer still reconstructs something: every number is finite
     assert all(v is not None for v in res["reconstruction"]["mse"] + res["spectral"]["explained_all"])
     with pytest.raises(TokenizerInputError):
@@ -285,6 +315,7 @@ def test_plots_write_png(model, tmp_path):
         assert os.path.getsize(p) > 1000
         with open(p, "rb") as fh:
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
-    leftovers = [f for f in os.listdir(tmp_path) if f.endswith(".tmp")] + \
-        [f for f in os.listdir(tmp_path / "sub") if f.endswith(".tmp")]
+    leftovers = [f for f in os.listdir(tmp_path) if f.endswith(".tmp")] + [
+        f for f in os.listdir(tmp_path / "sub") if f.endswith(".tmp")
+    ]
     assert leftovers == []

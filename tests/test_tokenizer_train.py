@@ -11,9 +11,9 @@ import json
 import jax
 import numpy as np
 import pytest
-from mint_jax.configs.tokenizer import PRESETS, get_preset
 
 from mint_jax.cli import main
+from mint_jax.configs.tokenizer import PRESETS, get_preset
 from mint_jax.tokenizer.checkpoint import load_tokenizer
 from tests.fixtures import fixtures_root, rlds_path
 
@@ -26,8 +26,22 @@ def _root() -> str:
 
 
 def _train(workdir, *extra) -> int:
-    return main(["train", "tokenizer", "--config", "sdat_dummy", "--workdir", str(workdir),
-                 "--data-root", _root(), "--log-every", str(LOG), "--no-progress", *extra])
+    return main(
+        [
+            "train",
+            "tokenizer",
+            "--config",
+            "sdat_dummy",
+            "--workdir",
+            str(workdir),
+            "--data-root",
+            _root(),
+            "--log-every",
+            str(LOG),
+            "--no-progress",
+            *extra,
+        ]
+    )
 
 
 def _records(workdir) -> list[dict]:
@@ -37,8 +51,10 @@ def _records(workdir) -> list[dict]:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     wd = tmp_path_factory.mktemp("sdat") / "run"
-    assert _train(wd, "--steps", str(STEPS), "--checkpoint-every", "100", "--eval-chunks", "128",
-                  "--wandb", "offline") == 0
+    assert (
+        _train(wd, "--steps", str(STEPS), "--checkpoint-every", "100", "--eval-chunks", "128", "--wandb", "offline")
+        == 0
+    )
     return wd
 
 
@@ -85,7 +101,7 @@ def test_checkpoint_loads_and_partials_improve_with_scale(run):
     assert all(b <= a * 1.02 for a, b in zip(mse, mse[1:])), mse
     _, parts0 = tokenize_partials(cfg, _init_params(preset), actions)
     mse0 = metrics.scale_errors(cfg, parts0, actions)["mse"]
-    assert mse[2] < 0.95 * mse0[2], (mse, mse0)     # and clearly better than the untrained tokenizer
+    assert mse[2] < 0.95 * mse0[2], (mse, mse0)  # and clearly better than the untrained tokenizer
     # the evaluation written after training saw the same chunks with the same (then latest) params
     written = json.loads((run / "eval" / "metrics.json").read_text())
     if assets["source"]["step"] == STEPS:
@@ -104,7 +120,7 @@ def test_resume_continues(run):
 
     before = _records(run)
     assert _train(run, "--resume", "--steps", str(RESUMED), "--eval-chunks", "0") == 0
-    new = _records(run)[len(before):]
+    new = _records(run)[len(before) :]
     assert [r["step"] for r in new] == [RESUMED]
     cfg = get_preset("sdat_dummy")
     # the step counter continued: the logged rate / EMA decay are the schedule's at steps STEPS..RESUMED-1
@@ -197,7 +213,7 @@ def test_paper_codebook_is_its_ema(run):
     size = np.asarray(cb_state["cluster_size"], np.float64)
     # counts start at 1 per code and take (1 - g) of each step's B * sum(n_k) assignments
     g, v, q = cfg.sdat.ema_decay, cfg.sdat.codebook_size, cfg.data.batch_size * sum(cfg.sdat.scales)
-    assert size.sum() == pytest.approx(g ** STEPS * v + (1 - g ** STEPS) * q, rel=1e-4)
+    assert size.sum() == pytest.approx(g**STEPS * v + (1 - g**STEPS) * q, rel=1e-4)
     total = size.sum()
     smoothed = (size + cfg.sdat.ema_eps) / (total + v * cfg.sdat.ema_eps) * total
     expect = np.asarray(cb_state["embed_sum"]) / smoothed[:, None]
@@ -229,6 +245,6 @@ def test_reference_codebook_mode(tmp_path):
     ts = _train_state(wd, 3)
     cfg = get_preset("sdat_dummy").sdat
     assert "codebook_ema" not in ts
-    assert _codebook_moments(ts["opt_state"], cfg) == 2      # Adam mu and nu
+    assert _codebook_moments(ts["opt_state"], cfg) == 2  # Adam mu and nu
     _, sdat, _ = load_tokenizer(wd)
     assert sdat.codebook_mode == "reference"

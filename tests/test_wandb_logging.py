@@ -13,8 +13,17 @@ from mint_jax.train.logging import TrainLogger
 
 
 def _run(wd, mode="offline", steps=4, start=0):
-    log = TrainLogger(wd, total_steps=steps, start_step=start, log_every=2, progress=False, tensorboard=False,
-                      wandb=mode, run_name="test", run_config={"preset": "dummy"})
+    log = TrainLogger(
+        wd,
+        total_steps=steps,
+        start_step=start,
+        log_every=2,
+        progress=False,
+        tensorboard=False,
+        wandb=mode,
+        run_name="test",
+        run_config={"preset": "dummy"},
+    )
     for i in range(start, steps):
         log.step(i + 1, {"total": jnp.float32(i)}, batch_size=2)
     log.close()

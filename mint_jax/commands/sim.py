@@ -23,14 +23,22 @@ def cmd_demos(args) -> int:
     if version.exists() and not args.overwrite:  # before the rollouts, not after them
         raise ConfigError(f"{version} exists: pass --overwrite to replace it, or another --out")
     names = args.task or list(tasks.DEFAULT_SUITE)
-    eps, stats = demos.collect(names, args.episodes, seed=args.seed, batch_envs=args.batch_envs,
-                               noise=args.noise, progress=not args.no_progress)
-    path = demos.write_demos(eps, args.out, image_size=args.image_size, overwrite=args.overwrite,
-                             progress=not args.no_progress)
+    eps, stats = demos.collect(
+        names,
+        args.episodes,
+        seed=args.seed,
+        batch_envs=args.batch_envs,
+        noise=args.noise,
+        progress=not args.no_progress,
+    )
+    path = demos.write_demos(
+        eps, args.out, image_size=args.image_size, overwrite=args.overwrite, progress=not args.no_progress
+    )
     (path / "expert_stats.json").write_text(json.dumps(stats, indent=2))
     rates = ", ".join(f"{k} {v['successes']}/{v['attempts']}" for k, v in stats.items())
-    print(f"mint: wrote {len(eps)} demonstrations ({sum(len(e) for e in eps)} steps) to {path}; "
-          f"expert successes: {rates}")
+    print(
+        f"mint: wrote {len(eps)} demonstrations ({sum(len(e) for e in eps)} steps) to {path}; expert successes: {rates}"
+    )
     return 0
 
 
@@ -40,11 +48,18 @@ def register(sub) -> None:
     p.add_argument("--episodes", type=int, required=True, help="episodes attempted per task")
     p.add_argument("--out", required=True, help="dataset folder (the version folder 1.0.0 goes inside)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--image-size", type=int, default=0,
-                   help="render front + wrist cameras at SxS (CPU MuJoCo renderer); 0: state only")
-    p.add_argument("--noise", type=float, default=0.0,
-                   help="DART-style: std (metres) added to each executed displacement; the clean expert "
-                        "action is recorded")
+    p.add_argument(
+        "--image-size",
+        type=int,
+        default=0,
+        help="render front + wrist cameras at SxS (CPU MuJoCo renderer); 0: state only",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        help="DART-style: std (metres) added to each executed displacement; the clean expert action is recorded",
+    )
     p.add_argument("--batch-envs", type=int, default=64, help="episodes simulated in parallel")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset version")
     p.add_argument("--no-progress", action="store_true")

@@ -35,18 +35,32 @@ from mint_jax.errors import ConfigError
 from mint_jax.overrides import Override, apply, describe
 
 # flag (argparse dest) -> the config field it sets
-_COMMON = {"steps": "steps", "seed": "seed", "checkpoint_every": "checkpoint_every", "log_every": "log_every",
-           "batch_size": "data.batch_size", "data_streams": "data.streams"}
+_COMMON = {
+    "steps": "steps",
+    "seed": "seed",
+    "checkpoint_every": "checkpoint_every",
+    "log_every": "log_every",
+    "batch_size": "data.batch_size",
+    "data_streams": "data.streams",
+}
 ALIASES = {
     "tokenizer": {**_COMMON, "eval_chunks": "eval_chunks", "codebook_mode": "sdat.codebook_mode"},
-    "policy": {**_COMMON, "eval_every": "eval_every", "tokenizer": "tokenizer", "init_from_openpi": "init_from_openpi",
-               "fsdp": "fsdp", "freeze": "policy.freeze"},
+    "policy": {
+        **_COMMON,
+        "eval_every": "eval_every",
+        "tokenizer": "tokenizer",
+        "init_from_openpi": "init_from_openpi",
+        "fsdp": "fsdp",
+        "freeze": "policy.freeze",
+    },
 }
 # on/off flag -> the fields it sets when given
 SWITCHES = {
     "tokenizer": {},
-    "policy": {"no_openpi_init": {"init_from_openpi": None, "expert_from_openpi": False},
-               "expert_from_openpi": {"policy.expert_adarms": True, "expert_from_openpi": True}},
+    "policy": {
+        "no_openpi_init": {"init_from_openpi": None, "expert_from_openpi": False},
+        "expert_from_openpi": {"policy.expert_adarms": True, "expert_from_openpi": True},
+    },
 }
 
 
@@ -56,11 +70,16 @@ def _flag(dest: str) -> str:
 
 def cli_overrides(args, command: str, cfg) -> list[Override]:
     """The alias flags given (in the table's order), then every `--set`, as overrides of `cfg`."""
-    out = [Override.typed(path, getattr(args, dest), f"{_flag(dest)} {getattr(args, dest)}")
-           for dest, path in ALIASES[command].items() if getattr(args, dest, None) is not None]
+    out = [
+        Override.typed(path, getattr(args, dest), f"{_flag(dest)} {getattr(args, dest)}")
+        for dest, path in ALIASES[command].items()
+        if getattr(args, dest, None) is not None
+    ]
     if getattr(args, "norm_stats", None):  # one file for every dataset of the mixture
-        out += [Override.typed(f"data.datasets.{i}.norm_stats", str(args.norm_stats), f"--norm-stats {args.norm_stats}")
-                for i in range(len(cfg.data.datasets))]
+        out += [
+            Override.typed(f"data.datasets.{i}.norm_stats", str(args.norm_stats), f"--norm-stats {args.norm_stats}")
+            for i in range(len(cfg.data.datasets))
+        ]
     for dest, fields in SWITCHES[command].items():
         if getattr(args, dest, False):
             out += [Override.typed(path, value, _flag(dest)) for path, value in fields.items()]
@@ -89,8 +108,12 @@ def _announce(args, preset, cfg) -> bool:
     if not args.workdir:
         raise ConfigError("--workdir is required (only --print-config runs without one)")
     diff = describe(preset, cfg)
-    print(f"mint: config {args.config}" + (f" with {diff}" if diff else " (the preset as is)")
-          + f"; the full config goes to {pathlib.Path(args.workdir) / 'config.json'}", flush=True)
+    print(
+        f"mint: config {args.config}"
+        + (f" with {diff}" if diff else " (the preset as is)")
+        + f"; the full config goes to {pathlib.Path(args.workdir) / 'config.json'}",
+        flush=True,
+    )
     return False
 
 
@@ -102,15 +125,18 @@ def cmd_train_tokenizer(args) -> int:
     from mint_jax.train.tokenizer import train
 
     initialize_from_args(args)
-    s = train(cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress,
-              wandb=args.wandb)
+    s = train(
+        cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress, wandb=args.wandb
+    )
     if s["trained_steps"]:
         last = s.get("last") or {}
         tput = s.get("chunks_per_s")
-        print(f"mint: trained {cfg.name} steps {s['start_step']}..{s['step']} in {s['seconds']:.1f}s"
-              + (f", loss {last['total']:.4f}" if "total" in last else "")
-              + (f", {tput:,.0f} chunks/s (after the first step)" if tput else "")
-              + f"; checkpoint {s['checkpoint']}")
+        print(
+            f"mint: trained {cfg.name} steps {s['start_step']}..{s['step']} in {s['seconds']:.1f}s"
+            + (f", loss {last['total']:.4f}" if "total" in last else "")
+            + (f", {tput:,.0f} chunks/s (after the first step)" if tput else "")
+            + f"; checkpoint {s['checkpoint']}"
+        )
     return 0
 
 
@@ -122,54 +148,79 @@ def cmd_train_policy(args) -> int:
     from mint_jax.train.policy import train
 
     initialize_from_args(args)
-    s = train(cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress,
-              wandb=args.wandb)
+    s = train(
+        cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress, wandb=args.wandb
+    )
     if s["trained_steps"]:
         last = s.get("last") or {}
         tput = s.get("frames_per_s")
-        print(f"mint: trained {cfg.name} steps {s['start_step']}..{s['step']} in {s['seconds']:.1f}s"
-              + (f", loss {last['total']:.4f}, token acc {last['acc_all']:.3f}" if "total" in last else "")
-              + (f", {tput:,.0f} frames/s (after the first step)" if tput else "")
-              + f"; checkpoint {s['checkpoint']}")
+        print(
+            f"mint: trained {cfg.name} steps {s['start_step']}..{s['step']} in {s['seconds']:.1f}s"
+            + (f", loss {last['total']:.4f}, token acc {last['acc_all']:.3f}" if "total" in last else "")
+            + (f", {tput:,.0f} frames/s (after the first step)" if tput else "")
+            + f"; checkpoint {s['checkpoint']}"
+        )
     return 0
 
 
 def add_set_arguments(p, where: str = "the preset") -> None:
     """`--set KEY=VALUE` (repeatable) and `--print-config`."""
-    p.add_argument("--set", action="append", dest="overrides", metavar="KEY=VALUE",
-                   help=f"set any field of {where} by its dotted path, e.g. --set optim.lr=1e-4 --set "
-                   "data.shuffle=false --set policy.scales=1,2,4 (repeatable; after the flags above; "
-                   "--print-config lists the fields)")
+    p.add_argument(
+        "--set",
+        action="append",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        help=f"set any field of {where} by its dotted path, e.g. --set optim.lr=1e-4 --set "
+        "data.shuffle=false --set policy.scales=1,2,4 (repeatable; after the flags above; "
+        "--print-config lists the fields)",
+    )
 
 
 def _common(p):
     from mint_jax.train.distributed import add_arguments
 
     add_arguments(p)
-    p.add_argument("--workdir", help="run folder: checkpoints, config, logs, eval (required, except with "
-                   "--print-config)")
+    p.add_argument(
+        "--workdir", help="run folder: checkpoints, config, logs, eval (required, except with --print-config)"
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in WORKDIR")
     mode.add_argument("--overwrite", action="store_true", help="delete WORKDIR's old run and start over")
     p.add_argument("--steps", type=int, help="total training steps (default: the preset's)")
-    p.add_argument("--dataset", action="append", metavar="DIR",
-                   help="train on this RLDS dataset instead of the preset's (repeat for a mixture)")
+    p.add_argument(
+        "--dataset",
+        action="append",
+        metavar="DIR",
+        help="train on this RLDS dataset instead of the preset's (repeat for a mixture)",
+    )
     p.add_argument("--data-root", metavar="DIR", help="root of the preset's dataset paths (default $MINT_DATA)")
     p.add_argument("--batch-size", type=int, help="global batch size (default: the preset's; = --set data.batch_size)")
-    p.add_argument("--data-streams", type=int, metavar="S", help="data sub-streams (fixed S: the same batches for "
-                   "any process count dividing S; default one per process; = --set data.streams)")
+    p.add_argument(
+        "--data-streams",
+        type=int,
+        metavar="S",
+        help="data sub-streams (fixed S: the same batches for "
+        "any process count dividing S; default one per process; = --set data.streams)",
+    )
     p.add_argument("--seed", type=int, help="init / dropout / data seed (default: the preset's)")
     p.add_argument("--checkpoint-every", type=int, metavar="K", help="save every K steps (and at the end)")
     p.add_argument("--log-every", type=int, metavar="K", help="log every K steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
-    p.add_argument("--wandb", choices=("off", "offline", "online"), help="also log to Weights & Biases "
-                   "(default $MINT_WANDB or off; needs `pip install wandb`; offline runs sync later)")
+    p.add_argument(
+        "--wandb",
+        choices=("off", "offline", "online"),
+        help="also log to Weights & Biases "
+        "(default $MINT_WANDB or off; needs `pip install wandb`; offline runs sync later)",
+    )
 
 
 def _config_arguments(p):
     add_set_arguments(p)
-    p.add_argument("--print-config", action="store_true",
-                   help="print the effective config (the preset after every flag and --set) as JSON and exit")
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the effective config (the preset after every flag and --set) as JSON and exit",
+    )
 
 
 def register(sub) -> None:
@@ -177,31 +228,56 @@ def register(sub) -> None:
     p = sub.add_parser("tokenizer", help="train an SDAT action tokenizer from a preset")
     p.add_argument("--config", required=True, help="preset name (configs/tokenizer.py), e.g. sdat_libero")
     _common(p)
-    p.add_argument("--norm-stats", metavar="FILE", help="norm_stats.json for all datasets (default: the "
-                   "preset's, or computed at start)")
-    p.add_argument("--recipe", choices=("paper", "reference", "custom"),
-                   help="optimizer/codebook recipe (default: the preset's; see configs/tokenizer.py)")
-    p.add_argument("--codebook-mode", choices=("reference", "paper"),
-                   help="codebook learning: by gradient (reference) or EMA (paper); default: the recipe's")
+    p.add_argument(
+        "--norm-stats",
+        metavar="FILE",
+        help="norm_stats.json for all datasets (default: the preset's, or computed at start)",
+    )
+    p.add_argument(
+        "--recipe",
+        choices=("paper", "reference", "custom"),
+        help="optimizer/codebook recipe (default: the preset's; see configs/tokenizer.py)",
+    )
+    p.add_argument(
+        "--codebook-mode",
+        choices=("reference", "paper"),
+        help="codebook learning: by gradient (reference) or EMA (paper); default: the recipe's",
+    )
     p.add_argument("--eval-chunks", type=int, metavar="N", help="chunks evaluated after training (0: skip)")
     _config_arguments(p)
     p.set_defaults(func=cmd_train_tokenizer)
 
     p = sub.add_parser("policy", help="train a MINT next-scale policy on SDAT tokens from a preset")
     p.add_argument("--config", required=True, help="preset name (configs/policy.py), e.g. mint30m_libero")
-    p.add_argument("--tokenizer", metavar="CKPT", help="frozen SDAT checkpoint or tokenizer workdir "
-                   "(default: the preset's)")
+    p.add_argument(
+        "--tokenizer", metavar="CKPT", help="frozen SDAT checkpoint or tokenizer workdir (default: the preset's)"
+    )
     _common(p)
     p.add_argument("--eval-every", type=int, metavar="K", help="held-batch greedy evaluation every K steps")
     g = p.add_argument_group("MINT-4B (presets mint4b_*)")
-    g.add_argument("--init-from-openpi", metavar="DIR", help="π0.5 / π0 openpi checkpoint (released `<dir>/params` "
-                   "or training `<step>/params`) for SigLIP + the PaliGemma LLM")
+    g.add_argument(
+        "--init-from-openpi",
+        metavar="DIR",
+        help="π0.5 / π0 openpi checkpoint (released `<dir>/params` "
+        "or training `<step>/params`) for SigLIP + the PaliGemma LLM",
+    )
     g.add_argument("--no-openpi-init", action="store_true", help="random backbone (ignore the preset's checkpoint)")
-    g.add_argument("--expert-from-openpi", action="store_true",
-                   help="also initialise the action expert from the checkpoint (π0.5's adaRMS expert)")
-    p.add_argument("--fsdp", type=int, metavar="N", help="shard params + optimizer state over groups of N devices "
-                   "(-1: one host's devices; 1: data parallel, replicated state); default: the preset's")
-    g.add_argument("--freeze", choices=("none", "vision", "backbone"),
-                   help="freeze SigLIP ('vision') or SigLIP + the PaliGemma LLM ('backbone')")
+    g.add_argument(
+        "--expert-from-openpi",
+        action="store_true",
+        help="also initialise the action expert from the checkpoint (π0.5's adaRMS expert)",
+    )
+    p.add_argument(
+        "--fsdp",
+        type=int,
+        metavar="N",
+        help="shard params + optimizer state over groups of N devices "
+        "(-1: one host's devices; 1: data parallel, replicated state); default: the preset's",
+    )
+    g.add_argument(
+        "--freeze",
+        choices=("none", "vision", "backbone"),
+        help="freeze SigLIP ('vision') or SigLIP + the PaliGemma LLM ('backbone')",
+    )
     _config_arguments(p)
     p.set_defaults(func=cmd_train_policy)

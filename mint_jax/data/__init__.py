@@ -7,12 +7,21 @@ use, so `mint_jax.data.normalize` / `config` (numpy only) can be used at inferen
 import importlib
 
 _EXPORTS = {
-    "DataConfig": "config", "DatasetSpec": "config",
-    "OpenedDataset": "dataset", "open_dataset": "dataset", "canonical_episodes": "dataset",
-    "NormStats": "normalize", "Stats": "normalize", "normalize": "normalize", "unnormalize": "normalize",
+    "DataConfig": "config",
+    "DatasetSpec": "config",
+    "OpenedDataset": "dataset",
+    "open_dataset": "dataset",
+    "canonical_episodes": "dataset",
+    "NormStats": "normalize",
+    "Stats": "normalize",
+    "normalize": "normalize",
+    "unnormalize": "normalize",
     "Loader": "pipeline",
-    "LAYOUTS": "standardize", "Layout": "standardize", "generic_layout": "standardize",
-    "get_layout": "standardize", "to_dataset_actions": "standardize",
+    "LAYOUTS": "standardize",
+    "Layout": "standardize",
+    "generic_layout": "standardize",
+    "get_layout": "standardize",
+    "to_dataset_actions": "standardize",
 }
 __all__ = sorted(_EXPORTS)
 

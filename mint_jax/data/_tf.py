@@ -17,7 +17,8 @@ except RuntimeError:  # TF already initialised its devices (someone imported it 
     if tf.config.get_visible_devices("GPU"):
         raise RuntimeError(
             "TensorFlow was initialised with a visible GPU before mint_jax.data could hide it; "
-            "import mint_jax.data before running any TensorFlow op") from None
+            "import mint_jax.data before running any TensorFlow op"
+        ) from None
 
 tfds.disable_progress_bar()
 

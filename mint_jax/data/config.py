@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping
+from collections.abc import Mapping
 
 from mint_jax.errors import ConfigError
 
@@ -29,7 +29,7 @@ class DatasetSpec:
     split: str = "train"
     layout: str = "auto"
     keys: Mapping[str, str] | None = None
-    gripper_open: float = 1.0    # generic layout only: raw value meaning "open"
+    gripper_open: float = 1.0  # generic layout only: raw value meaning "open"
     gripper_closed: float = 0.0  # generic layout only: raw value meaning "closed"
     norm_stats: str | None = None
 
@@ -82,9 +82,11 @@ class DataConfig:
     def __post_init__(self):
         if not self.datasets:
             raise ConfigError("DataConfig.datasets is empty: give at least one DatasetSpec")
-        for name, value, allowed in (("normalization", self.normalization, NORM_MODES),
-                                     ("pad_mode", self.pad_mode, PAD_MODES),
-                                     ("short_episodes", self.short_episodes, SHORT_EPISODE_POLICIES)):
+        for name, value, allowed in (
+            ("normalization", self.normalization, NORM_MODES),
+            ("pad_mode", self.pad_mode, PAD_MODES),
+            ("short_episodes", self.short_episodes, SHORT_EPISODE_POLICIES),
+        ):
             if value not in allowed:
                 raise ConfigError(f"DataConfig.{name}='{value}' is not one of {allowed}")
         if self.horizon < 1:
@@ -98,10 +100,9 @@ class DataConfig:
         if self.shuffle_buffer < 1:
             raise ConfigError(f"DataConfig.shuffle_buffer must be >= 1, got {self.shuffle_buffer}")
         if self.streams is not None and (self.streams < 1 or self.batch_size % self.streams):
-            raise ConfigError(f"DataConfig.streams={self.streams} must be >= 1 and divide batch_size "
-                              f"{self.batch_size}")
+            raise ConfigError(f"DataConfig.streams={self.streams} must be >= 1 and divide batch_size {self.batch_size}")
         if any(d.weight <= 0 for d in self.datasets):
             raise ConfigError(f"dataset weights must be > 0, got {[d.weight for d in self.datasets]}")
 
-    def replace(self, **kw) -> "DataConfig":
+    def replace(self, **kw) -> DataConfig:
         return dataclasses.replace(self, **kw)

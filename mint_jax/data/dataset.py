@@ -34,21 +34,36 @@ def open_dataset(spec: DatasetSpec | str) -> OpenedDataset:
     if isinstance(spec, (str, pathlib.Path)):
         spec = DatasetSpec(path=str(spec))
     source = rlds.open_rlds(spec.path, spec.split)
-    layout = standardize.get_layout(spec.layout, source, keys=spec.keys,
-                                    gripper_open=spec.gripper_open, gripper_closed=spec.gripper_closed)
+    layout = standardize.get_layout(
+        spec.layout, source, keys=spec.keys, gripper_open=spec.gripper_open, gripper_closed=spec.gripper_closed
+    )
     state_dim = standardize.validate_layout(layout, source)
     return OpenedDataset(spec, source, layout, state_dim)
 
 
-def canonical_episodes(ds: OpenedDataset, *, with_images: bool, shuffle: bool = False, seed: int = 0,
-                       process_index: int = 0, process_count: int = 1,
-                       parallel_reads: int = 16, cameras=None) -> tf.data.Dataset:
+def canonical_episodes(
+    ds: OpenedDataset,
+    *,
+    with_images: bool,
+    shuffle: bool = False,
+    seed: int = 0,
+    process_index: int = 0,
+    process_count: int = 1,
+    parallel_reads: int = 16,
+    cameras=None,
+) -> tf.data.Dataset:
     """Episodes in the canonical schema (`standardize.py`), images still JPEG bytes.
 
     `cameras` restricts the views that are read (default: all of the layout's)."""
-    raw = rlds.read_episodes(ds.source, standardize.read_keys(ds.layout, with_images, cameras),
-                             shuffle=shuffle, seed=seed, process_index=process_index,
-                             process_count=process_count, parallel_reads=parallel_reads)
+    raw = rlds.read_episodes(
+        ds.source,
+        standardize.read_keys(ds.layout, with_images, cameras),
+        shuffle=shuffle,
+        seed=seed,
+        process_index=process_index,
+        process_count=process_count,
+        parallel_reads=parallel_reads,
+    )
     fn = standardize.make_standardize_fn(ds.layout, ds.name, with_images=with_images, cameras=cameras)
     return raw.map(fn, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
 
@@ -73,8 +88,10 @@ def translate_tf_error(err: Exception, files, directory=None) -> DataError:
             more = f" (and {len(bad) - 1} more: {', '.join(b[0] for b in bad[1:])})" if len(bad) > 1 else ""
             return DataError(f"corrupt or truncated TFRecord: {bad[0][1]}{more}", path=bad[0][0])
     first = msg.strip().splitlines()[0] if msg.strip() else type(err).__name__
-    return DataError(f"TensorFlow could not read the dataset ({type(err).__name__}: {first})",
-                     path=str(directory or (files[0] if files else "")))
+    return DataError(
+        f"TensorFlow could not read the dataset ({type(err).__name__}: {first})",
+        path=str(directory or (files[0] if files else "")),
+    )
 
 
 def iterate_numpy(ds: tf.data.Dataset, files, directory=None):

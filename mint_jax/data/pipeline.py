@@ -60,11 +60,17 @@ def _short_episode_policy(ep, cfg: DataConfig):
         return ep
     if cfg.short_episodes == "drop":
         n = tf.where(t >= h, t, 0)
-        return {k: (tf.nest.map_structure(lambda x: x[:n], v) if k in _PER_STEP else v)
-                for k, v in ep.items()}
-    ok = tf.debugging.Assert(t >= h, [standardize.ERROR_MARKER, ep["episode_id"], "episode has",
-                                      t, f"steps, fewer than the action horizon H={h} (set "
-                                      "short_episodes='drop' or 'pad' to accept such episodes)"])
+        return {k: (tf.nest.map_structure(lambda x: x[:n], v) if k in _PER_STEP else v) for k, v in ep.items()}
+    ok = tf.debugging.Assert(
+        t >= h,
+        [
+            standardize.ERROR_MARKER,
+            ep["episode_id"],
+            "episode has",
+            t,
+            f"steps, fewer than the action horizon H={h} (set short_episodes='drop' or 'pad' to accept such episodes)",
+        ],
+    )
     with tf.control_dependencies([ok]):
         return {**ep, "actions": tf.identity(ep["actions"])}
 
@@ -73,8 +79,7 @@ def _short_episode_policy(ep, cfg: DataConfig):
 _F32_EXACT = 1 << 24
 
 
-def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int,
-               file_offset: int):
+def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int, file_offset: int):
     """Canonical episode -> its frames `[T, ...]` (unbatched later): normalise, chunk, pack.
 
     Every numeric per-frame field travels in one float32 tensor `packed` = [state S | actions H*7 |
@@ -88,27 +93,43 @@ def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, stat
     a_stats = stats and stats.actions
 
     def norm_actions(a):
-        return normalize(a, a_stats, mode, binary_dims=standardize.GRIPPER_DIMS,
-                         clip=cfg.clip_normalized, xp=tf)
+        return normalize(a, a_stats, mode, binary_dims=standardize.GRIPPER_DIMS, clip=cfg.clip_normalized, xp=tf)
 
     def fn(ep):
         t = tf.shape(ep["actions"])[0]
         # Normalise [T, 7] then chunk: elementwise, so equal to normalising [T, H, 7] (chunking.py).
         zero = norm_actions(tf.zeros([1, d]))[0]
-        chunks, is_pad = chunk_actions(norm_actions(ep["actions"]), h, cfg.pad_mode,
-                                       standardize.GRIPPER_DIMS, zero=zero)
+        chunks, is_pad = chunk_actions(
+            norm_actions(ep["actions"]), h, cfg.pad_mode, standardize.GRIPPER_DIMS, zero=zero
+        )
         state = normalize(ep["state"], stats and stats.state, mode, clip=cfg.clip_normalized, xp=tf)
         if state_dim > ds.state_dim:
             state = tf.pad(state, [[0, 0], [0, state_dim - ds.state_dim]])
-        ok = tf.debugging.Assert(t < _F32_EXACT, [standardize.ERROR_MARKER, ep["episode_id"],
-                                                  "episode has", t, "steps, more than 2**24"])
+        ok = tf.debugging.Assert(
+            t < _F32_EXACT, [standardize.ERROR_MARKER, ep["episode_id"], "episode has", t, "steps, more than 2**24"]
+        )
         with tf.control_dependencies([ok]):
-            ids = tf.cast(tf.stack([tf.fill([t], ep["file_index"] + file_offset),
-                                    tf.fill([t], tf.cast(ep["record_index"], tf.int32)),
-                                    ep["step"], tf.fill([t], t)], axis=1), tf.float32)
-        packed = tf.concat([tf.ensure_shape(state, [None, state_dim]),
-                            tf.reshape(tf.ensure_shape(chunks, [None, h, d]), [t, h * d]),
-                            tf.cast(is_pad, tf.float32), ids], axis=1)
+            ids = tf.cast(
+                tf.stack(
+                    [
+                        tf.fill([t], ep["file_index"] + file_offset),
+                        tf.fill([t], tf.cast(ep["record_index"], tf.int32)),
+                        ep["step"],
+                        tf.fill([t], t),
+                    ],
+                    axis=1,
+                ),
+                tf.float32,
+            )
+        packed = tf.concat(
+            [
+                tf.ensure_shape(state, [None, state_dim]),
+                tf.reshape(tf.ensure_shape(chunks, [None, h, d]), [t, h * d]),
+                tf.cast(is_pad, tf.float32),
+                ids,
+            ],
+            axis=1,
+        )
         out = {"packed": packed, "language": ep["language"]}
         if with_images:
             out["images"] = {cam: ep["images"].get(cam, tf.fill([t], "")) for cam in cfg.cameras}
@@ -117,17 +138,14 @@ def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, stat
     return fn
 
 
-def _episode_frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int,
-                       file_offset: int):
+def _episode_frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int, file_offset: int):
     """One map per episode: parse -> standardise -> short-episode policy -> frames.
 
     Written as one function (not a chain of maps) because every tf.data stage hands each element
     over between threads; per episode that is cheap, but it is measurable at actions-only rates.
     """
-    parse = rlds.make_parse_fn(ds.source, standardize.read_keys(ds.layout, not cfg.actions_only,
-                                                                 cfg.cameras))
-    canon = standardize.make_standardize_fn(ds.layout, ds.name, with_images=not cfg.actions_only,
-                                            cameras=cfg.cameras)
+    parse = rlds.make_parse_fn(ds.source, standardize.read_keys(ds.layout, not cfg.actions_only, cfg.cameras))
+    canon = standardize.make_standardize_fn(ds.layout, ds.name, with_images=not cfg.actions_only, cameras=cfg.cameras)
     frames = _frames_fn(ds, stats, cfg, state_dim, file_offset)
 
     def fn(file_index, record_index, record):
@@ -165,8 +183,10 @@ def _decode_fn(cfg: DataConfig, sources: dict):
     h, w = cfg.image_size
 
     def resized(img):
-        return tf.cast(tf.clip_by_value(tf.round(
-            tf.image.resize(img, (h, w), method="bilinear", antialias=True)), 0, 255), tf.uint8)
+        return tf.cast(
+            tf.clip_by_value(tf.round(tf.image.resize(img, (h, w), method="bilinear", antialias=True)), 0, 255),
+            tf.uint8,
+        )
 
     def decoder(sizes):
         def decode_one(jpeg):
@@ -179,6 +199,7 @@ def _decode_fn(cfg: DataConfig, sources: dict):
                 same = (tf.shape(img)[0] == h) & (tf.shape(img)[1] == w)
                 out = tf.cond(same, lambda: img, lambda: resized(img))
             return tf.ensure_shape(out, [h, w, 3])
+
         return decode_one
 
     def fn(frame):
@@ -210,8 +231,9 @@ def resolve_norm_stats(datasets: list[OpenedDataset], cfg: DataConfig) -> list[N
         if d.spec.norm_stats:
             st = NormStats.load(d.spec.norm_stats)
         else:
-            log.warning("no norm_stats for %s: computing them now (precompute with `mint data stats`)",
-                        d.source.directory)
+            log.warning(
+                "no norm_stats for %s: computing them now (precompute with `mint data stats`)", d.source.directory
+            )
             st = compute_norm_stats([d], state_min_range=cfg.state_min_range)
         check_stats_sizes(st, d, d.spec.norm_stats or str(d.source.directory))
         out.append(st)
@@ -221,8 +243,11 @@ def resolve_norm_stats(datasets: list[OpenedDataset], cfg: DataConfig) -> list[N
 def check_stats_sizes(st: NormStats | None, d: OpenedDataset, where: str) -> None:
     """Statistics must have the dataset's state size and the 7-D canonical actions (else the graph fails)."""
     if st is not None and (st.state.dim != d.state_dim or st.actions.dim != standardize.ACTION_DIM):
-        raise DataError(f"statistics have state/action sizes {st.state.dim}/{st.actions.dim}, "
-                        f"but {d.name} has {d.state_dim}/{standardize.ACTION_DIM}", path=where)
+        raise DataError(
+            f"statistics have state/action sizes {st.state.dim}/{st.actions.dim}, "
+            f"but {d.name} has {d.state_dim}/{standardize.ACTION_DIM}",
+            path=where,
+        )
 
 
 class Loader:
@@ -231,14 +256,18 @@ class Loader:
     `process_index` / `process_count` default to JAX's (`jax.process_index()` / `process_count()`).
     """
 
-    def __init__(self, cfg: DataConfig, *, process_index: int | None = None,
-                 process_count: int | None = None, norm_stats: list[NormStats | None] | None = None):
+    def __init__(
+        self,
+        cfg: DataConfig,
+        *,
+        process_index: int | None = None,
+        process_count: int | None = None,
+        norm_stats: list[NormStats | None] | None = None,
+    ):
         if process_index is None or process_count is None:
-
             process_index, process_count = jax.process_index(), jax.process_count()
         if cfg.batch_size % process_count:
-            raise ConfigError(f"global batch_size {cfg.batch_size} is not divisible by "
-                              f"{process_count} processes")
+            raise ConfigError(f"global batch_size {cfg.batch_size} is not divisible by {process_count} processes")
         self.cfg = cfg
         self.process_index, self.process_count = process_index, process_count
         self.local_batch_size = cfg.batch_size // process_count
@@ -246,16 +275,19 @@ class Loader:
         dims = {d.name: d.state_dim for d in self.datasets}
         self.state_dim = max(dims.values()) if cfg.state_dim is None else cfg.state_dim
         if cfg.state_dim is None and len(set(dims.values())) > 1:
-            raise ConfigError(f"datasets have different state sizes {dims}: set DataConfig.state_dim "
-                              f"(e.g. {max(dims.values())}) to zero-pad them to one size")
+            raise ConfigError(
+                f"datasets have different state sizes {dims}: set DataConfig.state_dim "
+                f"(e.g. {max(dims.values())}) to zero-pad them to one size"
+            )
         if any(v > self.state_dim for v in dims.values()):
             raise ConfigError(f"DataConfig.state_dim={cfg.state_dim} is smaller than a dataset's state {dims}")
         if not cfg.actions_only:
             known = {c for d in self.datasets for c in d.layout.cameras}
             unknown = [c for c in cfg.cameras if c not in known]
             if unknown:
-                raise ConfigError(f"DataConfig.cameras {unknown} exist in none of the datasets "
-                                  f"(they have {sorted(known)})")
+                raise ConfigError(
+                    f"DataConfig.cameras {unknown} exist in none of the datasets (they have {sorted(known)})"
+                )
         if norm_stats is None:
             norm_stats = resolve_norm_stats(self.datasets, cfg)
         elif len(norm_stats) != len(self.datasets):
@@ -265,11 +297,16 @@ class Loader:
                 check_stats_sizes(st, d, f"the statistics given for {d.source.directory}")
         self.norm_stats = norm_stats
         self.files = [f for d in self.datasets for f in d.source.files]
-        records = max(fi.examples_in_shard for d in self.datasets
-                      for fi in d.source.builder.info.splits[d.source.split.split("[")[0]].file_instructions)
+        records = max(
+            fi.examples_in_shard
+            for d in self.datasets
+            for fi in d.source.builder.info.splits[d.source.split.split("[")[0]].file_instructions
+        )
         if len(self.files) >= _F32_EXACT or records >= _F32_EXACT:
-            raise ConfigError(f"{len(self.files)} files / {records} episodes in one file: frame ids "
-                              f"are packed as float32 and must stay below 2**24")
+            raise ConfigError(
+                f"{len(self.files)} files / {records} episodes in one file: frame ids "
+                f"are packed as float32 and must stay below 2**24"
+            )
         # per global file index (the high half of a frame's episode key): id prefix and dataset name
         self._prefixes = np.array([pathlib.Path(f).name.encode() + b"__" for f in self.files], dtype="S")
         self._names = np.array([d.name.encode() for d in self.datasets for _ in d.source.files], dtype=object)
@@ -287,7 +324,8 @@ class Loader:
             ds = parts[0]
         else:  # this host's rows of the global batch: its streams' sub-batches, in stream order
             ds = tf.data.Dataset.zip(tuple(parts)).map(
-                lambda *bs: tf.nest.map_structure(lambda *xs: tf.concat(xs, axis=0), *bs))
+                lambda *bs: tf.nest.map_structure(lambda *xs: tf.concat(xs, axis=0), *bs)
+            )
         options = tf.data.Options()
         options.deterministic = True
         opt = options.experimental_optimization
@@ -300,20 +338,25 @@ class Loader:
         seed = cfg.seed + 7919 * index
         streams, offset = [], 0
         for i, (d, st) in enumerate(zip(self.datasets, self.norm_stats)):
-            records = rlds.read_records(d.source, shuffle=cfg.shuffle, seed=seed + i,
-                                        process_index=index, process_count=count,
-                                        parallel_reads=cfg.parallel_reads, repeat=cfg.repeat)
+            records = rlds.read_records(
+                d.source,
+                shuffle=cfg.shuffle,
+                seed=seed + i,
+                process_index=index,
+                process_count=count,
+                parallel_reads=cfg.parallel_reads,
+                repeat=cfg.repeat,
+            )
             fn = _episode_frames_fn(d, st, cfg, self.state_dim, offset)
-            streams.append(records.map(fn, num_parallel_calls=tf.data.AUTOTUNE,
-                                       deterministic=True).unbatch())
+            streams.append(records.map(fn, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True).unbatch())
             offset += len(d.source.files)
         if len(streams) == 1:
             ds = streams[0]
         else:
             total = sum(s.weight for s in cfg.datasets)
             ds = tf.data.Dataset.sample_from_datasets(
-                streams, weights=[s.weight / total for s in cfg.datasets], seed=seed,
-                stop_on_empty_dataset=False)
+                streams, weights=[s.weight / total for s in cfg.datasets], seed=seed, stop_on_empty_dataset=False
+            )
         if cfg.shuffle:
             ds = ds.shuffle(cfg.shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
         if not cfg.actions_only:
@@ -326,9 +369,9 @@ class Loader:
         s, h, d = self.state_dim, self.cfg.horizon, standardize.ACTION_DIM
         packed = batch.pop("packed")
         batch["state"] = packed[:, :s]
-        batch["actions"] = packed[:, s:s + h * d].reshape(-1, h, d)
-        batch["action_is_pad"] = packed[:, s + h * d:s + h * d + h] > 0.5
-        file, record, step, length = packed[:, s + h * d + h:].astype(np.int64).T
+        batch["actions"] = packed[:, s : s + h * d].reshape(-1, h, d)
+        batch["action_is_pad"] = packed[:, s + h * d : s + h * d + h] > 0.5
+        file, record, step, length = packed[:, s + h * d + h :].astype(np.int64).T
         batch["dataset"] = self._names[file]
         batch["episode_id"] = np.char.add(self._prefixes[file], record.astype("S")).astype(object)
         batch["step"] = step.astype(np.int32)
@@ -339,7 +382,7 @@ class Loader:
         for batch in iterate_numpy(self.dataset, self.files):
             yield self._unpack(batch)
 
-    def checkpointable(self) -> "DataIterator":
+    def checkpointable(self) -> DataIterator:
         """The batches as an iterator whose position can be saved and restored (exact resume)."""
         return DataIterator(self)
 
@@ -395,5 +438,6 @@ class DataIterator:
         try:
             self._ckpt.read(str(d / "iterator")).assert_consumed()
         except (tf.errors.OpError, AssertionError, ValueError) as e:
-            raise DataError(f"{d}: the saved data position does not fit this data config ({type(e).__name__}: "
-                            f"{str(e)[:200]})") from None
+            raise DataError(
+                f"{d}: the saved data position does not fit this data config ({type(e).__name__}: {str(e)[:200]})"
+            ) from None

@@ -39,12 +39,15 @@ def resolve_dataset_dir(path: str | pathlib.Path) -> pathlib.Path:
         raise DataError("expected a dataset directory, got a file", path=str(p))
     if (p / "dataset_info.json").is_file():
         return p
-    versions = [d for d in p.iterdir()
-                if d.is_dir() and _VERSION_RE.match(d.name) and (d / "dataset_info.json").is_file()]
+    versions = [
+        d for d in p.iterdir() if d.is_dir() and _VERSION_RE.match(d.name) and (d / "dataset_info.json").is_file()
+    ]
     if not versions:
         raise DataError(
             "unknown layout: no dataset_info.json here or in a version folder (X.Y.Z); expected a "
-            "TFDS/RLDS dataset such as bridge_dataset/1.0.0 or libero_10_no_noops/1.0.0", path=str(p))
+            "TFDS/RLDS dataset such as bridge_dataset/1.0.0 or libero_10_no_noops/1.0.0",
+            path=str(p),
+        )
     return max(versions, key=lambda d: tuple(int(x) for x in d.name.split(".")))
 
 
@@ -81,21 +84,21 @@ def open_rlds(path: str | pathlib.Path, split: str = "train") -> RldsSource:
     except (OSError, json.JSONDecodeError) as e:
         raise DataError(f"unreadable dataset_info.json ({e})", path=str(info_file)) from None
     if not (directory / "features.json").is_file():
-        raise DataError("unknown layout: features.json is missing next to dataset_info.json",
-                        path=str(directory))
+        raise DataError("unknown layout: features.json is missing next to dataset_info.json", path=str(directory))
     try:
         builder = tfds.builder_from_directory(str(directory))
     except Exception as e:  # TFDS raises a zoo of types for malformed metadata.
-        raise DataError(f"not a readable TFDS dataset ({type(e).__name__}: {e})",
-                        path=str(directory)) from None
+        raise DataError(f"not a readable TFDS dataset ({type(e).__name__}: {e})", path=str(directory)) from None
     if "steps" not in builder.info.features:
-        raise DataError("unknown layout: no 'steps' feature, so this is not an RLDS dataset "
-                        f"(top-level features: {sorted(builder.info.features.keys())})",
-                        path=str(directory / "features.json"), key="steps")
+        raise DataError(
+            "unknown layout: no 'steps' feature, so this is not an RLDS dataset "
+            f"(top-level features: {sorted(builder.info.features.keys())})",
+            path=str(directory / "features.json"),
+            key="steps",
+        )
     base = split.split("[")[0]
     if base not in builder.info.splits:
-        raise DataError(f"no split '{base}' (available: {sorted(builder.info.splits.keys())})",
-                        path=str(directory))
+        raise DataError(f"no split '{base}' (available: {sorted(builder.info.splits.keys())})", path=str(directory))
     try:
         split_info = builder.info.splits[split]
         num_episodes = int(split_info.num_examples)
@@ -127,12 +130,14 @@ def host_share(source: RldsSource, process_index: int, process_count: int):
         return source.split, None, "all"
     sliced = "[" in source.split
     if not sliced and len(source.files) >= process_count:
-        ctx = tf.distribute.InputContext(num_input_pipelines=process_count,
-                                         input_pipeline_id=process_index)
+        ctx = tf.distribute.InputContext(num_input_pipelines=process_count, input_pipeline_id=process_index)
         return source.split, ctx, "file"
     if source.num_episodes < process_count:
-        raise DataError(f"split '{source.split}' has {source.num_episodes} episodes, fewer than "
-                        f"the {process_count} hosts reading it", path=str(source.directory))
+        raise DataError(
+            f"split '{source.split}' has {source.num_episodes} episodes, fewer than "
+            f"the {process_count} hosts reading it",
+            path=str(source.directory),
+        )
     return tfds.even_splits(source.split, n=process_count)[process_index], None, "element"
 
 
@@ -140,9 +145,14 @@ def file_instructions(source: RldsSource, process_index: int = 0, process_count:
     """[(file, skip, take)] this host reads: whole files (file-level) or exact episode ranges."""
     split, ctx, mode = host_share(source, process_index, process_count)
     instr = source.builder.info.splits[split].file_instructions
-    out = [(str(fi.filename), int(fi.skip), int(fi.take if fi.take is not None and fi.take >= 0
-                                                else fi.examples_in_shard - fi.skip))
-           for fi in instr]
+    out = [
+        (
+            str(fi.filename),
+            int(fi.skip),
+            int(fi.take if fi.take is not None and fi.take >= 0 else fi.examples_in_shard - fi.skip),
+        )
+        for fi in instr
+    ]
     if mode == "file":
         out = out[process_index::process_count]
     return [o for o in out if o[2] > 0]
@@ -167,9 +177,17 @@ def _serialized_spec(source: RldsSource, keys):
     return spec, shapes
 
 
-def read_records(source: RldsSource, *, shuffle: bool = False, seed: int = 0,
-                 process_index: int = 0, process_count: int = 1, parallel_reads: int = 16,
-                 repeat: bool = False, buffer_size: int | None = None) -> tf.data.Dataset:
+def read_records(
+    source: RldsSource,
+    *,
+    shuffle: bool = False,
+    seed: int = 0,
+    process_index: int = 0,
+    process_count: int = 1,
+    parallel_reads: int = 16,
+    repeat: bool = False,
+    buffer_size: int | None = None,
+) -> tf.data.Dataset:
     """Serialized episodes `(file_index, record_index, record)` of this host's share.
 
     `file_index` indexes `source.files`; `record_index` is the record's position in its file.
@@ -181,13 +199,17 @@ def read_records(source: RldsSource, *, shuffle: bool = False, seed: int = 0,
     """
     instr = file_instructions(source, process_index, process_count)
     if not instr:
-        raise DataError(f"host {process_index} of {process_count} has no episodes to read",
-                        path=str(source.directory))
+        raise DataError(f"host {process_index} of {process_count} has no episodes to read", path=str(source.directory))
     position = {f: i for i, f in enumerate(source.files)}
     files, skips, takes = zip(*instr)
     ds = tf.data.Dataset.from_tensor_slices(
-        (list(files), tf.constant([position[f] for f in files], tf.int32),
-         tf.constant(skips, tf.int64), tf.constant(takes, tf.int64)))
+        (
+            list(files),
+            tf.constant([position[f] for f in files], tf.int32),
+            tf.constant(skips, tf.int64),
+            tf.constant(takes, tf.int64),
+        )
+    )
     if shuffle:
         ds = ds.shuffle(len(files), seed=seed, reshuffle_each_iteration=True)
     if repeat:
@@ -199,8 +221,13 @@ def read_records(source: RldsSource, *, shuffle: bool = False, seed: int = 0,
         indexed = tf.data.Dataset.zip((tf.data.Dataset.range(skip, skip + take), recs))
         return indexed.map(lambda i, r: (file_index, i, r))
 
-    return ds.interleave(records, cycle_length=max(1, min(parallel_reads, len(files))),
-                         block_length=1, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+    return ds.interleave(
+        records,
+        cycle_length=max(1, min(parallel_reads, len(files))),
+        block_length=1,
+        num_parallel_calls=tf.data.AUTOTUNE,
+        deterministic=True,
+    )
 
 
 def make_parse_fn(source: RldsSource, keys):
@@ -230,8 +257,9 @@ def make_parse_fn(source: RldsSource, keys):
 def read_episodes(source: RldsSource, keys, **kwargs) -> tf.data.Dataset:
     """Episodes as `{'steps': {key: [T, ...]}, 'episode_id': str, ...}` with only `keys` parsed
     (`read_records` + `make_parse_fn`; keyword arguments go to `read_records`)."""
-    return read_records(source, **kwargs).map(make_parse_fn(source, keys),
-                                              num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+    return read_records(source, **kwargs).map(
+        make_parse_fn(source, keys), num_parallel_calls=tf.data.AUTOTUNE, deterministic=True
+    )
 
 
 def find_corrupt_files(files) -> list[tuple[str, str]]:

@@ -37,7 +37,7 @@ The canonical episode (one tf.data element) is:
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import jax.numpy as jnp
 import numpy as np
@@ -104,14 +104,21 @@ def _is_bridge(step_features, top_features) -> bool:
 
 
 def _is_libero(step_features, top_features) -> bool:
-    return (_has(step_features, "observation/image") and _has(step_features, "observation/wrist_image")
-            and tuple(_get_feature(step_features, "observation/state").shape) == (8,))
+    return (
+        _has(step_features, "observation/image")
+        and _has(step_features, "observation/wrist_image")
+        and tuple(_get_feature(step_features, "observation/state").shape) == (8,)
+    )
 
 
 BRIDGE = Layout(
     name="bridge",
-    cameras={"primary": "observation/image_0", "secondary": "observation/image_1",
-             "tertiary": "observation/image_2", "wrist": "observation/image_3"},
+    cameras={
+        "primary": "observation/image_0",
+        "secondary": "observation/image_1",
+        "tertiary": "observation/image_2",
+        "wrist": "observation/image_3",
+    },
     gripper=Gripper(open=1.0, closed=0.0),
     binarize_gripper=True,
     drop_last_step=True,
@@ -125,6 +132,7 @@ LIBERO = Layout(
     detect=_is_libero,
 )
 
+
 def _is_sim(step_features, top_features, with_images: bool) -> bool:
     return "phase" in step_features and _has(step_features, "observation/image") == with_images
 
@@ -132,14 +140,23 @@ def _is_sim(step_features, top_features, with_images: bool) -> bool:
 # demonstrations written by `mint sim demos` (mint_jax/sim/demos.py): canonical actions, 16-D state,
 # a per-step `phase` label, with or without rendered cameras
 SIM = Layout(name="mint_sim", detect=lambda s, t: _is_sim(s, t, False))
-SIM_RGB = Layout(name="mint_sim_rgb", cameras={"primary": "observation/image", "wrist": "observation/wrist_image"},
-                 detect=lambda s, t: _is_sim(s, t, True))
+SIM_RGB = Layout(
+    name="mint_sim_rgb",
+    cameras={"primary": "observation/image", "wrist": "observation/wrist_image"},
+    detect=lambda s, t: _is_sim(s, t, True),
+)
 
 LAYOUTS: dict[str, Layout] = {"bridge": BRIDGE, "libero": LIBERO, "mint_sim": SIM, "mint_sim_rgb": SIM_RGB}
 
 
-def generic_layout(keys: Mapping[str, str], *, gripper_open: float = 1.0, gripper_closed: float = 0.0,
-                   binarize_gripper: bool = False, drop_last_step: bool = False) -> Layout:
+def generic_layout(
+    keys: Mapping[str, str],
+    *,
+    gripper_open: float = 1.0,
+    gripper_closed: float = 0.0,
+    binarize_gripper: bool = False,
+    drop_last_step: bool = False,
+) -> Layout:
     """A layout for any RLDS dataset, from a key mapping.
 
     `keys`: `action`, `state` (paths inside `steps`, '/'-separated), `language` (optional) and
@@ -149,24 +166,31 @@ def generic_layout(keys: Mapping[str, str], *, gripper_open: float = 1.0, grippe
     known = {"action", "state", "language"}
     bad = [k for k in keys if k not in known and not k.startswith("image.")]
     if bad:
-        raise ConfigError(f"generic layout: unknown key(s) {bad}; use action, state, language, "
-                          "image.<camera>")
+        raise ConfigError(f"generic layout: unknown key(s) {bad}; use action, state, language, image.<camera>")
     for k in ("action", "state"):
         if k not in keys:
             raise ConfigError(f"generic layout: the key mapping needs '{k}' (got {dict(keys)})")
     cams = {k.split(".", 1)[1]: v for k, v in keys.items() if k.startswith("image.")}
-    return Layout(name="generic", action_key=keys["action"], state_key=keys["state"], cameras=cams,
-                  language_key=keys.get("language"), binarize_gripper=binarize_gripper,
-                  gripper=Gripper(open=gripper_open, closed=gripper_closed),
-                  drop_last_step=drop_last_step)
+    return Layout(
+        name="generic",
+        action_key=keys["action"],
+        state_key=keys["state"],
+        cameras=cams,
+        language_key=keys.get("language"),
+        binarize_gripper=binarize_gripper,
+        gripper=Gripper(open=gripper_open, closed=gripper_closed),
+        drop_last_step=drop_last_step,
+    )
 
 
 def get_layout(name: str, source=None, *, keys: Mapping[str, str] | None = None, **generic_kw) -> Layout:
     """Look up a layout by name; 'auto' detects bridge/libero from the dataset's features."""
     if name == "generic":
         if not keys:
-            raise ConfigError("layout 'generic' needs a key mapping (e.g. --keys action=action "
-                              "state=observation/state image.primary=observation/image)")
+            raise ConfigError(
+                "layout 'generic' needs a key mapping (e.g. --keys action=action "
+                "state=observation/state image.primary=observation/image)"
+            )
         return generic_layout(keys, **generic_kw)
     if name == "auto":
         if source is None:
@@ -180,7 +204,8 @@ def get_layout(name: str, source=None, *, keys: Mapping[str, str] | None = None,
         raise DataError(
             f"unknown layout: the features match none of {sorted(LAYOUTS)} (step features: "
             f"{sorted(source.step_features.keys())}); pass --layout generic with --keys",
-            path=str(source.directory / "features.json"))
+            path=str(source.directory / "features.json"),
+        )
     if name not in LAYOUTS:
         raise ConfigError(f"unknown layout '{name}' (known: auto, generic, {', '.join(sorted(LAYOUTS))})")
     return LAYOUTS[name]
@@ -191,17 +216,22 @@ def validate_layout(layout: Layout, source) -> int:
     where = str(source.directory / "features.json")
     for key in layout.required_keys():
         if not _has(source.step_features, key):
-            raise DataError(f"missing feature for layout '{layout.name}' (steps has "
-                            f"{sorted(source.step_features.keys())})", path=where, key=f"steps/{key}")
+            raise DataError(
+                f"missing feature for layout '{layout.name}' (steps has {sorted(source.step_features.keys())})",
+                path=where,
+                key=f"steps/{key}",
+            )
     action_shape = tuple(_get_feature(source.step_features, layout.action_key).shape)
     if action_shape != (ACTION_DIM,):
-        raise DataError(f"action has shape {action_shape}, expected ({ACTION_DIM},) = "
-                        "[3 translation deltas, 3 rotation deltas, gripper]", path=where,
-                        key=f"steps/{layout.action_key}")
+        raise DataError(
+            f"action has shape {action_shape}, expected ({ACTION_DIM},) = "
+            "[3 translation deltas, 3 rotation deltas, gripper]",
+            path=where,
+            key=f"steps/{layout.action_key}",
+        )
     state_shape = tuple(_get_feature(source.step_features, layout.state_key).shape)
     if len(state_shape) != 1:
-        raise DataError(f"state must be a vector, got shape {state_shape}", path=where,
-                        key=f"steps/{layout.state_key}")
+        raise DataError(f"state must be a vector, got shape {state_shape}", path=where, key=f"steps/{layout.state_key}")
     return state_shape[0]
 
 
@@ -246,11 +276,19 @@ def make_standardize_fn(layout: Layout, dataset_name: str, *, with_images: bool 
         state = tf.cast(steps[layout.state_key], tf.float32)
         t = tf.shape(raw)[0]
         checks = [
-            tf.debugging.Assert(tf.reduce_all(tf.math.is_finite(raw)),
-                                [ERROR_MARKER, eid, f"non-finite (NaN/inf) value in steps/{layout.action_key}"]),
-            tf.debugging.Assert(tf.shape(state)[0] == t,
-                                [ERROR_MARKER, eid, f"steps/{layout.state_key} and steps/{layout.action_key} "
-                                 "have different numbers of steps (missing key in the record?)"]),
+            tf.debugging.Assert(
+                tf.reduce_all(tf.math.is_finite(raw)),
+                [ERROR_MARKER, eid, f"non-finite (NaN/inf) value in steps/{layout.action_key}"],
+            ),
+            tf.debugging.Assert(
+                tf.shape(state)[0] == t,
+                [
+                    ERROR_MARKER,
+                    eid,
+                    f"steps/{layout.state_key} and steps/{layout.action_key} "
+                    "have different numbers of steps (missing key in the record?)",
+                ],
+            ),
         ]
         with tf.control_dependencies(checks):
             g = gripper.to_canonical(raw[:, -1], xp=tf)

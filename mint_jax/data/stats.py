@@ -16,9 +16,11 @@ def collect_frames(datasets: list[OpenedDataset], *, progress: bool = True):
 
     dims = {d.name: d.state_dim for d in datasets}
     if len(set(dims.values())) > 1:
-        raise DataError(f"state sizes differ across datasets ({dims}); one statistics file needs one "
-                        "state size: compute statistics per dataset",
-                        path=", ".join(str(d.source.directory) for d in datasets))
+        raise DataError(
+            f"state sizes differ across datasets ({dims}); one statistics file needs one "
+            "state size: compute statistics per dataset",
+            path=", ".join(str(d.source.directory) for d in datasets),
+        )
     states, actions, n_frames = [], [], 0
     total = sum(d.source.num_episodes for d in datasets)
     with tqdm(total=total, desc="norm stats", unit="ep", disable=not progress) as bar:
@@ -31,19 +33,30 @@ def collect_frames(datasets: list[OpenedDataset], *, progress: bool = True):
                 bar.update(1)
                 bar.set_postfix(frames=n_frames)
     if n_frames == 0:
-        raise DataError("empty dataset: no frames to compute statistics over",
-                        path=", ".join(str(d.source.directory) for d in datasets))
+        raise DataError(
+            "empty dataset: no frames to compute statistics over",
+            path=", ".join(str(d.source.directory) for d in datasets),
+        )
     return np.concatenate(states), np.concatenate(actions)
 
 
-def compute_norm_stats(datasets: list[OpenedDataset], *, state_min_range: float = 0.0,
-                       progress: bool = True) -> NormStats:
+def compute_norm_stats(
+    datasets: list[OpenedDataset], *, state_min_range: float = 0.0, progress: bool = True
+) -> NormStats:
     """mean/std/q01/q99 per dimension of canonical state and actions, over every frame; state quantile
     ranges narrower than `state_min_range` are widened to it (`Stats.of`)."""
     state, actions = collect_frames(datasets, progress=progress)
     meta = {
-        "datasets": [{"name": d.name, "path": str(d.source.directory), "split": d.source.split,
-                      "layout": d.layout.name, "episodes": d.source.num_episodes} for d in datasets],
+        "datasets": [
+            {
+                "name": d.name,
+                "path": str(d.source.directory),
+                "split": d.source.split,
+                "layout": d.layout.name,
+                "episodes": d.source.num_episodes,
+            }
+            for d in datasets
+        ],
         "num_frames": int(actions.shape[0]),
         "action_convention": "[dxyz(3), drot(3), gripper in [0,1] 1=open] (mint_jax canonical)",
         "binary_action_dims": list(GRIPPER_DIMS),

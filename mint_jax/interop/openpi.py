@@ -35,16 +35,19 @@ def params_dir(path) -> pathlib.Path:
         return p / "params"
     if p.name == "params" and p.is_dir():
         return p
-    raise OpenpiCheckpointError(f"{p}: no openpi 'params' item (expected {p}/params, as in pi05_base or a "
-                                "training step folder)")
+    raise OpenpiCheckpointError(
+        f"{p}: no openpi 'params' item (expected {p}/params, as in pi05_base or a training step folder)"
+    )
 
 
 def _metadata_tree(ckptr, p: pathlib.Path):
     def unreadable(why: str):
 
-        return OpenpiCheckpointError(f"{p}: cannot read the orbax metadata with orbax-checkpoint "
-                                     f"{getattr(ocp, '__version__', '?')} ({why}); openpi writes it with orbax "
-                                     "0.11, which this reader supports, as it does >= 0.12")
+        return OpenpiCheckpointError(
+            f"{p}: cannot read the orbax metadata with orbax-checkpoint "
+            f"{getattr(ocp, '__version__', '?')} ({why}); openpi writes it with orbax "
+            "0.11, which this reader supports, as it does >= 0.12"
+        )
 
     try:
         meta = ckptr.metadata(str(p))
@@ -89,15 +92,20 @@ def load_params(path, *, subtree: tuple[str, ...] = (), dtype=np.float32) -> dic
         meta = _metadata_tree(c, p)
         item = {"params": meta["params"]}
         try:
-            restored = c.restore(str(p), ocp.args.PyTreeRestore(
-                item=item, restore_args=jax.tree.map(lambda _: ocp.ArrayRestoreArgs(restore_type=np.ndarray), item)))
+            restored = c.restore(
+                str(p),
+                ocp.args.PyTreeRestore(
+                    item=item, restore_args=jax.tree.map(lambda _: ocp.ArrayRestoreArgs(restore_type=np.ndarray), item)
+                ),
+            )
         except Exception as e:  # orbax raises many types for damaged checkpoints
             raise OpenpiCheckpointError(f"{p}: cannot restore ({type(e).__name__}: {e})") from None
     tree = _strip_value(restored["params"])
     for k in subtree:
         if k not in tree:
-            raise OpenpiCheckpointError(f"{p}: no '{'/'.join(subtree)}' in the parameter tree (at '{k}': "
-                                        f"keys {sorted(tree)[:8]})")
+            raise OpenpiCheckpointError(
+                f"{p}: no '{'/'.join(subtree)}' in the parameter tree (at '{k}': keys {sorted(tree)[:8]})"
+            )
         tree = tree[k]
     if dtype is not None:
         tree = jax.tree.map(lambda a: np.asarray(a, dtype), tree)
@@ -125,10 +133,16 @@ def siglip_config(path, head: bool = False):
     kp, _, _, width = img["embedding"]["kernel"]
     depth, _, heads, _ = blk["MultiHeadDotProductAttention_0"]["query"]["kernel"]
     n = img["pos_embedding"][1]
-    side = int(round(n ** 0.5))
-    return SigLIPConfig(width=width, depth=depth, mlp_dim=blk["MlpBlock_0"]["Dense_0"]["kernel"][-1],
-                        num_heads=heads, patch=kp, image_size=side * kp,
-                        head_dim=img["head"]["kernel"][-1] if head else 0)
+    side = int(round(n**0.5))
+    return SigLIPConfig(
+        width=width,
+        depth=depth,
+        mlp_dim=blk["MlpBlock_0"]["Dense_0"]["kernel"][-1],
+        num_heads=heads,
+        patch=kp,
+        image_size=side * kp,
+        head_dim=img["head"]["kernel"][-1] if head else 0,
+    )
 
 
 # ------------------------------------------------------------------------------ MINT-4B init
@@ -136,10 +150,10 @@ def lookup_leaf(tree, keys, root: str):
     node = tree
     for i, k in enumerate(keys):
         if not isinstance(node, dict) or k not in node:
-            raise OpenpiCheckpointError(f"{root}: the checkpoint has no '{'/'.join(keys[:i + 1])}' "
-                                        f"(the model needs '{'/'.join(keys)}')")
+            raise OpenpiCheckpointError(
+                f"{root}: the checkpoint has no '{'/'.join(keys[: i + 1])}' (the model needs '{'/'.join(keys)}')"
+            )
         node = node[k]
     if isinstance(node, dict):
         raise OpenpiCheckpointError(f"{root}: '{'/'.join(keys)}' is a subtree in the checkpoint, an array in the model")
     return node
-

@@ -53,8 +53,10 @@ def load_state_dict(path, *, allow_pickle: bool = False) -> dict[str, np.ndarray
         return dict(load_file(str(p)))
     if suffix in (".pth", ".pt", ".bin", ".ckpt"):
         if not allow_pickle:
-            raise ConversionError(f"{p}: torch pickle files can run arbitrary code when loaded; pass "
-                                  "--allow-pickle if you trust it, or save it as .npz/.safetensors")
+            raise ConversionError(
+                f"{p}: torch pickle files can run arbitrary code when loaded; pass "
+                "--allow-pickle if you trust it, or save it as .npz/.safetensors"
+            )
         try:
             import torch
         except ImportError as e:
@@ -122,7 +124,6 @@ def to_torch(x: np.ndarray, leaf: str) -> np.ndarray:
 
 def _template(cfg):
 
-
     a = jnp.zeros((1, cfg.horizon, cfg.action_dim), jnp.float32)
     return jax.eval_shape(lambda: SDAT(cfg).init(jax.random.PRNGKey(0), a))["params"]
 
@@ -143,17 +144,25 @@ def convert_state_dict(state_dict: dict, cfg) -> dict:
         used.add(key)
         x = to_ours(np.asarray(state_dict[key]), names[-1])
         if tuple(x.shape) != tuple(spec.shape):
-            bad.append(f"{key}: torch shape {tuple(np.asarray(state_dict[key]).shape)} -> "
-                       f"{tuple(x.shape)}, expected {tuple(spec.shape)}")
+            bad.append(
+                f"{key}: torch shape {tuple(np.asarray(state_dict[key]).shape)} -> "
+                f"{tuple(x.shape)}, expected {tuple(spec.shape)}"
+            )
         leaves.append(x.astype(np.float32))
     unexpected = sorted(k for k in state_dict if k not in used and k not in IGNORED_KEYS)
     problems = []
     if missing:
-        problems.append(f"{len(missing)} missing key(s): " + "; ".join(missing[:8]) + (" ..." if len(missing) > 8 else ""))
+        problems.append(
+            f"{len(missing)} missing key(s): " + "; ".join(missing[:8]) + (" ..." if len(missing) > 8 else "")
+        )
     if bad:
         problems.append(f"{len(bad)} mis-shaped key(s): " + "; ".join(bad[:8]) + (" ..." if len(bad) > 8 else ""))
     if unexpected:
-        problems.append(f"{len(unexpected)} unexpected key(s): " + ", ".join(unexpected[:8]) + (" ..." if len(unexpected) > 8 else ""))
+        problems.append(
+            f"{len(unexpected)} unexpected key(s): "
+            + ", ".join(unexpected[:8])
+            + (" ..." if len(unexpected) > 8 else "")
+        )
     if problems:
         raise ConversionError("state_dict does not match the configured SDAT: " + " | ".join(problems))
     return jax.tree_util.tree_unflatten(treedef, leaves)

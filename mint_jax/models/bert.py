@@ -51,15 +51,17 @@ class BertConfig:
 
     @staticmethod
     @functools.lru_cache(maxsize=8)
-    def from_dir(path) -> "BertConfig":
+    def from_dir(path) -> BertConfig:
         f = pathlib.Path(path) / "config.json"
         try:
             d = json.loads(f.read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise BertWeightsError(f"{f}: cannot read the BERT config ({e})") from None
         if d.get("model_type", "bert") != "bert" or d.get("hidden_act", "gelu") != "gelu":
-            raise BertWeightsError(f"{f}: model_type {d.get('model_type')!r} / hidden_act {d.get('hidden_act')!r}; "
-                                   "only BERT with exact GELU is supported")
+            raise BertWeightsError(
+                f"{f}: model_type {d.get('model_type')!r} / hidden_act {d.get('hidden_act')!r}; "
+                "only BERT with exact GELU is supported"
+            )
         if d.get("position_embedding_type", "absolute") != "absolute":
             raise BertWeightsError(f"{f}: position_embedding_type {d['position_embedding_type']!r} unsupported")
         names = {f.name for f in dataclasses.fields(BertConfig)}
@@ -99,9 +101,11 @@ class Bert(nn.Module):
             raise ValueError(f"{l} tokens > max_position_embeddings {c.max_position_embeddings}")
         x = nn.Embed(c.vocab_size, c.hidden_size, name="embeddings_word_embeddings")(ids_BL)
         x = x + nn.Embed(c.max_position_embeddings, c.hidden_size, name="embeddings_position_embeddings")(
-            jnp.arange(l)[None])
+            jnp.arange(l)[None]
+        )
         x = x + nn.Embed(c.type_vocab_size, c.hidden_size, name="embeddings_token_type_embeddings")(
-            jnp.zeros_like(ids_BL))
+            jnp.zeros_like(ids_BL)
+        )
         x = nn.LayerNorm(epsilon=c.layer_norm_eps, name="embeddings_LayerNorm")(x)
         mask_BL = mask_BL.astype(bool)
         for i in range(c.num_hidden_layers):
@@ -167,8 +171,10 @@ def load_bert_params(path, like=None) -> dict:
         missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
         bad = sorted(k for k in set(want) & set(have) if tuple(want[k]) != tuple(have[k]))
         if missing or extra or bad:
-            raise BertWeightsError(f"{f}: weights do not match the config: missing {missing[:5]}, unexpected "
-                                   f"{extra[:5]}, mis-shaped {[(k, have[k], want[k]) for k in bad[:5]]}")
+            raise BertWeightsError(
+                f"{f}: weights do not match the config: missing {missing[:5]}, unexpected "
+                f"{extra[:5]}, mis-shaped {[(k, have[k], want[k]) for k in bad[:5]]}"
+            )
         if "bert" in like:
             return {"bert": tree}
     return tree

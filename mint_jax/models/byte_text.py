@@ -6,7 +6,7 @@ No vocabulary file and no pretrained weights, so it is the default for runs from
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -29,7 +29,9 @@ def encode_texts(texts: Sequence, max_len: int) -> tuple[np.ndarray, np.ndarray]
     for i, t in enumerate(texts):
         b = _as_str(t).strip().encode("utf-8")
         if len(b) > max_len:
-            raise PromptTooLongError(f"language instruction {i} is {len(b)} bytes, the policy's context "
-                                     f"holds max_text_len={max_len}: {_as_str(t)[:80]!r}")
-        ids[i, :len(b)] = np.frombuffer(b, np.uint8).astype(np.int32) + 1
+            raise PromptTooLongError(
+                f"language instruction {i} is {len(b)} bytes, the policy's context "
+                f"holds max_text_len={max_len}: {_as_str(t)[:80]!r}"
+            )
+        ids[i, : len(b)] = np.frombuffer(b, np.uint8).astype(np.int32) + 1
     return ids, ids > 0

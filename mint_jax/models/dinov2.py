@@ -49,13 +49,13 @@ class Dinov2Config:
     num_attention_heads: int = 16
     mlp_ratio: int = 4
     patch_size: int = 14
-    image_size: int = 518          # the grid of the stored position embeddings (37 x 37 for 518 / 14)
+    image_size: int = 518  # the grid of the stored position embeddings (37 x 37 for 518 / 14)
     layer_norm_eps: float = 1e-6
     layerscale_value: float = 1.0
 
     @staticmethod
     @functools.lru_cache(maxsize=8)
-    def from_dir(path) -> "Dinov2Config":
+    def from_dir(path) -> Dinov2Config:
         f = pathlib.Path(path) / "config.json"
         try:
             d = json.loads(f.read_text())
@@ -73,8 +73,7 @@ class Dinov2Config:
 
 def _cubic(x: np.ndarray, a: float = -0.5) -> np.ndarray:
     x = np.abs(x)
-    return np.where(x < 1, ((a + 2) * x - (a + 3)) * x * x + 1,
-                    np.where(x < 2, (((x - 5) * x + 8) * x - 4) * a, 0.0))
+    return np.where(x < 1, ((a + 2) * x - (a + 3)) * x * x + 1, np.where(x < 2, (((x - 5) * x + 8) * x - 4) * a, 0.0))
 
 
 def resize_matrix(n_in: int, n_out: int) -> np.ndarray:
@@ -104,7 +103,9 @@ class _Layer(nn.Module):
         h = d // n
         b, l, _ = x.shape
         y = nn.LayerNorm(epsilon=c.layer_norm_eps, name="norm1")(x)
-        q, k, v = (nn.Dense(d, name=f"attention_attention_{t}")(y).reshape(b, l, n, h) for t in ("query", "key", "value"))
+        q, k, v = (
+            nn.Dense(d, name=f"attention_attention_{t}")(y).reshape(b, l, n, h) for t in ("query", "key", "value")
+        )
         a = jax.nn.softmax(jnp.einsum("BTNH,BSNH->BNTS", q, k) / math.sqrt(h), axis=-1)
         a = jnp.einsum("BNTS,BSNH->BTNH", a, v).reshape(b, l, d)
         a = nn.Dense(d, name="attention_output_dense")(a)
@@ -122,8 +123,13 @@ class Dinov2(nn.Module):
         """uint8 (B, H, W, 3) -> patch tokens (B, (H/p)(W/p), D)."""
         c = self.cfg
         x = (images_BHWC.astype(jnp.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
-        x = nn.Conv(c.hidden_size, (c.patch_size, c.patch_size), strides=(c.patch_size, c.patch_size),
-                    padding="VALID", name="embeddings_patch_embeddings_projection")(x)
+        x = nn.Conv(
+            c.hidden_size,
+            (c.patch_size, c.patch_size),
+            strides=(c.patch_size, c.patch_size),
+            padding="VALID",
+            name="embeddings_patch_embeddings_projection",
+        )(x)
         b, gh, gw, d = x.shape
         x = x.reshape(b, gh * gw, d)
         cls = self.param("embeddings_cls_token", nn.initializers.zeros, (1, 1, d))
@@ -132,9 +138,13 @@ class Dinov2(nn.Module):
         patch_pos = pos[0, 1:].reshape(g0, g0, d)
         if (gh, gw) != (g0, g0):
             # HF: interpolate in float32 (bicubic, antialias); as constant matrices along rows and columns
-            patch_pos = jnp.einsum("hH,wW,HWd->hwd", jnp.asarray(resize_matrix(g0, gh), jnp.float32),
-                                   jnp.asarray(resize_matrix(g0, gw), jnp.float32), patch_pos,
-                                   precision=jax.lax.Precision.HIGHEST)
+            patch_pos = jnp.einsum(
+                "hH,wW,HWd->hwd",
+                jnp.asarray(resize_matrix(g0, gh), jnp.float32),
+                jnp.asarray(resize_matrix(g0, gw), jnp.float32),
+                patch_pos,
+                precision=jax.lax.Precision.HIGHEST,
+            )
         x = jnp.concatenate([jnp.broadcast_to(cls, (b, 1, d)), x], axis=1)
         x = x + jnp.concatenate([pos[:, :1], patch_pos.reshape(1, gh * gw, d)], axis=1)
         for i in range(c.num_hidden_layers):

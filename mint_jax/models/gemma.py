@@ -27,7 +27,8 @@ prefix/llm_out, prefix/kv_cache_*, joint/*, cached/*) in `tests/test_gemma.py`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -52,8 +53,9 @@ class GemmaConfig:
 
     def __post_init__(self):
         if self.num_heads % self.num_kv_heads:
-            raise ConfigError(f"Gemma num_heads {self.num_heads} must be a multiple of num_kv_heads "
-                              f"{self.num_kv_heads}")
+            raise ConfigError(
+                f"Gemma num_heads {self.num_heads} must be a multiple of num_kv_heads {self.num_kv_heads}"
+            )
 
     def num_params(self, vocab_size: int = 0, adarms: bool = False) -> int:
         d, h = self.width, self.head_dim
@@ -117,16 +119,18 @@ class Embedder(nn.Module):
     width: int
 
     def setup(self):
-        self.input_embedding = self.param("input_embedding", nn.initializers.normal(), (self.vocab_size, self.width),
-                                          jnp.float32)
+        self.input_embedding = self.param(
+            "input_embedding", nn.initializers.normal(), (self.vocab_size, self.width), jnp.float32
+        )
 
     def encode(self, tokens_BT, dtype):
         x = jnp.take(self.input_embedding, tokens_BT, axis=0).astype(dtype)
         return x * jnp.sqrt(jnp.asarray(self.width, jnp.float32)).astype(dtype)
 
     def decode(self, x_BTD):
-        return jnp.einsum("BTD,VD->BTV", x_BTD, self.input_embedding.astype(x_BTD.dtype),
-                          preferred_element_type=jnp.float32)
+        return jnp.einsum(
+            "BTD,VD->BTV", x_BTD, self.input_embedding.astype(x_BTD.dtype), preferred_element_type=jnp.float32
+        )
 
 
 def _w(module: nn.Module, name: str, shape, init):
@@ -164,23 +168,25 @@ class Attention(nn.Module):
                 continue
             if n == kh:
                 q, k, v = _Einsum((3, n, c.width, h), batch_axis=(0, 1), name=_name("qkv_einsum", i))(
-                    "BTD,SNDH->SBTNH", x)
+                    "BTD,SNDH->SBTNH", x
+                )
             else:
                 q = _Einsum((n, c.width, h), batch_axis=(0,), name=_name("q_einsum", i))("BTD,NDH->BTNH", x)
-                k, v = _Einsum((2, kh, c.width, h), batch_axis=(0, 1), name=_name("kv_einsum", i))(
-                    "BSD,CKDH->CBSKH", x)
+                k, v = _Einsum((2, kh, c.width, h), batch_axis=(0, 1), name=_name("kv_einsum", i))("BSD,CKDH->CBSKH", x)
             qs.append(q), ks.append(k), vs.append(v)
         q, k, v = (jnp.concatenate(a, axis=1) for a in (qs, ks, vs))
         dtype = q.dtype
-        q = apply_rope(q, positions_BT) * jnp.asarray(h ** -0.5, dtype)
+        q = apply_rope(q, positions_BT) * jnp.asarray(h**-0.5, dtype)
         k = apply_rope(k, positions_BT)
         if kv_cache is not None:
             k = jnp.concatenate([kv_cache[0].astype(dtype), k], axis=1)
             v = jnp.concatenate([kv_cache[1].astype(dtype), v], axis=1)
         b, t = q.shape[:2]
         if mask_BTS.shape != (b, t, k.shape[1]):
-            raise ConfigError(f"attention mask has shape {mask_BTS.shape}, expected (B, T, S) = "
-                              f"{(b, t, k.shape[1])} (S = cached + new keys)")
+            raise ConfigError(
+                f"attention mask has shape {mask_BTS.shape}, expected (B, T, S) = "
+                f"{(b, t, k.shape[1])} (S = cached + new keys)"
+            )
         q = q.reshape(b, t, kh, n // kh, h)
         logits = jnp.einsum("BTKGH,BSKH->BKGTS", q, k, preferred_element_type=jnp.float32)
         logits = jnp.where(mask_BTS[:, None, None, :, :], logits, _BIG_NEG)
@@ -192,8 +198,11 @@ class Attention(nn.Module):
                 outs.append(None)
                 continue
             end = start + x.shape[1]
-            outs.append(_Einsum((n, h, c.width), in_axis=(0, 1), name=_name("attn_vec_einsum", i))(
-                "BTNH,NHD->BTD", enc[:, start:end]))
+            outs.append(
+                _Einsum((n, h, c.width), in_axis=(0, 1), name=_name("attn_vec_einsum", i))(
+                    "BTNH,NHD->BTD", enc[:, start:end]
+                )
+            )
             start = end
         return outs, (k, v)
 
@@ -206,8 +215,9 @@ class FeedForward(nn.Module):
     def __call__(self, x_BTD):
         init = nn.initializers.lecun_normal(in_axis=-2, out_axis=-1, batch_axis=(0,))
         w_gate = self.param("gating_einsum", init, (2, self.width, self.hidden), jnp.float32).astype(x_BTD.dtype)
-        w_out = self.param("linear", nn.initializers.lecun_normal(), (self.hidden, self.width),
-                           jnp.float32).astype(x_BTD.dtype)
+        w_out = self.param("linear", nn.initializers.lecun_normal(), (self.hidden, self.width), jnp.float32).astype(
+            x_BTD.dtype
+        )
         gate = nn.gelu(jnp.einsum("BTD,DF->BTF", x_BTD, w_gate[0]))  # tanh approximation, as Gemma
         return jnp.einsum("BTF,FD->BTD", gate * jnp.einsum("BTD,DF->BTF", x_BTD, w_gate[1]), w_out)
 
@@ -272,9 +282,13 @@ class Gemma(nn.Module):
         block = Block
         if self.remat != "none":
             block = nn.remat(Block, prevent_cse=False, policy=REMAT_POLICIES[self.remat])
-        self.layers = nn.scan(block, variable_axes={"params": 0}, split_rngs={"params": True, "dropout": True},
-                              in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
-                              length=self.configs[0].depth)(self.configs, self.dropout, self.deterministic)
+        self.layers = nn.scan(
+            block,
+            variable_axes={"params": 0},
+            split_rngs={"params": True, "dropout": True},
+            in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
+            length=self.configs[0].depth,
+        )(self.configs, self.dropout, self.deterministic)
         self.final_norms = [RMSNorm(name=_name("final_norm", i)) for i in range(len(self.configs))]
         for c in self.configs[1:]:
             if c.depth != self.configs[0].depth:

@@ -19,7 +19,8 @@ bidirectionally (openpi `make_attn_mask` with `ar_mask` all False); positions = 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import jax.numpy as jnp
 from flax import linen as nn
@@ -34,9 +35,9 @@ Dtype = Any
 @dataclasses.dataclass(frozen=True)
 class PaliGemmaConfig:
     siglip: SigLIPConfig
-    llm: gemma.GemmaConfig           # expert 0
+    llm: gemma.GemmaConfig  # expert 0
     expert: gemma.GemmaConfig | None  # expert 1 (None: the LLM alone)
-    expert_adarms: bool = False      # π0.5's expert uses adaRMS norms; MINT's plain RMSNorm by default
+    expert_adarms: bool = False  # π0.5's expert uses adaRMS norms; MINT's plain RMSNorm by default
     vocab_size: int = gemma.PALIGEMMA_VOCAB_SIZE
 
     def __post_init__(self):
@@ -44,13 +45,14 @@ class PaliGemmaConfig:
             raise ConfigError(f"SigLIP head width {self.siglip.head_dim} must equal the LLM width {self.llm.width}")
 
     @staticmethod
-    def pi05(expert: str = "gemma_300m", expert_adarms: bool = False) -> "PaliGemmaConfig":
+    def pi05(expert: str = "gemma_300m", expert_adarms: bool = False) -> PaliGemmaConfig:
         """The real sizes: SigLIP So400m/14 at 224 + Gemma-2B (+ the 300M expert)."""
-        return PaliGemmaConfig(SigLIPConfig.so400m(head_dim=2048), gemma.get_config("gemma_2b"),
-                               gemma.get_config(expert), expert_adarms)
+        return PaliGemmaConfig(
+            SigLIPConfig.so400m(head_dim=2048), gemma.get_config("gemma_2b"), gemma.get_config(expert), expert_adarms
+        )
 
     @staticmethod
-    def dummy(expert_adarms: bool = False, vocab_size: int = 2048) -> "PaliGemmaConfig":
+    def dummy(expert_adarms: bool = False, vocab_size: int = 2048) -> PaliGemmaConfig:
         """The π0.5 tiny fixture's sizes (SigLIP width 32 depth 2; Gemma `dummy` for both experts)."""
         sig = SigLIPConfig(width=32, depth=2, mlp_dim=64, num_heads=2, patch=14, image_size=224, head_dim=64)
         return PaliGemmaConfig(sig, gemma.get_config("dummy"), gemma.get_config("dummy"), expert_adarms, vocab_size)
@@ -115,15 +117,17 @@ class PaliGemma(nn.Module):
         prefix and itself by `suffix_mask_BSS`). Returns (prefix_out, suffix_out, kv)."""
         x_BPD, valid_BP = self.embed_prefix(images, image_masks, tokens_BT, token_mask_BT)
         if self.cfg.expert is None or suffix_BSD is None:
-            (out,), kv = self.llm([x_BPD] + ([None] if self.cfg.expert else []), prefix_positions(valid_BP),
-                                  prefix_attention(valid_BP))
+            (out,), kv = self.llm(
+                [x_BPD] + ([None] if self.cfg.expert else []), prefix_positions(valid_BP), prefix_attention(valid_BP)
+            )
             return out, None, kv
         b, s = suffix_BSD.shape[:2]
         p = valid_BP.shape[1]
         top = jnp.concatenate([prefix_attention(valid_BP), jnp.zeros((b, p, s), bool)], axis=2)
         bottom = jnp.concatenate([jnp.broadcast_to(valid_BP[:, None, :], (b, s, p)), suffix_mask_BSS], axis=2)
-        pos = jnp.concatenate([prefix_positions(valid_BP),
-                               valid_BP.sum(axis=1, keepdims=True) + jnp.arange(s)[None]], axis=1)
+        pos = jnp.concatenate(
+            [prefix_positions(valid_BP), valid_BP.sum(axis=1, keepdims=True) + jnp.arange(s)[None]], axis=1
+        )
         cond = [None, jnp.zeros((b, self.cfg.expert.width), self.dtype)] if self.cfg.expert_adarms else None
         (out, sfx), kv = self.llm([x_BPD, suffix_BSD], pos, jnp.concatenate([top, bottom], axis=1), cond)
         return out, sfx, kv

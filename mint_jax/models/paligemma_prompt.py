@@ -27,7 +27,7 @@ from __future__ import annotations
 import logging
 import os
 import pathlib
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -58,8 +58,9 @@ def discretize_state(state_S) -> np.ndarray:
     """(S,) state in [-1, 1] -> (S,) int64 bin ids in [0, 255]; values below -1 give -1, 1 and above 255."""
     state_S = np.asarray(state_S)
     if state_S.ndim != 1 or not np.issubdtype(state_S.dtype, np.number):
-        raise PaligemmaPromptError(f"state must be a 1-D numeric vector, got shape {state_S.shape} "
-                                   f"dtype {state_S.dtype}")
+        raise PaligemmaPromptError(
+            f"state must be a 1-D numeric vector, got shape {state_S.shape} dtype {state_S.dtype}"
+        )
     # float64 holds every float32/float16 value exactly, so the bins compare as openpi's do.
     edges = np.linspace(-1.0, 1.0, STATE_BINS + 1)[:-1]
     return np.digitize(state_S.astype(np.float64), bins=edges) - 1
@@ -82,8 +83,9 @@ class PaligemmaTokenizer:
 
         path = pathlib.Path(model_path)
         if not path.exists():
-            raise PaligemmaPromptError(f"{path}: no such SentencePiece model file (PaliGemma's is "
-                                       "gs://big_vision/paligemma_tokenizer.model)")
+            raise PaligemmaPromptError(
+                f"{path}: no such SentencePiece model file (PaliGemma's is gs://big_vision/paligemma_tokenizer.model)"
+            )
         if path.is_dir():
             raise PaligemmaPromptError(f"{path}: is a directory, not a SentencePiece model file")
         try:
@@ -109,14 +111,18 @@ class PaligemmaTokenizer:
         """-> tokens (T,) int32 right-padded with 0, mask (T,) bool; longer prompts are truncated to T."""
         ids = self.encode(prompt, state_S)
         if len(ids) > self.max_len:
-            log.warning("prompt is %d tokens, more than max_len=%d: truncating (as openpi does; raise "
-                        "max_token_len if this happens often): %.80r", len(ids), self.max_len,
-                        clean_prompt(prompt))
-            ids = ids[:self.max_len]
+            log.warning(
+                "prompt is %d tokens, more than max_len=%d: truncating (as openpi does; raise "
+                "max_token_len if this happens often): %.80r",
+                len(ids),
+                self.max_len,
+                clean_prompt(prompt),
+            )
+            ids = ids[: self.max_len]
         tokens_T = np.full((self.max_len,), PAD_ID, np.int32)
-        tokens_T[:len(ids)] = ids
+        tokens_T[: len(ids)] = ids
         mask_T = np.zeros((self.max_len,), bool)
-        mask_T[:len(ids)] = True
+        mask_T[: len(ids)] = True
         return tokens_T, mask_T
 
     def tokenize_batch(self, prompts: Sequence, states_BS=None) -> tuple[np.ndarray, np.ndarray]:

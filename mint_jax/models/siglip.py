@@ -41,19 +41,24 @@ class SigLIPConfig:
     head_dim: int = 2048  # output projection width ('head'); 0: no head (pre-logits are the tokens)
 
     @staticmethod
-    def variant(name: str, image_size: int = 224, head_dim: int = 0) -> "SigLIPConfig":
+    def variant(name: str, image_size: int = 224, head_dim: int = 0) -> SigLIPConfig:
         """big_vision ViT sizes: 'S/16', 'B/16', 'L/16', 'So400m/14' (also '/14' and '/16' patches of each)."""
-        sizes = {"S": (384, 12, 1536, 6), "B": (768, 12, 3072, 12), "L": (1024, 24, 4096, 16),
-                 "So400m": (1152, 27, 4304, 16)}
+        sizes = {
+            "S": (384, 12, 1536, 6),
+            "B": (768, 12, 3072, 12),
+            "L": (1024, 24, 4096, 16),
+            "So400m": (1152, 27, 4304, 16),
+        }
         size, _, patch = name.partition("/")
         if size not in sizes or patch not in ("14", "16"):
             raise ValueError(f"unknown SigLIP variant {name!r}: one of {sorted(sizes)} with /14 or /16 patches")
         w, d, m, h = sizes[size]
-        return SigLIPConfig(width=w, depth=d, mlp_dim=m, num_heads=h, patch=int(patch), image_size=image_size,
-                            head_dim=head_dim)
+        return SigLIPConfig(
+            width=w, depth=d, mlp_dim=m, num_heads=h, patch=int(patch), image_size=image_size, head_dim=head_dim
+        )
 
     @staticmethod
-    def so400m(head_dim: int = 2048) -> "SigLIPConfig":
+    def so400m(head_dim: int = 2048) -> SigLIPConfig:
         """So400m/14 at 224 (PaliGemma / π0.5): 27 layers, width 1152, MLP 4304, 16 heads, 256 patches."""
         return SigLIPConfig(head_dim=head_dim)
 
@@ -88,8 +93,9 @@ class _EncoderBlock(nn.Module):
     @nn.compact
     def __call__(self, x, _):
         y = nn.LayerNorm(dtype=self.dtype)(x)
-        y = nn.MultiHeadDotProductAttention(num_heads=self.num_heads, kernel_init=nn.initializers.xavier_uniform(),
-                                            deterministic=True, dtype=self.dtype)(y, y)
+        y = nn.MultiHeadDotProductAttention(
+            num_heads=self.num_heads, kernel_init=nn.initializers.xavier_uniform(), deterministic=True, dtype=self.dtype
+        )(y, y)
         x = x + y
         y = nn.LayerNorm(dtype=self.dtype)(x)
         x = x + _MlpBlock(self.mlp_dim, self.dtype, name="MlpBlock_0")(y)
@@ -102,8 +108,7 @@ class _Encoder(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        scan = nn.scan(_EncoderBlock, variable_axes={"params": 0}, split_rngs={"params": True},
-                       length=self.cfg.depth)
+        scan = nn.scan(_EncoderBlock, variable_axes={"params": 0}, split_rngs={"params": True}, length=self.cfg.depth)
         x, _ = scan(self.cfg.mlp_dim, self.cfg.num_heads, self.dtype, name="encoderblock")(x, None)
         return nn.LayerNorm(name="encoder_norm", dtype=self.dtype)(x)
 
@@ -118,11 +123,12 @@ class SigLIP(nn.Module):
         c = self.cfg
         if images_BHWC.shape[1:3] != (c.image_size, c.image_size):
             raise ValueError(f"SigLIP takes {c.image_size}x{c.image_size} images, got {images_BHWC.shape[1:3]}")
-        x = nn.Conv(c.width, (c.patch, c.patch), strides=(c.patch, c.patch), padding="VALID", name="embedding",
-                    dtype=self.dtype)(images_BHWC.astype(jnp.float32))
+        x = nn.Conv(
+            c.width, (c.patch, c.patch), strides=(c.patch, c.patch), padding="VALID", name="embedding", dtype=self.dtype
+        )(images_BHWC.astype(jnp.float32))
         b, h, w, d = x.shape
         x = x.reshape(b, h * w, d)
-        pos = self.param("pos_embedding", nn.initializers.normal(stddev=1 / d ** 0.5), (1, h * w, d), jnp.float32)
+        pos = self.param("pos_embedding", nn.initializers.normal(stddev=1 / d**0.5), (1, h * w, d), jnp.float32)
         x = x + pos
         x = _Encoder(c, self.dtype, name="Transformer")(x)
         extra = {"pre_logits_2d": x.reshape(b, h, w, d)}

@@ -34,9 +34,16 @@ def _is_punct(ch: str) -> bool:
 
 
 def _is_cjk(cp: int) -> bool:
-    return (0x4E00 <= cp <= 0x9FFF or 0x3400 <= cp <= 0x4DBF or 0x20000 <= cp <= 0x2A6DF
-            or 0x2A700 <= cp <= 0x2B73F or 0x2B740 <= cp <= 0x2B81F or 0x2B820 <= cp <= 0x2CEAF
-            or 0xF900 <= cp <= 0xFAFF or 0x2F800 <= cp <= 0x2FA1F)
+    return (
+        0x4E00 <= cp <= 0x9FFF
+        or 0x3400 <= cp <= 0x4DBF
+        or 0x20000 <= cp <= 0x2A6DF
+        or 0x2A700 <= cp <= 0x2B73F
+        or 0x2B740 <= cp <= 0x2B81F
+        or 0x2B820 <= cp <= 0x2CEAF
+        or 0xF900 <= cp <= 0xFAFF
+        or 0x2F800 <= cp <= 0x2FA1F
+    )
 
 
 def _is_control(ch: str) -> bool:
@@ -50,10 +57,21 @@ def _is_whitespace(ch: str) -> bool:
 
 
 class WordPieceTokenizer:
-    def __init__(self, vocab: dict[str, int], *, lowercase: bool = True, strip_accents: bool | None = None,
-                 clean_text: bool = True, handle_chinese_chars: bool = True, unk: str = "[UNK]",
-                 cls: str = "[CLS]", sep: str = "[SEP]", pad_id: int = 0, prefix: str = "##",
-                 max_chars: int = 100):
+    def __init__(
+        self,
+        vocab: dict[str, int],
+        *,
+        lowercase: bool = True,
+        strip_accents: bool | None = None,
+        clean_text: bool = True,
+        handle_chinese_chars: bool = True,
+        unk: str = "[UNK]",
+        cls: str = "[CLS]",
+        sep: str = "[SEP]",
+        pad_id: int = 0,
+        prefix: str = "##",
+        max_chars: int = 100,
+    ):
         self.vocab = vocab
         self.lowercase = lowercase
         self.strip_accents = lowercase if strip_accents is None else strip_accents
@@ -65,7 +83,7 @@ class WordPieceTokenizer:
         self.unk_id, self.cls_id, self.sep_id, self.pad_id = vocab[unk], vocab[cls], vocab[sep], pad_id
 
     @staticmethod
-    def from_dir(path) -> "WordPieceTokenizer":
+    def from_dir(path) -> WordPieceTokenizer:
         p = pathlib.Path(path)
         f = p / "tokenizer.json" if p.is_dir() else p
         try:
@@ -80,12 +98,17 @@ class WordPieceTokenizer:
         if norm and norm.get("type") != "BertNormalizer":
             raise TokenizerFileError(f"{f}: normalizer {norm.get('type')!r}, only BertNormalizer is supported")
         pad = (d.get("padding") or {}).get("pad_id", 0)
-        return WordPieceTokenizer(model["vocab"], lowercase=norm.get("lowercase", True),
-                                  strip_accents=norm.get("strip_accents"), clean_text=norm.get("clean_text", True),
-                                  handle_chinese_chars=norm.get("handle_chinese_chars", True),
-                                  unk=model.get("unk_token", "[UNK]"), pad_id=pad,
-                                  prefix=model.get("continuing_subword_prefix", "##"),
-                                  max_chars=model.get("max_input_chars_per_word", 100))
+        return WordPieceTokenizer(
+            model["vocab"],
+            lowercase=norm.get("lowercase", True),
+            strip_accents=norm.get("strip_accents"),
+            clean_text=norm.get("clean_text", True),
+            handle_chinese_chars=norm.get("handle_chinese_chars", True),
+            unk=model.get("unk_token", "[UNK]"),
+            pad_id=pad,
+            prefix=model.get("continuing_subword_prefix", "##"),
+            max_chars=model.get("max_input_chars_per_word", 100),
+        )
 
     # ------------------------------------------------------------------
     def normalize(self, text: str) -> str:
@@ -161,8 +184,10 @@ class WordPieceTokenizer:
         for i, t in enumerate(texts):
             ids = self.encode(t)
             if len(ids) > max_len:
-                raise PromptTooLongError(f"language instruction {i} is {len(ids)} word pieces with [CLS]/[SEP], "
-                                         f"the policy's context holds max_text_len={max_len}: {str(t)[:80]!r}")
-            out[i, :len(ids)] = ids
-            mask[i, :len(ids)] = True
+                raise PromptTooLongError(
+                    f"language instruction {i} is {len(ids)} word pieces with [CLS]/[SEP], "
+                    f"the policy's context holds max_text_len={max_len}: {str(t)[:80]!r}"
+                )
+            out[i, : len(ids)] = ids
+            mask[i, : len(ids)] = True
         return out, mask

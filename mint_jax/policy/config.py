@@ -60,11 +60,11 @@ class ContextConfig:
     text_tokens: bool = True
     state_dim: int = 8
     prompt_format: str = "plain"
-    text_encoder_path: str | None = None   # folder with model.safetensors + tokenizer.json ('bert'), or
-                                            # PaliGemma's tokenizer.model ('paligemma')
+    text_encoder_path: str | None = None  # folder with model.safetensors + tokenizer.json ('bert'), or
+    # PaliGemma's tokenizer.model ('paligemma')
     vision_encoder_path: str | None = None  # 'siglip': a π0.5 / PaliGemma openpi checkpoint (its PaliGemma/img);
-                                            # `patch` 14 and image_size 224 must match it
-    dinov2_path: str | None = None          # 'dinov2': a HF DINOv2 folder (config.json + model.safetensors)
+    # `patch` 14 and image_size 224 must match it
+    dinov2_path: str | None = None  # 'dinov2': a HF DINOv2 folder (config.json + model.safetensors)
 
     def __post_init__(self):
         if self.vision not in VISION:
@@ -79,8 +79,7 @@ class ContextConfig:
             raise ConfigError("ContextConfig.cameras is empty but vision is on")
         h, w = self.image_size
         if self.vision == "small" and (h % self.patch or w % self.patch or self.patch & (self.patch - 1)):
-            raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}, "
-                              "a power of two")
+            raise ConfigError(f"image_size {self.image_size} must be a multiple of patch {self.patch}, a power of two")
         if "siglip" in self.vision and not self.vision_encoder_path:
             raise ConfigError(f"vision '{self.vision}' needs vision_encoder_path (an openpi π0.5/PaliGemma checkpoint)")
         if "dinov2" in self.vision and not self.dinov2_path:
@@ -90,11 +89,11 @@ class ContextConfig:
         if self.text == "paligemma" and not self.text_encoder_path:
             raise ConfigError("text 'paligemma' needs text_encoder_path (PaliGemma's SentencePiece tokenizer.model)")
         if self.text == "bert" and not self.text_encoder_path:
-            raise ConfigError("text 'bert' needs text_encoder_path (a folder with config.json, model.safetensors, "
-                              "tokenizer.json)")
+            raise ConfigError(
+                "text 'bert' needs text_encoder_path (a folder with config.json, model.safetensors, tokenizer.json)"
+            )
         if self.max_text_len < 1 or self.state_dim < 0:
-            raise ConfigError(f"max_text_len {self.max_text_len} must be >= 1 and state_dim "
-                              f"{self.state_dim} >= 0")
+            raise ConfigError(f"max_text_len {self.max_text_len} must be >= 1 and state_dim {self.state_dim} >= 0")
 
     @property
     def tokens_per_camera(self) -> int:
@@ -160,17 +159,23 @@ class PolicyConfig:
         ctx = self.context
         if self.backbone == "paligemma":
             if ctx.vision != "paligemma" or ctx.text not in ("paligemma", "bytes"):
-                raise ConfigError(f"backbone 'paligemma' reads images through its own SigLIP and the prompt through "
-                                  f"Gemma: context vision must be 'paligemma' (got '{ctx.vision}') and text "
-                                  f"'paligemma' or 'bytes' (got '{ctx.text}')")
+                raise ConfigError(
+                    f"backbone 'paligemma' reads images through its own SigLIP and the prompt through "
+                    f"Gemma: context vision must be 'paligemma' (got '{ctx.vision}') and text "
+                    f"'paligemma' or 'bytes' (got '{ctx.text}')"
+                )
             if tuple(ctx.image_size) != (224, 224) or ctx.patch != 14:
-                raise ConfigError(f"PaliGemma's SigLIP takes 224x224 images in 14-pixel patches, got image_size "
-                                  f"{ctx.image_size} patch {ctx.patch}")
+                raise ConfigError(
+                    f"PaliGemma's SigLIP takes 224x224 images in 14-pixel patches, got image_size "
+                    f"{ctx.image_size} patch {ctx.patch}"
+                )
         elif ctx.vision == "paligemma" or ctx.text == "paligemma":
             raise ConfigError("context vision/text 'paligemma' belong to backbone 'paligemma' (MINT-4B)")
         elif self.freeze != "none":
-            raise ConfigError("freeze 'vision' / 'backbone' applies to backbone 'paligemma' (MINT-30M's "
-                              "pretrained encoders are always frozen)")
+            raise ConfigError(
+                "freeze 'vision' / 'backbone' applies to backbone 'paligemma' (MINT-30M's "
+                "pretrained encoders are always frozen)"
+            )
         if self.conditioning not in CONDITIONINGS:
             raise ConfigError(f"PolicyConfig.conditioning='{self.conditioning}' is not one of {CONDITIONINGS}")
         if self.start_token not in START_TOKENS:
@@ -195,14 +200,14 @@ class PolicyConfig:
     def num_action_tokens(self) -> int:
         return sum(self.scales)
 
-    def replace(self, **kw) -> "PolicyConfig":
+    def replace(self, **kw) -> PolicyConfig:
         return dataclasses.replace(self, **kw)
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
     @staticmethod
-    def from_dict(d: dict[str, Any]) -> "PolicyConfig":
+    def from_dict(d: dict[str, Any]) -> PolicyConfig:
         d = dict(d)
         ctx = dict(d.pop("context", {}))
         for k in ("cameras", "image_size"):

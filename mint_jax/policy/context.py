@@ -65,14 +65,14 @@ class ContextEncoder(nn.Module):
             return SmallConvEncoder(cfg.patch, cfg.vision_width, self.dtype, name="vision")(imgs_BHWC)
         feats = []
         if "siglip" in cfg.vision:
-
             scfg = siglip_config(cfg.vision_encoder_path)
             if tuple(cfg.image_size) != (scfg.image_size, scfg.image_size) or cfg.patch != scfg.patch:
-                raise ValueError(f"ContextConfig image_size {cfg.image_size} / patch {cfg.patch} must be the SigLIP's "
-                                 f"({scfg.image_size}, patch {scfg.patch}) of {cfg.vision_encoder_path}")
+                raise ValueError(
+                    f"ContextConfig image_size {cfg.image_size} / patch {cfg.patch} must be the SigLIP's "
+                    f"({scfg.image_size}, patch {scfg.patch}) of {cfg.vision_encoder_path}"
+                )
             feats.append(SigLIP(scfg, self.dtype, name="vision_encoder")(to_unit_range(imgs_BHWC))[0])
         if "dinov2" in cfg.vision:
-
             dcfg = Dinov2Config.from_dir(cfg.dinov2_path)
             if cfg.patch != dcfg.patch_size:
                 raise ValueError(f"ContextConfig patch {cfg.patch} must be DINOv2's patch {dcfg.patch_size}")
@@ -98,7 +98,7 @@ class ContextEncoder(nn.Module):
             feats = nn.LayerNorm(epsilon=1e-6, name="vision_norm")(feats)
             feats = _mlp(feats, d, d, "vision_proj", self.dtype).astype(jnp.float32)
             for i, c in enumerate(cfg.cameras):
-                t = feats[i * b:(i + 1) * b] + pos_emb + cam_emb[i] + modality[0]
+                t = feats[i * b : (i + 1) * b] + pos_emb + cam_emb[i] + modality[0]
                 toks.append(t)
                 valid.append(jnp.broadcast_to(obs["image_masks"][c][:, None], t.shape[:2]))
 
@@ -117,14 +117,14 @@ class ContextEncoder(nn.Module):
             if cfg.text == "bytes":
                 emb = nn.Embed(BYTE_VOCAB, d, embedding_init=init, name="text_embedding")(ids)
             else:
-
                 if not cfg.text_encoder_path:
                     raise ValueError("ContextConfig.text='bert' needs text_encoder_path (HF BERT folder)")
                 hid = FrozenBert(cfg.text_encoder_path, name="text_encoder")(ids, mask)
                 emb = nn.Dense(d, kernel_init=init, name="text_proj")(
-                    nn.LayerNorm(epsilon=1e-6, name="text_norm")(jax.lax.stop_gradient(hid)))
+                    nn.LayerNorm(epsilon=1e-6, name="text_norm")(jax.lax.stop_gradient(hid))
+                )
             tpos = self.param("text_position_embedding", init, (cfg.max_text_len, d), jnp.float32)
-            emb = emb.astype(jnp.float32) + tpos[:ids.shape[1]] + modality[2]
+            emb = emb.astype(jnp.float32) + tpos[: ids.shape[1]] + modality[2]
             if cfg.text_tokens:
                 toks.append(emb)
                 valid.append(mask)

@@ -52,8 +52,9 @@ class SamplingConfig:
         if self.method not in smp.METHODS:
             raise ConfigError(f"sampling method must be one of {smp.METHODS}, got {self.method!r}")
         if self.best_of < 1 or self.top_k < 1 or not self.temperature > 0:
-            raise ConfigError(f"best_of {self.best_of} and top_k {self.top_k} must be >= 1, temperature "
-                              f"{self.temperature} > 0")
+            raise ConfigError(
+                f"best_of {self.best_of} and top_k {self.top_k} must be >= 1, temperature {self.temperature} > 0"
+            )
 
 
 GREEDY = SamplingConfig(method="greedy")
@@ -67,8 +68,9 @@ def _check_forced(forced, scales, batch):
         raise ConfigError(f"forced tokens for {len(forced)} scales; the policy has {len(scales)}")
     for k, f in enumerate(forced):
         if tuple(f.shape) != (batch, scales[k]):
-            raise ConfigError(f"forced tokens of scale {k + 1} have shape {tuple(f.shape)}, expected "
-                              f"({batch}, {scales[k]})")
+            raise ConfigError(
+                f"forced tokens of scale {k + 1} have shape {tuple(f.shape)}, expected ({batch}, {scales[k]})"
+            )
     return [jnp.asarray(f, jnp.int32) for f in forced]
 
 
@@ -87,8 +89,14 @@ def decode_scales(policy: nn.Module, sdat: SDAT, params, ctx, rng, sampling: Sam
     for k in range(cfg.num_scales):
         x = policy.apply(pp, k, x, method=m.embed_scale)
         logits, h, cache = policy.apply(pp, k, x, valid_BC, cond_BD, cache, method=m.decode_scale)
-        idx = smp.sample_tokens(logits, keys[k], method=sampling.method, temperature=sampling.temperature,
-                                top_k=sampling.top_k, top_p=sampling.top_p)
+        idx = smp.sample_tokens(
+            logits,
+            keys[k],
+            method=sampling.method,
+            temperature=sampling.temperature,
+            top_k=sampling.top_k,
+            top_p=sampling.top_p,
+        )
         if k < len(forced):
             idx = jnp.where(forced[k] >= 0, forced[k], idx)
         if k == 0:
@@ -107,10 +115,16 @@ def decode_scales(policy: nn.Module, sdat: SDAT, params, ctx, rng, sampling: Sam
         intent = hid1.mean(axis=1)
     b = valid_BC.shape[0]
     next_inputs = jnp.concatenate(z_list, axis=1) if z_list else jnp.zeros((b, 0, sdat.cfg.code_dim))
-    return {"idx": idx_list, "logits": logits_list, "confidence": smp.confidence(logits_list),
-            "next_inputs": next_inputs,
-            "intent": intent.astype(jnp.float32), "fhat": fhat, "raw": raw,
-            "actions": raw_to_actions(sdat.cfg, raw)}
+    return {
+        "idx": idx_list,
+        "logits": logits_list,
+        "confidence": smp.confidence(logits_list),
+        "next_inputs": next_inputs,
+        "intent": intent.astype(jnp.float32),
+        "fhat": fhat,
+        "raw": raw,
+        "actions": raw_to_actions(sdat.cfg, raw),
+    }
 
 
 def prefill_context(policy: nn.Module, params, obs):
@@ -121,8 +135,9 @@ def prefill_context(policy: nn.Module, params, obs):
     return valid_BC, cond_BD, cache
 
 
-def generate(policy: nn.Module, sdat: SDAT, params, obs, rng, *, sampling: SamplingConfig = SamplingConfig(),
-             forced=None):
+def generate(
+    policy: nn.Module, sdat: SDAT, params, obs, rng, *, sampling: SamplingConfig = SamplingConfig(), forced=None
+):
     """Observation -> dict(idx [K x (B, n_k)], logits [K x (B, n_k, V)], confidence (B,), intent (B, D|Z),
     next_inputs (B, n_2+..+n_K, Z) (the autoregressive inputs of scales 2..K), fhat (B, L', Z),
     raw (B, H, O), actions (B, H, A)). `params = {'policy': ..., 'tokenizer': ...}`.
@@ -147,5 +162,6 @@ def generate(policy: nn.Module, sdat: SDAT, params, obs, rng, *, sampling: Sampl
 @functools.lru_cache(maxsize=16)
 def generate_fn(policy: nn.Module, sdat: SDAT, sampling: SamplingConfig = SamplingConfig()):
     """Jitted `(params, obs, rng, forced) -> generate(...)` for one (policy, tokenizer, sampling)."""
-    return jax.jit(lambda params, obs, rng, forced=None: generate(policy, sdat, params, obs, rng,
-                                                                  sampling=sampling, forced=forced))
+    return jax.jit(
+        lambda params, obs, rng, forced=None: generate(policy, sdat, params, obs, rng, sampling=sampling, forced=forced)
+    )

@@ -47,13 +47,13 @@ _EPS = 1e-8
 class EnsembleConfig:
     """How overlapping chunks are blended (defaults = MINT-Light's intent ensemble)."""
 
-    mode: str = "intent"             # 'intent' | 'temporal' (ACT) | 'none'
-    temperature: float = 0.5         # T of the intent softmax
-    similarity_offset: float = 1.0   # o in exp((s - o) / T): 1 = Light's form, 0 = 4B's
+    mode: str = "intent"  # 'intent' | 'temporal' (ACT) | 'none'
+    temperature: float = 0.5  # T of the intent softmax
+    similarity_offset: float = 1.0  # o in exp((s - o) / T): 1 = Light's form, 0 = 4B's
     use_confidence: bool = True
-    conf_min: float = 0.05           # confidence clip [conf_min, 1]
-    age_decay: float = 0.03          # lambda of exp(-lambda (now - start))
-    temporal_m: float = 0.01         # ACT's m of exp(-m i)
+    conf_min: float = 0.05  # confidence clip [conf_min, 1]
+    age_decay: float = 0.03  # lambda of exp(-lambda (now - start))
+    temporal_m: float = 0.01  # ACT's m of exp(-m i)
     rebinarize_gripper: bool = True
     gripper_dims: tuple[int, ...] = (6,)
     gripper_threshold: float = 0.5
@@ -67,32 +67,46 @@ class EnsembleConfig:
         if not 0 < self.conf_min <= 1:
             raise ConfigError(f"conf_min must be in (0, 1], got {self.conf_min}")
         if self.age_decay < 0 or self.temporal_m < 0:
-            raise ConfigError(f"age_decay and temporal_m must be >= 0, got {self.age_decay}, "
-                              f"{self.temporal_m}")
+            raise ConfigError(f"age_decay and temporal_m must be >= 0, got {self.age_decay}, {self.temporal_m}")
         if len(self.gripper_values) != 2:
             raise ConfigError(f"gripper_values must be (class 0, class 1), got {self.gripper_values}")
         if any(d < 0 for d in self.gripper_dims) or len(set(self.gripper_dims)) != len(self.gripper_dims):
             raise ConfigError(f"gripper_dims must be distinct non-negative dims, got {self.gripper_dims}")
 
     @staticmethod
-    def light(**overrides) -> "EnsembleConfig":
+    def light(**overrides) -> EnsembleConfig:
         """MINT-Light (REF): T=0.5, confidence clipped to [0.05, 1], age decay 0.03."""
-        return EnsembleConfig(**{**dict(mode="intent", temperature=0.5, similarity_offset=1.0,
-                                        use_confidence=True, conf_min=0.05, age_decay=0.03), **overrides})
+        return EnsembleConfig(
+            **{
+                **dict(
+                    mode="intent",
+                    temperature=0.5,
+                    similarity_offset=1.0,
+                    use_confidence=True,
+                    conf_min=0.05,
+                    age_decay=0.03,
+                ),
+                **overrides,
+            }
+        )
 
     @staticmethod
-    def mint4b(**overrides) -> "EnsembleConfig":
+    def mint4b(**overrides) -> EnsembleConfig:
         """MINT-4B (REF): w = exp(cos / 0.1), no confidence, no age term."""
-        return EnsembleConfig(**{**dict(mode="intent", temperature=0.1, similarity_offset=0.0,
-                                        use_confidence=False, age_decay=0.0), **overrides})
+        return EnsembleConfig(
+            **{
+                **dict(mode="intent", temperature=0.1, similarity_offset=0.0, use_confidence=False, age_decay=0.0),
+                **overrides,
+            }
+        )
 
     @staticmethod
-    def temporal(m: float = 0.01, **overrides) -> "EnsembleConfig":
+    def temporal(m: float = 0.01, **overrides) -> EnsembleConfig:
         """ACT temporal ensembling (ablation)."""
         return EnsembleConfig(**{**dict(mode="temporal", temporal_m=m), **overrides})
 
     @staticmethod
-    def none(**overrides) -> "EnsembleConfig":
+    def none(**overrides) -> EnsembleConfig:
         """No ensembling: execute the newest chunk (ablation)."""
         return EnsembleConfig(**{**dict(mode="none"), **overrides})
 
@@ -108,22 +122,24 @@ def mint4b(**overrides) -> EnsembleConfig:
 class EnsembleState(NamedTuple):
     """Ring buffer of N chunk slots (all leaves may carry a leading env axis under vmap)."""
 
-    chunks: jax.Array        # (N, H, D) float32
-    intents: jax.Array       # (N, C) float32, unit norm (zeros in empty slots)
-    confidences: jax.Array   # (N,) float32
-    starts: jax.Array        # (N,) int32 start step of each chunk
-    valid: jax.Array         # (N,) bool
-    seq: jax.Array           # (N,) int32 insertion number (-1 = never written)
-    step: jax.Array          # () int32 now: start step of the newest chunk
-    count: jax.Array         # () int32 chunks added so far
+    chunks: jax.Array  # (N, H, D) float32
+    intents: jax.Array  # (N, C) float32, unit norm (zeros in empty slots)
+    confidences: jax.Array  # (N,) float32
+    starts: jax.Array  # (N,) int32 start step of each chunk
+    valid: jax.Array  # (N,) bool
+    seq: jax.Array  # (N,) int32 insertion number (-1 = never written)
+    step: jax.Array  # () int32 now: start step of the newest chunk
+    count: jax.Array  # () int32 chunks added so far
 
 
 def init(capacity: int, horizon: int, action_dim: int, intent_dim: int) -> EnsembleState:
     """An empty buffer. Capacity should be >= ceil(horizon / steps between chunks); when every slot
     holds a live chunk, `add` overwrites the oldest one."""
     if min(capacity, horizon, action_dim, intent_dim) < 1:
-        raise ConfigError(f"capacity, horizon, action_dim and intent_dim must be >= 1, got "
-                          f"{capacity}, {horizon}, {action_dim}, {intent_dim}")
+        raise ConfigError(
+            f"capacity, horizon, action_dim and intent_dim must be >= 1, got "
+            f"{capacity}, {horizon}, {action_dim}, {intent_dim}"
+        )
     n = capacity
     return EnsembleState(
         chunks=jnp.zeros((n, horizon, action_dim), jnp.float32),
@@ -194,7 +210,7 @@ def weights_at(state: EnsembleState, t, cfg: EnsembleConfig):
         return w_N / (w_N.sum() + _EPS)
     if cfg.mode == "temporal":
         older_NN = covers_N[None, :] & (state.seq[None, :] < state.seq[:, None])
-        rank_N = older_NN.sum(-1).astype(jnp.float32)       # 0 = oldest covering chunk
+        rank_N = older_NN.sum(-1).astype(jnp.float32)  # 0 = oldest covering chunk
         w_N = jnp.where(covers_N, jnp.exp(-cfg.temporal_m * rank_N), 0.0)
     else:
         w_N = jnp.where(covers_N & (jnp.arange(n) == newest), 1.0, 0.0)
@@ -243,8 +259,16 @@ class Ensembler:
     all envs share the step counter.
     """
 
-    def __init__(self, cfg: EnsembleConfig, *, capacity: int, horizon: int, action_dim: int,
-                 intent_dim: int, num_envs: int | None = None):
+    def __init__(
+        self,
+        cfg: EnsembleConfig,
+        *,
+        capacity: int,
+        horizon: int,
+        action_dim: int,
+        intent_dim: int,
+        num_envs: int | None = None,
+    ):
         self.cfg, self.num_envs = cfg, num_envs
         self._dims = (capacity, horizon, action_dim, intent_dim)
         batched = num_envs is not None
@@ -267,8 +291,7 @@ class Ensembler:
         """Add a chunk starting at the current step (confidence None -> 1)."""
         if confidence is None:
             confidence = 1.0 if self.num_envs is None else jnp.ones((self.num_envs,), jnp.float32)
-        self.state = self._add(self.state, chunk, intent, jnp.asarray(confidence, jnp.float32),
-                               jnp.int32(self.now))
+        self.state = self._add(self.state, chunk, intent, jnp.asarray(confidence, jnp.float32), jnp.int32(self.now))
 
     def act(self, n_steps: int):
         """Blended actions for the next `n_steps` steps ((n, D), or (E, n, D)); advances the step."""

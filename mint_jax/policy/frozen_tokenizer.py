@@ -1,7 +1,7 @@
 """The frozen SDAT tokenizer a policy is trained and served with: its token layout must be the policy's.
 
-    params, scfg, assets = load_frozen_tokenizer("runs/sdat_libero", pcfg, horizon=16)
-    check_tokenizer(pcfg, scfg)        # ConfigError naming every field that differs
+params, scfg, assets = load_frozen_tokenizer("runs/sdat_libero", pcfg, horizon=16)
+check_tokenizer(pcfg, scfg)        # ConfigError naming every field that differs
 """
 
 from __future__ import annotations
@@ -14,9 +14,11 @@ from mint_jax.tokenizer.checkpoint import load_tokenizer
 def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where: str = "tokenizer"):
     """The policy's token layout must be the tokenizer's: name every field that differs."""
     diffs = []
-    for name, a, b in (("scales", tuple(pcfg.scales), tuple(scfg.scales)),
-                       ("codebook_size", pcfg.codebook_size, scfg.codebook_size),
-                       ("code_dim", pcfg.code_dim, scfg.code_dim)):
+    for name, a, b in (
+        ("scales", tuple(pcfg.scales), tuple(scfg.scales)),
+        ("codebook_size", pcfg.codebook_size, scfg.codebook_size),
+        ("code_dim", pcfg.code_dim, scfg.code_dim),
+    ):
         if a != b:
             diffs.append(f"{name}: policy {a} vs tokenizer {b}")
     if horizon is not None and horizon != scfg.horizon:
@@ -29,8 +31,10 @@ def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where:
 
 def load_frozen_tokenizer(path, pcfg: PolicyConfig, horizon: int):
     if not path:
-        raise ConfigError("policy training needs a tokenizer: pass --tokenizer CKPT_DIR (a `mint train "
-                          "tokenizer` workdir or a `mint convert sdat-torch` checkpoint)")
+        raise ConfigError(
+            "policy training needs a tokenizer: pass --tokenizer CKPT_DIR (a `mint train "
+            "tokenizer` workdir or a `mint convert sdat-torch` checkpoint)"
+        )
     params, scfg, assets = load_tokenizer(path)
     check_tokenizer(pcfg, scfg, horizon, where=f"tokenizer {path}")
     return params, scfg, assets

@@ -43,14 +43,15 @@ def chunk_episode(actions_TA, horizon: int, zero_A, gripper_dims=(6,)) -> np.nda
 
 @dataclasses.dataclass
 class IntentInjector:
-    tokens: list            # [num_scales x (T, n_k)] the demo's leading-scale tokens per start step
+    tokens: list  # [num_scales x (T, n_k)] the demo's leading-scale tokens per start step
     strategy: str = "time"
     keys: np.ndarray | None = None  # (T, E) retrieval keys for 'state' / 'embedding'
     policy: object = None
 
     @staticmethod
-    def from_demo(policy, demo_actions, *, strategy: str = "time", num_scales: int = 1,
-                  demo_states=None, demo_observations=None) -> "IntentInjector":
+    def from_demo(
+        policy, demo_actions, *, strategy: str = "time", num_scales: int = 1, demo_states=None, demo_observations=None
+    ) -> IntentInjector:
         """`policy`: a `mint_jax.policy.api.Policy`. Actions / states in dataset units, (T, 7) / (T, S);
         `demo_observations`: a list of T raw observation dicts (for 'embedding')."""
         if strategy not in STRATEGIES:
@@ -95,17 +96,19 @@ class IntentInjector:
     def forced(self, step: int, raw_obs=None) -> list:
         """`forced` for `Policy.infer` / `sample`: [(1, n_k)] for the injected scales."""
         i = self.index(step, raw_obs)
-        return [tok[i:i + 1] for tok in self.tokens]
+        return [tok[i : i + 1] for tok in self.tokens]
 
 
 def context_embedding(policy, raw_obs) -> np.ndarray:
     """(1, D): the mean of the valid context tokens of one observation (policy's own encoder)."""
     fn = policy.__dict__.get("_ctx_embed")
     if fn is None:
+
         def embed(params, obs):
             ctx, valid, _ = policy.model.apply({"params": params}, obs, method=type(policy.model).encode_context)
             m = valid.astype(jnp.float32)[..., None]
             return jnp.sum(ctx * m, 1) / jnp.maximum(jnp.sum(m, 1), 1.0)
+
         fn = policy.__dict__["_ctx_embed"] = jax.jit(embed)
     obs = policy.observation(raw_obs)
     return np.asarray(fn(policy.params["policy"], jax.tree.map(jnp.asarray, obs)))

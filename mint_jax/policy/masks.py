@@ -23,7 +23,7 @@ A cached decode step of scale k runs only the n_k query tokens of that scale aga
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax.numpy as jnp
 import numpy as np

@@ -106,7 +106,7 @@ class Mint4BPolicy(nn.Module):
             z = self.code_inputs(next_inputs_BLZ)
             off = 0
             for k in range(1, cfg.num_scales):
-                parts.append(self.embed_scale(k, z[:, off:off + cfg.scales[k]]))
+                parts.append(self.embed_scale(k, z[:, off : off + cfg.scales[k]]))
                 off += cfg.scales[k]
         suffix = jnp.concatenate([p.astype(x_BCD.dtype) for p in parts], axis=1)
         mask = masks.attention_mask(valid_BC, cfg.scales)

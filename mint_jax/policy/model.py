@@ -50,7 +50,6 @@ def build_policy(cfg: PolicyConfig) -> nn.Module:
     Both expose the methods `decode.py` and training use (encode_context, start_inputs, embed_scale,
     code_inputs, head, prefill, decode_scale, __call__)."""
     if cfg.backbone == "paligemma":
-
         return Mint4BPolicy(cfg)
     return MintPolicy(cfg)
 
@@ -63,11 +62,13 @@ class MintPolicy(nn.Module):
         dtype = compute_dtype(cfg)
         init = trunc_init(d)
         self.context = ContextEncoder(cfg.context, d, dtype)
-        self.transformer = Transformer(d, cfg.depth, cfg.num_heads, cfg.head_dim, cfg.mlp_dim,
-                                       cfg.conditioning, cfg.dropout, dtype)
+        self.transformer = Transformer(
+            d, cfg.depth, cfg.num_heads, cfg.head_dim, cfg.mlp_dim, cfg.conditioning, cfg.dropout, dtype
+        )
         self.level_embedding = self.param("level_embedding", init, (cfg.num_scales + 1, d), jnp.float32)
-        self.action_position_embedding = self.param("action_position_embedding", init,
-                                                    (cfg.num_action_tokens, d), jnp.float32)
+        self.action_position_embedding = self.param(
+            "action_position_embedding", init, (cfg.num_action_tokens, d), jnp.float32
+        )
         if cfg.start_token == "learned":
             self.start_embedding = self.param("start_embedding", nn.initializers.zeros, (d,), jnp.float32)
         else:
@@ -101,7 +102,7 @@ class MintPolicy(nn.Module):
         """Add level k+1 and the positions of scale k (0-based) to its inputs."""
         off = sum(self.cfg.scales[:k])
         n = self.cfg.scales[k]
-        return x_BnD + self.level_embedding[k + 1] + self.action_position_embedding[off:off + n]
+        return x_BnD + self.level_embedding[k + 1] + self.action_position_embedding[off : off + n]
 
     def head(self, h_BLD):
         h = self.head_norm(h_BLD)
@@ -118,7 +119,7 @@ class MintPolicy(nn.Module):
         off = 0
         for k in range(1, cfg.num_scales):
             n = cfg.scales[k]
-            parts.append(self.embed_scale(k, x_BLD[:, off:off + n]))
+            parts.append(self.embed_scale(k, x_BLD[:, off : off + n]))
             off += n
         c = ctx_BCD.shape[1]
         seq = jnp.concatenate([ctx_BCD] + parts, axis=1)

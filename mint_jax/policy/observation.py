@@ -58,12 +58,13 @@ def tokenize_prompts(ctx: ContextConfig, prompts, states=None) -> tuple[np.ndarr
         tok = _sentencepiece(ctx.text_encoder_path, ctx.max_text_len)
         return tok.tokenize_batch(list(prompts), None if ctx.prompt_format == "plain" else np.asarray(states))
     if ctx.text == "bytes":
-
         return encode_texts(format_prompts(ctx, prompts, states), ctx.max_text_len)
     if ctx.text == "bert":
         if not ctx.text_encoder_path:
-            raise ObservationError("text encoder 'bert' needs ContextConfig.text_encoder_path (a folder "
-                                   "with tokenizer.json and model.safetensors)")
+            raise ObservationError(
+                "text encoder 'bert' needs ContextConfig.text_encoder_path (a folder "
+                "with tokenizer.json and model.safetensors)"
+            )
         return _wordpiece(ctx.text_encoder_path).encode_batch(list(prompts), ctx.max_text_len)
     raise ObservationError(f"text encoder '{ctx.text}' takes no prompt")
 
@@ -76,12 +77,16 @@ def _check_images(ctx: ContextConfig, images, masks, batch: int | None):
     h, w = ctx.image_size
     for cam in ctx.cameras:
         if cam not in images:
-            raise ObservationError(f"observation has no image for camera '{cam}' (images has "
-                                   f"{sorted(images)}; the policy reads {list(ctx.cameras)})")
+            raise ObservationError(
+                f"observation has no image for camera '{cam}' (images has "
+                f"{sorted(images)}; the policy reads {list(ctx.cameras)})"
+            )
         img = np.asarray(images[cam])
         if img.ndim != 4 or img.shape[1:] != (h, w, 3):
-            raise ObservationError(f"images['{cam}'] has shape {img.shape}, expected (B, {h}, {w}, 3) uint8 "
-                                   f"(the policy's image_size {ctx.image_size})")
+            raise ObservationError(
+                f"images['{cam}'] has shape {img.shape}, expected (B, {h}, {w}, 3) uint8 "
+                f"(the policy's image_size {ctx.image_size})"
+            )
         if batch is not None and img.shape[0] != batch:
             raise ObservationError(f"images['{cam}'] has batch {img.shape[0]}, other inputs {batch}")
         batch = img.shape[0]
@@ -129,8 +134,9 @@ def make_observation(cfg: PolicyConfig, *, images=None, image_masks=None, state=
         obs["state"] = s
     if ctx.text != "none":
         if prompt is None:
-            raise ObservationError("observation has no prompt (the policy is language-conditioned; "
-                                   "MINT-Zero presets take none)")
+            raise ObservationError(
+                "observation has no prompt (the policy is language-conditioned; MINT-Zero presets take none)"
+            )
         if batch is not None and len(prompt) != batch:
             raise ObservationError(f"{len(prompt)} prompts for a batch of {batch}")
         obs["text_ids"], obs["text_mask"] = tokenize_prompts(ctx, prompt, s)
@@ -142,8 +148,9 @@ def make_observation(cfg: PolicyConfig, *, images=None, image_masks=None, state=
 def observation_from_batch(cfg: PolicyConfig, batch: dict) -> dict:
     """A `mint_jax.data.Loader` batch -> the policy's observation (language from `language`)."""
     lang = batch.get("language") if cfg.context.text != "none" else None
-    return make_observation(cfg, images=batch.get("images"), image_masks=batch.get("image_masks"),
-                            state=batch.get("state"), prompt=lang)
+    return make_observation(
+        cfg, images=batch.get("images"), image_masks=batch.get("image_masks"), state=batch.get("state"), prompt=lang
+    )
 
 
 def dummy_observation(pcfg: PolicyConfig, batch: int = 1) -> dict:

@@ -26,7 +26,7 @@ candidates from one sampling function over N split RNG keys and keeps the best.
 from __future__ import annotations
 
 import functools
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -49,9 +49,9 @@ def top_k_filter(logits_LV, k: int):
 def top_p_filter(logits_LV, p):
     """-inf every token outside the nucleus of mass p; p <= 0 keeps all tokens. `p` may be traced."""
     probs = jax.nn.softmax(logits_LV, axis=-1)
-    order = jnp.argsort(-probs, axis=-1)                       # descending probability
+    order = jnp.argsort(-probs, axis=-1)  # descending probability
     sorted_p = jnp.take_along_axis(probs, order, axis=-1)
-    higher_mass = jnp.cumsum(sorted_p, axis=-1) - sorted_p     # mass of strictly earlier tokens
+    higher_mass = jnp.cumsum(sorted_p, axis=-1) - sorted_p  # mass of strictly earlier tokens
     keep_sorted = higher_mass < p
     keep_sorted = keep_sorted.at[..., 0].set(True)
     inverse = jnp.argsort(order, axis=-1)
@@ -61,8 +61,7 @@ def top_p_filter(logits_LV, p):
 
 
 @functools.partial(jax.jit, static_argnames=("method", "top_k"))
-def sample_tokens(logits, rng=None, *, method: str = "greedy", temperature=1.0, top_k: int = 3,
-                  top_p=0.9):
+def sample_tokens(logits, rng=None, *, method: str = "greedy", temperature=1.0, top_k: int = 3, top_p=0.9):
     """(..., V) logits -> (...) int32 token ids. `method` and `top_k` are static; `temperature`
     (> 0) and `top_p` may be traced. `rng` (a JAX key) is unused, and may be None, for greedy and
     for top-k with k = 1."""
@@ -127,8 +126,9 @@ def best_of_n(candidates, confidences_N):
     def pick(leaf):
         leaf = jnp.asarray(leaf)
         if leaf.shape[: conf.ndim] != conf.shape:
-            raise ConfigError(f"candidate leaf of shape {leaf.shape} does not start with the "
-                              f"confidence shape {conf.shape}")
+            raise ConfigError(
+                f"candidate leaf of shape {leaf.shape} does not start with the confidence shape {conf.shape}"
+            )
         ix = idx.reshape((1,) + idx.shape + (1,) * (leaf.ndim - conf.ndim))
         return jnp.take_along_axis(leaf, ix, axis=0)[0]
 

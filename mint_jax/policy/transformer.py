@@ -50,8 +50,9 @@ MODES = ("full", "prefill", "decode")
 
 def _attend(q_BTNH, k_BNSH, v_BNSH, mask_BTS, scale, dtype):
     """-> (probs-weighted values (B, T, N, H), nothing cached). Logits and softmax in float32."""
-    logits_BNTS = jnp.einsum("BTNH,BNSH->BNTS", q_BTNH, k_BNSH.astype(dtype),
-                             preferred_element_type=jnp.float32) * scale
+    logits_BNTS = (
+        jnp.einsum("BTNH,BNSH->BNTS", q_BTNH, k_BNSH.astype(dtype), preferred_element_type=jnp.float32) * scale
+    )
     logits_BNTS = jnp.where(mask_BTS[:, None], logits_BNTS, NEG_INF)
     probs_BNTS = jax.nn.softmax(logits_BNTS, axis=-1).astype(dtype)
     return jnp.einsum("BNTS,BNSH->BTNH", probs_BNTS, v_BNSH.astype(dtype))
@@ -75,8 +76,9 @@ class Attention(nn.Module):
         q_BTNH, k_BNTH, v_BNTH = (
             jnp.einsum("BTD,DNH->BTNH", x, w_qkv[0].astype(self.dtype)),
             jnp.einsum("BTD,DNH->BNTH", x, w_qkv[1].astype(self.dtype)),
-            jnp.einsum("BTD,DNH->BNTH", x, w_qkv[2].astype(self.dtype)))
-        scale = h ** -0.5
+            jnp.einsum("BTD,DNH->BNTH", x, w_qkv[2].astype(self.dtype)),
+        )
+        scale = h**-0.5
         if mode != "decode":
             out_BTNH = _attend(q_BTNH, k_BNTH, v_BNTH, mask_BTS, scale, self.dtype)
             new_cache = None
@@ -87,16 +89,23 @@ class Attention(nn.Module):
             t = x_BTD.shape[1]
             act_k = jax.lax.dynamic_update_slice_in_dim(cache["act_k"], k_BNTH.astype(cache["act_k"].dtype), pos, 2)
             act_v = jax.lax.dynamic_update_slice_in_dim(cache["act_v"], v_BNTH.astype(cache["act_v"].dtype), pos, 2)
-            seen_k, seen_v = act_k[:, :, :pos + t], act_v[:, :, :pos + t]
+            seen_k, seen_v = act_k[:, :, : pos + t], act_v[:, :, : pos + t]
             c = cache["ctx_k"].shape[2]
-            logits_ctx = jnp.einsum("BTNH,BNCH->BNTC", q_BTNH, cache["ctx_k"].astype(self.dtype),
-                                    preferred_element_type=jnp.float32) * scale
+            logits_ctx = (
+                jnp.einsum(
+                    "BTNH,BNCH->BNTC", q_BTNH, cache["ctx_k"].astype(self.dtype), preferred_element_type=jnp.float32
+                )
+                * scale
+            )
             logits_ctx = jnp.where(mask_BTS[:, None], logits_ctx, NEG_INF)
-            logits_act = jnp.einsum("BTNH,BNAH->BNTA", q_BTNH, seen_k.astype(self.dtype),
-                                    preferred_element_type=jnp.float32) * scale
+            logits_act = (
+                jnp.einsum("BTNH,BNAH->BNTA", q_BTNH, seen_k.astype(self.dtype), preferred_element_type=jnp.float32)
+                * scale
+            )
             probs = jax.nn.softmax(jnp.concatenate([logits_ctx, logits_act], axis=-1), axis=-1).astype(self.dtype)
-            out_BTNH = (jnp.einsum("BNTC,BNCH->BTNH", probs[..., :c], cache["ctx_v"].astype(self.dtype))
-                        + jnp.einsum("BNTA,BNAH->BTNH", probs[..., c:], seen_v.astype(self.dtype)))
+            out_BTNH = jnp.einsum("BNTC,BNCH->BTNH", probs[..., :c], cache["ctx_v"].astype(self.dtype)) + jnp.einsum(
+                "BNTA,BNAH->BTNH", probs[..., c:], seen_v.astype(self.dtype)
+            )
             new_cache = {"act_k": act_k, "act_v": act_v}
         return jnp.einsum("BTNH,NHD->BTD", out_BTNH, w_out.astype(self.dtype)), new_cache
 
@@ -134,12 +143,15 @@ class Block(nn.Module):
     def __call__(self, x_BTD, cond_BD, mask_BTS, cache, pos, mode: str = "full", train: bool = False):
         d = self.width
         affine = self.conditioning != "adaln"
-        ln1 = nn.LayerNorm(epsilon=1e-6, use_bias=affine, use_scale=affine, dtype=jnp.float32, name="pre_attention_norm")
+        ln1 = nn.LayerNorm(
+            epsilon=1e-6, use_bias=affine, use_scale=affine, dtype=jnp.float32, name="pre_attention_norm"
+        )
         ln2 = nn.LayerNorm(epsilon=1e-6, use_bias=affine, use_scale=affine, dtype=jnp.float32, name="pre_ffw_norm")
         n_mod = {"film": 4, "adaln": 6, "none": 0}[self.conditioning]
         if n_mod:
             mod = nn.Dense(n_mod * d, kernel_init=nn.initializers.zeros, name="modulation")(
-                nn.silu(cond_BD.astype(jnp.float32)))
+                nn.silu(cond_BD.astype(jnp.float32))
+            )
             mod = jnp.split(mod[:, None, :], n_mod, axis=-1)  # each (B, 1, D)
         if self.conditioning == "adaln":
             shift1, scale1, gate1, shift2, scale2, gate2 = mod
@@ -150,7 +162,9 @@ class Block(nn.Module):
             gate1 = gate2 = 1.0
 
         h = ln1(x_BTD.astype(jnp.float32)) * (1.0 + scale1) + shift1
-        a, new_cache = Attention(self.num_heads, self.head_dim, d, self.dtype, name="attn")(h, mask_BTS, cache, pos, mode)
+        a, new_cache = Attention(self.num_heads, self.head_dim, d, self.dtype, name="attn")(
+            h, mask_BTS, cache, pos, mode
+        )
         if self.dropout > 0:
             a = nn.Dropout(self.dropout)(a, deterministic=not train)
         x_BTD = x_BTD + gate1 * a.astype(jnp.float32)
@@ -171,8 +185,9 @@ class _ScanBody(nn.Module):
 
     @nn.compact
     def __call__(self, x_BTD, cache, cond_BD, mask_BTS):
-        x_BTD, new_cache = Block(**self.block, name="block")(x_BTD, cond_BD, mask_BTS, cache, self.pos, self.mode,
-                                                            self.train)
+        x_BTD, new_cache = Block(**self.block, name="block")(
+            x_BTD, cond_BD, mask_BTS, cache, self.pos, self.mode, self.train
+        )
         return x_BTD, new_cache
 
 
@@ -198,12 +213,25 @@ class Transformer(nn.Module):
             raise ValueError(f"Transformer mode must be one of {MODES}, got {mode!r}")
         if (cache is None) != (mode != "decode"):
             raise ValueError(f"Transformer mode {mode!r}: a cache is needed by (and only by) 'decode'")
-        block = dict(width=self.width, num_heads=self.num_heads, head_dim=self.head_dim, mlp_dim=self.mlp_dim,
-                     conditioning=self.conditioning, dropout=self.dropout, dtype=self.dtype)
-        scan = nn.scan(_ScanBody, variable_axes={"params": 0}, split_rngs={"params": True, "dropout": True},
-                       in_axes=(0, nn.broadcast, nn.broadcast), length=self.depth)
+        block = dict(
+            width=self.width,
+            num_heads=self.num_heads,
+            head_dim=self.head_dim,
+            mlp_dim=self.mlp_dim,
+            conditioning=self.conditioning,
+            dropout=self.dropout,
+            dtype=self.dtype,
+        )
+        scan = nn.scan(
+            _ScanBody,
+            variable_axes={"params": 0},
+            split_rngs={"params": True, "dropout": True},
+            in_axes=(0, nn.broadcast, nn.broadcast),
+            length=self.depth,
+        )
         x_BTD, new_cache = scan(block=block, pos=int(pos), mode=mode, train=train, name="layers")(
-            x_BTD.astype(jnp.float32), cache, cond_BD, mask_BTS)
+            x_BTD.astype(jnp.float32), cache, cond_BD, mask_BTS
+        )
         if mode == "decode":
             new_cache = {**cache, **new_cache}
         x_BTD = nn.LayerNorm(epsilon=1e-6, dtype=jnp.float32, name="final_norm")(x_BTD)

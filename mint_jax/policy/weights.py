@@ -67,8 +67,9 @@ class OpenpiWeights:
 
     def load(self, pcfg: PolicyConfig, key) -> dict:
         if pcfg.backbone != "paligemma":
-            raise ConfigError(f"openpi weights initialise MINT-4B (backbone 'paligemma'), not backbone "
-                              f"'{pcfg.backbone}'")
+            raise ConfigError(
+                f"openpi weights initialise MINT-4B (backbone 'paligemma'), not backbone '{pcfg.backbone}'"
+            )
         return mint4b_params_from_openpi(pcfg, self.path, key, expert=self.expert)
 
     def describe(self) -> str:
@@ -81,7 +82,7 @@ class MintCheckpoint:
     step: int | None = None
 
     @staticmethod
-    def parse(spec: str) -> "MintCheckpoint":
+    def parse(spec: str) -> MintCheckpoint:
         """'DIR' or 'DIR@STEP'."""
         path, _, step = str(spec).partition("@")
         if step and not step.isdigit():
@@ -101,8 +102,9 @@ class MintCheckpoint:
         return f"every leaf from {self.path}" + (f" step {self.step}" if self.step is not None else "")
 
 
-def weight_loader(*, openpi: str | None = None, expert: bool = False, mint: str | None = None,
-                  load_pretrained: bool = True) -> WeightLoader:
+def weight_loader(
+    *, openpi: str | None = None, expert: bool = False, mint: str | None = None, load_pretrained: bool = True
+) -> WeightLoader:
     """The loader a run's config asks for (at most one source)."""
     if openpi and mint:
         raise ConfigError("initialise from an openpi checkpoint or from a MINT checkpoint, not both")
@@ -132,11 +134,19 @@ def init_policy_params(pcfg: PolicyConfig, key, *, load_pretrained: bool = True)
     if pcfg.context.text == "bert":
         ctx["text_encoder"] = load_bert_params(pcfg.context.text_encoder_path, ctx["text_encoder"])
     if "dinov2" in pcfg.context.vision:
-        ctx["dinov2_encoder"] = {"dinov2": _matching(load_dinov2_params(pcfg.context.dinov2_path),
-                                                     ctx["dinov2_encoder"]["dinov2"], f"{pcfg.context.dinov2_path}")}
+        ctx["dinov2_encoder"] = {
+            "dinov2": _matching(
+                load_dinov2_params(pcfg.context.dinov2_path),
+                ctx["dinov2_encoder"]["dinov2"],
+                f"{pcfg.context.dinov2_path}",
+            )
+        }
     if "siglip" in pcfg.context.vision:
-        ctx["vision_encoder"] = _matching(load_params(pcfg.context.vision_encoder_path, subtree=("PaliGemma", "img")),
-                                          ctx["vision_encoder"], f"{pcfg.context.vision_encoder_path} PaliGemma/img")
+        ctx["vision_encoder"] = _matching(
+            load_params(pcfg.context.vision_encoder_path, subtree=("PaliGemma", "img")),
+            ctx["vision_encoder"],
+            f"{pcfg.context.vision_encoder_path} PaliGemma/img",
+        )
     params["context"] = ctx
     return params
 
@@ -172,8 +182,10 @@ def init_from_openpi(params, path, *, expert: bool = False) -> dict:
             continue
         new = lookup_leaf(src, keys, root + ": PaliGemma")
         if tuple(np.shape(new)) != tuple(old.shape):
-            raise OpenpiCheckpointError(f"{root}: PaliGemma/{'/'.join(keys)} has shape {tuple(np.shape(new))} in the "
-                                        f"checkpoint, the model needs {tuple(old.shape)}")
+            raise OpenpiCheckpointError(
+                f"{root}: PaliGemma/{'/'.join(keys)} has shape {tuple(np.shape(new))} in the "
+                f"checkpoint, the model needs {tuple(old.shape)}"
+            )
         leaves.append(np.asarray(new))
     return {**params, "PaliGemma": jax.tree_util.tree_unflatten(treedef, leaves)}
 
@@ -207,8 +219,10 @@ def mint4b_params_from_openpi(pcfg, path, key, *, expert: bool = False) -> dict:
             continue
         new = lookup_leaf(src, p[1:], root)
         if tuple(np.shape(new)) != tuple(like.shape):
-            raise OpenpiCheckpointError(f"{root}/{'/'.join(p[1:])} has shape {tuple(np.shape(new))} in the "
-                                        f"checkpoint, the model needs {tuple(like.shape)}")
+            raise OpenpiCheckpointError(
+                f"{root}/{'/'.join(p[1:])} has shape {tuple(np.shape(new))} in the "
+                f"checkpoint, the model needs {tuple(like.shape)}"
+            )
         leaves.append(np.asarray(new))
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
@@ -232,9 +246,17 @@ def convert_openpi(checkpoint, out, pcfg, *, expert: bool = False, seed: int = 0
         shutil.copytree(src_root / "assets", tmp / "assets")
     n = sum(int(np.size(x)) for x in jax.tree.leaves(params))
     n_src = sum(int(np.size(x)) for x, p in zip(jax.tree.leaves(params), _paths(params)) if _from_checkpoint(p, expert))
-    meta = {"policy_config": pcfg.to_dict(), "source": {"kind": "mint convert openpi", "checkpoint": str(src_root),
-                                                        "expert_from_checkpoint": expert, "seed": seed},
-            "params": n, "params_from_checkpoint": n_src}
+    meta = {
+        "policy_config": pcfg.to_dict(),
+        "source": {
+            "kind": "mint convert openpi",
+            "checkpoint": str(src_root),
+            "expert_from_checkpoint": expert,
+            "seed": seed,
+        },
+        "params": n,
+        "params_from_checkpoint": n_src,
+    }
     (tmp / "mint_config.json").write_text(json.dumps(meta, indent=2))
     if out.exists():
         shutil.rmtree(out)

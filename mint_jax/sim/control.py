@@ -19,9 +19,9 @@ import mujoco
 
 from mint_jax.sim.mjx_import import mjx
 
-SUBSTEPS = 10          # 10 x 5 ms = 50 ms per action (20 Hz)
-MAX_DPOS = 0.03        # metres per control step
-MAX_DROT = 0.2         # radians per control step
+SUBSTEPS = 10  # 10 x 5 ms = 50 ms per action (20 Hz)
+MAX_DPOS = 0.03  # metres per control step
+MAX_DROT = 0.2  # radians per control step
 DAMPING = 0.05
 ARM = 7
 
@@ -52,10 +52,10 @@ def arm_ctrl(m, d, ids: Ids, action):
     drot = jnp.clip(action[3:6], -MAX_DROT, MAX_DROT)
     grip = jnp.clip(action[6], 0.0, 1.0)
     point = d.site_xpos[ids.grip_site]
-    jacp, jacr = mjx.jac(m, d, point, ids.hand_body)    # (nv, 3) each
+    jacp, jacr = mjx.jac(m, d, point, ids.hand_body)  # (nv, 3) each
     J = jnp.concatenate([jacp[:ARM].T, jacr[:ARM].T], axis=0)  # (6, 7)
     e = jnp.concatenate([dpos, drot])
-    dq = J.T @ jnp.linalg.solve(J @ J.T + DAMPING ** 2 * jnp.eye(6), e)
+    dq = J.T @ jnp.linalg.solve(J @ J.T + DAMPING**2 * jnp.eye(6), e)
     # gravity feed-forward: a position servo settles where kp (target - q) = the bias torque, so without
     # it the arm sags by qfrc_bias / kp and a zero action drifts; with it a zero action holds the pose
     kp = m.actuator_gainprm[:ARM, 0]

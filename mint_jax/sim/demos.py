@@ -37,11 +37,11 @@ from mint_jax.sim.render import render_frames
 class Episode:
     task: str
     instruction: str
-    state: np.ndarray     # (T, 16)
-    action: np.ndarray    # (T, 7)
-    phase: np.ndarray     # (T,) int32
-    qpos: np.ndarray      # (T, nq) before each action (for rendering)
-    target: np.ndarray    # (T, 3) target (mocap) position
+    state: np.ndarray  # (T, 16)
+    action: np.ndarray  # (T, 7)
+    phase: np.ndarray  # (T,) int32
+    qpos: np.ndarray  # (T, nq) before each action (for rendering)
+    target: np.ndarray  # (T, 3) target (mocap) position
 
     def __len__(self):
         return len(self.action)
@@ -61,8 +61,13 @@ def segment_fn(env: TabletopEnv, length: int, noise: float = 0.0):
         def body(s, k):
             a, info, label = env.expert(s)
             d = s.pipeline_state
-            rec = {"state": s.obs, "action": a, "phase": label, "qpos": d.qpos,
-                   "target": d.mocap_pos[env.ids.target_mocap]}
+            rec = {
+                "state": s.obs,
+                "action": a,
+                "phase": label,
+                "qpos": d.qpos,
+                "target": d.mocap_pos[env.ids.target_mocap],
+            }
             executed = a.at[:3].add(noise * jax.random.normal(k, (3,))) if noise > 0 else a
             s = env.step(s.replace(info=info), executed)
             rec["success"] = s.metrics["success"] > 0
@@ -79,8 +84,17 @@ def _progress(done: int, total: int, t0: float, kept: int):
     sys.stderr.flush()
 
 
-def collect(task_names, episodes_per_task: int, *, seed: int = 0, batch_envs: int = 64, settle: int = 2,
-            segment: int = 20, noise: float = 0.0, progress: bool = True) -> tuple[list[Episode], dict]:
+def collect(
+    task_names,
+    episodes_per_task: int,
+    *,
+    seed: int = 0,
+    batch_envs: int = 64,
+    settle: int = 2,
+    segment: int = 20,
+    noise: float = 0.0,
+    progress: bool = True,
+) -> tuple[list[Episode], dict]:
     """Expert episodes for each task -> (successful episodes, {task: {'attempts', 'successes'}}).
 
     Batches hold one task each where possible (episodes in task order), and a batch stops as soon as
@@ -103,9 +117,9 @@ def collect(task_names, episodes_per_task: int, *, seed: int = 0, batch_envs: in
     episodes, stats = [], {t.name: {"attempts": 0, "successes": 0} for t in env.tasks}
     t0 = time.time()
     for lo in range(0, total, batch):
-        ids = task_ids[lo:lo + batch]
+        ids = task_ids[lo : lo + batch]
         pad = batch - len(ids)  # keep one compiled shape: pad the last batch, drop the padding after
-        ks, nks, pids = keys[lo:lo + batch], noise_keys[lo:lo + batch], ids
+        ks, nks, pids = keys[lo : lo + batch], noise_keys[lo : lo + batch], ids
         if pad:
             ks, nks = (jnp.concatenate([k, k[:1].repeat(pad, 0)]) for k in (ks, nks))
             pids = np.concatenate([ids, ids[:1].repeat(pad)])
@@ -118,7 +132,7 @@ def collect(task_names, episodes_per_task: int, *, seed: int = 0, batch_envs: in
             s, rec = seg(s, jax.vmap(jax.random.fold_in, (0, None))(nks, t))
             rec = jax.device_get(rec)
             recs.append(rec)
-            ok = rec["success"][:len(ids)]
+            ok = rec["success"][: len(ids)]
             hit = (first_ok < 0) & ok.any(1)
             first_ok[hit] = t + ok[hit].argmax(1)
             t += segment
@@ -134,9 +148,17 @@ def collect(task_names, episodes_per_task: int, *, seed: int = 0, batch_envs: in
                 continue
             st["successes"] += 1
             end = min(int(first_ok[i]) + 1 + settle, task.horizon)
-            episodes.append(Episode(task.name, task.instruction, rec["state"][i, :end], rec["action"][i, :end],
-                                    rec["phase"][i, :end].astype(np.int32), rec["qpos"][i, :end],
-                                    rec["target"][i, :end]))
+            episodes.append(
+                Episode(
+                    task.name,
+                    task.instruction,
+                    rec["state"][i, :end],
+                    rec["action"][i, :end],
+                    rec["phase"][i, :end].astype(np.int32),
+                    rec["qpos"][i, :end],
+                    rec["target"][i, :end],
+                )
+            )
         if progress:
             _progress(min(lo + batch, total), total, t0, len(episodes))
     if progress:
@@ -147,8 +169,10 @@ def collect(task_names, episodes_per_task: int, *, seed: int = 0, batch_envs: in
 def _images(ep: Episode, size: int):
 
     mocap = ep.target[:, None, :]
-    return {"image": render_frames(ep.qpos, mocap_pos=mocap, camera="front", size=(size, size)),
-            "wrist_image": render_frames(ep.qpos, mocap_pos=mocap, camera="wrist", size=(size, size))}
+    return {
+        "image": render_frames(ep.qpos, mocap_pos=mocap, camera="front", size=(size, size)),
+        "wrist_image": render_frames(ep.qpos, mocap_pos=mocap, camera="wrist", size=(size, size)),
+    }
 
 
 def to_rlds_episode(ep: Episode, index: int, image_size: int = 0) -> dict:
@@ -173,8 +197,16 @@ def to_rlds_episode(ep: Episode, index: int, image_size: int = 0) -> dict:
     }
 
 
-def write_demos(episodes: list[Episode], out, *, image_size: int = 0, name: str = "mint_sim",
-                num_shards: int = 4, overwrite: bool = False, progress: bool = True) -> pathlib.Path:
+def write_demos(
+    episodes: list[Episode],
+    out,
+    *,
+    image_size: int = 0,
+    name: str = "mint_sim",
+    num_shards: int = 4,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> pathlib.Path:
     """Write episodes as an RLDS dataset under `out` (folder `out/1.0.0`); returns that folder."""
     from mint_jax.data._tf import tfds  # TensorFlow only here: collecting and evaluating need none
     from mint_jax.data.writer import episode_features, write_rlds
@@ -183,9 +215,13 @@ def write_demos(episodes: list[Episode], out, *, image_size: int = 0, name: str 
         raise ConfigError("no successful demonstrations to write")
     F = tfds.features
     cams = ("image", "wrist_image") if image_size else ()
-    feats = episode_features(state_dim=tasks.STATE_DIM, cameras=cams, image_shape=(image_size, image_size, 3),
-                             step_extras={"phase": F.Scalar(dtype=np.int32)},
-                             metadata_extras={"task": F.Text()})
+    feats = episode_features(
+        state_dim=tasks.STATE_DIM,
+        cameras=cams,
+        image_shape=(image_size, image_size, 3),
+        step_extras={"phase": F.Scalar(dtype=np.int32)},
+        metadata_extras={"task": F.Text()},
+    )
     rlds = []
     for i, ep in enumerate(episodes):
         rlds.append(to_rlds_episode(ep, i, image_size))

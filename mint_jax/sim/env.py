@@ -50,8 +50,15 @@ class TabletopEnv(Env):
     """`impl`: the MJX backend (IMPLS). `max_envs`: the most envs stepped in one batch; Warp sizes its
     shared contact buffer for it (`max_envs * CONTACTS_PER_ENV`), MJX-JAX ignores it."""
 
-    def __init__(self, task, *, max_contact_points: int = scene.MAX_CONTACT_POINTS,
-                 max_geom_pairs: int = scene.MAX_GEOM_PAIRS, impl: str = "jax", max_envs: int = 8192):
+    def __init__(
+        self,
+        task,
+        *,
+        max_contact_points: int = scene.MAX_CONTACT_POINTS,
+        max_geom_pairs: int = scene.MAX_GEOM_PAIRS,
+        impl: str = "jax",
+        max_envs: int = 8192,
+    ):
         if impl not in IMPLS:
             raise ValueError(f"TabletopEnv impl must be one of {IMPLS}, got {impl!r}")
         if impl == "warp":
@@ -64,8 +71,7 @@ class TabletopEnv(Env):
         self.mj_model = scene.build_model(max_contact_points, max_geom_pairs)
         self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
         # Warp preallocates contacts for all worlds of a batch at once (JAX: per env, from the model)
-        self._data_kw = ({} if impl == "jax" else
-                         {"naconmax": max_envs * CONTACTS_PER_ENV, "njmax": CONSTRAINTS_PER_ENV})
+        self._data_kw = {} if impl == "jax" else {"naconmax": max_envs * CONTACTS_PER_ENV, "njmax": CONSTRAINTS_PER_ENV}
         self.ids = control.Ids(self.mj_model)
         self._home = jnp.asarray(scene.home_qpos(self.mj_model), jnp.float32)
 
@@ -119,17 +125,22 @@ class TabletopEnv(Env):
         task_id = jnp.asarray(task_id, jnp.int32)
         a_xy, b_xy, t_xy = tasks.sample_layout(tab.lo[task_id], tab.hi[task_id], rng)
         q = self._home
-        q = q.at[ids.cube_a_qadr:ids.cube_a_qadr + 3].set(jnp.concatenate([a_xy, jnp.array([scene.CUBE_HALF])]))
-        q = q.at[ids.cube_b_qadr:ids.cube_b_qadr + 3].set(jnp.concatenate([b_xy, jnp.array([scene.CUBE_HALF])]))
+        q = q.at[ids.cube_a_qadr : ids.cube_a_qadr + 3].set(jnp.concatenate([a_xy, jnp.array([scene.CUBE_HALF])]))
+        q = q.at[ids.cube_b_qadr : ids.cube_b_qadr + 3].set(jnp.concatenate([b_xy, jnp.array([scene.CUBE_HALF])]))
         d = mjx.make_data(self.mjx_model if self.impl == "jax" else self.mj_model, impl=self.impl, **self._data_kw)
         mocap = d.mocap_pos.at[ids.target_mocap].set(jnp.concatenate([t_xy, jnp.array([0.001])]))
-        ctrl = jnp.concatenate([q[:control.ARM], jnp.array([255.0])])
+        ctrl = jnp.concatenate([q[: control.ARM], jnp.array([255.0])])
         d = d.replace(qpos=q, ctrl=ctrl, mocap_pos=mocap)
         d = mjx.forward(self.mjx_model, d)
         obs = self.state_vector(d)
         zero = jnp.zeros((), jnp.float32)
-        info = {"task": task_id, "phase": jnp.zeros((), jnp.int32), "phase_t": jnp.zeros((), jnp.int32),
-                "t": jnp.zeros((), jnp.int32), "success": jnp.zeros((), bool)}
+        info = {
+            "task": task_id,
+            "phase": jnp.zeros((), jnp.int32),
+            "phase_t": jnp.zeros((), jnp.int32),
+            "t": jnp.zeros((), jnp.int32),
+            "success": jnp.zeros((), bool),
+        }
         return State(d, obs, zero, zero, {"success": zero}, info)
 
     def step(self, state: State, action) -> State:
@@ -149,8 +160,9 @@ class TabletopEnv(Env):
         """(action, new info with the advanced phase, phase label) of the scripted expert."""
         info = state.info
         tid = info["task"]
-        act, nxt, label = tasks.expert_action(self.table.kind[tid], state.obs, info["phase"], info["phase_t"],
-                                              self.table.swap[tid])
+        act, nxt, label = tasks.expert_action(
+            self.table.kind[tid], state.obs, info["phase"], info["phase_t"], self.table.swap[tid]
+        )
         new = dict(info)
         new["phase_t"] = jnp.where(nxt != info["phase"], 0, info["phase_t"] + 1)
         new["phase"] = nxt

@@ -48,6 +48,10 @@ def warn_if_slow_cpu() -> None:
     import jax
 
     if jax.default_backend() == "cpu":
-        warnings.warn(f"MJX on XLA:CPU with jaxlib < 0.11 and no {FLAG} in XLA_FLAGS runs ~500x slower: set "
-                      f"XLA_FLAGS={FLAG} before jax is imported, or call mint_jax.sim.flags.cpu_mjx_flags() "
-                      "first (the `mint` command does)", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"MJX on XLA:CPU with jaxlib < 0.11 and no {FLAG} in XLA_FLAGS runs ~500x slower: set "
+            f"XLA_FLAGS={FLAG} before jax is imported, or call mint_jax.sim.flags.cpu_mjx_flags() "
+            "first (the `mint` command does)",
+            RuntimeWarning,
+            stacklevel=3,
+        )

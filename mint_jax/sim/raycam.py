@@ -86,8 +86,15 @@ def _cylinder_dist(size, pnt, vec):
 class RayCamera:
     """Ray-cast camera over an MJX model; see the module docstring. `render` is pure: jit / vmap it."""
 
-    def __init__(self, mj_model: mujoco.MjModel, camera: str | int = "front", size=(64, 64),
-                 geomgroup=(0, 3), chunk: int | None = 128, method: str = "pinhole"):
+    def __init__(
+        self,
+        mj_model: mujoco.MjModel,
+        camera: str | int = "front",
+        size=(64, 64),
+        geomgroup=(0, 3),
+        chunk: int | None = 128,
+        method: str = "pinhole",
+    ):
         m = mj_model
         if method not in ("pinhole", "mjx"):
             raise ValueError(f"method must be 'pinhole' or 'mjx', got {method!r}")
@@ -123,14 +130,15 @@ class RayCamera:
         tris, owner = [], []
         for g in mesh_ids:
             k = m.geom_dataid[g]
-            v = m.mesh_vert[m.mesh_vertadr[k]:m.mesh_vertadr[k] + m.mesh_vertnum[k]]
-            f = m.mesh_face[m.mesh_faceadr[k]:m.mesh_faceadr[k] + m.mesh_facenum[k]]
+            v = m.mesh_vert[m.mesh_vertadr[k] : m.mesh_vertadr[k] + m.mesh_vertnum[k]]
+            f = m.mesh_face[m.mesh_faceadr[k] : m.mesh_faceadr[k] + m.mesh_facenum[k]]
             tris.append(v[f])
             owner.append(np.full(len(f), g))
         self.tri_local = np.concatenate(tris).astype(np.float32) if tris else np.zeros((0, 3, 3), np.float32)
         self.tri_geom = np.concatenate(owner).astype(np.int32) if owner else np.zeros((0,), np.int32)
-        self.prim_geom_type = np.where(m.geom_type == mujoco.mjtGeom.mjGEOM_MESH, int(mujoco.mjtGeom.mjGEOM_HFIELD),
-                                       m.geom_type).astype(m.geom_type.dtype)
+        self.prim_geom_type = np.where(
+            m.geom_type == mujoco.mjtGeom.mjGEOM_MESH, int(mujoco.mjtGeom.mjGEOM_HFIELD), m.geom_type
+        ).astype(m.geom_type.dtype)
 
         # mean RGB of each material's colour texture (1 where a material has none)
         tex_mean = np.ones((max(m.nmat, 1), 3), np.float32)
@@ -138,7 +146,7 @@ class RayCamera:
             tid = int(np.atleast_1d(m.mat_texid[i])[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)])
             if tid >= 0 and m.tex_nchannel[tid] >= 3:
                 n = m.tex_width[tid] * m.tex_height[tid] * m.tex_nchannel[tid]
-                px = m.tex_data[m.tex_adr[tid]:m.tex_adr[tid] + n].reshape(-1, m.tex_nchannel[tid])
+                px = m.tex_data[m.tex_adr[tid] : m.tex_adr[tid] + n].reshape(-1, m.tex_nchannel[tid])
                 tex_mean[i] = px[:, :3].mean(0) / 255.0
         self.tex_mean = tex_mean
 
@@ -182,7 +190,7 @@ class RayCamera:
             T = org - tri[:, 0]
             A, B, Q = jnp.cross(e2, e1), jnp.cross(e2, T), jnp.cross(T, e1)
             tn = jnp.sum(e2 * Q, -1)
-            M = jnp.concatenate([A, B, Q], 0).T                               # (3, 3F)
+            M = jnp.concatenate([A, B, Q], 0).T  # (3, 3F)
             tdrawn = self._drawn(m, tg)
             nrm = A / jnp.maximum(jnp.linalg.norm(A, axis=-1, keepdims=True), 1e-12)
             F = tg.shape[0]
@@ -199,7 +207,7 @@ class RayCamera:
                 dist, gid = jnp.where(closer, cd[k], dist), jnp.where(closer, jnp.asarray(cyl)[k], gid)
             if pin:
                 s = jnp.matmul(v, M, precision=_HI)
-                det, ub, vb = s[:F], s[F:2 * F], s[2 * F:]
+                det, ub, vb = s[:F], s[F : 2 * F], s[2 * F :]
                 ok = jnp.abs(det) > 1e-12
                 inv = 1.0 / jnp.where(ok, det, 1.0)
                 u, w, t = ub * inv, vb * inv, tn * inv
@@ -218,7 +226,7 @@ class RayCamera:
         """Unit world normals (H, W, 3) at the hit points, facing the camera. tri_n: the hit
         triangles' normals ('pinhole'; zero elsewhere), used where the hit geom is a mesh."""
         g = jnp.maximum(gid, 0)
-        R, pos, size = d.geom_xmat[g], d.geom_xpos[g], m.geom_size[g]      # (H, W, ...)
+        R, pos, size = d.geom_xmat[g], d.geom_xpos[g], m.geom_size[g]  # (H, W, ...)
         p = jnp.einsum("hwji,hwj->hwi", R, pts - pos, precision=_HI)  # hit point in the geom frame
         T = mujoco.mjtGeom
         gtype = jnp.asarray(m.geom_type)[g]
@@ -232,9 +240,20 @@ class RayCamera:
         cyl_cap = jnp.abs(p[..., 2]) / jnp.maximum(size[..., 1], 1e-9) > radial
         cyl = jnp.where(cyl_cap[..., None], ez * jnp.sign(p[..., 2:3]), p.at[..., 2].set(0.0))
         local = jnp.select(
-            [(gtype == int(t))[..., None] for t in (T.mjGEOM_PLANE, T.mjGEOM_SPHERE, T.mjGEOM_CAPSULE,
-                                               T.mjGEOM_ELLIPSOID, T.mjGEOM_CYLINDER, T.mjGEOM_BOX)],
-            [ez, p, cap, p / jnp.maximum(size, 1e-9) ** 2, cyl, box], z)
+            [
+                (gtype == int(t))[..., None]
+                for t in (
+                    T.mjGEOM_PLANE,
+                    T.mjGEOM_SPHERE,
+                    T.mjGEOM_CAPSULE,
+                    T.mjGEOM_ELLIPSOID,
+                    T.mjGEOM_CYLINDER,
+                    T.mjGEOM_BOX,
+                )
+            ],
+            [ez, p, cap, p / jnp.maximum(size, 1e-9) ** 2, cyl, box],
+            z,
+        )
         n = jnp.einsum("hwij,hwj->hwi", R, local, precision=_HI)
         n = jnp.where((gtype == int(T.mjGEOM_MESH))[..., None], tri_n, n)
 
@@ -253,7 +272,7 @@ class RayCamera:
         ss = jnp.cross(jnp.nan_to_num(diff(1), posinf=0.0, neginf=0.0), jnp.nan_to_num(diff(0), posinf=0.0, neginf=0.0))
         n = jnp.where((jnp.linalg.norm(n, axis=-1) > 1e-9)[..., None], n, ss)
         nn = jnp.linalg.norm(n, axis=-1, keepdims=True)
-        n = jnp.where(nn > 1e-12, n / jnp.maximum(nn, 1e-12), -vecs)       # no estimate: face the camera
+        n = jnp.where(nn > 1e-12, n / jnp.maximum(nn, 1e-12), -vecs)  # no estimate: face the camera
         return jnp.where((jnp.sum(n * vecs, -1) > 0)[..., None], -n, n)
 
     def render(self, m: mjx.Model, d: mjx.Data):
@@ -272,9 +291,11 @@ class RayCamera:
 
         g = jnp.maximum(gid, 0)
         matid = jnp.asarray(m.geom_matid)[g]
-        base = jnp.where((matid >= 0)[..., None],
-                         m.mat_rgba[jnp.maximum(matid, 0), :3] * jnp.asarray(self.tex_mean)[jnp.maximum(matid, 0)],
-                         m.geom_rgba[g, :3])
+        base = jnp.where(
+            (matid >= 0)[..., None],
+            m.mat_rgba[jnp.maximum(matid, 0), :3] * jnp.asarray(self.tex_mean)[jnp.maximum(matid, 0)],
+            m.geom_rgba[g, :3],
+        )
         n = self._normals(m, d, gid, pts, vecs, tri_n.reshape(h, w, 3))
         shade = _AMBIENT + _HEAD * jnp.maximum(0.0, -jnp.sum(n * vecs, -1))
         if self.light_dir is not None:

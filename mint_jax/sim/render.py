@@ -40,15 +40,16 @@ import numpy as np  # noqa: E402
 
 from mint_jax.sim import scene  # noqa: E402
 
-_renderers: dict = {}          # (id(model), H, W) -> mujoco.Renderer, reused across calls
-_backend: str | None = None    # the path of the last render_frames call (or of the probe)
-_gl_error: str | None = None   # why the OpenGL path failed, once it has
+_renderers: dict = {}  # (id(model), H, W) -> mujoco.Renderer, reused across calls
+_backend: str | None = None  # the path of the last render_frames call (or of the probe)
+_gl_error: str | None = None  # why the OpenGL path failed, once it has
 
 
 def _gl_name() -> str:
     """The GL backend mujoco chose when it was imported (read from mujoco, not the environment)."""
     try:
         from mujoco.rendering.classic import gl_context
+
         gl = gl_context._MUJOCO_GL  # noqa: SLF001
     except (ImportError, AttributeError):
         gl = os.environ.get("MUJOCO_GL", "")
@@ -90,13 +91,22 @@ def _check(qpos_TQ, mocap_pos, nq: int, nmocap: int):
         if mp.ndim == 2:
             mp = mp[None]
         if mp.shape != (q.shape[0], nmocap, 3):
-            raise ValueError(f"mocap_pos must be (T, nmocap, 3) = ({q.shape[0]}, {nmocap}, 3) to match qpos "
-                             f"{q.shape}, got shape {np.shape(mocap_pos)}")
+            raise ValueError(
+                f"mocap_pos must be (T, nmocap, 3) = ({q.shape[0]}, {nmocap}, 3) to match qpos "
+                f"{q.shape}, got shape {np.shape(mocap_pos)}"
+            )
     return q, mp
 
 
-def render_frames(qpos_TQ, *, mocap_pos=None, camera: str | int = "front", size=(128, 128),
-                  model: mujoco.MjModel | None = None, backend: str = "auto") -> np.ndarray:
+def render_frames(
+    qpos_TQ,
+    *,
+    mocap_pos=None,
+    camera: str | int = "front",
+    size=(128, 128),
+    model: mujoco.MjModel | None = None,
+    backend: str = "auto",
+) -> np.ndarray:
     """Draw each state of a trajectory: qpos (T, nq) [+ mocap_pos (T, nmocap, 3)] -> uint8 (T, H, W, 3).
 
     size is (height, width). model defaults to `scene.build_model()`. backend: 'auto' (OpenGL via
@@ -114,9 +124,11 @@ def render_frames(qpos_TQ, *, mocap_pos=None, camera: str | int = "front", size=
     q, mp = _check(qpos_TQ, mocap_pos, m.nq, m.nmocap)
     d = mujoco.MjData(m)
     if backend != "schematic" and (w > m.vis.global_.offwidth or h > m.vis.global_.offheight):
-        raise ValueError(f"size (height, width) = {(h, w)} exceeds the model's offscreen buffer "
-                         f"({m.vis.global_.offheight}, {m.vis.global_.offwidth}); raise model.vis.global_.offwidth/"
-                         "offheight")
+        raise ValueError(
+            f"size (height, width) = {(h, w)} exceeds the model's offscreen buffer "
+            f"({m.vis.global_.offheight}, {m.vis.global_.offwidth}); raise model.vis.global_.offwidth/"
+            "offheight"
+        )
 
     renderer = None
     if backend == "auto" and _gl_error is not None:
@@ -127,10 +139,14 @@ def render_frames(qpos_TQ, *, mocap_pos=None, camera: str | int = "front", size=
         except Exception as e:  # noqa: BLE001
             _gl_error = f"{type(e).__name__}: {e}"
             if backend == "mujoco":
-                raise RuntimeError(f"mujoco.Renderer unavailable ({_gl_error}); MUJOCO_GL="
-                                   f"{os.environ.get('MUJOCO_GL')!r}") from e
-            warnings.warn(f"no OpenGL context ({_gl_error}); drawing top-down schematics instead. Set "
-                          "MUJOCO_GL=egl (or osmesa) before mujoco is first imported.", stacklevel=2)
+                raise RuntimeError(
+                    f"mujoco.Renderer unavailable ({_gl_error}); MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}"
+                ) from e
+            warnings.warn(
+                f"no OpenGL context ({_gl_error}); drawing top-down schematics instead. Set "
+                "MUJOCO_GL=egl (or osmesa) before mujoco is first imported.",
+                stacklevel=2,
+            )
     sketch = None if renderer is not None else _Schematic(m, h, w)
 
     frames = np.empty((q.shape[0], h, w, 3), np.uint8)
@@ -175,8 +191,11 @@ class _Schematic:
                 p = ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, color=tuple(rgba[:3]), zorder=3))
                 self.boxes.append((g, m.geom_size[g][:2].copy(), p))
             elif m.body_mocapid[b] >= 0:
-                p = ax.add_patch(Circle((0, 0), float(m.geom_rbound[g]), color=tuple(rgba[:3]),
-                                        alpha=float(max(rgba[3], 0.4)), zorder=2))
+                p = ax.add_patch(
+                    Circle(
+                        (0, 0), float(m.geom_rbound[g]), color=tuple(rgba[:3]), alpha=float(max(rgba[3], 0.4)), zorder=2
+                    )
+                )
                 self.discs.append((g, p))
         # the arm: a polyline through the origins of bodies 'link*' and 'hand'
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) or "" for i in range(m.nbody)]
@@ -229,5 +248,6 @@ def write_gif(path, frames, fps: float = 10) -> None:
     padded = [np.concatenate([a, np.repeat(a[-1:], T - a.shape[0], 0)]) if a.shape[0] < T else a for a in arrs]
     tiled = np.concatenate(padded, axis=2)
     images = [Image.fromarray(f) for f in tiled]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=max(1, round(1000 / fps)), loop=0,
-                   optimize=False)
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=max(1, round(1000 / fps)), loop=0, optimize=False
+    )

@@ -54,8 +54,15 @@ def build_model(max_contact_points: int = MAX_CONTACT_POINTS, max_geom_pairs: in
     hand = spec.body("hand")
     # contact bits: robot (contype 2, conaffinity 0) touches objects only; objects (1, 3) touch the
     # robot, each other and the table (1, 1); robot-robot and robot-table pairs are never generated
-    hand.add_geom(name="hand_capsule", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.04, 0.06, 0],
-                  fromto=[0, -0.06, 0.025, 0, 0.06, 0.025], contype=2, conaffinity=0, rgba=[0, 0, 0, 0])
+    hand.add_geom(
+        name="hand_capsule",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        size=[0.04, 0.06, 0],
+        fromto=[0, -0.06, 0.025, 0, 0.06, 0.025],
+        contype=2,
+        conaffinity=0,
+        rgba=[0, 0, 0, 0],
+    )
     hand.add_site(name="grip", pos=[0, 0, 0.1034], size=[0.005, 0, 0], rgba=[1, 0, 1, 0.5])
     for name in ("left_finger", "right_finger"):
         boxes = [g for g in spec.body(name).geoms if g.type == mujoco.mjtGeom.mjGEOM_BOX]
@@ -64,20 +71,48 @@ def build_model(max_contact_points: int = MAX_CONTACT_POINTS, max_geom_pairs: in
             g.friction = [1.5, 0.01, 0.0001]
             g.condim = 3
     world = spec.worldbody
-    spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-                     rgb1=[0.55, 0.5, 0.45], rgb2=[0.45, 0.4, 0.35], width=256, height=256)
+    spec.add_texture(
+        name="grid",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=[0.55, 0.5, 0.45],
+        rgb2=[0.45, 0.4, 0.35],
+        width=256,
+        height=256,
+    )
     spec.add_material(name="table", textures=["", "grid"], texrepeat=[8, 8])
-    world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.05], material="table",
-                   contype=1, conaffinity=1)
+    world.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[1.5, 1.5, 0.05],
+        material="table",
+        contype=1,
+        conaffinity=1,
+    )
     world.add_light(name="key", pos=[0.6, -0.6, 1.8], dir=[-0.3, 0.3, -1], diffuse=[0.7, 0.7, 0.7])
     for name, rgba, pos in (("cube_a", [0.85, 0.15, 0.15, 1], [0.5, 0.0]), ("cube_b", [0.15, 0.7, 0.2, 1], [0.5, 0.2])):
         b = world.add_body(name=name, pos=[pos[0], pos[1], CUBE_HALF])
         b.add_freejoint(name=f"{name}_joint")
-        b.add_geom(name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CUBE_HALF] * 3, rgba=rgba, mass=0.05,
-                   friction=[1.0, 0.01, 0.0001], condim=3, contype=1, conaffinity=3)
+        b.add_geom(
+            name=f"{name}_geom",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[CUBE_HALF] * 3,
+            rgba=rgba,
+            mass=0.05,
+            friction=[1.0, 0.01, 0.0001],
+            condim=3,
+            contype=1,
+            conaffinity=3,
+        )
     t = world.add_body(name="target", mocap=True, pos=[0.6, -0.2, 0.0])
-    t.add_geom(name="target_disc", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.035, 0.001, 0], contype=0,
-               conaffinity=0, rgba=[0.2, 0.4, 1.0, 0.6])
+    t.add_geom(
+        name="target_disc",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.035, 0.001, 0],
+        contype=0,
+        conaffinity=0,
+        rgba=[0.2, 0.4, 1.0, 0.6],
+    )
     world.add_camera(name="front", pos=[1.05, 0.0, 0.55], xyaxes=[0, 1, 0, -0.67, 0, 0.74])
     # wrist camera on the hand, behind the fingers, looking along them (the hand's +z)
     hand.add_camera(name="wrist", pos=[0.08, 0.0, 0.02], xyaxes=[0, 1, 0, 1, 0, 0], fovy=75)
@@ -87,5 +122,5 @@ def build_model(max_contact_points: int = MAX_CONTACT_POINTS, max_geom_pairs: in
 def home_qpos(m: mujoco.MjModel) -> np.ndarray:
     """Full qpos at home: the arm posture, fingers open, cubes at their default spots."""
     q = m.qpos0.copy()
-    q[:len(HOME_QPOS)] = HOME_QPOS
+    q[: len(HOME_QPOS)] = HOME_QPOS
     return q

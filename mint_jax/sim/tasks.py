@@ -35,12 +35,12 @@ from mint_jax.sim.control import MAX_DPOS
 from mint_jax.sim.scene import CUBE_HALF
 
 STATE_DIM = 16
-HOVER = 0.10         # approach height above an object (grip site)
-PHASE_TIMEOUT = 25   # control steps before a phase moves on even if its tolerance was not met
+HOVER = 0.10  # approach height above an object (grip site)
+PHASE_TIMEOUT = 25  # control steps before a phase moves on even if its tolerance was not met
 GRASP_CLOSED = 0.038  # finger opening (m) below which a grasp has closed (on a 4 cm cube it settles at 0.036)
 RELEASE_OPEN = 0.072  # finger opening (m) above which a release is done (fully open: 0.080)
-HOLD_TIMEOUT = 12    # control steps before a grasp / release moves on if the fingers never get there
-GAIN = 1.0           # fraction of the remaining error commanded per step (clipped by the controller)
+HOLD_TIMEOUT = 12  # control steps before a grasp / release moves on if the fingers never get there
+GAIN = 1.0  # fraction of the remaining error commanded per step (clipped by the controller)
 PHASES = ("approach", "descend", "grasp", "lift", "carry", "lower", "release", "retreat", "push")
 
 
@@ -52,10 +52,10 @@ LIFT, PLACE, PUSH, STACK = range(len(KINDS))
 class Task:
     name: str
     instruction: str
-    kind: str                 # one of KINDS
+    kind: str  # one of KINDS
     x_range: tuple[float, float] = (0.45, 0.60)
     y_range: tuple[float, float] = (-0.15, 0.15)
-    horizon: int = 100        # control steps per episode (5 s at 20 Hz)
+    horizon: int = 100  # control steps per episode (5 s at 20 Hz)
     swap_cubes: bool = False  # the green cube (cube_b) is the object, the red one the other
 
     @property
@@ -63,19 +63,22 @@ class Task:
         return KINDS.index(self.kind)
 
 
-TASKS = {t.name: t for t in (
-    Task("lift", "lift the red cube", "lift", horizon=60),
-    Task("place", "put the red cube on the blue target", "place", horizon=110),
-    Task("push", "push the red cube to the blue target", "push", horizon=160),
-    Task("stack", "stack the red cube on the green cube", "stack", horizon=110),
-    Task("lift_far", "lift the red cube", "lift", x_range=(0.62, 0.70), horizon=60),
-    Task("place_far", "put the red cube on the blue target", "place", x_range=(0.62, 0.70), horizon=110),
-    Task("stack_far", "stack the red cube on the green cube", "stack", x_range=(0.62, 0.70), horizon=110),
-    # new object/target combinations: the green cube is never the manipulated object in training
-    Task("place_green", "put the green cube on the blue target", "place", swap_cubes=True, horizon=110),
-    Task("stack_green", "stack the green cube on the red cube", "stack", swap_cubes=True, horizon=110),
-    Task("lift_then_place", "lift the red cube, then put it on the blue target", "place", horizon=160),
-)}
+TASKS = {
+    t.name: t
+    for t in (
+        Task("lift", "lift the red cube", "lift", horizon=60),
+        Task("place", "put the red cube on the blue target", "place", horizon=110),
+        Task("push", "push the red cube to the blue target", "push", horizon=160),
+        Task("stack", "stack the red cube on the green cube", "stack", horizon=110),
+        Task("lift_far", "lift the red cube", "lift", x_range=(0.62, 0.70), horizon=60),
+        Task("place_far", "put the red cube on the blue target", "place", x_range=(0.62, 0.70), horizon=110),
+        Task("stack_far", "stack the red cube on the green cube", "stack", x_range=(0.62, 0.70), horizon=110),
+        # new object/target combinations: the green cube is never the manipulated object in training
+        Task("place_green", "put the green cube on the blue target", "place", swap_cubes=True, horizon=110),
+        Task("stack_green", "stack the green cube on the red cube", "stack", swap_cubes=True, horizon=110),
+        Task("lift_then_place", "lift the red cube, then put it on the blue target", "place", horizon=160),
+    )
+}
 DEFAULT_SUITE = ("lift", "place", "push", "stack")
 
 
@@ -91,22 +94,24 @@ class TaskTable(NamedTuple):
     """Per-task parameters as arrays, indexed by a (traced) task id: one compiled program serves every
     task of a suite."""
 
-    kind: jax.Array      # (T,) int32 index into KINDS
-    lo: jax.Array        # (T, 2) layout lower corner (x, y)
-    hi: jax.Array        # (T, 2)
-    horizon: jax.Array   # (T,) int32
-    swap: jax.Array      # (T,) bool: the task manipulates cube_b
+    kind: jax.Array  # (T,) int32 index into KINDS
+    lo: jax.Array  # (T, 2) layout lower corner (x, y)
+    hi: jax.Array  # (T, 2)
+    horizon: jax.Array  # (T,) int32
+    swap: jax.Array  # (T,) bool: the task manipulates cube_b
 
     @staticmethod
-    def of(tasks) -> "TaskTable":
+    def of(tasks) -> TaskTable:
         ts = [get_task(t) for t in tasks]
         if not ts:
             raise ConfigError("no tasks given")
-        return TaskTable(kind=jnp.array([t.kind_id for t in ts], jnp.int32),
-                         lo=jnp.array([[t.x_range[0], t.y_range[0]] for t in ts], jnp.float32),
-                         hi=jnp.array([[t.x_range[1], t.y_range[1]] for t in ts], jnp.float32),
-                         horizon=jnp.array([t.horizon for t in ts], jnp.int32),
-                         swap=jnp.array([t.swap_cubes for t in ts], bool))
+        return TaskTable(
+            kind=jnp.array([t.kind_id for t in ts], jnp.int32),
+            lo=jnp.array([[t.x_range[0], t.y_range[0]] for t in ts], jnp.float32),
+            hi=jnp.array([[t.x_range[1], t.y_range[1]] for t in ts], jnp.float32),
+            horizon=jnp.array([t.horizon for t in ts], jnp.int32),
+            swap=jnp.array([t.swap_cubes for t in ts], bool),
+        )
 
 
 def sample_layout(lo, hi, rng):
@@ -171,8 +176,11 @@ def _push_expert(s, phase, t):
 
 def _pick_expert(kind, s, phase, t):
     grip, a = s["grip"], s["a"]
-    place_at = jnp.where(kind == STACK, s["b"] + jnp.array([0, 0, 2 * CUBE_HALF + 0.005]),
-                         s["target"] + jnp.array([0, 0, CUBE_HALF + 0.005]))
+    place_at = jnp.where(
+        kind == STACK,
+        s["b"] + jnp.array([0, 0, 2 * CUBE_HALF + 0.005]),
+        s["target"] + jnp.array([0, 0, CUBE_HALF + 0.005]),
+    )
     up = jnp.array([0, 0, HOVER])
     # phase: 0 approach, 1 descend, 2 grasp, 3 lift, 4 carry, 5 lower, 6 release, 7 retreat
     lifted = jnp.concatenate([a[:2], jnp.array([0.20])])

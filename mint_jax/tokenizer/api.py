@@ -37,14 +37,14 @@ def raw_to_actions(cfg: SDATConfig, raw):
         cols[d] = raw[..., j]
     lo, hi = lay.gripper_values
     for i, d in enumerate(lay.grippers):
-        logits = raw[..., n + 2 * i:n + 2 * i + 2]
+        logits = raw[..., n + 2 * i : n + 2 * i + 2]
         cols[d] = jnp.where(jnp.argmax(logits, axis=-1) == 1, hi, lo).astype(raw.dtype)
     return jnp.stack(cols, axis=-1)
 
 
 def continuous_part(cfg: SDATConfig, raw):
     """Raw output -> its continuous channels (the `xhat_s{k}` of the decode command)."""
-    return raw[..., :len(cfg.layout.continuous_dims)] if cfg.patchwise else raw
+    return raw[..., : len(cfg.layout.continuous_dims)] if cfg.patchwise else raw
 
 
 class Tokenizer:
@@ -53,7 +53,7 @@ class Tokenizer:
         self.model = SDAT(cfg, dtype=dtype)
 
     @staticmethod
-    def load(path, step: int | None = None, **kw) -> "Tokenizer":
+    def load(path, step: int | None = None, **kw) -> Tokenizer:
 
         params, cfg, assets = load_tokenizer(path, step)
         return Tokenizer(params, cfg, assets=assets, **kw)
@@ -65,23 +65,27 @@ class Tokenizer:
         if a.ndim == 2:
             a = a[None]
         if a.ndim != 3 or a.shape[1:] != (cfg.horizon, cfg.action_dim):
-            raise TokenizerInputError(f"{name} have shape {tuple(np.shape(actions))}; this tokenizer "
-                                      f"takes (B, {cfg.horizon}, {cfg.action_dim}) (horizon {cfg.horizon}, "
-                                      f"action dim {cfg.action_dim})")
+            raise TokenizerInputError(
+                f"{name} have shape {tuple(np.shape(actions))}; this tokenizer "
+                f"takes (B, {cfg.horizon}, {cfg.action_dim}) (horizon {cfg.horizon}, "
+                f"action dim {cfg.action_dim})"
+            )
         if not np.issubdtype(a.dtype, np.floating):
             a = a.astype(np.float32)
         bad = ~np.isfinite(a)
         if bad.any():
             b, t, d = np.argwhere(bad)[0]
-            raise TokenizerInputError(f"{name} contain {int(bad.sum())} non-finite value(s) (NaN/inf), "
-                                      f"first at chunk {b}, step {t}, dim {d}")
+            raise TokenizerInputError(
+                f"{name} contain {int(bad.sum())} non-finite value(s) (NaN/inf), first at chunk {b}, step {t}, dim {d}"
+            )
         return a.astype(np.float32)
 
     def check_indices(self, idx_list, name: str = "tokens") -> list[np.ndarray]:
         cfg = self.cfg
         if len(idx_list) != cfg.num_scales:
-            raise TokenizerInputError(f"{name}: {len(idx_list)} scales given, the tokenizer has "
-                                      f"{cfg.num_scales} {cfg.scales}")
+            raise TokenizerInputError(
+                f"{name}: {len(idx_list)} scales given, the tokenizer has {cfg.num_scales} {cfg.scales}"
+            )
         out = []
         for k, (idx, n) in enumerate(zip(idx_list, cfg.scales)):
             idx = np.asarray(idx)
@@ -113,10 +117,14 @@ class Tokenizer:
         return raw_to_actions(self.cfg, self.decode_raw(idx_list))
 
     def partials_raw(self, idx_list) -> list:
-        return self._jitted(SDAT.partial_reconstructions)(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])
+        return self._jitted(SDAT.partial_reconstructions)(
+            self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)]
+        )
 
     def partials(self, idx_list) -> list:
         return [raw_to_actions(self.cfg, x) for x in self.partials_raw(idx_list)]
 
     def teacher_forcing_inputs(self, idx_list):
-        return self._jitted(SDAT.teacher_forcing_inputs)(self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)])
+        return self._jitted(SDAT.teacher_forcing_inputs)(
+            self.params, [jnp.asarray(i) for i in self.check_indices(idx_list)]
+        )

@@ -37,8 +37,10 @@ class ActionLayout:
     def __post_init__(self):
         dims = [d for _, g in self.groups for d in g] + list(self.grippers)
         if sorted(dims) != list(range(len(dims))):
-            raise ConfigError(f"action layout must cover dims 0..D-1 exactly once, got groups "
-                              f"{self.groups} and grippers {self.grippers}")
+            raise ConfigError(
+                f"action layout must cover dims 0..D-1 exactly once, got groups "
+                f"{self.groups} and grippers {self.grippers}"
+            )
         if not self.groups:
             raise ConfigError("action layout needs at least one continuous group")
 
@@ -61,17 +63,24 @@ class ActionLayout:
         return len(self.continuous_dims) + 2 * len(self.grippers)
 
     @staticmethod
-    def single_arm(gripper_threshold: float = 0.0, gripper_values=(-1.0, 1.0)) -> "ActionLayout":
+    def single_arm(gripper_threshold: float = 0.0, gripper_values=(-1.0, 1.0)) -> ActionLayout:
         """7-D [pos3, rot3, gripper] (the reference layout)."""
         return ActionLayout(gripper_threshold=gripper_threshold, gripper_values=tuple(gripper_values))
 
     @staticmethod
-    def bimanual(gripper_threshold: float = 0.0, gripper_values=(-1.0, 1.0)) -> "ActionLayout":
+    def bimanual(gripper_threshold: float = 0.0, gripper_values=(-1.0, 1.0)) -> ActionLayout:
         """14-D [l_pos3, l_rot3, l_grip, r_pos3, r_rot3, r_grip] (ALOHA-style order)."""
-        return ActionLayout(groups=(("left_pos", (0, 1, 2)), ("left_rot", (3, 4, 5)),
-                                    ("right_pos", (7, 8, 9)), ("right_rot", (10, 11, 12))),
-                            grippers=(6, 13), gripper_threshold=gripper_threshold,
-                            gripper_values=tuple(gripper_values))
+        return ActionLayout(
+            groups=(
+                ("left_pos", (0, 1, 2)),
+                ("left_rot", (3, 4, 5)),
+                ("right_pos", (7, 8, 9)),
+                ("right_rot", (10, 11, 12)),
+            ),
+            grippers=(6, 13),
+            gripper_threshold=gripper_threshold,
+            gripper_values=tuple(gripper_values),
+        )
 
 
 SPECTRAL_LOSSES = ("mse", "l1", "weighted", "band")
@@ -89,34 +98,34 @@ class SDATConfig:
     ch_mult: tuple[int, ...] = (2, 4, 8)
     num_res_blocks: int = 2
     dropout: float = 0.1
-    patchwise: bool = True        # per-branch MLP embedding + heads, grouped convs in early levels
-    d_embed: int = 8              # per-branch embedding width (patchwise)
-    grouped_depth: int = 2        # levels [0, grouped_depth) use grouped convs (patchwise)
-    embed_norm: str = "layer"     # 'layer' | 'none' (patchwise embedding MLP)
-    init_gain: float = 0.1        # xavier-normal gain of every conv kernel: the release's 0.1, 1.0 = plain Xavier
+    patchwise: bool = True  # per-branch MLP embedding + heads, grouped convs in early levels
+    d_embed: int = 8  # per-branch embedding width (patchwise)
+    grouped_depth: int = 2  # levels [0, grouped_depth) use grouped convs (patchwise)
+    embed_norm: str = "layer"  # 'layer' | 'none' (patchwise embedding MLP)
+    init_gain: float = 0.1  # xavier-normal gain of every conv kernel: the release's 0.1, 1.0 = plain Xavier
     # quantizer
     codebook_size: int = 512
     code_dim: int = 32
     scales: tuple[int, ...] = (1, 2, 4)
-    distance: str = "cosine"      # 'cosine' (reference znorm=True) | 'l2'
+    distance: str = "cosine"  # 'cosine' (reference znorm=True) | 'l2'
     quant_conv_ks: int = 3
-    quant_resi: float = 0.5       # rho of phi_k(x) = (1 - rho) x + rho conv_k(x); 0 = identity
-    share_quant_resi: int = 0     # 0: one phi per scale; 1: one shared phi; n>1: n phis, partially shared
-    num_phi: int = 0              # non-shared: number of phis (0 = number of scales)
-    beta: float = 0.25            # commitment weight
-    codebook_mode: str = "reference"   # 'reference' (gradient) | 'paper' (EMA, Laplace smoothing)
-    ema_decay: float = 0.99       # paper mode
-    ema_eps: float = 1e-5         # paper mode: Laplace smoothing
-    dead_code_threshold: float = 0.0   # paper mode: restart codes whose EMA count falls below this (0 = off)
+    quant_resi: float = 0.5  # rho of phi_k(x) = (1 - rho) x + rho conv_k(x); 0 = identity
+    share_quant_resi: int = 0  # 0: one phi per scale; 1: one shared phi; n>1: n phis, partially shared
+    num_phi: int = 0  # non-shared: number of phis (0 = number of scales)
+    beta: float = 0.25  # commitment weight
+    codebook_mode: str = "reference"  # 'reference' (gradient) | 'paper' (EMA, Laplace smoothing)
+    ema_decay: float = 0.99  # paper mode
+    ema_eps: float = 1e-5  # paper mode: Laplace smoothing
+    dead_code_threshold: float = 0.0  # paper mode: restart codes whose EMA count falls below this (0 = off)
     # losses (weights of the reference trainer)
     w_vq: float = 1.0
     w_l1: float = 1.0
     w_l2: float = 1.0
     w_dct: float = 0.05
-    branch_weights: tuple[float, ...] = ()   # per-branch L1/CE weights (empty = all 1)
-    spectral_loss: str = "mse"    # 'mse' (reference) | 'l1' | 'weighted' | 'band'
-    spectral_gamma: float = 1.0   # 'weighted': weight of frequency f is (1 + f)^gamma, normalised to mean 1
-    band_sizes: tuple[int, ...] = ()   # 'band': lowest m_k frequencies scale k reconstructs (empty = even split)
+    branch_weights: tuple[float, ...] = ()  # per-branch L1/CE weights (empty = all 1)
+    spectral_loss: str = "mse"  # 'mse' (reference) | 'l1' | 'weighted' | 'band'
+    spectral_gamma: float = 1.0  # 'weighted': weight of frequency f is (1 + f)^gamma, normalised to mean 1
+    band_sizes: tuple[int, ...] = ()  # 'band': lowest m_k frequencies scale k reconstructs (empty = even split)
     dct_channels: tuple[int, ...] = ()  # output channels of the spectral term (empty = the continuous ones)
 
     def __post_init__(self):
@@ -126,8 +135,10 @@ class SDATConfig:
         if len(self.scales) < 2 or list(self.scales) != sorted(set(self.scales)):
             raise ConfigError(f"scales {self.scales} must be >= 2 strictly increasing token counts")
         if self.scales[-1] != self.latent_len:
-            raise ConfigError(f"last scale {self.scales[-1]} must equal the latent length "
-                              f"{self.latent_len} = horizon {self.horizon} / 2^{n_lev - 1}")
+            raise ConfigError(
+                f"last scale {self.scales[-1]} must equal the latent length "
+                f"{self.latent_len} = horizon {self.horizon} / 2^{n_lev - 1}"
+            )
         if self.distance not in ("cosine", "l2"):
             raise ConfigError(f"distance must be 'cosine' or 'l2', got {self.distance!r}")
         if not self.init_gain > 0:
@@ -139,21 +150,28 @@ class SDATConfig:
         if self.patchwise:
             g = lay.num_branches
             if self.ch % g or any((self.ch * m) % g for m in self.ch_mult):
-                raise ConfigError(f"patchwise grouped convs need ch*ch_mult divisible by the {g} "
-                                  f"branches, got ch={self.ch}, ch_mult={self.ch_mult}")
+                raise ConfigError(
+                    f"patchwise grouped convs need ch*ch_mult divisible by the {g} "
+                    f"branches, got ch={self.ch}, ch_mult={self.ch_mult}"
+                )
         elif lay.grippers:
-            raise ConfigError("without patchwise branches there are no gripper heads: list every dim "
-                              "in a continuous group (the reference family's non-patchwise model)")
+            raise ConfigError(
+                "without patchwise branches there are no gripper heads: list every dim "
+                "in a continuous group (the reference family's non-patchwise model)"
+            )
         if self.branch_weights and len(self.branch_weights) != lay.num_branches:
-            raise ConfigError(f"branch_weights has {len(self.branch_weights)} entries, the layout "
-                              f"has {lay.num_branches} branches")
+            raise ConfigError(
+                f"branch_weights has {len(self.branch_weights)} entries, the layout has {lay.num_branches} branches"
+            )
         if self.band_sizes and len(self.band_sizes) != len(self.scales):
             raise ConfigError(f"band_sizes {self.band_sizes} needs one entry per scale {self.scales}")
         widths = {self.ch, *(self.ch * m for m in self.ch_mult)}
         bad = sorted(w for w in widths if w >= 8 and w % 8)
         if bad:
-            raise ConfigError(f"channel widths {bad} (ch={self.ch} x ch_mult={self.ch_mult}) must be "
-                              "multiples of 8: GroupNorm uses 8 groups from 8 channels up")
+            raise ConfigError(
+                f"channel widths {bad} (ch={self.ch} x ch_mult={self.ch_mult}) must be "
+                "multiples of 8: GroupNorm uses 8 groups from 8 channels up"
+            )
         if self.quant_conv_ks % 2 == 0:
             raise ConfigError(f"quant_conv_ks must be odd, got {self.quant_conv_ks}")
 
@@ -202,15 +220,17 @@ class SDATConfig:
         return dataclasses.asdict(self)
 
     @staticmethod
-    def from_dict(d: dict) -> "SDATConfig":
+    def from_dict(d: dict) -> SDATConfig:
         d = dict(d)
         lay = d.pop("layout", None)
         tup = lambda v: tuple(tuple(x) if isinstance(x, list) else x for x in v)  # noqa: E731
         if lay is not None:
-            lay = ActionLayout(groups=tuple((n, tuple(g)) for n, g in lay["groups"]),
-                               grippers=tuple(lay["grippers"]),
-                               gripper_threshold=float(lay["gripper_threshold"]),
-                               gripper_values=tuple(lay["gripper_values"]))
+            lay = ActionLayout(
+                groups=tuple((n, tuple(g)) for n, g in lay["groups"]),
+                grippers=tuple(lay["grippers"]),
+                gripper_threshold=float(lay["gripper_threshold"]),
+                gripper_values=tuple(lay["gripper_values"]),
+            )
             d["layout"] = lay
         fields = {f.name for f in dataclasses.fields(SDATConfig)}
         unknown = set(d) - fields
@@ -225,18 +245,32 @@ class SDATConfig:
         return json.dumps(self.to_dict(), indent=2)
 
     @staticmethod
-    def reference(kwargs: dict, horizon: int, **overrides) -> "SDATConfig":
+    def reference(kwargs: dict, horizon: int, **overrides) -> SDATConfig:
         """From `build_vqvae_model(**kwargs)` arguments of the released PyTorch code + the horizon."""
-        used = {"codebook_size", "codebook_dim", "ch", "ch_mult", "action_dim", "dropout", "patchwise",
-                "beta", "znorm", "quant_conv_ks", "quant_resi", "share_quant_resi", "patch_nums"}
+        used = {
+            "codebook_size",
+            "codebook_dim",
+            "ch",
+            "ch_mult",
+            "action_dim",
+            "dropout",
+            "patchwise",
+            "beta",
+            "znorm",
+            "quant_conv_ks",
+            "quant_resi",
+            "share_quant_resi",
+            "patch_nums",
+        }
         init_only = {"vae_init", "vocab_init"}
         ignored = sorted(set(kwargs) - used - init_only)
         if ignored:
             # build_vqvae_model(**kwargs) silently drops what it does not know (e.g. codebook_reset,
             # default_qresi_counts): so do we, but say so.
 
-            logging.getLogger(__name__).warning("ignoring reference arguments the reference builder "
-                                                "also ignores: %s", ignored)
+            logging.getLogger(__name__).warning(
+                "ignoring reference arguments the reference builder also ignores: %s", ignored
+            )
         pw = kwargs.get("patchwise") or {"enable": False}
         action_dim = int(kwargs.get("action_dim", 7))
         if pw.get("enable", False):
@@ -247,14 +281,21 @@ class SDATConfig:
             # no patchwise: every dim is a plain continuous input/output channel
             layout = ActionLayout(groups=(("all", tuple(range(action_dim))),), grippers=())
         cfg = dict(
-            horizon=int(horizon), layout=layout, ch=int(kwargs.get("ch", 128)),
-            ch_mult=tuple(kwargs.get("ch_mult", (1, 2, 2, 4))), dropout=float(kwargs.get("dropout", 0.0)),
-            patchwise=bool(pw.get("enable", False)), d_embed=int(pw.get("d_embed", 64)),
-            grouped_depth=int(pw.get("grouped_depth", 2)), embed_norm=pw.get("norm", "layer"),
-            codebook_size=int(kwargs.get("codebook_size", 4096)), code_dim=int(kwargs.get("codebook_dim", 32)),
+            horizon=int(horizon),
+            layout=layout,
+            ch=int(kwargs.get("ch", 128)),
+            ch_mult=tuple(kwargs.get("ch_mult", (1, 2, 2, 4))),
+            dropout=float(kwargs.get("dropout", 0.0)),
+            patchwise=bool(pw.get("enable", False)),
+            d_embed=int(pw.get("d_embed", 64)),
+            grouped_depth=int(pw.get("grouped_depth", 2)),
+            embed_norm=pw.get("norm", "layer"),
+            codebook_size=int(kwargs.get("codebook_size", 4096)),
+            code_dim=int(kwargs.get("codebook_dim", 32)),
             scales=tuple(kwargs.get("patch_nums", (1, 2, 4))),
             distance="cosine" if kwargs.get("znorm", True) else "l2",
-            quant_conv_ks=int(kwargs.get("quant_conv_ks", 3)), quant_resi=float(kwargs.get("quant_resi", 0.5)),
+            quant_conv_ks=int(kwargs.get("quant_conv_ks", 3)),
+            quant_resi=float(kwargs.get("quant_resi", 0.5)),
             share_quant_resi=int(kwargs.get("share_quant_resi", 4)),
             beta=float(kwargs.get("beta", 0.25)),
             branch_weights=tuple(pw.get("per_branch_weights", ())) if pw.get("enable", False) else (),
@@ -262,4 +303,3 @@ class SDATConfig:
         )
         cfg.update(overrides)
         return SDATConfig(**cfg)
-

@@ -39,8 +39,11 @@ def batch_statistics(cfg: SDATConfig, out: dict, axis_name=None):
     for idx, u in zip(out["idx"], out["rest_down"]):
         onehot = jax.nn.one_hot(idx.reshape(-1), cfg.codebook_size, dtype=jnp.float32)  # (N, V)
         counts = counts + onehot.sum(0)
-        sums = sums + jnp.matmul(onehot.T, jax.lax.stop_gradient(u).reshape(-1, cfg.code_dim).astype(jnp.float32),
-                                 precision=jax.lax.Precision.HIGHEST)
+        sums = sums + jnp.matmul(
+            onehot.T,
+            jax.lax.stop_gradient(u).reshape(-1, cfg.code_dim).astype(jnp.float32),
+            precision=jax.lax.Precision.HIGHEST,
+        )
     if axis_name is not None:
         counts, sums = jax.lax.psum((counts, sums), axis_name)
     return counts, sums

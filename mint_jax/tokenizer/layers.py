@@ -29,8 +29,9 @@ def conv_init(gain: float):
 
 
 def group_norm(name: str, channels: int, dtype: Dtype):
-    return nn.GroupNorm(num_groups=num_norm_groups(channels), epsilon=1e-6, use_fast_variance=False,
-                        dtype=dtype, name=name)
+    return nn.GroupNorm(
+        num_groups=num_norm_groups(channels), epsilon=1e-6, use_fast_variance=False, dtype=dtype, name=name
+    )
 
 
 class Conv1d(nn.Module):
@@ -50,12 +51,18 @@ class Conv1d(nn.Module):
         c_in = x.shape[-1]
         if c_in % self.groups or self.features % self.groups:
             raise ValueError(f"{self.name}: channels {c_in} -> {self.features} not divisible by groups {self.groups}")
-        kernel = self.param("kernel", conv_init(self.gain),
-                            (self.kernel_size, c_in // self.groups, self.features), jnp.float32)
+        kernel = self.param(
+            "kernel", conv_init(self.gain), (self.kernel_size, c_in // self.groups, self.features), jnp.float32
+        )
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         y = jax.lax.conv_general_dilated(
-            x.astype(self.dtype), kernel.astype(self.dtype), (self.stride,), [(p, p)],
-            dimension_numbers=("NWC", "WIO", "NWC"), feature_group_count=self.groups)
+            x.astype(self.dtype),
+            kernel.astype(self.dtype),
+            (self.stride,),
+            [(p, p)],
+            dimension_numbers=("NWC", "WIO", "NWC"),
+            feature_group_count=self.groups,
+        )
         return y + bias.astype(self.dtype)
 
 
@@ -72,15 +79,21 @@ class ConvTranspose1d(nn.Module):
     @nn.compact
     def __call__(self, x):
         c_in = x.shape[-1]
-        kernel = self.param("kernel", conv_init(self.gain),
-                            (self.kernel_size, self.features, c_in), jnp.float32)  # (K, O, I)
+        kernel = self.param(
+            "kernel", conv_init(self.gain), (self.kernel_size, self.features, c_in), jnp.float32
+        )  # (K, O, I)
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         # transposed conv = dilated-input conv with the flipped kernel, as (K, I, O)
         k_wio = kernel[::-1].transpose(0, 2, 1)
         q = self.kernel_size - 1 - self.padding
         y = jax.lax.conv_general_dilated(
-            x.astype(self.dtype), k_wio.astype(self.dtype), (1,), [(q, q)], lhs_dilation=(self.stride,),
-            dimension_numbers=("NWC", "WIO", "NWC"))
+            x.astype(self.dtype),
+            k_wio.astype(self.dtype),
+            (1,),
+            [(q, q)],
+            lhs_dilation=(self.stride,),
+            dimension_numbers=("NWC", "WIO", "NWC"),
+        )
         return y + bias.astype(self.dtype)
 
 
@@ -103,8 +116,9 @@ class ResnetBlock(nn.Module):
             h = nn.Dropout(self.dropout)(h, deterministic=not train)
         h = Conv1d(self.features, 3, groups=self.groups, gain=self.gain, dtype=self.dtype, name="conv2")(h)
         if c_in != self.features:
-            x = Conv1d(self.features, 1, padding=0, groups=self.groups, gain=self.gain, dtype=self.dtype,
-                       name="nin_shortcut")(x)
+            x = Conv1d(
+                self.features, 1, padding=0, groups=self.groups, gain=self.gain, dtype=self.dtype, name="nin_shortcut"
+            )(x)
         return x + h
 
 
@@ -117,9 +131,11 @@ class AttnBlock(nn.Module):
     @nn.compact
     def __call__(self, x):
         c = x.shape[-1]
-        qkv = Conv1d(3 * c, 1, padding=0, gain=self.gain, dtype=self.dtype, name="qkv")(group_norm("norm", c, self.dtype)(x))
+        qkv = Conv1d(3 * c, 1, padding=0, gain=self.gain, dtype=self.dtype, name="qkv")(
+            group_norm("norm", c, self.dtype)(x)
+        )
         q, k, v = jnp.split(qkv, 3, axis=-1)  # (B, L, C) each
-        q = q * (c ** -0.5)
+        q = q * (c**-0.5)
         k = jax.nn.softmax(k.astype(jnp.float32), axis=1).astype(self.dtype)
         # q (k^T v) computed as (q k^T) v: the same function, but an (L, L) score matrix per chunk
         # instead of a (C, C) context (L = 4 frames where C = 384 channels in the released model)

@@ -80,12 +80,12 @@ def reconstruction_terms(cfg: SDATConfig, x, a) -> dict:
         return {"l1": jnp.mean(jnp.abs(x - a))}
     off = 0
     for name, dims in lay.groups:
-        terms[f"l1_{name}"] = jnp.mean(jnp.abs(x[..., off:off + len(dims)] - a[..., np.asarray(dims)]))
+        terms[f"l1_{name}"] = jnp.mean(jnp.abs(x[..., off : off + len(dims)] - a[..., np.asarray(dims)]))
         off += len(dims)
     cls = gripper_class(a, cfg)
     for i in range(len(lay.grippers)):
         name = "ce_grip" if len(lay.grippers) == 1 else f"ce_grip{i}"
-        terms[name] = cross_entropy(x[..., off + 2 * i:off + 2 * i + 2], cls[..., i])
+        terms[name] = cross_entropy(x[..., off + 2 * i : off + 2 * i + 2], cls[..., i])
     return terms
 
 
@@ -105,8 +105,15 @@ def sdat_loss(cfg: SDATConfig, out: dict, a) -> tuple[jax.Array, dict]:
     spec = [spectral_term(cfg, xk, a, k) for k, xk in enumerate(out["xhat_k"])]
     l_spec = sum(spec) / len(spec) if spec else jnp.zeros(())
     total = cfg.w_vq * out["vq_loss"] + cfg.w_l1 * l_rec + cfg.w_l2 * l_l2 + cfg.w_dct * l_spec
-    terms = {"vq": out["vq_loss"], "rec": l_rec, "l2": l_l2, "spectral": l_spec, "total": total,
-             "l1_cont": jnp.mean(jnp.abs(x_cont - a_cont)), **rec}
+    terms = {
+        "vq": out["vq_loss"],
+        "rec": l_rec,
+        "l2": l_l2,
+        "spectral": l_spec,
+        "total": total,
+        "l1_cont": jnp.mean(jnp.abs(x_cont - a_cont)),
+        **rec,
+    }
     for k, v in enumerate(spec):
         terms[f"spectral_s{k + 1}"] = v
     return total, terms

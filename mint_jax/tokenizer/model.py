@@ -75,7 +75,7 @@ class PatchwiseEmbed(nn.Module):
                 h = nn.Dropout(cfg.dropout)(h, deterministic=not train)
             outs.append(nn.Dense(d, kernel_init=init, name=f"{name}_embed_4")(h))
         cls = gripper_class(a, cfg)
-        for i, name in enumerate(branch_names(cfg)[len(cfg.layout.groups):]):
+        for i, name in enumerate(branch_names(cfg)[len(cfg.layout.groups) :]):
             emb = nn.Embed(2, d, embedding_init=nn.initializers.normal(0.02), name=f"{name}_embed")
             outs.append(emb(cls[..., i]))
         return jnp.concatenate(outs, axis=-1)
@@ -94,9 +94,11 @@ class PatchwiseProj(nn.Module):
         names = branch_names(cfg)
         outs = []
         for b, name in enumerate(names):
-            zb = z[..., b * d:(b + 1) * d].astype(jnp.float32)
+            zb = z[..., b * d : (b + 1) * d].astype(jnp.float32)
             grip = b >= len(cfg.layout.groups)
-            width, out, rate = (d // 2, 2, cfg.dropout * 0.5) if grip else (d, len(cfg.layout.groups[b][1]), cfg.dropout)
+            width, out, rate = (
+                (d // 2, 2, cfg.dropout * 0.5) if grip else (d, len(cfg.layout.groups[b][1]), cfg.dropout)
+            )
             h = _gelu(nn.Dense(width, kernel_init=init, name=f"{name}_head_0")(zb))
             if cfg.dropout > 1e-6:
                 h = nn.Dropout(rate)(h, deterministic=not train)
@@ -119,8 +121,14 @@ class _Level(nn.Module):
     @nn.compact
     def __call__(self, h, train: bool = False):
         for j in range(self.num_blocks):
-            h = ResnetBlock(self.features, groups=self.groups, dropout=self.dropout, dtype=self.dtype,
-                            gain=self.gain, name=f"block_{j}")(h, train)
+            h = ResnetBlock(
+                self.features,
+                groups=self.groups,
+                dropout=self.dropout,
+                dtype=self.dtype,
+                gain=self.gain,
+                name=f"block_{j}",
+            )(h, train)
             if self.attn:
                 h = AttnBlock(dtype=self.dtype, gain=self.gain, name=f"attn_{j}")(h)
         if self.resample == "down":
@@ -155,12 +163,21 @@ class Encoder(nn.Module):
     def __call__(self, x, train: bool = False):
         cfg, n = self.cfg, len(self.cfg.ch_mult)
         g = cfg.init_gain
-        h = Conv1d(cfg.ch, 3, groups=cfg.layout.num_branches if cfg.patchwise else 1, gain=g, dtype=self.dtype,
-                   name="conv_in")(x)
+        h = Conv1d(
+            cfg.ch, 3, groups=cfg.layout.num_branches if cfg.patchwise else 1, gain=g, dtype=self.dtype, name="conv_in"
+        )(x)
         for i, m in enumerate(cfg.ch_mult):
-            h = _Level(cfg.ch * m, cfg.num_res_blocks, _level_groups(cfg, i), attn=i == n - 1,
-                       dropout=cfg.dropout, resample="down" if i != n - 1 else None, dtype=self.dtype,
-                       gain=g, name=f"down_{i}")(h, train)
+            h = _Level(
+                cfg.ch * m,
+                cfg.num_res_blocks,
+                _level_groups(cfg, i),
+                attn=i == n - 1,
+                dropout=cfg.dropout,
+                resample="down" if i != n - 1 else None,
+                dtype=self.dtype,
+                gain=g,
+                name=f"down_{i}",
+            )(h, train)
         h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, name="mid")(h, train)
         h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype)(h))
         return Conv1d(cfg.code_dim, 3, gain=g, dtype=self.dtype, name="conv_out")(h)
@@ -177,9 +194,17 @@ class Decoder(nn.Module):
         h = Conv1d(cfg.ch * cfg.ch_mult[-1], 3, gain=g, dtype=self.dtype, name="conv_in")(z)
         h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, name="mid")(h, train)
         for i in reversed(range(n)):
-            h = _Level(cfg.ch * cfg.ch_mult[i], cfg.num_res_blocks + 1, _level_groups(cfg, i),
-                       attn=i == n - 1, dropout=cfg.dropout, resample="up" if i != 0 else None,
-                       dtype=self.dtype, gain=g, name=f"up_{i}")(h, train)
+            h = _Level(
+                cfg.ch * cfg.ch_mult[i],
+                cfg.num_res_blocks + 1,
+                _level_groups(cfg, i),
+                attn=i == n - 1,
+                dropout=cfg.dropout,
+                resample="up" if i != 0 else None,
+                dtype=self.dtype,
+                gain=g,
+                name=f"up_{i}",
+            )(h, train)
         h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype)(h))
         if cfg.patchwise:
             out, groups = cfg.layout.num_branches * cfg.d_embed, cfg.layout.num_branches
@@ -208,8 +233,7 @@ def nearest_code(u, codebook, distance: str):
         un = u / jnp.maximum(jnp.linalg.norm(u, axis=-1, keepdims=True), 1e-12)
         en = e / jnp.maximum(jnp.linalg.norm(e, axis=-1, keepdims=True), 1e-12)
         return jnp.argmax(jnp.matmul(un, en.T, precision=hi), axis=-1).astype(jnp.int32)
-    d = (jnp.sum(u * u, -1, keepdims=True) + jnp.sum(e * e, -1)[None]
-         - 2.0 * jnp.matmul(u, e.T, precision=hi))
+    d = jnp.sum(u * u, -1, keepdims=True) + jnp.sum(e * e, -1)[None] - 2.0 * jnp.matmul(u, e.T, precision=hi)
     return jnp.argmin(d, axis=-1).astype(jnp.int32)
 
 
@@ -225,10 +249,12 @@ class Quantizer(nn.Module):
 
     def setup(self):
         cfg = self.cfg
-        bound = cfg.code_dim ** -0.5 / 36.0  # reference init_vocab(vocab_init=-1)
+        bound = cfg.code_dim**-0.5 / 36.0  # reference init_vocab(vocab_init=-1)
         self.embedding = self.param("embedding", nn.initializers.uniform(2 * bound), (cfg.codebook_size, cfg.code_dim))
-        self.phis = [Phi(cfg.code_dim, 3, gain=cfg.init_gain, rho=abs(cfg.quant_resi), name=f"quant_resi_{i}")
-                     for i in range(cfg.phi_count)]
+        self.phis = [
+            Phi(cfg.code_dim, 3, gain=cfg.init_gain, rho=abs(cfg.quant_resi), name=f"quant_resi_{i}")
+            for i in range(cfg.phi_count)
+        ]
 
     def codebook(self):
         # reference mode: learned by gradient; paper mode: updated by EMA outside the optimizer
@@ -294,8 +320,10 @@ class Quantizer(nn.Module):
         """Teacher-forcing inputs for scales 2..K: AREA_{n_{k+1}}(f_hat_k), concatenated -> (B, sum n_2..n_K, C)."""
         cfg = self.cfg
         fhats = self.indices_to_fhat(idx_list[:-1])
-        return jnp.concatenate([_resample(spectral.area_matrix(cfg.scales[k + 1], cfg.latent_len), fh)
-                                for k, fh in enumerate(fhats)], axis=1)
+        return jnp.concatenate(
+            [_resample(spectral.area_matrix(cfg.scales[k + 1], cfg.latent_len), fh) for k, fh in enumerate(fhats)],
+            axis=1,
+        )
 
 
 class SDAT(nn.Module):
@@ -320,8 +348,9 @@ class SDAT(nn.Module):
     def check_actions(self, a):
         cfg = self.cfg
         if a.ndim != 3 or a.shape[1] != cfg.horizon or a.shape[2] != cfg.action_dim:
-            raise ValueError(f"actions have shape {tuple(a.shape)}, this tokenizer expects "
-                             f"(B, {cfg.horizon}, {cfg.action_dim})")
+            raise ValueError(
+                f"actions have shape {tuple(a.shape)}, this tokenizer expects (B, {cfg.horizon}, {cfg.action_dim})"
+            )
 
     def embed(self, a, train: bool = False):
         self.check_actions(a)
@@ -352,7 +381,7 @@ class SDAT(nn.Module):
         fh = self.quantizer.indices_to_fhat(idx_list)
         b = fh[0].shape[0]
         x = self.decode_latent(jnp.concatenate(fh, axis=0))
-        return [x[k * b:(k + 1) * b] for k in range(len(fh))]
+        return [x[k * b : (k + 1) * b] for k in range(len(fh))]
 
     def teacher_forcing_inputs(self, idx_list):
         """Token indices -> (B, n_2 + ... + n_K, C): what the policy feeds at scales 2..K."""
@@ -386,5 +415,5 @@ class SDAT(nn.Module):
         out = {k: q[k] for k in ("idx", "fhat", "rest_down", "vq_loss")}
         out["f"] = f
         out["xhat"] = x[:b]
-        out["xhat_k"] = [x[(k + 1) * b:(k + 2) * b] for k in range(len(inputs) - 1)]
+        out["xhat_k"] = [x[(k + 1) * b : (k + 2) * b] for k in range(len(inputs) - 1)]
         return out

@@ -53,7 +53,7 @@ class OptimConfig:
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ConfigError(f"OptimConfig.{name} must be in [0, 1), got {getattr(self, name)}")
 
-    def replace(self, **kw) -> "OptimConfig":
+    def replace(self, **kw) -> OptimConfig:
         return dataclasses.replace(self, **kw)
 
 
@@ -88,18 +88,19 @@ class TokenizerTrainConfig:
         if self.data.horizon != self.sdat.horizon:
             raise ConfigError(f"data horizon {self.data.horizon} != tokenizer horizon {self.sdat.horizon}")
         if self.sdat.action_dim != 7:
-            raise ConfigError(f"the data pipeline yields 7-D canonical actions; the tokenizer layout has "
-                              f"{self.sdat.action_dim} dims")
+            raise ConfigError(
+                f"the data pipeline yields 7-D canonical actions; the tokenizer layout has {self.sdat.action_dim} dims"
+            )
         for name in ("steps", "log_every", "checkpoint_every", "keep_checkpoints"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.eval_chunks < 0:
             raise ConfigError(f"eval_chunks must be >= 0, got {self.eval_chunks}")
 
-    def replace(self, **kw) -> "TokenizerTrainConfig":
+    def replace(self, **kw) -> TokenizerTrainConfig:
         return dataclasses.replace(self, **kw)
 
-    def with_datasets(self, paths) -> "TokenizerTrainConfig":
+    def with_datasets(self, paths) -> TokenizerTrainConfig:
         """Point the preset at other datasets (equal weights, split 'train', auto layout, statistics
         computed at start unless `norm_stats` is set on the data config's specs)."""
         paths = list(paths)
@@ -108,7 +109,7 @@ class TokenizerTrainConfig:
         specs = tuple(DatasetSpec(path=str(pathlib.Path(p).expanduser())) for p in paths)
         return self.replace(data=self.data.replace(datasets=specs))
 
-    def with_norm_stats(self, path) -> "TokenizerTrainConfig":
+    def with_norm_stats(self, path) -> TokenizerTrainConfig:
         specs = tuple(dataclasses.replace(s, norm_stats=str(path)) for s in self.data.datasets)
         return self.replace(data=self.data.replace(datasets=specs))
 
@@ -178,13 +179,15 @@ class PolicyTrainConfig:
             raise ConfigError(f"data image_size {self.data.image_size} != policy image_size {ctx.image_size}")
         missing = [c for c in ctx.cameras if ctx.vision != "none" and c not in self.data.cameras]
         if missing:
-            raise ConfigError(f"the policy reads cameras {missing} that the data config does not load "
-                              f"(data cameras {list(self.data.cameras)})")
+            raise ConfigError(
+                f"the policy reads cameras {missing} that the data config does not load "
+                f"(data cameras {list(self.data.cameras)})"
+            )
 
-    def replace(self, **kw) -> "PolicyTrainConfig":
+    def replace(self, **kw) -> PolicyTrainConfig:
         return dataclasses.replace(self, **kw)
 
-    def with_datasets(self, paths) -> "PolicyTrainConfig":
+    def with_datasets(self, paths) -> PolicyTrainConfig:
         paths = list(paths)
         if not paths:
             return self

@@ -22,20 +22,24 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Mapping
+from collections.abc import Mapping
 
 import jax
 
 from mint_jax.errors import ConfigError
 
-ENV_ADDRESS, ENV_NUM, ENV_ID, ENV_LOCAL = ("MINT_COORDINATOR_ADDRESS", "MINT_NUM_PROCESSES", "MINT_PROCESS_ID",
-                                           "MINT_LOCAL_DEVICE_IDS")
+ENV_ADDRESS, ENV_NUM, ENV_ID, ENV_LOCAL = (
+    "MINT_COORDINATOR_ADDRESS",
+    "MINT_NUM_PROCESSES",
+    "MINT_PROCESS_ID",
+    "MINT_LOCAL_DEVICE_IDS",
+)
 
 
 @dataclasses.dataclass(frozen=True)
 class ClusterSpec:
-    source: str                       # 'explicit' | 'slurm' | 'tpu'
-    coordinator: str | None = None    # host:port (None: jax detects it)
+    source: str  # 'explicit' | 'slurm' | 'tpu'
+    coordinator: str | None = None  # host:port (None: jax detects it)
     num_processes: int | None = None
     process_id: int | None = None
     local_device_ids: tuple[int, ...] | None = None
@@ -48,13 +52,20 @@ def _int(environ, name: str) -> int:
         raise ConfigError(f"{name}={environ[name]!r} is not an integer") from None
 
 
-def explicit(coordinator: str | None, num_processes: int | None, process_id: int | None,
-             local_device_ids=None, source: str = "explicit") -> ClusterSpec:
+def explicit(
+    coordinator: str | None,
+    num_processes: int | None,
+    process_id: int | None,
+    local_device_ids=None,
+    source: str = "explicit",
+) -> ClusterSpec:
     given = [v is not None for v in (coordinator, num_processes, process_id)]
     if any(given) and not all(given):
-        raise ConfigError(f"multi-process start needs all of {ENV_ADDRESS} / {ENV_NUM} / {ENV_ID} (or --coordinator "
-                          f"--num-processes --process-id); got address={coordinator}, processes={num_processes}, "
-                          f"id={process_id}")
+        raise ConfigError(
+            f"multi-process start needs all of {ENV_ADDRESS} / {ENV_NUM} / {ENV_ID} (or --coordinator "
+            f"--num-processes --process-id); got address={coordinator}, processes={num_processes}, "
+            f"id={process_id}"
+        )
     host, _, port = str(coordinator).rpartition(":")
     if not host or not port.isdigit():
         raise ConfigError(f"coordinator address {coordinator!r} must be host:port")
@@ -62,16 +73,23 @@ def explicit(coordinator: str | None, num_processes: int | None, process_id: int
         raise ConfigError(f"process id {process_id} must be in [0, {num_processes}) ({ENV_ID} / --process-id)")
     ids = None
     if local_device_ids not in (None, ""):
-        ids = tuple(int(x) for x in str(local_device_ids).split(",")) if isinstance(local_device_ids, str) \
+        ids = (
+            tuple(int(x) for x in str(local_device_ids).split(","))
+            if isinstance(local_device_ids, str)
             else tuple(int(x) for x in local_device_ids)
+        )
     return ClusterSpec(source, coordinator, int(num_processes), int(process_id), ids)
 
 
 def detect(environ: Mapping[str, str] | None = None) -> ClusterSpec | None:
     env = os.environ if environ is None else environ
     if any(k in env for k in (ENV_ADDRESS, ENV_NUM, ENV_ID)):
-        return explicit(env.get(ENV_ADDRESS), _int(env, ENV_NUM) if ENV_NUM in env else None,
-                        _int(env, ENV_ID) if ENV_ID in env else None, env.get(ENV_LOCAL))
+        return explicit(
+            env.get(ENV_ADDRESS),
+            _int(env, ENV_NUM) if ENV_NUM in env else None,
+            _int(env, ENV_ID) if ENV_ID in env else None,
+            env.get(ENV_LOCAL),
+        )
     # inside an `srun` step (SLURM_STEP_ID set), not the batch script itself, which runs once
     if "SLURM_STEP_ID" in env and int(env.get("SLURM_STEP_NUM_TASKS", env.get("SLURM_NTASKS", "1")) or 1) > 1:
         return ClusterSpec("slurm")
@@ -91,9 +109,12 @@ def initialize(spec: ClusterSpec | None = None, *, environ: Mapping[str, str] | 
     if jax.distributed.is_initialized():
         return spec
     if spec.source == "explicit":
-        jax.distributed.initialize(coordinator_address=spec.coordinator, num_processes=spec.num_processes,
-                                   process_id=spec.process_id,
-                                   local_device_ids=list(spec.local_device_ids) if spec.local_device_ids else None)
+        jax.distributed.initialize(
+            coordinator_address=spec.coordinator,
+            num_processes=spec.num_processes,
+            process_id=spec.process_id,
+            local_device_ids=list(spec.local_device_ids) if spec.local_device_ids else None,
+        )
     else:  # SLURM / TPU: jax's cluster detection reads the scheduler's environment itself
         jax.distributed.initialize()
     return spec

@@ -35,7 +35,10 @@ def gemma_forward_flops(experts: tuple[GemmaConfig, ...], tokens: tuple[int, ...
     c0 = experts[0]
     flops = 0.0
     for c, te in zip(experts, tokens):
-        proj = 2 * te * c.width * c.head_dim * (c.num_heads + 2 * c.num_kv_heads) + 2 * te * c.num_heads * c.head_dim * c.width
+        proj = (
+            2 * te * c.width * c.head_dim * (c.num_heads + 2 * c.num_kv_heads)
+            + 2 * te * c.num_heads * c.head_dim * c.width
+        )
         flops += c.depth * (proj + 6 * te * c.width * c.mlp_dim)
     flops += c0.depth * 4 * t * s * c0.num_heads * c0.head_dim
     return flops
@@ -43,13 +46,14 @@ def gemma_forward_flops(experts: tuple[GemmaConfig, ...], tokens: tuple[int, ...
 
 def siglip_forward_flops(c: SigLIPConfig, images: int) -> float:
     p, d = c.num_patches, c.width
-    per = 2 * p * 3 * c.patch ** 2 * d + c.depth * (2 * p * d * 4 * d + 4 * p * p * d + 4 * p * d * c.mlp_dim)
+    per = 2 * p * 3 * c.patch**2 * d + c.depth * (2 * p * d * 4 * d + 4 * p * p * d + 4 * p * d * c.mlp_dim)
     per += 2 * p * d * c.head_dim
     return images * per
 
 
-def mint4b_forward_flops(pg, cameras: int, prompt_len: int, num_action_tokens: int, codebook_size: int,
-                         code_dim: int, batch: int = 1) -> float:
+def mint4b_forward_flops(
+    pg, cameras: int, prompt_len: int, num_action_tokens: int, codebook_size: int, code_dim: int, batch: int = 1
+) -> float:
     """One joint (teacher-forced) forward of MINT-4B: SigLIP on every camera, the prefix through the LLM,
     the action tokens through the expert, MINT's code projections. `pg`: PaliGemmaConfig."""
     prefix = cameras * pg.siglip.num_patches + prompt_len
@@ -69,8 +73,15 @@ def mfu(flops: float, seconds: float, peak: float = H100_BF16_PEAK) -> float:
 
 
 # dense bf16 peak FLOP/s per device (datasheets), by `jax.Device.device_kind` prefix
-PEAKS = {"NVIDIA H100": H100_BF16_PEAK, "NVIDIA H200": H100_BF16_PEAK, "NVIDIA A100": 312e12,
-         "TPU v4": 275e12, "TPU v5p": 459e12, "TPU v5 lite": 197e12, "TPU v6 lite": 918e12}
+PEAKS = {
+    "NVIDIA H100": H100_BF16_PEAK,
+    "NVIDIA H200": H100_BF16_PEAK,
+    "NVIDIA A100": 312e12,
+    "TPU v4": 275e12,
+    "TPU v5p": 459e12,
+    "TPU v5 lite": 197e12,
+    "TPU v6 lite": 918e12,
+}
 
 
 def device_peak(device_kind: str) -> float | None:
@@ -87,5 +98,13 @@ def policy_train_flops_per_frame(pcfg) -> float | None:
         return None
 
     ctx = pcfg.context
-    return train_step_flops(mint4b_forward_flops(paligemma_config(pcfg), len(ctx.cameras), ctx.max_text_len,
-                                                 pcfg.num_action_tokens, pcfg.codebook_size, pcfg.code_dim))
+    return train_step_flops(
+        mint4b_forward_flops(
+            paligemma_config(pcfg),
+            len(ctx.cameras),
+            ctx.max_text_len,
+            pcfg.num_action_tokens,
+            pcfg.codebook_size,
+            pcfg.code_dim,
+        )
+    )

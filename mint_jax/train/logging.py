@@ -51,10 +51,23 @@ class TrainLogger:
     """`writes=False` (every process but 0 of a multi-process run): the same averages are computed and
     returned, nothing is written or printed."""
 
-    def __init__(self, workdir, *, total_steps: int, start_step: int = 0, log_every: int = 100,
-                 progress: bool = True, tensorboard: bool = True, unit: str = "chunks", writes: bool = True,
-                 flops_per_item: float | None = None, peak_flops: float | None = None,
-                 wandb: str | None = None, run_name: str | None = None, run_config: dict | None = None):
+    def __init__(
+        self,
+        workdir,
+        *,
+        total_steps: int,
+        start_step: int = 0,
+        log_every: int = 100,
+        progress: bool = True,
+        tensorboard: bool = True,
+        unit: str = "chunks",
+        writes: bool = True,
+        flops_per_item: float | None = None,
+        peak_flops: float | None = None,
+        wandb: str | None = None,
+        run_name: str | None = None,
+        run_config: dict | None = None,
+    ):
         from tqdm.auto import tqdm
 
         self.writes = writes
@@ -65,9 +78,9 @@ class TrainLogger:
         self.workdir = pathlib.Path(workdir)
         self.total, self.start, self.every, self.unit = total_steps, start_step, max(1, log_every), unit
         self._pending: list[dict] = []
-        self._items = 0            # chunks since the timer started
-        self._t0 = None            # timer start: end of the first (compiling) step
-        self._timed_from = None    # step at which the timer started
+        self._items = 0  # chunks since the timer started
+        self._t0 = None  # timer start: end of the first (compiling) step
+        self._timed_from = None  # step at which the timer started
         self._last_line = None
         self._json = open(self.workdir / "metrics.jsonl", "a") if writes else None
         self._writer = None
@@ -81,8 +94,15 @@ class TrainLogger:
             plugin = tf.compat.v1.SummaryMetadata.PluginData(plugin_name="scalars")
             self._scalar_md = tf.compat.v1.SummaryMetadata(plugin_data=plugin).SerializeToString()
         self._wandb = _wandb_run(self.workdir, wandb, run_name, run_config) if writes else None
-        self._bar = tqdm(total=total_steps, initial=start_step, desc="train", unit="step",
-                         disable=not progress, dynamic_ncols=True, file=sys.stderr)
+        self._bar = tqdm(
+            total=total_steps,
+            initial=start_step,
+            desc="train",
+            unit="step",
+            disable=not progress,
+            dynamic_ncols=True,
+            file=sys.stderr,
+        )
 
     # ------------------------------------------------------------------
     def step(self, step: int, metrics: dict, *, batch_size: int) -> dict | None:
@@ -129,8 +149,9 @@ class TrainLogger:
             with self._writer.as_default():
                 for k, v in rec.items():
                     if k != "step":
-                        self._tf.summary.write(k, self._tf.constant(v, self._tf.float32), step=step,
-                                               metadata=self._scalar_md)
+                        self._tf.summary.write(
+                            k, self._tf.constant(v, self._tf.float32), step=step, metadata=self._scalar_md
+                        )
             self._writer.flush()
         if self._wandb is not None:
             self._wandb.log({k: v for k, v in rec.items() if k != "step"}, step=int(step))
@@ -180,5 +201,12 @@ def _wandb_run(workdir: pathlib.Path, mode: str | None, name: str | None, config
     id_file = workdir / "wandb_run_id"
     run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(4)
     id_file.write_text(run_id + "\n")
-    return wandb.init(project=os.environ.get("WANDB_PROJECT", "mint_jax"), dir=str(workdir), mode=mode, id=run_id,
-                      name=name, config=config, resume="allow")
+    return wandb.init(
+        project=os.environ.get("WANDB_PROJECT", "mint_jax"),
+        dir=str(workdir),
+        mode=mode,
+        id=run_id,
+        name=name,
+        config=config,
+        resume="allow",
+    )
