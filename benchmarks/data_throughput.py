@@ -382,9 +382,9 @@ def main(argv=None) -> int:
             base = make_baseline(name, path, stats[name], decoded=decoded, batch_size=bs)
             minimal = make_baseline(name, path, stats[name], decoded=decoded, batch_size=bs, ids=False)
             makers = {
-                "mint": lambda: iter(loader),
-                "baseline": lambda: base.as_numpy_iterator(),
-                "baseline_minimal": lambda: minimal.as_numpy_iterator(),
+                "mint": lambda loader=loader: iter(loader),
+                "baseline": lambda base=base: base.as_numpy_iterator(),
+                "baseline_minimal": lambda minimal=minimal: minimal.as_numpy_iterator(),
             }
             runs, warm, cpu = ({k: [] for k in makers} for _ in range(3))
             for r in range(repeats):

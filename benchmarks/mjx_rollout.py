@@ -303,7 +303,8 @@ def main():
             try:
                 r = physics(envs[v][0], n, segment, args.repeats)
                 log(
-                    f"[physics caps={v} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s (compile {r['compile_and_first_s']} s)"
+                    f"[physics caps={v} N={n}] {r['env_steps_per_s']:,.0f} env-steps/s "
+                    f"(compile {r['compile_and_first_s']} s)"
                 )
             except Exception as e:  # e.g. out of memory at the largest N: keep the other figures
                 r = {"error": f"{type(e).__name__}: {str(e)[:300]}"}

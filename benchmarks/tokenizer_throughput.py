@@ -18,9 +18,9 @@ What it measures
     FLOPs per chunk are read from XLA: `compiled.cost_analysis()['flops']` of the very program
     that is timed, divided by the batch. On a GPU that count leaves out the cuDNN convolutions, so
     there (`--cpu-flops auto`) each program is also compiled for the CPU on 64 chunks and that count
-    is reported (the backend's own stays in `backend_flops_per_chunk`). They are what that program executes (e.g. a multiply by
-    an inserted zero counts, a reassociated product counts at its own cost), not an independent
-    model count; achieved TFLOP/s = those FLOPs / measured time.
+    is reported (the backend's own stays in `backend_flops_per_chunk`). They are what that program
+    executes (e.g. a multiply by an inserted zero counts, a reassociated product counts at its own cost),
+    not an independent model count; achieved TFLOP/s = those FLOPs / measured time.
 
 Measurement
     Each (mode, dtype, batch) is lowered and compiled once (`jax.jit(...).lower(...).compile()`,

@@ -44,7 +44,7 @@ sharding = sh.batch_sharding(mesh)
 train = Loader(cfg.replace(repeat=True, shuffle=True, seed=3))
 local_sums, global_sums, shapes = [], [], []
 total = jax.jit(lambda x: x.astype(np.float32).sum())
-for i, batch in zip(range(3), train.global_batches(sharding)):
+for _, batch in zip(range(3), train.global_batches(sharding)):
     shapes.append(list(batch["actions"].shape))
     assert isinstance(batch["episode_id"], np.ndarray)  # strings stay host-local
     global_sums.append(float(total(batch["step"])))

@@ -114,7 +114,7 @@ def warp_vs_c(steps: int = 3):
         m = env.mj_model
         s = jax.jit(env.reset)(jax.random.PRNGKey(0))
         step = jax.jit(env.step)
-        ctrl_of = jax.jit(lambda d: control.arm_ctrl(env.mjx_model, d, env.ids, action))
+        ctrl_of = jax.jit(lambda d, env=env: control.arm_ctrl(env.mjx_model, d, env.ids, action))
         worst = 0.0
         for _ in range(steps):
             d = s.pipeline_state

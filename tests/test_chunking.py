@@ -67,7 +67,7 @@ def test_hold_padding_semantics_explicitly():
     h = 6
     frames = _frames(ref.BRIDGE, h, "hold")
     canon = ref.canonical(ref.BRIDGE)
-    for (_, eid, t), f in frames.items():
+    for (_, eid, _t), f in frames.items():
         pad = f["action_is_pad"]
         if not pad.any():
             continue

@@ -10,10 +10,10 @@ Layers, bottom to top (a module may import its own layer and the ones below, nev
     4  configs (the presets, `mint_jax.configs`)
     5  cli, commands/, quickstart                               the `mint` command
 
-Every import counts, also one inside a function. Besides: no circle between modules, `interop/` only reads
-foreign formats (it builds no policy and runs no training: nothing above layer 1), imports inside functions only for the dependencies
-that are optional or slow to load (so importing a module never needs them), and pyproject's package list
-is the package's folders.
+Every import counts, also one inside a function. Besides: no circle between modules; `interop/` only reads
+foreign formats (it builds no policy and runs no training: nothing above layer 1); imports inside functions
+only for the dependencies that are optional or slow to load (so importing a module never needs them);
+TensorFlow loaded only by the data layer and the trainers; pyproject's package list is the package's folders.
 """
 
 from __future__ import annotations

@@ -211,7 +211,7 @@ def _decode_fn(cfg: DataConfig, sources: dict):
                 img, present = decode_one(jpeg), True
             else:
                 present = tf.strings.length(jpeg) > 0
-                img = tf.cond(present, lambda j=jpeg: decode_one(j), lambda: tf.zeros([h, w, 3], tf.uint8))
+                img = tf.cond(present, lambda j=jpeg, dec=decode_one: dec(j), lambda: tf.zeros([h, w, 3], tf.uint8))
             images[cam] = img
             # Bridge pads missing views with all-zero JPEGs (and its has_image_* flags lie).
             masks[cam] = tf.logical_and(present, tf.reduce_max(img) > 0)

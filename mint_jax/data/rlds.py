@@ -170,7 +170,7 @@ def _serialized_spec(source: RldsSource, keys):
         node = info
         for part in key.split("/"):
             node = node[part]
-        tf_dtype = tf.as_dtype(node.np_dtype) if node.np_dtype != object else tf.string
+        tf_dtype = tf.as_dtype(node.np_dtype) if node.np_dtype is not object else tf.string
         dtype = tf_dtype if tf_dtype in (tf.float32, tf.string, tf.float64) else tf.int64
         spec[f"steps/{key}"] = tf.io.FixedLenSequenceFeature([], dtype, allow_missing=True)
         shapes[key] = (tuple(node.shape[1:]), tf_dtype)

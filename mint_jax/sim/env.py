@@ -1,7 +1,7 @@
 """MJX tabletop environment with brax's `Env` API (works with brax's vmap / episode / auto-reset wrappers).
 
     env = TabletopEnv("place")                      # or a suite: TabletopEnv(["lift", "place", ...])
-    state = jax.jit(env.reset)(rng)                 # brax State(pipeline_state=mjx.Data, obs, reward, done, metrics, info)
+    state = jax.jit(env.reset)(rng)      # brax State(pipeline_state=mjx.Data, obs, reward, done, metrics, info)
     state = jax.jit(env.reset)(rng, task_id)        # a suite's task `task_id` (may be traced / vmapped)
     state = jax.jit(env.step)(state, action)        # one control step (10 physics steps)
     env = TabletopEnv(suite, impl="warp", max_envs=4096)   # MuJoCo Warp physics (the `warp` extra)

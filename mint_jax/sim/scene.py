@@ -26,9 +26,9 @@ HOME_QPOS = np.array([0.0, 0.3, 0.0, -1.9, 0.0, 2.2, 0.785, 0.04, 0.04])  # hand
 ARM_JOINTS = 7
 # MJX collision caps (-1 = none), see `build_model`. The scene can emit 32 contacts (138 constraint rows);
 # `max_contact_points` 12 (MuJoCo Playground's Panda recipe) leaves 58 rows; MJX stepped 1.07-1.9x faster on the
-# 2-core CPU (N = 16, three noisy measurements), every expert still solving its task (64 / 64; at 8 stack fails 7 of 16). Off by
-# default: the quickstart on the capped scene reached 62.5% against 71.9% (one run each, 2026-12-20, before the
-# controller's gravity feed-forward and the state-ended holds; not re-measured since)
+# 2-core CPU (N = 16, three noisy measurements), every expert still solving its task (64 / 64; at 8 stack fails 7
+# of 16). Off by default: the quickstart on the capped scene reached 62.5% against 71.9% (one run each, 2026-12-20,
+# before the controller's gravity feed-forward and the state-ended holds; not re-measured since)
 MAX_CONTACT_POINTS = -1
 MAX_GEOM_PAIRS = -1
 

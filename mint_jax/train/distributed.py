@@ -8,8 +8,8 @@ Where the values come from, first match wins:
     explicit   MINT_COORDINATOR_ADDRESS=host:port, MINT_NUM_PROCESSES, MINT_PROCESS_ID
                [MINT_LOCAL_DEVICE_IDS=0,1]   (what `launch/local.sh` sets; also the CLI flags
                `--coordinator --num-processes --process-id`)
-    SLURM      inside an `srun` step of > 1 tasks (SLURM_STEP_ID, SLURM_STEP_NUM_TASKS; `launch/slurm.sh`): jax's own SLURM
-               detection reads the node list, SLURM_PROCID and SLURM_LOCALID
+    SLURM      inside an `srun` step of > 1 tasks (SLURM_STEP_ID, SLURM_STEP_NUM_TASKS; `launch/slurm.sh`): jax's
+               own SLURM detection reads the node list, SLURM_PROCID and SLURM_LOCALID
     TPU pod    TPU_WORKER_HOSTNAMES with more than one host (a TPU VM slice, `launch/tpu.sh`): jax's TPU
                detection (the GCE metadata server) fills in the rest
     none       a single process (a laptop, one GPU host with all its GPUs in one process)
