@@ -13,6 +13,10 @@ import pytest
 from mint_jax.data.normalize import MODES, Normalizer, normalize, stats_from_asset, unnormalize
 from mint_jax.data.standardize import GRIPPER_DIMS
 from mint_jax.errors import DataError
+from mint_jax.policy.api import Policy
+from mint_jax.policy.config import ContextConfig, PolicyConfig
+from mint_jax.policy.observation import ObservationError
+from mint_jax.tokenizer.config import SDATConfig
 
 STATE_DIM = 9
 
@@ -134,3 +138,23 @@ def test_bad_assets_are_data_errors():
         Normalizer.from_asset(bad)
     assert Normalizer.from_asset({k: v for k, v in _asset().items() if k != "clip_normalized"}).clip  # default on
 
+
+def _policy(norm):
+    """A Policy for its unit methods only (no params: nothing is initialised or compiled)."""
+    pcfg = PolicyConfig(context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM), width=32, depth=1,
+                        num_heads=2, head_dim=16, mlp_dim=64)
+    return Policy(None, None, pcfg, SDATConfig(), norm_stats=norm)
+
+
+@pytest.mark.parametrize("mode,clip", [("quantile", True), ("mean_std", False)])
+def test_policy_uses_its_normalizer(mode, clip):
+    norm = _asset(mode, clip, seed=2)
+    p = _policy(norm)
+    assert (p.normalizer.mode, p.normalizer.clip, p.normalizer.state_dim) == (mode, clip, STATE_DIM)
+    s, a = _data((3, STATE_DIM)), _data((3, 16, 7))
+    np.testing.assert_array_equal(p.normalize_state(s), _ref_state(norm, s))
+    np.testing.assert_array_equal(p.normalize_actions(a), _ref_norm_actions(norm, a))
+    np.testing.assert_array_equal(p.unnormalize_actions(a), _ref_unnorm_actions(norm, a))
+    with pytest.raises(ObservationError, match=rf"^state has 4 dims, the policy's statistics have {STATE_DIM}$"):
+        p.normalize_state(np.zeros((1, 4)))
+    assert _policy(None).normalizer.stats is None

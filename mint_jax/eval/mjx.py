@@ -21,30 +21,35 @@ only its first K = ceil(tasks * episodes_per_task / N) episodes count, so the ta
 short (successful) episodes. With `inject`, the s1 (intent) tokens of one expert demonstration per
 task are forced, time-aligned with the episode step (one-shot intent injection). With `actor`
 'expert' / 'expert_sdat' the scripted expert plans the chunks instead of the policy (oracles, `ACTORS`).
+
+The loop is pure functions (`init`, `replan`, `step`, `block`, `segment`) of its state `EvalState`, a
+NamedTuple of fixed-shape arrays, and of a `Loop` they close over (the env, the policy, the settings), as in
+`policy/ensemble.py`; `Evaluator` jits them once and runs the env groups and segments on the host.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import sys
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mint_jax.data.normalize import normalize, unnormalize
-from mint_jax.data.standardize import GRIPPER_DIMS
 from mint_jax.errors import ConfigError
 from mint_jax.eval.report import wilson
 from mint_jax.policy import ensemble as ens
-from mint_jax.policy.decode import SamplingConfig, generate
+from mint_jax.policy.api import Policy
+from mint_jax.policy.decode import SamplingConfig
 from mint_jax.policy.injection import IntentInjector
 from mint_jax.policy.observation import tokenize_prompts
 from mint_jax.sim import tasks as sim_tasks
 from mint_jax.sim.demos import collect
-from mint_jax.sim.env import IMPLS, TabletopEnv
+from mint_jax.sim.env import IMPLS, State, TabletopEnv
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
 
@@ -137,172 +142,236 @@ def _check_policy(policy):
                           "benchmarks/mjx_render.py); train the policy with vision='none'")
     if ctx.state_dim < sim_tasks.STATE_DIM:
         raise ConfigError(f"policy state_dim {ctx.state_dim} < the sim state's {sim_tasks.STATE_DIM}")
-    if policy._stats is not None and policy._stats.state.dim != sim_tasks.STATE_DIM:
-        raise ConfigError(f"the policy's norm stats have a {policy._stats.state.dim}-D state, the sim's is "
+    d = policy.normalizer.state_dim
+    if d is not None and d != sim_tasks.STATE_DIM:
+        raise ConfigError(f"the policy's norm stats have a {d}-D state, the sim's is "
                           f"{sim_tasks.STATE_DIM}-D: was it trained on `mint sim demos` data?")
+
+
+# ------------------------------------------------------------------------------ the jitted loop
+# Pure functions of (Loop, EvalState), as in `policy/ensemble.py`. Letters: N envs per compiled call,
+# K counted episodes per env, G recorded (GIF) envs, T the longest task horizon, H chunk horizon,
+# C intent dims, Q qpos size, n the number of s1 tokens.
+
+# the raw action of an env no chunk covers yet (an episode that began after the last plan): stay put,
+# gripper open
+HOLD_7 = np.array([0, 0, 0, 0, 0, 0, 1], np.float32)
+
+
+class EvalState(NamedTuple):
+    """The loop state of one group of N envs: the `lax.scan` carry, and what one jitted call donates and
+    returns. Every leaf but `rng` has a leading env axis (N, or G for the recorded envs)."""
+
+    env: State                      # the envs' `TabletopEnv` state (info: task, episode step t, success)
+    ensembles: ens.EnsembleState    # each env's ensembler ring buffer
+    rng: jax.Array                  # the loop's key, split at every control step
+    episodes_N: jax.Array           # (N,) int32 episodes finished
+    success_NK: jax.Array           # (N, K) bool the first K episodes' outcomes
+    length_NK: jax.Array            # (N, K) int32 their lengths in control steps
+    qpos_GTQ: jax.Array             # (G, T, Q) float32 the recorded envs' first-episode qpos per step
+    target_G3: jax.Array            # (G, 3) their target positions
+    tokens_GTn: jax.Array           # (G, T, n) int32 the s1 tokens planned at each step (-1: none)
+
+
+@dataclasses.dataclass(frozen=True)
+class Loop:
+    """What the loop functions close over: settings fixed at compile time and constant arrays."""
+
+    env: TabletopEnv
+    policy: Policy                  # its `generate`, `normalizer` and `sdat` (the params are an argument)
+    cfg: EvalConfig
+    ens_cfg: ens.EnsembleConfig
+    envs: int                       # N
+    horizon: int                    # H
+    capacity: int                   # ensembler slots
+    intent_dim: int                 # C
+    episodes: int                   # K
+    recorded: int                   # G
+    state_pad: int                  # zeros appended to the sim state up to the policy's state_dim
+    text: tuple | None              # (ids, mask) (tasks, L) of each task's prompt; None: no text
+    inject: jax.Array | None        # (tasks, T_demo, n) forced s1 tokens per demo step; None: no injection
+
+    @property
+    def oracle(self) -> bool:
+        return self.cfg.actor != "policy"
+
+
+def make_loop(policy: Policy, cfg: EvalConfig, env: TabletopEnv, inject=None) -> Loop:
+    pcfg, h, nb = policy.cfg, policy.sdat_cfg.horizon, cfg.batch()
+    text = None
+    if pcfg.context.text != "none":
+        ids, mask = tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks])
+        text = (jnp.asarray(ids), jnp.asarray(mask))
+    hidden = pcfg.intent == "hidden" and cfg.actor == "policy"
+    return Loop(env=env, policy=policy, cfg=cfg, ens_cfg=_ensemble_cfg(cfg.ensemble), envs=nb, horizon=h,
+                capacity=-(-h // cfg.replan_every) + 1, intent_dim=pcfg.width if hidden else pcfg.code_dim,
+                episodes=cfg.episodes_per_env, recorded=min(cfg.record_envs, nb),
+                state_pad=pcfg.context.state_dim - sim_tasks.STATE_DIM, text=text, inject=inject)
+
+
+def policy_obs(loop: Loop, s_NS, tid_N) -> dict:
+    """The policy's input for sim states (N, 16): normalised, zero-padded to its state_dim, the prompts."""
+    s = loop.policy.normalizer.normalize_state(s_NS, xp=jnp)
+    if loop.state_pad:
+        s = jnp.concatenate([s, jnp.zeros((s.shape[0], loop.state_pad), s.dtype)], axis=1)
+    obs = {"state": s.astype(jnp.float32)}
+    if loop.text is not None:
+        obs["text_ids"], obs["text_mask"] = loop.text[0][tid_N], loop.text[1][tid_N]
+    return obs
+
+
+def expert_chunk(env: TabletopEnv, h: int, s1):
+    """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units)."""
+    def body(c, _):
+        a, info, _ = env.expert(c)
+        return env.step(c.replace(info=info), a), a
+
+    a0, info0, _ = env.expert(s1)
+    rest = jax.lax.scan(body, env.step(s1.replace(info=info0), a0), None, length=h - 1)[1]
+    return jnp.concatenate([a0[None], rest])
+
+
+def plan_oracle(loop: Loop, params, s):
+    """The expert's chunk (`expert_sdat`: after the SDAT round trip), normalised; intent: the mean s1
+    codebook vector. -> (chunk (N, H, 7), intent (N, C), confidence (N,), s1 tokens (N, n))."""
+    sdat, tp = loop.policy.sdat, {"params": params["tokenizer"]}
+    raw = jax.vmap(lambda s1: expert_chunk(loop.env, loop.horizon, s1))(s)
+    x = loop.policy.normalizer.normalize_actions(raw, xp=jnp)
+    idx = sdat.apply(tp, x, method=SDAT.encode)
+    if loop.cfg.actor == "expert_sdat":
+        x = raw_to_actions(sdat.cfg, sdat.apply(tp, idx, method=SDAT.decode_indices))
+    intent = sdat.apply(tp, idx[0], method=SDAT.codebook_vectors).mean(axis=1)
+    return x, intent, jnp.ones(x.shape[:1], jnp.float32), idx[0]
+
+
+def plan(loop: Loop, params, s, tid_N, key, forced):
+    """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n))."""
+    if loop.oracle:
+        return plan_oracle(loop, params, s)
+    out = loop.policy.generate(params, policy_obs(loop, s.obs, tid_N), key, sampling=loop.cfg.sampling,
+                               forced=forced)
+    return out["actions"], out["intent"], out["confidence"], out["idx"][0]
+
+
+def empty_ensembles(loop: Loop, n: int) -> ens.EnsembleState:
+    one = ens.init(loop.capacity, loop.horizon, 7, loop.intent_dim)
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), one)
+
+
+def record(buf_GTX, val_NX, t_ep, ep):
+    """buf[i, t_ep[i]] = val[i] for the G recorded envs while in their first episode (within the buffer)."""
+    g = buf_GTX.shape[0]
+    rec = (ep[:g] == 0) & (t_ep[:g] < buf_GTX.shape[1])
+    t_rec = jnp.minimum(t_ep[:g], buf_GTX.shape[1] - 1)
+    rows = jnp.arange(g)
+    return buf_GTX.at[rows, t_rec].set(jnp.where(rec[:, None], val_NX[:g], buf_GTX[rows, t_rec]))
+
+
+def init(loop: Loop, rng, tid_N) -> EvalState:
+    """Fresh episodes of the N envs of tasks `tid_N`, empty ensemblers and records."""
+    k_env, k_loop = jax.random.split(rng)
+    env, n, g, k = loop.env, loop.envs, loop.recorded, loop.episodes
+    s = jax.vmap(env.reset)(jax.random.split(k_env, n), tid_N)
+    return EvalState(env=s, ensembles=empty_ensembles(loop, n), rng=k_loop, episodes_N=jnp.zeros((n,), jnp.int32),
+                     success_NK=jnp.zeros((n, k), bool), length_NK=jnp.zeros((n, k), jnp.int32),
+                     qpos_GTQ=jnp.zeros((g, env.max_horizon, env.mj_model.nq), jnp.float32),
+                     target_G3=s.pipeline_state.mocap_pos[:g, env.ids.target_mocap],
+                     tokens_GTn=jnp.full((g, env.max_horizon, loop.policy.cfg.scales[0]), -1, jnp.int32))
+
+
+def replan(loop: Loop, params, st: EvalState) -> EvalState:
+    """Every env gets a new chunk, starting at its episode step (one `generate` for the group)."""
+    k_pol = jax.random.split(st.rng, 3)[1]  # `step` advances rng (this split keeps replan_every=1 runs
+    tid, t_ep = st.env.info["task"], st.env.info["t"]  # identical to the loop that planned inside the step)
+    forced = None
+    if loop.inject is not None:
+        forced = [loop.inject[tid, jnp.minimum(t_ep, loop.inject.shape[1] - 1)]]
+    chunk, intent, conf, idx1 = plan(loop, params, st.env, tid, k_pol, forced)
+    ensembles = jax.vmap(ens.add)(st.ensembles, chunk, intent, conf, t_ep)
+    # the recorded envs: the s1 (intent) tokens planned (the forced ones under `inject`), at their step
+    return st._replace(ensembles=ensembles, tokens_GTn=record(st.tokens_GTn, idx1, t_ep, st.episodes_N))
+
+
+def blended_action(loop: Loop, ensembles: ens.EnsembleState, t_N):
+    """(N, 7) raw actions at each env's episode step: its ensembler's blend, or HOLD_7 where no chunk covers it."""
+    act_N7, w_NC = jax.vmap(lambda e, t: ens.action_at(e, t, loop.ens_cfg))(ensembles, t_N)
+    return jnp.where((w_NC.sum(-1) > 0)[:, None], loop.policy.normalizer.unnormalize_actions(act_N7, xp=jnp), HOLD_7)
+
+
+def tally(loop: Loop, st: EvalState, done_N) -> EvalState:
+    """Record the episodes that ended at this step (only the first K of each env count)."""
+    s, ep, k = st.env, st.episodes_N, loop.episodes
+    slot = jnp.minimum(ep, k - 1)
+    write = done_N & (ep < k)
+    n_idx = jnp.arange(ep.shape[0])
+    success = st.success_NK.at[n_idx, slot].set(jnp.where(write, s.info["success"], st.success_NK[n_idx, slot]))
+    length = st.length_NK.at[n_idx, slot].set(jnp.where(write, s.info["t"], st.length_NK[n_idx, slot]))
+    return st._replace(success_NK=success, length_NK=length, episodes_N=ep + done_N.astype(jnp.int32))
+
+
+def auto_reset(loop: Loop, st: EvalState, done_N, tid_N, key) -> EvalState:
+    """Finished envs start their next episode (same task) with an empty buffer; the reset (an mjx.forward
+    for every env) runs only on steps where some episode ended."""
+    env, n = loop.env, done_N.shape[0]
+    s = jax.lax.cond(done_N.any(),
+                     lambda s: env.where(done_N, jax.vmap(env.reset)(jax.random.split(key, n), tid_N), s),
+                     lambda s: s, st.env)
+    return st._replace(env=s, ensembles=env.where(done_N, empty_ensembles(loop, n), st.ensembles))
+
+
+def step(loop: Loop, st: EvalState, _=None):
+    """One control step of every env from its ensembler (no policy call)."""
+    rng, _, k_reset = jax.random.split(st.rng, 3)
+    s, tid, t_ep = st.env, st.env.info["task"], st.env.info["t"]
+    if loop.oracle:  # the real env's expert phase advances with the real states, as in a demonstration
+        s = s.replace(info=jax.vmap(lambda x: loop.env.expert(x)[1])(s))
+    act_N7 = blended_action(loop, st.ensembles, t_ep)
+    # the recorded envs: their first episode's qpos per step
+    qpos = record(st.qpos_GTQ, s.pipeline_state.qpos, t_ep, st.episodes_N)
+    s = jax.vmap(loop.env.step)(s, act_N7)
+    done = s.done > 0
+    st = tally(loop, st._replace(env=s, rng=rng, qpos_GTQ=qpos), done)
+    return auto_reset(loop, st, done, tid, k_reset), None
+
+
+def block(loop: Loop, params, st: EvalState, _=None):
+    """A plan for every env, then `replan_every` control steps: the policy runs once per block, so its
+    cost is shared by `replan_every` steps (the reference executes 4 of each 16-step chunk)."""
+    return jax.lax.scan(functools.partial(step, loop), replan(loop, params, st), None,
+                        length=loop.cfg.replan_every)[0], None
+
+
+def segment(loop: Loop, params, st: EvalState) -> EvalState:
+    """`cfg.steps_per_call` control steps: `blocks_per_call` blocks."""
+    return jax.lax.scan(functools.partial(block, loop, params), st, None, length=loop.cfg.blocks_per_call)[0]
+
+
+def _make_env(cfg: EvalConfig, env: TabletopEnv | None) -> TabletopEnv:
+    if env is None:
+        return TabletopEnv(cfg.tasks, impl=cfg.impl, max_envs=max(cfg.batch(), 1))
+    if [t.name for t in env.tasks] != [sim_tasks.get_task(t).name for t in cfg.tasks]:
+        raise ConfigError(f"Evaluator: env tasks {[t.name for t in env.tasks]} != EvalConfig.tasks {list(cfg.tasks)}")
+    return env
 
 
 class Evaluator:
     """Builds the jitted segment function once for (policy, env suite, config). `env`: a prebuilt
     `TabletopEnv` of `cfg.tasks` (e.g. with other MJX collision caps); default `TabletopEnv(cfg.tasks)`."""
 
-    def __init__(self, policy, cfg: EvalConfig, *, demos=None, env: TabletopEnv | None = None):
-
+    def __init__(self, policy: Policy, cfg: EvalConfig, *, demos=None, env: TabletopEnv | None = None):
         _check_policy(policy)
         self.policy, self.cfg = policy, cfg
-        if env is not None and [t.name for t in env.tasks] != [sim_tasks.get_task(t).name for t in cfg.tasks]:
-            raise ConfigError(f"Evaluator: env tasks {[t.name for t in env.tasks]} != EvalConfig.tasks {list(cfg.tasks)}")
-        self.env = env = env if env is not None else TabletopEnv(cfg.tasks, impl=cfg.impl,
-                                                                 max_envs=max(cfg.batch(), 1))
-        self.ens_cfg = _ensemble_cfg(cfg.ensemble)
-        pcfg, h = policy.cfg, policy.sdat_cfg.horizon
-        self.horizon = h
-        nb = self.nb = cfg.batch()
+        self.env = _make_env(cfg, env)
+        self.nb = cfg.batch()
         self.task_of_env = cfg.task_of_env()
-        text = None
-        if pcfg.context.text != "none":
-            ids, mask = tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks])
-            text = (jnp.asarray(ids), jnp.asarray(mask))
-        stats, mode = policy._stats, policy._mode()
-        clip = (policy._norm or {}).get("clip_normalized", True)
-        state_pad = pcfg.context.state_dim - sim_tasks.STATE_DIM
-        inject = None
-        if cfg.inject:
-            inject = jnp.asarray(self._demo_intents(demos))          # (tasks, T_demo, n_1)
-        capacity = -(-h // cfg.replan_every) + 1
-        sampling = cfg.sampling
-        model, sdat = policy.model, policy.sdat
-        ens_cfg = self.ens_cfg
-        k_eps = self.episodes_per_env = cfg.episodes_per_env
-        g = min(cfg.record_envs, nb)
-        nq = env.mj_model.nq
+        self.episodes_per_env = cfg.episodes_per_env
+        inject = jnp.asarray(self._demo_intents(demos)) if cfg.inject else None  # (tasks, T_demo, n_1)
+        self.loop = make_loop(policy, cfg, self.env, inject)
+        self.ens_cfg, self.horizon = self.loop.ens_cfg, self.loop.horizon
+        self._init = jax.jit(functools.partial(init, self.loop))
+        self._segment = jax.jit(functools.partial(segment, self.loop), donate_argnums=1)
 
-        def policy_obs(s_NS, tid_N):
-            s = normalize(s_NS, stats.state, mode, clip=clip, xp=jnp) if stats is not None else s_NS
-            if state_pad:
-                s = jnp.concatenate([s, jnp.zeros((s.shape[0], state_pad), s.dtype)], axis=1)
-            obs = {"state": s.astype(jnp.float32)}
-            if text is not None:
-                obs["text_ids"], obs["text_mask"] = text[0][tid_N], text[1][tid_N]
-            return obs
-
-        def unnorm(a):
-            if stats is None:
-                return a
-            return unnormalize(a, stats.actions, mode, binary_dims=GRIPPER_DIMS, xp=jnp)
-
-        oracle = cfg.actor != "policy"
-        intent_dim = pcfg.width if pcfg.intent == "hidden" and not oracle else pcfg.code_dim
-
-        def expert_chunk(s1):
-            """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units)."""
-            def body(c, _):
-                a, info, _ = env.expert(c)
-                return env.step(c.replace(info=info), a), a
-
-            a0, info0, _ = env.expert(s1)
-            rest = jax.lax.scan(body, env.step(s1.replace(info=info0), a0), None, length=h - 1)[1]
-            return jnp.concatenate([a0[None], rest])
-
-        def plan(params, s, tid, k_pol, forced):
-            """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n_1))."""
-            if not oracle:
-                out = generate(model, sdat, params, policy_obs(s.obs, tid), k_pol, sampling=sampling, forced=forced)
-                return out["actions"], out["intent"], out["confidence"], out["idx"][0]
-            tp = {"params": params["tokenizer"]}
-            raw = jax.vmap(expert_chunk)(s)
-            x = normalize(raw, stats.actions, mode, binary_dims=GRIPPER_DIMS, clip=clip, xp=jnp) \
-                if stats is not None else raw
-            idx = sdat.apply(tp, x, method=SDAT.encode)
-            if cfg.actor == "expert_sdat":
-                x = raw_to_actions(sdat.cfg, sdat.apply(tp, idx, method=SDAT.decode_indices))
-            intent = sdat.apply(tp, idx[0], method=SDAT.codebook_vectors).mean(axis=1)
-            return x, intent, jnp.ones(x.shape[:1], jnp.float32), idx[0]
-
-        def empty_ens(n):
-            one = ens.init(capacity, h, 7, intent_dim)
-            return jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), one)
-
-        def reset_env(rng, tid):
-            return env.reset(rng, tid)
-
-        # the raw action of an env no chunk covers yet (an episode that began after the last plan): stay put,
-        # gripper open
-        hold_7 = jnp.zeros((7,), jnp.float32).at[6].set(1.0)
-
-        def record(buf_GTX, val_NX, t_ep, ep):
-            """buf[i, t_ep[i]] = val[i] for the GIF's g envs while in their first episode (within the buffer)."""
-            rec = (ep[:g] == 0) & (t_ep[:g] < buf_GTX.shape[1])
-            t_rec = jnp.minimum(t_ep[:g], buf_GTX.shape[1] - 1)
-            rows = jnp.arange(g)
-            return buf_GTX.at[rows, t_rec].set(jnp.where(rec[:, None], val_NX[:g], buf_GTX[rows, t_rec]))
-
-        def replan(params, carry):
-            """Every env gets a new chunk, starting at its episode step (one `generate` for the group)."""
-            s, e, rng, ep, succ_NK, len_NK, frames, target, tok1 = carry
-            k_pol = jax.random.split(rng, 3)[1]   # `step` advances rng (this split keeps replan_every=1 runs
-            tid, t_ep = s.info["task"], s.info["t"]  # identical to the loop that planned inside the step)
-            forced = None
-            if inject is not None:
-                forced = [inject[tid, jnp.minimum(t_ep, inject.shape[1] - 1)]]
-            chunk, intent, conf, idx1 = plan(params, s, tid, k_pol, forced)
-            e = jax.vmap(ens.add)(e, chunk, intent, conf, t_ep)
-            # the GIF's envs: the s1 (intent) tokens planned (the forced ones under `inject`), at their step
-            tok1 = record(tok1, idx1, t_ep, ep)
-            return (s, e, rng, ep, succ_NK, len_NK, frames, target, tok1)
-
-        def step(carry, _):
-            """One control step of every env from its ensembler (no policy call)."""
-            s, e, rng, ep, succ_NK, len_NK, frames, target, tok1 = carry
-            rng, _, k_reset = jax.random.split(rng, 3)
-            tid, t_ep = s.info["task"], s.info["t"]
-            if oracle:  # the real env's expert phase advances with the real states, as in a demonstration
-                s = s.replace(info=jax.vmap(lambda st: env.expert(st)[1])(s))
-            act_N7, w_NC = jax.vmap(lambda st, t: ens.action_at(st, t, ens_cfg))(e, t_ep)
-            act_N7 = jnp.where((w_NC.sum(-1) > 0)[:, None], unnorm(act_N7), hold_7)
-            qpos = s.pipeline_state.qpos
-            # the GIF's envs: their first episode's qpos per step
-            frames = record(frames, qpos, t_ep, ep)
-            s = jax.vmap(env.step)(s, act_N7)
-            done = s.done > 0
-            # record finished episodes (only the first k_eps of each env count)
-            slot = jnp.minimum(ep, k_eps - 1)
-            write = done & (ep < k_eps)
-            n_idx = jnp.arange(ep.shape[0])
-            succ_NK = succ_NK.at[n_idx, slot].set(jnp.where(write, s.info["success"], succ_NK[n_idx, slot]))
-            len_NK = len_NK.at[n_idx, slot].set(jnp.where(write, s.info["t"], len_NK[n_idx, slot]))
-            ep = ep + done.astype(jnp.int32)
-            # auto-reset: finished envs start their next episode (same task) with an empty buffer; the
-            # reset (an mjx.forward for every env) runs only on steps where some episode ended
-            s = jax.lax.cond(done.any(),
-                             lambda s: env.where(done, jax.vmap(reset_env)(jax.random.split(k_reset, ep.shape[0]), tid), s),
-                             lambda s: s, s)
-            e = env.where(done, empty_ens(ep.shape[0]), e)
-            return (s, e, rng, ep, succ_NK, len_NK, frames, target, tok1), None
-
-        def block(params, carry, _):
-            """A plan for every env, then `replan_every` control steps: the policy runs once per block, so
-            its cost is shared by `replan_every` steps (the reference executes 4 of each 16-step chunk)."""
-            return jax.lax.scan(step, replan(params, carry), None, length=cfg.replan_every)[0], None
-
-        def segment(params, carry):
-            return jax.lax.scan(lambda c, x: block(params, c, x), carry, None, length=cfg.blocks_per_call)[0]
-
-        def init(rng, tid):
-            k_env, k_loop = jax.random.split(rng)
-            s = jax.vmap(reset_env)(jax.random.split(k_env, nb), tid)
-            e = empty_ens(nb)
-            n = nb
-            frames = jnp.zeros((g, env.max_horizon, nq), jnp.float32)
-            target = s.pipeline_state.mocap_pos[:g, env.ids.target_mocap]
-            tok1 = jnp.full((g, env.max_horizon, pcfg.scales[0]), -1, jnp.int32)
-            return (s, e, k_loop, jnp.zeros((n,), jnp.int32), jnp.zeros((n, k_eps), bool),
-                    jnp.zeros((n, k_eps), jnp.int32), frames, target, tok1)
-
-        self._init = jax.jit(init)
-        self._segment = jax.jit(segment, donate_argnums=1)
-
-    def init_carry(self, group: int = 0):
+    def init_carry(self, group: int = 0) -> EvalState:
         """The loop state of env group `group` (envs group*nb ... (group+1)*nb - 1), on the device."""
         nb = self.nb
         tid = jnp.asarray(self.task_of_env[group * nb:(group + 1) * nb], jnp.int32)
@@ -310,7 +379,7 @@ class Evaluator:
         # committed like the segment's outputs: else the second call compiles the program again
         return jax.device_put(self._init(key, tid), jax.devices()[0])
 
-    def segment(self, carry):
+    def segment(self, carry: EvalState) -> EvalState:
         """`cfg.steps_per_call` control steps of every env in the group (the carry is donated)."""
         return self._segment(self.policy.params, carry)
 
@@ -342,7 +411,7 @@ class Evaluator:
             for i in range(n_seg):
                 t_seg = time.time()
                 carry = self.segment(carry)
-                ep = np.asarray(carry[3])
+                ep = np.asarray(carry.episodes_N)
                 if compile_s is None:
                     compile_s = time.time() - t0  # the first call: compile + one segment
                 else:
@@ -358,9 +427,11 @@ class Evaluator:
             outs.append(jax.device_get(carry))
         if progress:
             sys.stderr.write("\n")
-        cat = lambda i: np.concatenate([o[i] for o in outs])  # noqa: E731
-        frames, target, tok1 = outs[0][6], outs[0][7], outs[0][8]
-        return self._summarize(cat(3), cat(4), cat(5), frames, target, tok1, steps, compile_s, run_s)
+        ep, succ, lens = (np.concatenate([getattr(o, f) for o in outs])
+                          for f in ("episodes_N", "success_NK", "length_NK"))
+        first = outs[0]
+        return self._summarize(ep, succ, lens, first.qpos_GTQ, first.target_G3, first.tokens_GTn, steps, compile_s,
+                               run_s)
 
     def _summarize(self, ep, succ, lens, frames, target, tok1, steps, compile_s, run_s):
 

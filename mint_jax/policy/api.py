@@ -22,12 +22,11 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mint_jax.data.normalize import normalize, stats_from_asset, unnormalize
-from mint_jax.data.standardize import GRIPPER_DIMS
-from mint_jax.errors import MintError
+from mint_jax.data.normalize import Normalizer
+from mint_jax.errors import DataError, MintError
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.config import PolicyConfig
-from mint_jax.policy.decode import SamplingConfig, generate_fn
+from mint_jax.policy.decode import SamplingConfig, generate, generate_fn
 from mint_jax.policy.frozen_tokenizer import check_tokenizer
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import ObservationError, make_observation
@@ -89,8 +88,7 @@ class Policy:
         self.params = {"policy": params, "tokenizer": tokenizer_params}
         self.model, self.sdat = build_policy(cfg), SDAT(sdat_cfg)
         self.sampling, self.n_action_steps = sampling, n_action_steps
-        self._norm = norm_stats
-        self._stats = stats_from_asset(norm_stats)
+        self.normalizer = Normalizer.from_asset(norm_stats)
         self._gen = generate_fn(self.model, self.sdat, sampling)
         self._rng = jax.random.PRNGKey(seed)
         self.ensemble_cfg = ensemble
@@ -102,33 +100,19 @@ class Policy:
         params, tok, cfg, scfg, assets = load_policy(path, step)
         return Policy(params, tok, cfg, scfg, norm_stats=assets.get("norm_stats"), **kw)
 
-    # ------------------------------------------------------------------ units
-    def _mode(self):
-        return self._norm["normalization"] if self._norm else "none"
-
+    # ------------------------------------------------------------------ units (`self.normalizer`)
     def normalize_state(self, state):
-
-        if self._stats is None or state is None:
-            return state
-        s = np.asarray(state, np.float32)
-        d = self._stats.state.dim
-        if s.shape[-1] != d:
-            raise ObservationError(f"state has {s.shape[-1]} dims, the policy's statistics have {d}")
-        return normalize(s, self._stats.state, self._mode(), clip=self._norm.get("clip_normalized", True))
+        """Raw state (..., S) -> model units (numpy); a wrong size is an `ObservationError`."""
+        try:
+            return self.normalizer.normalize_state(state)
+        except DataError as e:
+            raise ObservationError(str(e)) from None
 
     def unnormalize_actions(self, actions):
-
-        if self._stats is None:
-            return np.asarray(actions)
-        return unnormalize(np.asarray(actions, np.float32), self._stats.actions, self._mode(),
-                           binary_dims=GRIPPER_DIMS)
+        return self.normalizer.unnormalize_actions(actions)
 
     def normalize_actions(self, actions):
-
-        if self._stats is None:
-            return np.asarray(actions, np.float32)
-        return normalize(np.asarray(actions, np.float32), self._stats.actions, self._mode(),
-                         binary_dims=GRIPPER_DIMS, clip=self._norm.get("clip_normalized", True))
+        return self.normalizer.normalize_actions(actions)
 
     # ------------------------------------------------------------------ batched core
     def observation(self, raw: dict) -> dict:
@@ -142,6 +126,13 @@ class Policy:
             state = self.normalize_state(np.atleast_2d(np.asarray(state, np.float32)))
         return make_observation(self.cfg, images=raw.get("images"), image_masks=raw.get("image_masks"),
                                 state=state, prompt=raw.get("prompt"))
+
+    def generate(self, params, obs: dict, rng, *, sampling: SamplingConfig | None = None, forced=None) -> dict:
+        """The generator's output (`policy/decode.py: generate`) for a model-input batch: pure and
+        traceable, for callers that jit their own loop around it (the MJX evaluator). `sampling`
+        defaults to the policy's."""
+        return generate(self.model, self.sdat, params, obs, rng, sampling=sampling or self.sampling,
+                        forced=forced)
 
     def sample(self, obs: dict, *, forced=None, rng=None) -> dict:
         """Generator output for a model-input batch (see `policy/decode.py`), as numpy; `actions`
