@@ -25,7 +25,7 @@ class CommandError(MintError):
 
 
 def _atomic_savez(path, **arrays) -> pathlib.Path:
-    from mint_jax.data.normalize import atomic_write_bytes
+    from mint_jax.files import atomic_write_bytes
 
     buf = io.BytesIO()
     np.savez(buf, **arrays)

@@ -24,12 +24,12 @@ import dataclasses
 import json
 import os
 import pathlib
-import tempfile
 
 import numpy as np
 
 from mint_jax.data.standardize import GRIPPER_DIMS
 from mint_jax.errors import DataError
+from mint_jax.files import atomic_write_text
 
 MODES = ("none", "mean_std", "quantile")
 EPS = 1e-6
@@ -116,24 +116,6 @@ class NormStats:
                 raise DataError("norm stats lack an entry", path=path, key=f"norm_stats/{k}")
         return NormStats(Stats.from_json(ns["actions"], path), Stats.from_json(ns["state"], path),
                          d.get("metadata", {}))
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write via a temporary file in the same folder + rename: never a half-written `path`."""
-    atomic_write_bytes(path, text.encode())
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _binary_mask(dim: int, binary_dims) -> np.ndarray:

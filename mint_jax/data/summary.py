@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
 from mint_jax.data import rlds
 from mint_jax.data._tf import tf, tfds
 from mint_jax.data.dataset import OpenedDataset, canonical_episodes, iterate_numpy
-from mint_jax.data.normalize import atomic_write_bytes
+from mint_jax.files import figure, save_figure
 
 
 def feature_table(features, prefix: str = "") -> dict:
@@ -67,16 +65,11 @@ def summarize(ds: OpenedDataset, *, max_instructions: int = 5, progress: bool = 
 
 def plot_dataset(ds: OpenedDataset, out_path, *, num_episodes: int = 3, frames_per_camera: int = 4) -> str:
     """PNG: sample frames of the first episode per camera, and canonical actions of a few episodes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     eps = list(iterate_numpy(canonical_episodes(ds, with_images=True).take(num_episodes),
                              ds.source.files, ds.source.directory))
     cams = list(ds.layout.cameras)
     rows = len(cams) + 1
-    fig = plt.figure(figsize=(3 * frames_per_camera, 2.6 * rows), constrained_layout=True)
+    fig = figure(3 * frames_per_camera, 2.6 * rows, constrained_layout=True)
     grid = fig.add_gridspec(rows, frames_per_camera)
     first = eps[0]
     t = len(first["actions"])
@@ -108,8 +101,5 @@ def plot_dataset(ds: OpenedDataset, out_path, *, num_episodes: int = 3, frames_p
     handles = ax.get_legend_handles_labels()
     ghandles = grip.get_legend_handles_labels()
     ax.legend(handles[0] + ghandles[0], handles[1] + ghandles[1], ncol=7, fontsize=7, loc="upper right")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80)
-    plt.close(fig)
-    atomic_write_bytes(out_path, buf.getvalue())
+    save_figure(fig, out_path, dpi=80)
     return str(out_path)

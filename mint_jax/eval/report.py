@@ -13,6 +13,7 @@ import tempfile
 
 import numpy as np
 
+from mint_jax.files import figure, save_figure
 from mint_jax.sim import render
 
 
@@ -34,16 +35,12 @@ def public(results: dict) -> dict:
 
 
 def plot_success(results: dict, path) -> pathlib.Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = list(results["tasks"])
     rate = np.array([results["tasks"][n]["success_rate"] for n in names])
     ci = np.array([results["tasks"][n]["ci95"] for n in names])
     err = np.stack([rate - ci[:, 0], ci[:, 1] - rate])
-    fig, ax = plt.subplots(figsize=(1.4 * len(names) + 2, 3.2))
+    fig = figure(1.4 * len(names) + 2, 3.2)
+    ax = fig.subplots()
     ax.bar(names, 100 * rate, color="tab:blue", yerr=100 * err, capsize=4)
     for i, n in enumerate(names):
         t = results["tasks"][n]
@@ -55,10 +52,7 @@ def plot_success(results: dict, path) -> pathlib.Path:
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title("MJX evaluation")
     fig.tight_layout()
-    path = pathlib.Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 _GIF_WORKER = """

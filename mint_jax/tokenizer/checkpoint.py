@@ -20,6 +20,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from mint_jax.errors import MintError
+from mint_jax.files import checkpoint_manager
 from mint_jax.tokenizer.config import SDATConfig
 
 
@@ -42,11 +43,7 @@ def resolve_checkpoint_dir(path) -> pathlib.Path:
     return p
 
 
-def manager(directory, *, max_to_keep: int | None = None, create: bool = True, item_names=None):
-    ocp = _ocp()
-    opts = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create)
-    return ocp.CheckpointManager(str(directory), options=opts,
-                                 item_names=tuple(item_names or ("params", "assets")))
+manager = checkpoint_manager  # `mint_jax/files.py`'s; the name is kept for the modules that import it here
 
 
 def save_tokenizer(directory, params, cfg: SDATConfig, *, step: int = 0, norm_stats: dict | None = None,

@@ -60,14 +60,13 @@ from __future__ import annotations
 
 import functools
 import math
-import os
-import tempfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mint_jax import spectral
+from mint_jax.files import figure, save_figure
 from mint_jax.tokenizer.api import Tokenizer
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.tokenizer.model import SDAT
@@ -344,31 +343,6 @@ def evaluate(params, cfg: SDATConfig, actions, *, batch_size: int = 4096, edges=
 
 
 # ---------------------------------------------------------------------------- pictures
-def _save_atomic(fig, path) -> str:
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", dpi=100)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
-
-
-def _figure(w: float, h: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(w, h))
-    FigureCanvasAgg(fig)
-    return fig
-
-
 def plot_reconstructions(path, cfg: SDATConfig, actions, partials, n: int = 4, *, indices=None) -> str:
     """Ground truth vs x̂_1..x̂_K over time, one row per sample chunk, one column per continuous dim.
 
@@ -382,7 +356,7 @@ def plot_reconstructions(path, cfg: SDATConfig, actions, partials, n: int = 4, *
     raw_c, dims_c = _continuous_channels(cfg)
     names = dim_names(cfg)
     K, C, rows = len(parts), len(raw_c), len(indices)
-    fig = _figure(max(4.0, 2.3 * C), 1.9 * rows + 0.8)
+    fig = figure(max(4.0, 2.3 * C), 1.9 * rows + 0.8)
     axes = fig.subplots(rows, C, squeeze=False, sharex=True)
     t = np.arange(cfg.horizon)
     import matplotlib
@@ -406,7 +380,7 @@ def plot_reconstructions(path, cfg: SDATConfig, actions, partials, n: int = 4, *
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper center", ncol=K + 1, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / (1.9 * rows + 0.8)))
-    return _save_atomic(fig, path)
+    return str(save_figure(fig, path, dpi=100))
 
 
 def plot_band_energy(path, metrics: dict) -> str:
@@ -418,7 +392,7 @@ def plot_band_energy(path, metrics: dict) -> str:
     tshare = np.asarray(sp["target_share"], dtype=np.float64)
     labels = list(sp["band_labels"])
     K, nb = inc.shape
-    fig = _figure(max(8.0, 1.1 * nb * 2 + 2), 3.8)
+    fig = figure(max(8.0, 1.1 * nb * 2 + 2), 3.8)
     ax1, ax2 = fig.subplots(1, 2)
     lim = max(1.0, float(np.nanmax(np.abs(inc))) if np.isfinite(inc).any() else 1.0)
     im = ax1.imshow(np.nan_to_num(inc), cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto")
@@ -449,4 +423,4 @@ def plot_band_energy(path, metrics: dict) -> str:
     ax2.set_title("each scale's contribution energy per band", fontsize=10)
     ax2.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="scale", title_fontsize=8)
     fig.tight_layout()
-    return _save_atomic(fig, path)
+    return str(save_figure(fig, path, dpi=100))
