@@ -1,2 +1,3 @@
-"""Training: loops (`tokenizer.py`, `policy.py`), optimizers, checkpoints / resume / preemption (`common.py`),
-logging, sharding (`sharding.py`), multi-process start-up (`distributed.py`), model FLOPs (`flops.py`)."""
+"""Training: the trainers (`tokenizer.py`, `policy.py`) and the life cycle they share (`lifecycle.py`),
+optimizers, checkpoints / resume / preemption / the step loop (`common.py`), logging, multi-process start-up
+(`distributed.py`), model FLOPs (`flops.py`)."""

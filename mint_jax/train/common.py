@@ -247,13 +247,14 @@ class Preemption:
 
 
 def run_loop(state, step_fn, batches, *, start: int, steps: int, log, checkpoint_every: int, on_nonfinite: str,
-             save, after_step=None):
+             save, after_step=None, at_step_end=None):
     """The step loop both trainers share. `step_fn(state, batch) -> (state, metrics, batch_size)`;
     `save(state, step, wait=False) -> step` writes a checkpoint (data position included);
-    `after_step(state, step)` runs after each step (evaluation). Checkpoints every `checkpoint_every`
-    steps and at the last; a non-finite interval stops or warns (`check_finite`); SIGTERM finishes the
-    step, checkpoints and returns (`preempted`); Ctrl-C checkpoints the last finished step, then re-raises.
-    Returns (state, step, last logged record, preempted)."""
+    `after_step(state, step)` runs after each step (evaluation), `at_step_end(step)` once the step is
+    done, its periodic checkpoint started (the test hook `lifecycle.signal_at_step`). Checkpoints every
+    `checkpoint_every` steps and at the last; a non-finite interval stops or warns (`check_finite`); SIGTERM
+    finishes the step, checkpoints and returns (`preempted`); Ctrl-C checkpoints the last finished step,
+    then re-raises. Returns (state, step, last logged record, preempted)."""
     step, last, saved = start, None, None
     try:
         with Preemption() as pre:
@@ -270,6 +271,8 @@ def run_loop(state, step_fn, batches, *, start: int, steps: int, log, checkpoint
                     after_step(state, step)
                 if step % checkpoint_every == 0 or step == steps:
                     saved = save(state, step)
+                if at_step_end is not None:
+                    at_step_end(step)
                 if pre.stop(step):
                     if saved != step:
                         saved = save(state, step, wait=True)

@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import functools
 import json
-import pathlib
-import time
 
 import jax
 import jax.numpy as jnp
@@ -42,8 +40,9 @@ import optax
 
 from mint_jax import sharding as sh
 from mint_jax.data import Loader
-from mint_jax.data.normalize import atomic_write_text, stats_from_asset
+from mint_jax.data.normalize import stats_from_asset
 from mint_jax.errors import ConfigError
+from mint_jax.files import atomic_write_text, figure, save_figure
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.decode import GREEDY, generate
 from mint_jax.policy.frozen_tokenizer import load_frozen_tokenizer
@@ -51,28 +50,20 @@ from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import observation_from_batch
 from mint_jax.policy.weights import FreshInit, init_policy_params, weight_loader
 from mint_jax.tokenizer.api import raw_to_actions
-from mint_jax.tokenizer.checkpoint import manager
 from mint_jax.tokenizer.model import SDAT
 from mint_jax.train import flops as fl
+from mint_jax.train import lifecycle
 from mint_jax.train.common import (
     Struct,
     TrainError,
-    data_position_dir,
     host_to_global,
     is_primary,
     keep_if_finite,
     mesh_put,
-    prepare_workdir_all,
-    restore_train_state,
-    resume_data_position,
     rows_to_global,
-    run_loop,
-    save_data_position,
-    save_train_state,
     struct_of,
 )
 from mint_jax.train.config import OptimConfig, PolicyTrainConfig
-from mint_jax.train.logging import TrainLogger
 from mint_jax.train.optim import (
     apply_updates,
     ema_update,
@@ -286,25 +277,6 @@ def _bounds(scales):
     return list(zip(b[:-1], b[1:]))
 
 
-# ------------------------------------------------------------------------------ checkpoints
-def _manager(workdir: pathlib.Path, keep: int, create: bool = True):
-
-    return manager(workdir / "checkpoints", max_to_keep=keep, create=create, item_names=ITEMS)
-
-
-def _save(mgr, state, tok_params, cfg: PolicyTrainConfig, scfg, stats_asset, tok_path, *, wait=False):
-
-    step = int(jax.device_get(state["step"]))
-    assets = {"policy_config": cfg.policy.to_dict(), "sdat_config": scfg.to_dict(), "norm_stats": stats_asset,
-              "source": {"kind": "mint train policy", "preset": cfg.name, "step": step, "params": "EMA",
-                         "tokenizer": str(tok_path), "config": cfg.to_dict()}}
-    return save_train_state(mgr, state, assets, extra={"tokenizer": tok_params}, wait=wait)
-
-
-def _restore(mgr, cfg: PolicyTrainConfig, step: int):
-    return restore_train_state(mgr, init_train_state(cfg, abstract=True), step)
-
-
 # ------------------------------------------------------------------------------ eval pieces
 def held_batch(cfg: PolicyTrainConfig, stats, n: int) -> dict:
     """The first `n` frames of an unshuffled single pass (the fixed evaluation batch)."""
@@ -318,14 +290,10 @@ def held_batch(cfg: PolicyTrainConfig, stats, n: int) -> dict:
 
 
 def plot_actions(path, true_BHA, pred_BHA, n: int = 4):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     n = min(n, len(true_BHA))
     a = true_BHA.shape[-1]
-    fig, axes = plt.subplots(n, a, figsize=(2.2 * a, 1.8 * n), squeeze=False)
+    fig = figure(2.2 * a, 1.8 * n)
+    axes = fig.subplots(n, a, squeeze=False)
     for i in range(n):
         for d in range(a):
             ax = axes[i, d]
@@ -337,8 +305,7 @@ def plot_actions(path, true_BHA, pred_BHA, n: int = 4):
     axes[0, 0].legend(fontsize=6)
     fig.suptitle("held chunks: data (black) vs greedy policy decode (red), normalised units", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 # ------------------------------------------------------------------------------ FSDP placement
@@ -404,17 +371,116 @@ class FsdpPlacement:
         return lambda state, tok, obs, actions, _total: fn(state, {"tok": tok, "obs": obs, "actions": actions})
 
 
-# ------------------------------------------------------------------------------ the loop
+# ------------------------------------------------------------------------------ the run
+class _Run(lifecycle.Trainer):
+    """The policy's parts of the shared life cycle (`train/lifecycle.py`): a frozen tokenizer, replicated
+    or FSDP placement, a held batch evaluated every `eval_every` steps and at the end."""
+
+    kind, section, items, unit = "policy", "policy", ITEMS, "frames"
+
+    def __init__(self, cfg: PolicyTrainConfig, tok_path, tok_params, scfg, stats_asset):
+        self.cfg, self.tok_path, self.scfg, self.stats_asset = cfg, tok_path, scfg, stats_asset
+        self.stats = stats_from_asset(stats_asset)
+        self.fsdp = FsdpPlacement(cfg) if cfg.fsdp != 1 else None
+        if self.fsdp:
+            self.put_state, self.put_batch = self.fsdp.put_state, self.fsdp.put_batch
+            tok_params = self.fsdp.put_replicated(tok_params)
+        else:
+            self.put_state, self.put_batch = mesh_put("policy training")
+        self.tok_params = tok_params
+
+    def section_config(self):
+        return self.cfg.policy.to_dict()
+
+    def norm_stats(self, resumed):
+        return self.stats
+
+    def abstract_state(self):
+        return init_train_state(self.cfg, abstract=True)
+
+    def init_state(self):
+        return self.fsdp.init_state() if self.fsdp else self.put_state(init_train_state(self.cfg))
+
+    def prepare(self, state):
+        cfg, struct = self.cfg, struct_of(state["params"])
+        self.n_train = num_params(state["params"], freeze=cfg.policy.freeze)
+        print(f"mint: policy {cfg.name}: {self.n_train:,} trainable parameters "
+              f"({num_params(state['params'], False):,} total)")
+        self.held = None
+        if cfg.eval_batch:
+            hb = held_batch(cfg, self.stats, cfg.eval_batch)
+            self.held = (observation_from_batch(cfg.policy, hb), hb["actions"])
+        self.eval_fn = make_eval_fn(cfg.policy, self.scfg)
+        if self.fsdp:
+            step_fn = self.fsdp.train_step(self.scfg, struct)
+            print(f"mint: FSDP mesh {dict(self.fsdp.mesh.shape)}")
+        else:
+            step_fn = make_train_step(cfg.policy, self.scfg, cfg.optim, struct, cfg.augment, donate=True)
+        total = np.int32(cfg.steps)
+
+        def one_step(state, batch):
+            obs = self.put_batch(observation_from_batch(cfg.policy, batch))
+            actions = self.put_batch(batch["actions"])
+            return *step_fn(state, self.tok_params, obs, actions, total), len(batch["actions"])
+
+        return one_step
+
+    def data_config(self):
+        return self.cfg.data
+
+    def assets(self, step):
+        cfg = self.cfg
+        return {"policy_config": cfg.policy.to_dict(), "sdat_config": self.scfg.to_dict(),
+                "norm_stats": self.stats_asset,
+                "source": {"kind": "mint train policy", "preset": cfg.name, "step": step, "params": "EMA",
+                           "tokenizer": str(self.tok_path), "config": cfg.to_dict()}}
+
+    def extra_items(self):
+        return {"tokenizer": self.tok_params}
+
+    def logger_options(self):
+        peak = fl.device_peak(jax.devices()[0].device_kind)
+        return {"flops_per_item": fl.policy_train_flops_per_frame(self.cfg.policy),
+                "peak_flops": peak * jax.device_count() if peak else None}
+
+    def evaluate(self, state):
+        """The EMA params (the params without EMA), greedy, on the held batch: (metrics, predicted actions)."""
+        m, pred = self.eval_fn(state.get("ema_params", state["params"]), self.tok_params, *self.held)
+        return {k: float(v) for k, v in jax.device_get(m).items()}, np.asarray(pred)
+
+    def after_step(self, state, step, log, workdir):
+        cfg = self.cfg
+        if self.held is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
+            m, _ = self.evaluate(state)
+            log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items()))
+            if is_primary():
+                with open(workdir / "eval_metrics.jsonl", "a") as f:
+                    f.write(json.dumps({"step": step, **m}) + "\n")
+
+    def finish(self, state, step, workdir, preempted):
+        out = {"trainable_params": self.n_train}
+        if self.held is None or preempted:
+            return out
+        m, pred = self.evaluate(state)  # every process: one program
+        out["eval"] = m
+        if is_primary():
+            d, actions = workdir / "eval", self.held[1]
+            d.mkdir(exist_ok=True)
+            atomic_write_text(d / "metrics.json", json.dumps({"step": step, "num_frames": int(len(actions)), **m},
+                                                             indent=2))
+            plot_actions(d / "actions.png", np.asarray(actions), pred)
+            scores = " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items())
+            print(f"mint: eval (EMA params, greedy) on {len(actions)} held frames: {scores} -> {d}")
+        return out
+
+
 def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = False, overwrite: bool = False,
           progress: bool = True, wandb: str | None = None) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict."""
-
-
     tok_path = tokenizer or cfg.tokenizer
     tok_params, scfg, tok_assets = load_frozen_tokenizer(tok_path, cfg.policy, cfg.data.horizon)
     stats_asset = tok_assets.get("norm_stats")
-    stats = stats_from_asset(stats_asset)
-    if stats is None and cfg.data.normalization != "none":
+    if stats_from_asset(stats_asset) is None and cfg.data.normalization != "none":
         raise ConfigError(f"tokenizer {tok_path} was trained without normalisation statistics but the data "
                           f"config normalises ({cfg.data.normalization}); train both the same way")
     data = cfg.data
@@ -422,119 +488,5 @@ def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = Fal
         data = data.replace(normalization=stats_asset["normalization"],
                             clip_normalized=stats_asset.get("clip_normalized", data.clip_normalized))
     cfg = cfg.replace(data=data, tokenizer=str(tok_path))
-
-    wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
-    fsdp = FsdpPlacement(cfg) if cfg.fsdp != 1 else None
-    put_state, put_batch = (fsdp.put_state, fsdp.put_batch) if fsdp else mesh_put("policy training")
-    if fsdp:
-        tok_params = fsdp.put_replicated(tok_params)
-    mgr = _manager(wd, cfg.keep_checkpoints)
-    try:
-        start = 0
-        if resume:
-            old = json.loads((wd / "config.json").read_text()).get("policy") if (wd / "config.json").exists() else None
-            if old is not None and old != cfg.policy.to_dict():
-                diff = sorted(k for k in set(old) | set(cfg.policy.to_dict()) if old.get(k) != cfg.policy.to_dict().get(k))
-                raise ConfigError(f"--resume: the policy config differs from the run in {wd} in {diff}")
-            latest = mgr.latest_step()
-            if latest is None:  # e.g. killed before its first checkpoint completed: a requeued job starts over
-                print(f"mint: --resume: {wd / 'checkpoints'} holds no complete checkpoint yet; starting at step 0")
-                resume = False
-            else:
-                state = put_state(_restore(mgr, cfg, latest))
-                start = int(jax.device_get(state["step"]))
-                print(f"mint: resuming {wd} from step {start}")
-        if is_primary():
-            atomic_write_text(wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None},
-                                                             indent=2))
-            if stats is not None:
-                stats.save(wd / "norm_stats.json")
-        if start >= cfg.steps:
-            print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
-            return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
-        if not resume:
-            state = fsdp.init_state() if fsdp else put_state(init_train_state(cfg))
-        n_train = num_params(state["params"], freeze=cfg.policy.freeze)
-        print(f"mint: policy {cfg.name}: {n_train:,} trainable parameters "
-              f"({num_params(state['params'], False):,} total)")
-
-        ev = None
-        if cfg.eval_batch:
-            hb = held_batch(cfg, stats, cfg.eval_batch)
-            ev = (observation_from_batch(cfg.policy, hb), hb["actions"])
-        eval_fn = make_eval_fn(cfg.policy, scfg)
-
-        def evaluate(params):
-            m, pred = eval_fn(params, tok_params, ev[0], ev[1])
-            return {k: float(v) for k, v in jax.device_get(m).items()}, np.asarray(pred)
-
-        # one stream per (data seed, run seed); its position is saved with each checkpoint and restored on
-        # resume (exact); a checkpoint without one (older runs) re-seeds from the step instead
-        exact = start == 0 or data_position_dir(wd, start).exists()
-        dcfg = data.replace(seed=data.seed + cfg.seed * 1_000_003 + (0 if exact else start))
-        n_dev = jax.device_count()
-        if dcfg.batch_size % n_dev:
-            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_dev} devices")
-        loader = Loader(dcfg, process_index=jax.process_index(), process_count=jax.process_count(),
-                        norm_stats=[stats] * len(dcfg.datasets))
-        if fsdp:
-            step_fn = fsdp.train_step(scfg, struct_of(state["params"]))
-            print(f"mint: FSDP mesh {dict(fsdp.mesh.shape)}")
-        else:
-            step_fn = make_train_step(cfg.policy, scfg, cfg.optim, struct_of(state["params"]), cfg.augment,
-                                      donate=True)
-        total = np.int32(cfg.steps)
-
-        peak = fl.device_peak(jax.devices()[0].device_kind)
-        log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
-                          progress=progress, unit="frames", writes=is_primary(),
-                          flops_per_item=fl.policy_train_flops_per_frame(cfg.policy),
-                          peak_flops=peak * jax.device_count() if peak else None, wandb=wandb,
-                          run_name=f"{cfg.name} {wd.name}", run_config=cfg.to_dict())
-        t_start = time.perf_counter()
-        batches = loader.checkpointable()
-        if start:
-            resume_data_position(wd, start, batches)
-
-        def save(state, step, wait=False):
-            save_data_position(wd, step, batches, mgr.all_steps())
-            return _save(mgr, state, tok_params, cfg, scfg, stats_asset, tok_path, wait=wait)
-
-        def one_step(state, batch):
-            obs = put_batch(observation_from_batch(cfg.policy, batch))
-            return *step_fn(state, tok_params, obs, put_batch(batch["actions"]), total), len(batch["actions"])
-
-        def after_step(state, step):
-            if ev is not None and cfg.eval_every and step % cfg.eval_every == 0 and step != cfg.steps:
-                m, _ = evaluate(state.get("ema_params", state["params"]))
-                log.write(f"eval @ {step}: " + " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items()))
-                if is_primary():
-                    with open(wd / "eval_metrics.jsonl", "a") as f:
-                        f.write(json.dumps({"step": step, **m}) + "\n")
-
-        try:
-            state, step, last, preempted = run_loop(
-                state, one_step, batches, start=start, steps=cfg.steps, log=log, checkpoint_every=cfg.checkpoint_every,
-                on_nonfinite=cfg.optim.on_nonfinite, save=save, after_step=after_step)
-        finally:
-            tput = log.throughput()
-            log.close()
-            mgr.wait_until_finished()
-        summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
-                   "last": last, "frames_per_s": tput, "seconds": time.perf_counter() - t_start,
-                   "checkpoint": str(wd / "checkpoints" / str(step)), "trainable_params": n_train,
-                   "preempted": preempted}
-        if ev is not None and not preempted:
-            m, pred = evaluate(state.get("ema_params", state["params"]))  # every process: one program
-            summary["eval"] = m
-        if ev is not None and not preempted and is_primary():
-            out = wd / "eval"
-            out.mkdir(exist_ok=True)
-            atomic_write_text(out / "metrics.json", json.dumps({"step": step, "num_frames": int(len(ev[1])), **m},
-                                                               indent=2))
-            plot_actions(out / "actions.png", np.asarray(ev[1]), pred)
-            print("mint: eval (EMA params, greedy) on %d held frames: %s -> %s"
-                  % (len(ev[1]), " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items()), out))
-        return summary
-    finally:
-        mgr.close()
+    return lifecycle.run(_Run(cfg, tok_path, tok_params, scfg, stats_asset), workdir, resume=resume,
+                         overwrite=overwrite, progress=progress, wandb=wandb)

@@ -36,46 +36,30 @@ import dataclasses
 import functools
 import json
 import pathlib
-import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optax
 
-from mint_jax.data.config import DataConfig
-from mint_jax.errors import ConfigError
-from mint_jax.tokenizer.config import SDATConfig
-from mint_jax.train.common import Struct as _Struct
-from mint_jax.train.common import (
-    TrainError,
-    data_position_dir,
-    is_primary,
-    keep_if_finite,
-    mesh_put,
-    prepare_workdir_all,
-    restore_train_state,
-    resume_data_position,
-    run_loop,
-    save_data_position,
-    save_train_state,
-)
-from mint_jax.train.common import struct_of as _struct
-from mint_jax.train.config import OptimConfig, TokenizerTrainConfig
+from mint_jax.data import Loader
 from mint_jax.data.dataset import open_dataset
 from mint_jax.data.normalize import NormStats
 from mint_jax.data.stats import compute_norm_stats
-import jax
-from mint_jax.train.optim import make_optimizer
-import jax.numpy as jnp
-from mint_jax.tokenizer.model import SDAT
+from mint_jax.errors import ConfigError
+from mint_jax.files import atomic_write_text
 from mint_jax.tokenizer import ema
-import optax
-from mint_jax.tokenizer.losses import sdat_loss
-from mint_jax.train.optim import apply_updates, ema_update, learning_rate, model_ema_decay
-from mint_jax.tokenizer.checkpoint import manager
-from mint_jax.data import Loader
-from mint_jax.tokenizer.metrics import encode_partials_fn
-from mint_jax.data.normalize import atomic_write_text
 from mint_jax.tokenizer import metrics as tm
-from mint_jax.train.logging import TrainLogger
+from mint_jax.tokenizer.config import SDATConfig
+from mint_jax.tokenizer.losses import sdat_loss
+from mint_jax.tokenizer.metrics import encode_partials_fn
+from mint_jax.tokenizer.model import SDAT
+from mint_jax.train import lifecycle
+from mint_jax.train.common import Struct as _Struct
+from mint_jax.train.common import TrainError, is_primary, keep_if_finite, mesh_put
+from mint_jax.train.common import struct_of as _struct
+from mint_jax.train.config import OptimConfig, TokenizerTrainConfig
+from mint_jax.train.optim import apply_updates, ema_update, learning_rate, make_optimizer, model_ema_decay
 
 ITEMS = ("params", "train_state", "assets")
 
@@ -237,45 +221,7 @@ def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct
     return jax.jit(step, donate_argnums=(0,) if donate else ())
 
 
-# ------------------------------------------------------------------------------ checkpoints
-def _checkpoint_manager(workdir: pathlib.Path, keep: int, create: bool = True):
-
-    return manager(workdir / "checkpoints", max_to_keep=keep, create=create, item_names=ITEMS)
-
-
-def _save(mgr, state, cfg: TokenizerTrainConfig, stats_asset, *, wait: bool = False):
-
-    step = int(jax.device_get(state["step"]))
-    assets = {"sdat_config": cfg.sdat.to_dict(), "norm_stats": stats_asset,
-              "source": {"kind": "mint train tokenizer", "preset": cfg.name, "step": step,
-                         "params": "model EMA", "config": cfg.to_dict()}}
-    return save_train_state(mgr, state, assets, wait=wait)
-
-
-def _restore(mgr, cfg: TokenizerTrainConfig, step: int):
-    return restore_train_state(mgr, init_train_state(cfg, abstract=True), step)
-
-
-def _check_resume_config(wd: pathlib.Path, cfg: TokenizerTrainConfig):
-    p = wd / "config.json"
-    if not p.exists():
-        return
-    old = json.loads(p.read_text()).get("sdat", {})
-    new = cfg.sdat.to_dict()
-    new = json.loads(json.dumps(new))
-    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-    if diff:
-        raise ConfigError(f"--resume: the tokenizer config differs from the run in {wd} in {diff}; "
-                          "resume with the same preset (or --overwrite to start over)")
-
-
-# ------------------------------------------------------------------------------ data
-def _data_config(cfg: TokenizerTrainConfig, reseed_step: int = 0) -> DataConfig:
-    # One stream per (data seed, run seed); its position is saved with every checkpoint and restored on
-    # resume (exact). `reseed_step` > 0 only for a checkpoint without a saved position (older runs).
-    return cfg.data.replace(actions_only=True, seed=cfg.data.seed + cfg.seed * 1_000_003 + reseed_step)
-
-
+# ------------------------------------------------------------------------------ evaluation
 def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
     """The first `n` chunks of a deterministic (unshuffled, single) pass over the training data."""
 
@@ -313,7 +259,7 @@ def tokenize_partials(sdat: SDATConfig, params, actions, batch_size: int = 512):
     return cat(idx), cat(parts)
 
 
-def evaluate_run(cfg: TokenizerTrainConfig, params, stats, wd: pathlib.Path) -> dict | None:
+def evaluate_run(cfg: TokenizerTrainConfig, params, stats, wd: pathlib.Path) -> dict:
     """eval/metrics.json (the layout of `tokenizer.metrics.evaluate`) + reconstruction and
     band-energy PNGs, with `tokenizer/metrics.py`."""
     actions = eval_chunks(cfg, stats, cfg.eval_chunks)
@@ -330,89 +276,63 @@ def evaluate_run(cfg: TokenizerTrainConfig, params, stats, wd: pathlib.Path) -> 
     return m
 
 
-# ------------------------------------------------------------------------------ the loop
+# ------------------------------------------------------------------------------ the run
+class _Run(lifecycle.Trainer):
+    """The tokenizer's parts of the shared life cycle (`train/lifecycle.py`)."""
+
+    kind, section, items = "tokenizer", "sdat", ITEMS
+
+    def __init__(self, cfg: TokenizerTrainConfig, progress: bool):
+        self.cfg, self.progress = cfg, progress
+        self.put_state, self.put_batch = mesh_put("tokenizer training")
+
+    def section_config(self):
+        return self.cfg.sdat.to_dict()
+
+    def norm_stats(self, resumed):
+        self.stats = resolve_norm_stats(self.cfg, resumed, progress=self.progress)
+        self.stats_asset = norm_stats_asset(self.cfg, self.stats)
+        return self.stats
+
+    def abstract_state(self):
+        return init_train_state(self.cfg, abstract=True)
+
+    def init_state(self):
+        return self.put_state(init_train_state(self.cfg))
+
+    def prepare(self, state):
+        step_fn = make_train_step(self.cfg.sdat, self.cfg.optim, _struct(state["params"]), donate=True)
+        total = np.int32(self.cfg.steps)
+
+        def one_step(state, batch):
+            return *step_fn(state, self.put_batch(batch["actions"]), total), len(batch["actions"])
+
+        return one_step
+
+    def data_config(self):
+        return self.cfg.data.replace(actions_only=True)
+
+    def assets(self, step):
+        cfg = self.cfg
+        return {"sdat_config": cfg.sdat.to_dict(), "norm_stats": self.stats_asset,
+                "source": {"kind": "mint train tokenizer", "preset": cfg.name, "step": step,
+                           "params": "model EMA", "config": cfg.to_dict()}}
+
+    def finish(self, state, step, workdir, preempted):
+        if not self.cfg.eval_chunks or preempted or not is_primary():
+            return {}
+        m = evaluate_run(self.cfg, jax.device_get(state["ema_params"]), self.stats, workdir)
+        mse, ex = m["reconstruction"]["mse"], m["reconstruction"].get("explained_per_dim", {})
+        per_scale = " ".join(f"{v:.4g}" for v in mse)
+        explained = " ".join(f"{k} {v[-1]:.2f}" for k, v in ex.items() if v is not None)
+        print(f"mint: eval on {m['num_chunks']} chunks: partial-reconstruction MSE per scale {per_scale}; "
+              f"variance explained per dim (all scales) {explained} -> {workdir / 'eval'}")
+        return {"eval_mse_per_scale": mse}
+
+
 def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite: bool = False,
           progress: bool = True, wandb: str | None = None) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict (steps, last logged metrics,
     throughput, paths). See the module docstring for what is written where."""
-
-
-    wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
-    put_state, put_batch = mesh_put("tokenizer training")
-    mgr = _checkpoint_manager(wd, cfg.keep_checkpoints)
-    try:
-        start = 0
-        if resume:
-            _check_resume_config(wd, cfg)
-            latest = mgr.latest_step()
-            if latest is None:  # e.g. killed before its first checkpoint completed: a requeued job starts over
-                print(f"mint: --resume: {wd / 'checkpoints'} holds no complete checkpoint yet; starting at step 0")
-                resume = False
-        if resume:
-            stats = resolve_norm_stats(cfg, wd, progress=progress)
-            state = put_state(_restore(mgr, cfg, latest))
-            start = int(jax.device_get(state["step"]))
-            print(f"mint: resuming {wd} from step {start}")
-        else:
-            stats = resolve_norm_stats(cfg, None, progress=progress)
-        conf = {**cfg.to_dict(), "resumed_from_step": start if resume else None}
-        if is_primary():
-            atomic_write_text(wd / "config.json", json.dumps(conf, indent=2))
-            if stats is not None:
-                stats.save(wd / "norm_stats.json")
-        stats_asset = norm_stats_asset(cfg, stats)
-        if start >= cfg.steps:
-            print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
-            return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
-        if not resume:
-            state = put_state(init_train_state(cfg))
-
-        exact = start == 0 or data_position_dir(wd, start).exists()
-        dcfg = _data_config(cfg, 0 if exact else start)
-        n_dev = jax.device_count()
-        if dcfg.batch_size % n_dev:
-            raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_dev} devices")
-        loader = Loader(dcfg, process_index=jax.process_index(), process_count=jax.process_count(),
-                        norm_stats=[stats] * len(dcfg.datasets))
-        batches = loader.checkpointable()
-        if start:
-            resume_data_position(wd, start, batches)
-        step_fn = make_train_step(cfg.sdat, cfg.optim, _struct(state["params"]), donate=True)
-        total = np.int32(cfg.steps)
-        log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every,
-                          progress=progress, writes=is_primary(), wandb=wandb, run_name=f"{cfg.name} {wd.name}",
-                          run_config=cfg.to_dict())
-        t_start = time.perf_counter()
-
-        def save(state, step, wait=False):
-            save_data_position(wd, step, batches, mgr.all_steps())
-            return _save(mgr, state, cfg, stats_asset, wait=wait)
-
-        def one_step(state, batch):
-            return *step_fn(state, put_batch(batch["actions"]), total), len(batch["actions"])
-
-        try:
-            state, step, last, preempted = run_loop(
-                state, one_step, batches, start=start, steps=cfg.steps, log=log, checkpoint_every=cfg.checkpoint_every,
-                on_nonfinite=cfg.optim.on_nonfinite, save=save)
-        finally:
-            tput = log.throughput()
-            log.close()
-            mgr.wait_until_finished()
-        elapsed = time.perf_counter() - t_start
-        summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
-                   "last": last, "chunks_per_s": tput, "seconds": elapsed,
-                   "checkpoint": str(wd / "checkpoints" / str(step)), "preempted": preempted}
-        if cfg.eval_chunks and not preempted and is_primary():
-            m = evaluate_run(cfg, jax.device_get(state["ema_params"]), stats, wd)
-            if m is not None:
-                mse = m["reconstruction"]["mse"]
-                summary["eval_mse_per_scale"] = mse
-                ex = m["reconstruction"].get("explained_per_dim", {})
-                print("mint: eval on %d chunks: partial-reconstruction MSE per scale %s; variance explained "
-                      "per dim (all scales) %s -> %s"
-                      % (m["num_chunks"], " ".join(f"{v:.4g}" for v in mse),
-                         " ".join(f"{k} {v[-1]:.2f}" for k, v in ex.items() if v is not None), wd / "eval"))
-        return summary
-    finally:
-        mgr.close()
+    return lifecycle.run(_Run(cfg, progress), workdir, resume=resume, overwrite=overwrite, progress=progress,
+                         wandb=wandb)
