@@ -1,5 +1,7 @@
-"""Exact resume: a run killed with SIGKILL at random points and resumed each time ends with the same
-parameters, bit for bit, as the uninterrupted run (train state, rng and the data position all restored)."""
+"""Exact resume: a run killed with SIGKILL at (seeded) random steps and resumed each time ends with the same
+parameters, bit for bit, as the uninterrupted run (train state, rng and the data position all restored). The
+kill comes from the trainer's test hook (`$MINT_TEST_SIGNAL_AT_STEP`, `train/lifecycle.py`) right after
+the step, so each run dies at exactly the step drawn (a checkpoint step's save may still be in flight)."""
 
 import json
 import os
@@ -7,12 +9,12 @@ import random
 import signal
 import subprocess
 import sys
-import time
 
 import jax
 import numpy as np
 import pytest
 
+from mint_jax.train.lifecycle import SIGNAL_AT_STEP
 from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path
 
 STEPS, EVERY = 12, 3
@@ -22,7 +24,7 @@ def _mint(*args):
     return [sys.executable, "-c", "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))", *args]
 
 
-ENV = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
+ENV = {k: v for k, v in {**os.environ, "CUDA_VISIBLE_DEVICES": ""}.items() if k != SIGNAL_AT_STEP}
 
 
 def _last_step(wd):
@@ -34,16 +36,12 @@ def _last_step(wd):
 
 
 def _run_killed(base, wd, kills):
-    """Start, SIGKILL once the log reaches each step in `kills`, resume; finally run to the end."""
+    """Start, SIGKILL at each step in `kills` (the process kills itself there), resume; finally run to the end."""
     for i, at in enumerate(kills):
-        p = subprocess.Popen(_mint(*base, *(["--resume"] if i else [])), stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, env=ENV, cwd=REPO_ROOT)
-        deadline = time.time() + 400
-        while p.poll() is None and _last_step(wd) < at and time.time() < deadline:
-            time.sleep(0.05)
-        assert p.poll() is None, f"the run ended before step {at}"
-        p.send_signal(signal.SIGKILL)
-        p.wait()
+        r = subprocess.run(_mint(*base, *(["--resume"] if i else [])), capture_output=True, text=True,
+                           env={**ENV, SIGNAL_AT_STEP: f"{at}:SIGKILL"}, cwd=REPO_ROOT, timeout=600)
+        assert r.returncode == -signal.SIGKILL, r.stdout[-2000:] + r.stderr[-2000:]
+        assert _last_step(wd) == at
     r = subprocess.run(_mint(*base, "--resume"), capture_output=True, text=True, env=ENV, cwd=REPO_ROOT, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "no saved data position" not in r.stdout

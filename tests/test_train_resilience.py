@@ -1,53 +1,136 @@
-"""Training survives SIGTERM (finish the step, checkpoint, exit 0, `--resume` continues) and never applies a
-non-finite update (stop with a message naming the last checkpoint, or skip when configured)."""
+"""Training survives SIGTERM (finish the step, checkpoint, exit 0, `--resume` continues) and Ctrl-C (checkpoint
+the last finished step, exit 130), and never applies a non-finite update (stop with a message naming the last
+checkpoint, or skip when configured). The signals come from the trainer's test hook
+(`$MINT_TEST_SIGNAL_AT_STEP`, `train/lifecycle.py`): the run stops at an exact step every time."""
 
 import json
 import os
 import signal
 import subprocess
 import sys
-import time
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mint_jax.train.common import TrainError, check_finite, keep_if_finite
+from mint_jax.errors import ConfigError
+from mint_jax.train.common import TrainError, check_finite, keep_if_finite, run_loop
 from mint_jax.train.config import OptimConfig
+from mint_jax.train.lifecycle import SIGNAL_AT_STEP, signal_at_step
 from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path
+
+# `mint` as a shell starts it: SIGINT raises KeyboardInterrupt (a job started in the background of a
+# non-interactive shell would otherwise inherit SIGINT ignored)
+MAIN = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))")
+STOP = 3
 
 
 def _mint(*args):
-    return [sys.executable, "-c", "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))", *args]
+    return [sys.executable, "-c", MAIN, *args]
+
+
+def _tokenizer_args(wd):
+    rlds_path("libero_10_no_noops")
+    return ["train", "tokenizer", "--config", "sdat_dummy", "--workdir", str(wd), "--data-root",
+            str(fixtures_root() / "rlds"), "--log-every", "1", "--checkpoint-every", "100000", "--eval-chunks", "0",
+            "--no-progress"]
+
+
+def _run(args, signal_at=None, timeout=600):
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
+    env.pop(SIGNAL_AT_STEP, None)
+    if signal_at:
+        env[SIGNAL_AT_STEP] = signal_at
+    r = subprocess.run(_mint(*args), capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=timeout)
+    return r.returncode, r.stdout + r.stderr
+
+
+def _checkpoints(wd):
+    return sorted(int(d.name) for d in (wd / "checkpoints").iterdir() if d.name.isdigit())
+
+
+def _logged(wd):
+    return [json.loads(x)["step"] for x in (wd / "metrics.jsonl").read_text().splitlines()]
 
 
 def test_sigterm_checkpoints_and_resume_continues(tmp_path):
-    rlds_path("libero_10_no_noops")
-    root, wd = str(fixtures_root() / "rlds"), tmp_path / "run"
-    args = ["train", "tokenizer", "--config", "sdat_dummy", "--workdir", str(wd), "--data-root", root,
-            "--log-every", "1", "--checkpoint-every", "100000", "--no-progress"]
-    env = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
-    p = subprocess.Popen(_mint(*args, "--steps", "100000"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True, env=env, cwd=REPO_ROOT)
-    metrics = wd / "metrics.jsonl"
-    deadline = time.time() + 400
-    while time.time() < deadline and p.poll() is None:
-        if metrics.exists() and len(metrics.read_text().splitlines()) >= 3:
-            break
-        time.sleep(0.5)
-    assert p.poll() is None, p.stdout.read()[-3000:]
-    p.send_signal(signal.SIGTERM)
-    out, _ = p.communicate(timeout=300)
-    assert p.returncode == 0, out[-3000:]
-    assert "SIGTERM received" in out and "stopped at step" in out
-    stopped = int(out.split("stopped at step ")[1].split()[0])
-    steps = sorted(int(d.name) for d in (wd / "checkpoints").iterdir() if d.name.isdigit())
-    assert steps == [stopped] and stopped >= 3
-    r = subprocess.run(_mint(*args, "--steps", str(stopped + 2), "--resume"), capture_output=True, text=True,
-                       env=env, cwd=REPO_ROOT, timeout=600)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    recs = [json.loads(x)["step"] for x in metrics.read_text().splitlines()]
-    assert recs[-2:] == [stopped + 1, stopped + 2]
+    wd = tmp_path / "run"
+    args = _tokenizer_args(wd)
+    rc, out = _run([*args, "--steps", "100000"], signal_at=f"{STOP}:SIGTERM")
+    assert rc == 0, out[-3000:]
+    assert "SIGTERM received" in out and f"mint: stopped at step {STOP} (checkpoint written)" in out, out[-3000:]
+    assert _checkpoints(wd) == [STOP] and _logged(wd) == list(range(1, STOP + 1))
+    rc, out = _run([*args, "--steps", str(STOP + 2), "--resume"])
+    assert rc == 0, out[-3000:]
+    assert f"from step {STOP}" in out
+    assert _logged(wd) == list(range(1, STOP + 3))
+
+
+@pytest.mark.slow  # a whole `mint` process; the loop's Ctrl-C path is checked in this process below
+def test_ctrl_c_exits_130_and_keeps_the_checkpoint(tmp_path):
+    """A real SIGINT to the `mint` process between two periodic checkpoints: the last finished step is
+    checkpointed (with its data position), and the process exits 130."""
+    from mint_jax.tokenizer.checkpoint import load_tokenizer
+
+    wd = tmp_path / "run"
+    rc, out = _run([*_tokenizer_args(wd), "--steps", "100000"], signal_at=f"{STOP}:SIGINT")
+    assert rc == 130, out[-3000:]
+    assert f"mint: interrupted at step {STOP}; saving a checkpoint" in out and "mint: interrupted\n" in out
+    assert _checkpoints(wd) == [STOP] and _logged(wd) == list(range(1, STOP + 1))
+    assert load_tokenizer(wd)[2]["source"]["step"] == STOP
+    assert (wd / "data_state" / str(STOP)).is_dir()
+
+
+# ------------------------------------------------------------------ the loop and the hook, in this process
+class _Log:
+    def step(self, step, metrics, *, batch_size):
+        return None
+
+
+def _loop(signal_at, saves, steps=6, checkpoint_every=4):
+    def save(state, step, wait=False):
+        saves.append((step, wait))
+        return step
+
+    return run_loop(0, lambda s, b: (s + 1, {}, 1), iter(range(100)), start=0, steps=steps, log=_Log(),
+                    checkpoint_every=checkpoint_every, on_nonfinite="stop", save=save,
+                    at_step_end=signal_at_step(signal_at))
+
+
+def test_hook_sigterm_stops_at_the_step(capsys):
+    saves = []
+    assert _loop("2:SIGTERM", saves) == (2, 2, None, True)
+    assert saves == [(2, True)]
+    assert "test hook $MINT_TEST_SIGNAL_AT_STEP: SIGTERM at step 2" in capsys.readouterr().out
+    saves = []
+    assert _loop("4:SIGTERM", saves) == (4, 4, None, True)  # a periodic checkpoint step: saved once
+    assert saves == [(4, False)]
+
+
+def test_hook_sigint_checkpoints_and_reraises():
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        saves = []
+        with pytest.raises(KeyboardInterrupt):
+            _loop("3:SIGINT", saves)
+        assert saves == [(3, True)]
+        saves = []
+        with pytest.raises(KeyboardInterrupt):
+            _loop("4:SIGINT", saves)  # its periodic checkpoint was just written: not again
+        assert saves == [(4, False)]
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def test_hook_other_process_and_bad_specs():
+    assert signal_at_step(None) is None and signal_at_step("") is None
+    saves = []
+    assert _loop("2:SIGTERM:1", saves)[1:] == (6, None, False)  # this is process 0: no signal
+    assert saves == [(4, False), (6, False)]
+    for bad in ("3", "SIGTERM:3", "3:SIGNOPE", "3:SIGTERM:x", "3:SIGTERM:0:1"):
+        with pytest.raises(ConfigError, match="expected STEP:SIGNAL"):
+            signal_at_step(bad)
 
 
 def test_nonfinite_update_is_dropped():
