@@ -25,9 +25,9 @@ Workdir layout:
     WORKDIR/metrics.jsonl, tb/    per-interval metrics (JSON lines, TensorBoard)
     WORKDIR/eval/                 metrics.json + PNGs on held chunks after training
 
-Multi-device: on one host with several devices the batch is split over a 1-D `data` mesh and the
-state is replicated (the codebook-EMA sums are global under jit). Multi-host runs are not handled
-yet (an error says so).
+Multi-device: the batch is split over a 1-D `data` mesh of every device of every process and the state
+is replicated (the codebook-EMA sums are global under jit); `train/lifecycle.py` runs the rest (resume,
+config.json, logs, checkpoints, summary).
 """
 
 from __future__ import annotations
