@@ -38,8 +38,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
-def checkpoint_manager(directory, *, max_to_keep: int | None = None, create: bool = True,
-                       item_names=None) -> ocp.CheckpointManager:
+def checkpoint_manager(
+    directory, *, max_to_keep: int | None = None, create: bool = True, item_names=None
+) -> ocp.CheckpointManager:
     """An orbax `CheckpointManager` over `directory` (one subfolder per step) with the named items (default
     `params` and `assets`: a tokenizer checkpoint's). Saves are atomic (orbax writes a temporary folder and
     renames it), so a half-written step is never listed."""

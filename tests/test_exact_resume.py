@@ -38,8 +38,14 @@ def _last_step(wd):
 def _run_killed(base, wd, kills):
     """Start, SIGKILL at each step in `kills` (the process kills itself there), resume; finally run to the end."""
     for i, at in enumerate(kills):
-        r = subprocess.run(_mint(*base, *(["--resume"] if i else [])), capture_output=True, text=True,
-                           env={**ENV, SIGNAL_AT_STEP: f"{at}:SIGKILL"}, cwd=REPO_ROOT, timeout=600)
+        r = subprocess.run(
+            _mint(*base, *(["--resume"] if i else [])),
+            capture_output=True,
+            text=True,
+            env={**ENV, SIGNAL_AT_STEP: f"{at}:SIGKILL"},
+            cwd=REPO_ROOT,
+            timeout=600,
+        )
         assert r.returncode == -signal.SIGKILL, r.stdout[-2000:] + r.stderr[-2000:]
         assert _last_step(wd) == at
     r = subprocess.run(_mint(*base, "--resume"), capture_output=True, text=True, env=ENV, cwd=REPO_ROOT, timeout=600)
@@ -75,11 +81,28 @@ def root():
 
 
 def test_sdat_dummy_killed_and_resumed_is_bit_exact(tmp_path, root):
-    common = ["train", "tokenizer", "--config", "sdat_dummy", "--data-root", root, "--steps", str(STEPS),
-              "--checkpoint-every", str(EVERY), "--log-every", "1", "--no-progress"]
+    common = [
+        "train",
+        "tokenizer",
+        "--config",
+        "sdat_dummy",
+        "--data-root",
+        root,
+        "--steps",
+        str(STEPS),
+        "--checkpoint-every",
+        str(EVERY),
+        "--log-every",
+        "1",
+        "--no-progress",
+    ]
     a, b = tmp_path / "a", tmp_path / "b"
-    assert subprocess.run(_mint(*common, "--workdir", str(a)), env=ENV, cwd=REPO_ROOT, capture_output=True,
-                          timeout=600).returncode == 0
+    assert (
+        subprocess.run(
+            _mint(*common, "--workdir", str(a)), env=ENV, cwd=REPO_ROOT, capture_output=True, timeout=600
+        ).returncode
+        == 0
+    )
     _run_killed([*common, "--workdir", str(b)], b, _kills(0))
     _compare(a, b)
 
@@ -88,11 +111,31 @@ def test_mint30m_dummy_killed_and_resumed_is_bit_exact(tmp_path, root):
     from tests.fixtures import untrained_tokenizer
 
     tok = untrained_tokenizer(tmp_path / "sdat", root)
-    common = ["train", "policy", "--config", "mint30m_dummy", "--tokenizer", str(tok), "--data-root", root,
-              "--batch-size", "4", "--steps", str(STEPS), "--checkpoint-every", str(EVERY), "--log-every", "1",
-              "--no-progress"]
+    common = [
+        "train",
+        "policy",
+        "--config",
+        "mint30m_dummy",
+        "--tokenizer",
+        str(tok),
+        "--data-root",
+        root,
+        "--batch-size",
+        "4",
+        "--steps",
+        str(STEPS),
+        "--checkpoint-every",
+        str(EVERY),
+        "--log-every",
+        "1",
+        "--no-progress",
+    ]
     a, b = tmp_path / "a", tmp_path / "b"
-    assert subprocess.run(_mint(*common, "--workdir", str(a)), env=ENV, cwd=REPO_ROOT, capture_output=True,
-                          timeout=600).returncode == 0
+    assert (
+        subprocess.run(
+            _mint(*common, "--workdir", str(a)), env=ENV, cwd=REPO_ROOT, capture_output=True, timeout=600
+        ).returncode
+        == 0
+    )
     _run_killed([*common, "--workdir", str(b)], b, _kills(1))
     _compare(a, b)

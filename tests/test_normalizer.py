@@ -27,11 +27,19 @@ def _asset(mode="quantile", clip=True, seed=0) -> dict:
 
     def stats(d):
         q01 = rng.normal(size=d)
-        return {"mean": rng.normal(size=d).tolist(), "std": rng.uniform(0.1, 2, d).tolist(), "q01": q01.tolist(),
-                "q99": (q01 + rng.uniform(0.2, 3, d)).tolist()}
+        return {
+            "mean": rng.normal(size=d).tolist(),
+            "std": rng.uniform(0.1, 2, d).tolist(),
+            "q01": q01.tolist(),
+            "q99": (q01 + rng.uniform(0.2, 3, d)).tolist(),
+        }
 
-    return {"normalization": mode, "clip_normalized": clip,
-            "norm_stats": {"actions": stats(7), "state": stats(STATE_DIM)}, "metadata": {"seed": seed}}
+    return {
+        "normalization": mode,
+        "clip_normalized": clip,
+        "norm_stats": {"actions": stats(7), "state": stats(STATE_DIM)},
+        "metadata": {"seed": seed},
+    }
 
 
 def _data(shape, seed=1):
@@ -61,8 +69,13 @@ def _ref_norm_actions(norm, actions):
     st = stats_from_asset(norm)
     if st is None:
         return np.asarray(actions, np.float32)
-    return normalize(np.asarray(actions, np.float32), st.actions, norm["normalization"], binary_dims=GRIPPER_DIMS,
-                     clip=norm.get("clip_normalized", True))
+    return normalize(
+        np.asarray(actions, np.float32),
+        st.actions,
+        norm["normalization"],
+        binary_dims=GRIPPER_DIMS,
+        clip=norm.get("clip_normalized", True),
+    )
 
 
 CASES = [(m, c) for m in MODES for c in (True, False)]
@@ -75,10 +88,12 @@ def test_numpy_path_equals_the_policy_methods_it_replaced(mode, clip):
     assert (nz.mode, nz.clip, nz.action_binary_dims, nz.state_dim) == (mode, clip, GRIPPER_DIMS, STATE_DIM)
     s, a = _data((5, 3, STATE_DIM)), _data((5, 16, 7), seed=3)
     a64 = a.astype(np.float64)  # float64 input: converted to float32 first, as before
-    for got, want in ((nz.normalize_state(s), _ref_state(norm, s)),
-                      (nz.normalize_state(s[0, 0].tolist()), _ref_state(norm, s[0, 0].tolist())),
-                      (nz.normalize_actions(a64), _ref_norm_actions(norm, a64)),
-                      (nz.unnormalize_actions(a64), _ref_unnorm_actions(norm, a64))):
+    for got, want in (
+        (nz.normalize_state(s), _ref_state(norm, s)),
+        (nz.normalize_state(s[0, 0].tolist()), _ref_state(norm, s[0, 0].tolist())),
+        (nz.normalize_actions(a64), _ref_norm_actions(norm, a64)),
+        (nz.unnormalize_actions(a64), _ref_unnorm_actions(norm, a64)),
+    ):
         assert got.dtype == want.dtype == np.float32 and got.shape == want.shape
         np.testing.assert_array_equal(got, want)
     if mode == "quantile":
@@ -95,11 +110,16 @@ def test_jnp_path_inside_jit_equals_the_functions_the_evaluator_called(mode, cli
     norm = _asset(mode, clip, seed=5)
     nz, st = Normalizer.from_asset(norm), stats_from_asset(norm)
     s, a = jnp.asarray(_data((4, STATE_DIM))), jnp.asarray(_data((4, 16, 7), seed=7))
-    got = jax.jit(lambda s, a: (nz.normalize_state(s, xp=jnp), nz.normalize_actions(a, xp=jnp),
-                                nz.unnormalize_actions(a, xp=jnp)))(s, a)
-    want = jax.jit(lambda s, a: (normalize(s, st.state, mode, clip=clip, xp=jnp),
-                                 normalize(a, st.actions, mode, binary_dims=GRIPPER_DIMS, clip=clip, xp=jnp),
-                                 unnormalize(a, st.actions, mode, binary_dims=GRIPPER_DIMS, xp=jnp)))(s, a)
+    got = jax.jit(
+        lambda s, a: (nz.normalize_state(s, xp=jnp), nz.normalize_actions(a, xp=jnp), nz.unnormalize_actions(a, xp=jnp))
+    )(s, a)
+    want = jax.jit(
+        lambda s, a: (
+            normalize(s, st.state, mode, clip=clip, xp=jnp),
+            normalize(a, st.actions, mode, binary_dims=GRIPPER_DIMS, clip=clip, xp=jnp),
+            unnormalize(a, st.actions, mode, binary_dims=GRIPPER_DIMS, xp=jnp),
+        )
+    )(s, a)
     for g, w, ref in zip(got, want, (_ref_state(norm, s), _ref_norm_actions(norm, a), _ref_unnorm_actions(norm, a))):
         assert g.dtype == jnp.float32
         np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
@@ -112,8 +132,8 @@ def test_without_statistics_everything_passes_through(asset):
     assert nz.stats is None and nz.mode == "none" and nz.state_dim is None
     s = np.arange(6.0).reshape(2, 3)  # float64, any size: nothing to check it against
     assert nz.normalize_state(s) is s and nz.normalize_state(None) is None
-    assert nz.normalize_actions(s).dtype == np.float32                       # as Policy did
-    assert nz.unnormalize_actions(s).dtype == np.float64                     # dtype kept, as Policy did
+    assert nz.normalize_actions(s).dtype == np.float32  # as Policy did
+    assert nz.unnormalize_actions(s).dtype == np.float64  # dtype kept, as Policy did
     x = jnp.ones((2, 7))
     assert nz.normalize_state(x, xp=jnp) is x and nz.unnormalize_actions(x, xp=jnp) is x
     assert nz.normalize_actions(x, xp=jnp) is x
@@ -141,8 +161,14 @@ def test_bad_assets_are_data_errors():
 
 def _policy(norm):
     """A Policy for its unit methods only (no params: nothing is initialised or compiled)."""
-    pcfg = PolicyConfig(context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM), width=32, depth=1,
-                        num_heads=2, head_dim=16, mlp_dim=64)
+    pcfg = PolicyConfig(
+        context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM),
+        width=32,
+        depth=1,
+        num_heads=2,
+        head_dim=16,
+        mlp_dim=64,
+    )
     return Policy(None, None, pcfg, SDATConfig(), norm_stats=norm)
 
 

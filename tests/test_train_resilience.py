@@ -21,8 +21,10 @@ from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path
 
 # `mint` as a shell starts it: SIGINT raises KeyboardInterrupt (a job started in the background of a
 # non-interactive shell would otherwise inherit SIGINT ignored)
-MAIN = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-        "from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))")
+MAIN = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))"
+)
 STOP = 3
 
 
@@ -32,9 +34,23 @@ def _mint(*args):
 
 def _tokenizer_args(wd):
     rlds_path("libero_10_no_noops")
-    return ["train", "tokenizer", "--config", "sdat_dummy", "--workdir", str(wd), "--data-root",
-            str(fixtures_root() / "rlds"), "--log-every", "1", "--checkpoint-every", "100000", "--eval-chunks", "0",
-            "--no-progress"]
+    return [
+        "train",
+        "tokenizer",
+        "--config",
+        "sdat_dummy",
+        "--workdir",
+        str(wd),
+        "--data-root",
+        str(fixtures_root() / "rlds"),
+        "--log-every",
+        "1",
+        "--checkpoint-every",
+        "100000",
+        "--eval-chunks",
+        "0",
+        "--no-progress",
+    ]
 
 
 def _run(args, signal_at=None, timeout=600):
@@ -93,9 +109,18 @@ def _loop(signal_at, saves, steps=6, checkpoint_every=4):
         saves.append((step, wait))
         return step
 
-    return run_loop(0, lambda s, b: (s + 1, {}, 1), iter(range(100)), start=0, steps=steps, log=_Log(),
-                    checkpoint_every=checkpoint_every, on_nonfinite="stop", save=save,
-                    at_step_end=signal_at_step(signal_at))
+    return run_loop(
+        0,
+        lambda s, b: (s + 1, {}, 1),
+        iter(range(100)),
+        start=0,
+        steps=steps,
+        log=_Log(),
+        checkpoint_every=checkpoint_every,
+        on_nonfinite="stop",
+        save=save,
+        at_step_end=signal_at_step(signal_at),
+    )
 
 
 def test_hook_sigterm_stops_at_the_step(capsys):
@@ -135,14 +160,19 @@ def test_hook_other_process_and_bad_specs():
 
 def test_nonfinite_update_is_dropped():
     old = {"step": jnp.int32(4), "rng": jnp.uint32(1), "params": {"w": jnp.ones(3)}, "opt_state": (jnp.zeros(3),)}
-    new = {"step": jnp.int32(5), "rng": jnp.uint32(2), "params": {"w": jnp.full(3, jnp.nan)},
-           "opt_state": (jnp.full(3, jnp.inf),)}
+    new = {
+        "step": jnp.int32(5),
+        "rng": jnp.uint32(2),
+        "params": {"w": jnp.full(3, jnp.nan)},
+        "opt_state": (jnp.full(3, jnp.inf),),
+    }
     kept, bad = keep_if_finite(old, new, jnp.float32(jnp.nan), jnp.float32(1.0))
     assert float(bad) == 1.0 and int(kept["step"]) == 5 and int(kept["rng"]) == 2
     np.testing.assert_array_equal(kept["params"]["w"], 1.0)
     np.testing.assert_array_equal(kept["opt_state"][0], 0.0)
-    good, ok = keep_if_finite(old, {**new, "params": {"w": jnp.full(3, 2.0)}, "opt_state": (jnp.ones(3),)},
-                              jnp.float32(0.5), jnp.float32(1.0))
+    good, ok = keep_if_finite(
+        old, {**new, "params": {"w": jnp.full(3, 2.0)}, "opt_state": (jnp.ones(3),)}, jnp.float32(0.5), jnp.float32(1.0)
+    )
     assert float(ok) == 0.0
     np.testing.assert_array_equal(good["params"]["w"], 2.0)
     _, bad_grad = keep_if_finite(old, new, jnp.float32(0.5), jnp.float32(jnp.inf))

@@ -48,12 +48,22 @@ def cmd_convert_sdat_torch(args) -> int:
     cfg = sdat_torch.load_reference_config(args.config)
     sd = sdat_torch.load_state_dict(args.state_dict, allow_pickle=args.allow_pickle)
     params = sdat_torch.convert_state_dict(sd, cfg)  # all checks happen before anything is written
-    out = save_tokenizer(args.out, params, cfg, overwrite=args.overwrite,
-                         source={"kind": "sdat-torch", "state_dict": str(pathlib.Path(args.state_dict).resolve()),
-                                 "config": str(pathlib.Path(args.config).resolve())})
+    out = save_tokenizer(
+        args.out,
+        params,
+        cfg,
+        overwrite=args.overwrite,
+        source={
+            "kind": "sdat-torch",
+            "state_dict": str(pathlib.Path(args.state_dict).resolve()),
+            "config": str(pathlib.Path(args.config).resolve()),
+        },
+    )
     n = sum(int(np.prod(x.shape)) for x in sdat_torch.params_to_torch(params, cfg).values())
-    print(f"wrote {out}: SDAT H={cfg.horizon} D={cfg.action_dim} scales {list(cfg.scales)} "
-          f"codebook {cfg.codebook_size}x{cfg.code_dim}, {n:,} parameters")
+    print(
+        f"wrote {out}: SDAT H={cfg.horizon} D={cfg.action_dim} scales {list(cfg.scales)} "
+        f"codebook {cfg.codebook_size}x{cfg.code_dim}, {n:,} parameters"
+    )
     return 0
 
 
@@ -105,8 +115,10 @@ def cmd_decode(args) -> int:
     with np.load(p, allow_pickle=False) as z:
         missing = [f"idx_s{k + 1}" for k in range(tok.cfg.num_scales) if f"idx_s{k + 1}" not in z.files]
         if missing:
-            raise CommandError(f"{p}: missing {missing} (has {z.files}); this tokenizer has "
-                               f"{tok.cfg.num_scales} scales {list(tok.cfg.scales)}")
+            raise CommandError(
+                f"{p}: missing {missing} (has {z.files}); this tokenizer has "
+                f"{tok.cfg.num_scales} scales {list(tok.cfg.scales)}"
+            )
         idx = [np.asarray(z[f"idx_s{k + 1}"]) for k in range(tok.cfg.num_scales)]
     try:
         idx = tok.check_indices(idx, name=str(p))
@@ -128,8 +140,11 @@ def cmd_decode(args) -> int:
 def register_convert(sub) -> None:
     p = sub.add_parser("sdat-torch", help="MINT's PyTorch SDAT state_dict -> a mint tokenizer checkpoint")
     p.add_argument("--state-dict", required=True, help="state_dict as .npz or .safetensors (.pth with --allow-pickle)")
-    p.add_argument("--config", required=True,
-                   help="JSON with the reference constructor arguments (`build_vqvae_model_kwargs`) and `horizon`")
+    p.add_argument(
+        "--config",
+        required=True,
+        help="JSON with the reference constructor arguments (`build_vqvae_model_kwargs`) and `horizon`",
+    )
     p.add_argument("--out", required=True, help="output checkpoint directory")
     p.add_argument("--allow-pickle", action="store_true", help="allow reading torch pickle files (runs code!)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output directory")

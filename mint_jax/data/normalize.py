@@ -43,7 +43,7 @@ class Stats:
     q99: np.ndarray
 
     @staticmethod
-    def of(x: np.ndarray, min_range: float = 0.0) -> "Stats":
+    def of(x: np.ndarray, min_range: float = 0.0) -> Stats:
         """Statistics of frames `x` [N, D] (fp64 accumulation). `min_range` > 0 widens any q01..q99 range
         narrower than it to that width about its midpoint: a dimension that is constant up to physics
         noise (a resting cube's height varies by 0.6 mm in the sim's demonstrations) would otherwise
@@ -61,10 +61,11 @@ class Stats:
         return {k: [float(v) for v in getattr(self, k)] for k in ("mean", "std", "q01", "q99")}
 
     @staticmethod
-    def from_json(d: dict, where: str = "") -> "Stats":
+    def from_json(d: dict, where: str = "") -> Stats:
         if not isinstance(d, dict):
-            raise DataError(f"norm stats entry must be an object with mean/std/q01/q99, got {type(d).__name__}",
-                            path=where)
+            raise DataError(
+                f"norm stats entry must be an object with mean/std/q01/q99, got {type(d).__name__}", path=where
+            )
         arrs = {}
         for k in ("mean", "std", "q01", "q99"):
             if k not in d:
@@ -72,8 +73,9 @@ class Stats:
             try:
                 arrs[k] = np.asarray(d[k], dtype=np.float64)
             except (TypeError, ValueError):
-                raise DataError(f"norm stats field is not a list of numbers: {str(d[k])[:60]}", path=where,
-                                key=k) from None
+                raise DataError(
+                    f"norm stats field is not a list of numbers: {str(d[k])[:60]}", path=where, key=k
+                ) from None
         dims = {k: a.shape for k, a in arrs.items()}
         if len(set(dims.values())) != 1 or len(next(iter(dims.values()))) != 1:
             raise DataError(f"norm stats fields must be vectors of one length, got {dims}", path=where)
@@ -99,7 +101,7 @@ class NormStats:
         atomic_write_text(path, json.dumps(payload, indent=2))
 
     @staticmethod
-    def load(path: str | os.PathLike) -> "NormStats":
+    def load(path: str | os.PathLike) -> NormStats:
         path = str(path)
         try:
             d = json.loads(pathlib.Path(path).read_text())
@@ -108,14 +110,14 @@ class NormStats:
         except (OSError, json.JSONDecodeError) as e:
             raise DataError(f"unreadable norm stats ({e})", path=path) from None
         if not isinstance(d, dict) or "norm_stats" not in d:
-            raise DataError("not an openpi norm_stats.json (no top-level 'norm_stats')", path=path,
-                            key="norm_stats")
+            raise DataError("not an openpi norm_stats.json (no top-level 'norm_stats')", path=path, key="norm_stats")
         ns = d["norm_stats"]
         for k in ("actions", "state"):
             if not isinstance(ns, dict) or k not in ns:
                 raise DataError("norm stats lack an entry", path=path, key=f"norm_stats/{k}")
-        return NormStats(Stats.from_json(ns["actions"], path), Stats.from_json(ns["state"], path),
-                         d.get("metadata", {}))
+        return NormStats(
+            Stats.from_json(ns["actions"], path), Stats.from_json(ns["state"], path), d.get("metadata", {})
+        )
 
 
 def _binary_mask(dim: int, binary_dims) -> np.ndarray:
@@ -166,8 +168,11 @@ def stats_from_asset(asset) -> NormStats | None:
     if not asset:
         return None
     ns = asset["norm_stats"]
-    return NormStats(Stats.from_json(ns["actions"], "tokenizer assets"),
-                     Stats.from_json(ns["state"], "tokenizer assets"), asset.get("metadata", {}))
+    return NormStats(
+        Stats.from_json(ns["actions"], "tokenizer assets"),
+        Stats.from_json(ns["state"], "tokenizer assets"),
+        asset.get("metadata", {}),
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +185,7 @@ class Normalizer:
 
     stats: NormStats | None = None
     mode: str = "none"
-    clip: bool = True                                  # quantile mode: clip normalised values to [-1, 1]
+    clip: bool = True  # quantile mode: clip normalised values to [-1, 1]
     action_binary_dims: tuple[int, ...] = GRIPPER_DIMS  # never normalised (the gripper)
 
     def __post_init__(self):
@@ -193,8 +198,9 @@ class Normalizer:
         if not asset:
             return Normalizer()
         if "normalization" not in asset:
-            raise DataError("norm stats asset lacks the normalisation mode", path="tokenizer assets",
-                            key="normalization")
+            raise DataError(
+                "norm stats asset lacks the normalisation mode", path="tokenizer assets", key="normalization"
+            )
         return Normalizer(stats_from_asset(asset), asset["normalization"], asset.get("clip_normalized", True))
 
     @property
@@ -217,8 +223,7 @@ class Normalizer:
         a = np.asarray(actions, np.float32) if xp is np else actions
         if self.stats is None:
             return a
-        return normalize(a, self.stats.actions, self.mode, binary_dims=self.action_binary_dims, clip=self.clip,
-                         xp=xp)
+        return normalize(a, self.stats.actions, self.mode, binary_dims=self.action_binary_dims, clip=self.clip, xp=xp)
 
     def unnormalize_actions(self, actions, *, xp=np):
         """Actions (..., A) in model units -> dataset units (numpy without statistics: dtype kept)."""

@@ -20,8 +20,11 @@ def feature_table(features, prefix: str = "") -> dict:
         out.update(feature_table(features.feature, prefix))
     else:
         dtype = np.dtype(features.np_dtype)
-        entry = {"shape": list(features.shape), "dtype": "string" if dtype == object else dtype.name,
-                 "kind": type(features).__name__}
+        entry = {
+            "shape": list(features.shape),
+            "dtype": "string" if dtype.kind == "O" else dtype.name,
+            "kind": type(features).__name__,
+        }
         if isinstance(features, tfds.features.Image):
             entry["encoding"] = getattr(features, "_encoding_format", None) or "png"
         out[prefix.rstrip("/")] = entry
@@ -52,8 +55,7 @@ def summarize(ds: OpenedDataset, *, max_instructions: int = 5, progress: bool = 
         "num_episodes": int(len(lengths)),
         "num_steps": int(lengths.sum()),
         "num_frames": int(lengths.sum() - (len(lengths) if lay.drop_last_step else 0)),
-        "episode_length": {"min": int(lengths.min()), "mean": float(lengths.mean()),
-                           "max": int(lengths.max())},
+        "episode_length": {"min": int(lengths.min()), "mean": float(lengths.mean()), "max": int(lengths.max())},
         "num_files": len(src.files),
         "cameras": dict(lay.cameras),
         "state_dim": ds.state_dim,
@@ -65,8 +67,9 @@ def summarize(ds: OpenedDataset, *, max_instructions: int = 5, progress: bool = 
 
 def plot_dataset(ds: OpenedDataset, out_path, *, num_episodes: int = 3, frames_per_camera: int = 4) -> str:
     """PNG: sample frames of the first episode per camera, and canonical actions of a few episodes."""
-    eps = list(iterate_numpy(canonical_episodes(ds, with_images=True).take(num_episodes),
-                             ds.source.files, ds.source.directory))
+    eps = list(
+        iterate_numpy(canonical_episodes(ds, with_images=True).take(num_episodes), ds.source.files, ds.source.directory)
+    )
     cams = list(ds.layout.cameras)
     rows = len(cams) + 1
     fig = figure(3 * frames_per_camera, 2.6 * rows, constrained_layout=True)
@@ -90,14 +93,17 @@ def plot_dataset(ds: OpenedDataset, out_path, *, num_episodes: int = 3, frames_p
         alpha = 1.0 - 0.3 * i
         for d in range(6):
             ax.plot(ep["actions"][:, d], color=f"C{d}", alpha=alpha, label=names[d] if i == 0 else None)
-        grip.plot(ep["actions"][:, 6], color="k", linestyle="--", alpha=alpha,
-                  label="gripper (1=open)" if i == 0 else None)
+        grip.plot(
+            ep["actions"][:, 6], color="k", linestyle="--", alpha=alpha, label="gripper (1=open)" if i == 0 else None
+        )
     ax.set_xlabel("step")
     ax.set_ylabel("motion deltas")
     grip.set_ylabel("gripper")
     grip.set_ylim(-0.05, 1.05)
-    ax.set_title(f"{ds.name}: canonical actions of {len(eps)} episode(s); "
-                 f"instruction: {first['language'][0].decode()[:60]!r}", fontsize=9)
+    ax.set_title(
+        f"{ds.name}: canonical actions of {len(eps)} episode(s); instruction: {first['language'][0].decode()[:60]!r}",
+        fontsize=9,
+    )
     handles = ax.get_legend_handles_labels()
     ghandles = grip.get_legend_handles_labels()
     ax.legend(handles[0] + ghandles[0], handles[1] + ghandles[1], ncol=7, fontsize=7, loc="upper right")

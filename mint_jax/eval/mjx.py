@@ -65,16 +65,16 @@ class EvalConfig:
     tasks: tuple[str, ...] = sim_tasks.DEFAULT_SUITE
     num_envs: int = 64
     episodes_per_task: int = 50
-    replan_every: int = 1          # the policy plans every env's next chunk every this many control steps
-    ensemble: str = "intent"       # intent | temporal | none
+    replan_every: int = 1  # the policy plans every env's next chunk every this many control steps
+    ensemble: str = "intent"  # intent | temporal | none
     sampling: SamplingConfig = SamplingConfig(method="greedy")
-    inject: bool = False           # force the s1 tokens of one expert demo per task
-    actor: str = "policy"          # policy | expert | expert_sdat: who plans the chunks (below)
-    segment: int = 20              # control steps per jitted call
-    record_envs: int = 4           # envs whose first episode is kept for the GIF
-    env_batch: int | None = None   # envs per compiled call: all on accelerators, 16 on CPU (below)
+    inject: bool = False  # force the s1 tokens of one expert demo per task
+    actor: str = "policy"  # policy | expert | expert_sdat: who plans the chunks (below)
+    segment: int = 20  # control steps per jitted call
+    record_envs: int = 4  # envs whose first episode is kept for the GIF
+    env_batch: int | None = None  # envs per compiled call: all on accelerators, 16 on CPU (below)
     seed: int = 0
-    impl: str = "jax"              # MJX backend: jax | warp (`sim/env.py`)
+    impl: str = "jax"  # MJX backend: jax | warp (`sim/env.py`)
 
     def __post_init__(self):
         if not self.tasks:
@@ -82,8 +82,10 @@ class EvalConfig:
         for t in self.tasks:
             sim_tasks.get_task(t)
         if self.num_envs < 1 or self.episodes_per_task < 1 or self.replan_every < 1 or self.segment < 1:
-            raise ConfigError(f"num_envs {self.num_envs}, episodes_per_task {self.episodes_per_task}, "
-                              f"replan_every {self.replan_every} and segment {self.segment} must be >= 1")
+            raise ConfigError(
+                f"num_envs {self.num_envs}, episodes_per_task {self.episodes_per_task}, "
+                f"replan_every {self.replan_every} and segment {self.segment} must be >= 1"
+            )
         if self.ensemble not in ("intent", "temporal", "none"):
             raise ConfigError(f"ensemble must be intent | temporal | none, got {self.ensemble!r}")
         if self.actor not in ACTORS:
@@ -91,8 +93,10 @@ class EvalConfig:
         if self.impl not in IMPLS:
             raise ConfigError(f"impl must be one of {' | '.join(IMPLS)}, got {self.impl!r}")
         if self.num_envs < len(self.tasks):
-            raise ConfigError(f"num_envs {self.num_envs} < the {len(self.tasks)} tasks {list(self.tasks)}: "
-                              "every task needs at least one env")
+            raise ConfigError(
+                f"num_envs {self.num_envs} < the {len(self.tasks)} tasks {list(self.tasks)}: "
+                "every task needs at least one env"
+            )
         if self.inject and self.actor != "policy":
             raise ConfigError(f"inject needs actor='policy' (the oracle actor {self.actor!r} has no tokens to force)")
 
@@ -130,22 +134,29 @@ class EvalConfig:
 
 
 def _ensemble_cfg(name: str) -> ens.EnsembleConfig:
-    return {"intent": ens.EnsembleConfig.light, "temporal": ens.EnsembleConfig.temporal,
-            "none": ens.EnsembleConfig.none}[name]()
+    return {
+        "intent": ens.EnsembleConfig.light,
+        "temporal": ens.EnsembleConfig.temporal,
+        "none": ens.EnsembleConfig.none,
+    }[name]()
 
 
 def _check_policy(policy):
     ctx = policy.cfg.context
     if ctx.vision != "none":
-        raise ConfigError(f"policy context vision='{ctx.vision}': `mint eval mjx` feeds the 16-D sim state and "
-                          "no camera images (no in-loop MJX renderer is fast enough yet, see "
-                          "benchmarks/mjx_render.py); train the policy with vision='none'")
+        raise ConfigError(
+            f"policy context vision='{ctx.vision}': `mint eval mjx` feeds the 16-D sim state and "
+            "no camera images (no in-loop MJX renderer is fast enough yet, see "
+            "benchmarks/mjx_render.py); train the policy with vision='none'"
+        )
     if ctx.state_dim < sim_tasks.STATE_DIM:
         raise ConfigError(f"policy state_dim {ctx.state_dim} < the sim state's {sim_tasks.STATE_DIM}")
     d = policy.normalizer.state_dim
     if d is not None and d != sim_tasks.STATE_DIM:
-        raise ConfigError(f"the policy's norm stats have a {d}-D state, the sim's is "
-                          f"{sim_tasks.STATE_DIM}-D: was it trained on `mint sim demos` data?")
+        raise ConfigError(
+            f"the policy's norm stats have a {d}-D state, the sim's is "
+            f"{sim_tasks.STATE_DIM}-D: was it trained on `mint sim demos` data?"
+        )
 
 
 # ------------------------------------------------------------------------------ the jitted loop
@@ -162,15 +173,15 @@ class EvalState(NamedTuple):
     """The loop state of one group of N envs: the `lax.scan` carry, and what one jitted call donates and
     returns. Every leaf but `rng` has a leading env axis (N, or G for the recorded envs)."""
 
-    env: State                      # the envs' `TabletopEnv` state (info: task, episode step t, success)
-    ensembles: ens.EnsembleState    # each env's ensembler ring buffer
-    rng: jax.Array                  # the loop's key, split at every control step
-    episodes_N: jax.Array           # (N,) int32 episodes finished
-    success_NK: jax.Array           # (N, K) bool the first K episodes' outcomes
-    length_NK: jax.Array            # (N, K) int32 their lengths in control steps
-    qpos_GTQ: jax.Array             # (G, T, Q) float32 the recorded envs' first-episode qpos per step
-    target_G3: jax.Array            # (G, 3) their target positions
-    tokens_GTn: jax.Array           # (G, T, n) int32 the s1 tokens planned at each step (-1: none)
+    env: State  # the envs' `TabletopEnv` state (info: task, episode step t, success)
+    ensembles: ens.EnsembleState  # each env's ensembler ring buffer
+    rng: jax.Array  # the loop's key, split at every control step
+    episodes_N: jax.Array  # (N,) int32 episodes finished
+    success_NK: jax.Array  # (N, K) bool the first K episodes' outcomes
+    length_NK: jax.Array  # (N, K) int32 their lengths in control steps
+    qpos_GTQ: jax.Array  # (G, T, Q) float32 the recorded envs' first-episode qpos per step
+    target_G3: jax.Array  # (G, 3) their target positions
+    tokens_GTn: jax.Array  # (G, T, n) int32 the s1 tokens planned at each step (-1: none)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,18 +189,18 @@ class Loop:
     """What the loop functions close over: settings fixed at compile time and constant arrays."""
 
     env: TabletopEnv
-    policy: Policy                  # its `generate`, `normalizer` and `sdat` (the params are an argument)
+    policy: Policy  # its `generate`, `normalizer` and `sdat` (the params are an argument)
     cfg: EvalConfig
     ens_cfg: ens.EnsembleConfig
-    envs: int                       # N
-    horizon: int                    # H
-    capacity: int                   # ensembler slots
-    intent_dim: int                 # C
-    episodes: int                   # K
-    recorded: int                   # G
-    state_pad: int                  # zeros appended to the sim state up to the policy's state_dim
-    text: tuple | None              # (ids, mask) (tasks, L) of each task's prompt; None: no text
-    inject: jax.Array | None        # (tasks, T_demo, n) forced s1 tokens per demo step; None: no injection
+    envs: int  # N
+    horizon: int  # H
+    capacity: int  # ensembler slots
+    intent_dim: int  # C
+    episodes: int  # K
+    recorded: int  # G
+    state_pad: int  # zeros appended to the sim state up to the policy's state_dim
+    text: tuple | None  # (ids, mask) (tasks, L) of each task's prompt; None: no text
+    inject: jax.Array | None  # (tasks, T_demo, n) forced s1 tokens per demo step; None: no injection
 
     @property
     def oracle(self) -> bool:
@@ -203,10 +214,21 @@ def make_loop(policy: Policy, cfg: EvalConfig, env: TabletopEnv, inject=None) ->
         ids, mask = tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks])
         text = (jnp.asarray(ids), jnp.asarray(mask))
     hidden = pcfg.intent == "hidden" and cfg.actor == "policy"
-    return Loop(env=env, policy=policy, cfg=cfg, ens_cfg=_ensemble_cfg(cfg.ensemble), envs=nb, horizon=h,
-                capacity=-(-h // cfg.replan_every) + 1, intent_dim=pcfg.width if hidden else pcfg.code_dim,
-                episodes=cfg.episodes_per_env, recorded=min(cfg.record_envs, nb),
-                state_pad=pcfg.context.state_dim - sim_tasks.STATE_DIM, text=text, inject=inject)
+    return Loop(
+        env=env,
+        policy=policy,
+        cfg=cfg,
+        ens_cfg=_ensemble_cfg(cfg.ensemble),
+        envs=nb,
+        horizon=h,
+        capacity=-(-h // cfg.replan_every) + 1,
+        intent_dim=pcfg.width if hidden else pcfg.code_dim,
+        episodes=cfg.episodes_per_env,
+        recorded=min(cfg.record_envs, nb),
+        state_pad=pcfg.context.state_dim - sim_tasks.STATE_DIM,
+        text=text,
+        inject=inject,
+    )
 
 
 def policy_obs(loop: Loop, s_NS, tid_N) -> dict:
@@ -222,6 +244,7 @@ def policy_obs(loop: Loop, s_NS, tid_N) -> dict:
 
 def expert_chunk(env: TabletopEnv, h: int, s1):
     """The expert's next `h` actions from one env's state, rolled out in a copy of it (raw units)."""
+
     def body(c, _):
         a, info, _ = env.expert(c)
         return env.step(c.replace(info=info), a), a
@@ -248,8 +271,7 @@ def plan(loop: Loop, params, s, tid_N, key, forced):
     """-> (chunk (N, H, 7) normalised, intent (N, C), confidence (N,), s1 tokens (N, n))."""
     if loop.oracle:
         return plan_oracle(loop, params, s)
-    out = loop.policy.generate(params, policy_obs(loop, s.obs, tid_N), key, sampling=loop.cfg.sampling,
-                               forced=forced)
+    out = loop.policy.generate(params, policy_obs(loop, s.obs, tid_N), key, sampling=loop.cfg.sampling, forced=forced)
     return out["actions"], out["intent"], out["confidence"], out["idx"][0]
 
 
@@ -272,11 +294,17 @@ def init(loop: Loop, rng, tid_N) -> EvalState:
     k_env, k_loop = jax.random.split(rng)
     env, n, g, k = loop.env, loop.envs, loop.recorded, loop.episodes
     s = jax.vmap(env.reset)(jax.random.split(k_env, n), tid_N)
-    return EvalState(env=s, ensembles=empty_ensembles(loop, n), rng=k_loop, episodes_N=jnp.zeros((n,), jnp.int32),
-                     success_NK=jnp.zeros((n, k), bool), length_NK=jnp.zeros((n, k), jnp.int32),
-                     qpos_GTQ=jnp.zeros((g, env.max_horizon, env.mj_model.nq), jnp.float32),
-                     target_G3=s.pipeline_state.mocap_pos[:g, env.ids.target_mocap],
-                     tokens_GTn=jnp.full((g, env.max_horizon, loop.policy.cfg.scales[0]), -1, jnp.int32))
+    return EvalState(
+        env=s,
+        ensembles=empty_ensembles(loop, n),
+        rng=k_loop,
+        episodes_N=jnp.zeros((n,), jnp.int32),
+        success_NK=jnp.zeros((n, k), bool),
+        length_NK=jnp.zeros((n, k), jnp.int32),
+        qpos_GTQ=jnp.zeros((g, env.max_horizon, env.mj_model.nq), jnp.float32),
+        target_G3=s.pipeline_state.mocap_pos[:g, env.ids.target_mocap],
+        tokens_GTn=jnp.full((g, env.max_horizon, loop.policy.cfg.scales[0]), -1, jnp.int32),
+    )
 
 
 def replan(loop: Loop, params, st: EvalState) -> EvalState:
@@ -313,9 +341,12 @@ def auto_reset(loop: Loop, st: EvalState, done_N, tid_N, key) -> EvalState:
     """Finished envs start their next episode (same task) with an empty buffer; the reset (an mjx.forward
     for every env) runs only on steps where some episode ended."""
     env, n = loop.env, done_N.shape[0]
-    s = jax.lax.cond(done_N.any(),
-                     lambda s: env.where(done_N, jax.vmap(env.reset)(jax.random.split(key, n), tid_N), s),
-                     lambda s: s, st.env)
+    s = jax.lax.cond(
+        done_N.any(),
+        lambda s: env.where(done_N, jax.vmap(env.reset)(jax.random.split(key, n), tid_N), s),
+        lambda s: s,
+        st.env,
+    )
     return st._replace(env=s, ensembles=env.where(done_N, empty_ensembles(loop, n), st.ensembles))
 
 
@@ -337,8 +368,9 @@ def step(loop: Loop, st: EvalState, _=None):
 def block(loop: Loop, params, st: EvalState, _=None):
     """A plan for every env, then `replan_every` control steps: the policy runs once per block, so its
     cost is shared by `replan_every` steps (the reference executes 4 of each 16-step chunk)."""
-    return jax.lax.scan(functools.partial(step, loop), replan(loop, params, st), None,
-                        length=loop.cfg.replan_every)[0], None
+    return jax.lax.scan(functools.partial(step, loop), replan(loop, params, st), None, length=loop.cfg.replan_every)[
+        0
+    ], None
 
 
 def segment(loop: Loop, params, st: EvalState) -> EvalState:
@@ -374,7 +406,7 @@ class Evaluator:
     def init_carry(self, group: int = 0) -> EvalState:
         """The loop state of env group `group` (envs group*nb ... (group+1)*nb - 1), on the device."""
         nb = self.nb
-        tid = jnp.asarray(self.task_of_env[group * nb:(group + 1) * nb], jnp.int32)
+        tid = jnp.asarray(self.task_of_env[group * nb : (group + 1) * nb], jnp.int32)
         key = jax.random.fold_in(jax.random.PRNGKey(self.cfg.seed), group)
         # committed like the segment's outputs: else the second call compiles the program again
         return jax.device_put(self._init(key, tid), jax.devices()[0])
@@ -418,48 +450,71 @@ class Evaluator:
                     run_s += time.time() - t_seg
                     steps += per_call
                 if progress:
-                    sys.stderr.write(f"\r[eval] envs {grp * nb + 1}-{(grp + 1) * nb}/{cfg.total_envs}: step "
-                                     f"{(i + 1) * per_call}/{n_seg * per_call}, "
-                                     f"{int(np.minimum(ep, k).sum())}/{nb * k} episodes done")
+                    sys.stderr.write(
+                        f"\r[eval] envs {grp * nb + 1}-{(grp + 1) * nb}/{cfg.total_envs}: step "
+                        f"{(i + 1) * per_call}/{n_seg * per_call}, "
+                        f"{int(np.minimum(ep, k).sum())}/{nb * k} episodes done"
+                    )
                     sys.stderr.flush()
                 if (ep >= k).all():
                     break
             outs.append(jax.device_get(carry))
         if progress:
             sys.stderr.write("\n")
-        ep, succ, lens = (np.concatenate([getattr(o, f) for o in outs])
-                          for f in ("episodes_N", "success_NK", "length_NK"))
+        ep, succ, lens = (
+            np.concatenate([getattr(o, f) for o in outs]) for f in ("episodes_N", "success_NK", "length_NK")
+        )
         first = outs[0]
-        return self._summarize(ep, succ, lens, first.qpos_GTQ, first.target_G3, first.tokens_GTn, steps, compile_s,
-                               run_s)
+        return self._summarize(
+            ep, succ, lens, first.qpos_GTQ, first.target_G3, first.tokens_GTn, steps, compile_s, run_s
+        )
 
     def _summarize(self, ep, succ, lens, frames, target, tok1, steps, compile_s, run_s):
 
         cfg, k = self.cfg, self.episodes_per_env
         per_task = {}
-        counted = np.arange(k)[None, :] < np.minimum(ep, k)[:, None]      # (N, K) finished episodes
+        counted = np.arange(k)[None, :] < np.minimum(ep, k)[:, None]  # (N, K) finished episodes
         for i, task in enumerate(self.env.tasks):
             m = counted & (self.task_of_env == i)[:, None]
             s = succ[m]
             lo, hi = wilson(int(s.sum()), int(len(s)))
             per_task[task.name] = {
-                "instruction": task.instruction, "episodes": int(len(s)), "successes": int(s.sum()),
-                "success_rate": float(s.mean()) if len(s) else float("nan"), "ci95": [lo, hi],
+                "instruction": task.instruction,
+                "episodes": int(len(s)),
+                "successes": int(s.sum()),
+                "success_rate": float(s.mean()) if len(s) else float("nan"),
+                "ci95": [lo, hi],
                 "mean_length": float(lens[m].mean()) if len(s) else float("nan"),
                 "mean_length_success": float(lens[m][s].mean()) if s.any() else None,
-                "horizon": task.horizon}
+                "horizon": task.horizon,
+            }
         rates = [v["success_rate"] for v in per_task.values()]
         env_steps = steps * self.nb
         return {
-            "tasks": per_task, "average_success": float(np.mean(rates)),
+            "tasks": per_task,
+            "average_success": float(np.mean(rates)),
             "config": {**dataclasses.asdict(cfg), "sampling": dataclasses.asdict(cfg.sampling)},
-            "timing": {"compile_and_first_segment_s": compile_s, "run_s": run_s, "timed_control_steps": steps,
-                       "envs": int(cfg.total_envs), "envs_per_call": int(self.nb),
-                       "env_steps_per_s": env_steps / run_s if run_s else None},
+            "timing": {
+                "compile_and_first_segment_s": compile_s,
+                "run_s": run_s,
+                "timed_control_steps": steps,
+                "envs": int(cfg.total_envs),
+                "envs_per_call": int(self.nb),
+                "env_steps_per_s": env_steps / run_s if run_s else None,
+            },
             # the GIF envs' first episodes: task, length, the s1 tokens planned at each step
-            "recorded": [{"env": i, "task": self.env.tasks[self.task_of_env[i]].name, "length": int(lens[i, 0]),
-                          "intent_tokens": tok1[i, :max(int(lens[i, 0]), 0)].tolist()} for i in range(len(frames))],
-            "_frames": frames, "_target": target, "_frame_lengths": lens[:len(frames), 0],
+            "recorded": [
+                {
+                    "env": i,
+                    "task": self.env.tasks[self.task_of_env[i]].name,
+                    "length": int(lens[i, 0]),
+                    "intent_tokens": tok1[i, : max(int(lens[i, 0]), 0)].tolist(),
+                }
+                for i in range(len(frames))
+            ],
+            "_frames": frames,
+            "_target": target,
+            "_frame_lengths": lens[: len(frames), 0],
         }
 
 

@@ -45,8 +45,13 @@ def plot_success(results: dict, path) -> pathlib.Path:
     for i, n in enumerate(names):
         t = results["tasks"][n]
         ax.text(i, 2, f"{t['successes']}/{t['episodes']}", ha="center", color="white", fontsize=8)
-    ax.axhline(100 * results["average_success"], color="k", ls="--", lw=1,
-               label=f"average {100 * results['average_success']:.0f}%")
+    ax.axhline(
+        100 * results["average_success"],
+        color="k",
+        ls="--",
+        lw=1,
+        label=f"average {100 * results['average_success']:.0f}%",
+    )
     ax.set_ylim(0, 105)
     ax.set_ylabel("success (%) with 95% CI")
     ax.legend(loc="upper right", fontsize=8)
@@ -77,7 +82,7 @@ def write_gif(results: dict, env, path, size=(128, 128), fps: int = 10):
     arrays = {"n": len(frames), "h": size[0], "w": size[1], "fps": fps}
     for i in range(len(frames)):
         n = int(lens[i]) if lens[i] > 0 else frames.shape[1]
-        q = np.asarray(frames[i, :max(n, 1)])
+        q = np.asarray(frames[i, : max(n, 1)])
         arrays[f"q{i}"] = q
         arrays[f"m{i}"] = np.repeat(np.asarray(target[i])[None, None], len(q), axis=0)
     path = pathlib.Path(path)
@@ -85,13 +90,20 @@ def write_gif(results: dict, env, path, size=(128, 128), fps: int = 10):
         npz = os.path.join(tmp, "frames.npz")
         np.savez(npz, **arrays)
         env_vars = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-        r = subprocess.run([sys.executable, "-c", _GIF_WORKER, npz, str(path)], env=env_vars,
-                           capture_output=True, text=True, timeout=600)
+        r = subprocess.run(
+            [sys.executable, "-c", _GIF_WORKER, npz, str(path)],
+            env=env_vars,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         if r.returncode == 0 and path.exists():
             return path, r.stdout.strip().splitlines()[-1]
 
-    clips = [render.render_frames(arrays[f"q{i}"], mocap_pos=arrays[f"m{i}"], camera="front", size=size)
-             for i in range(arrays["n"])]
+    clips = [
+        render.render_frames(arrays[f"q{i}"], mocap_pos=arrays[f"m{i}"], camera="front", size=size)
+        for i in range(arrays["n"])
+    ]
     render.write_gif(path, clips, fps=fps)
     return path, render.backend()
 

@@ -45,7 +45,6 @@ def load_policy(path, step: int | None = None):
     """(policy params, tokenizer params, PolicyConfig, SDATConfig, assets) from a checkpoint dir or a
     training workdir (latest step by default)."""
 
-
     d = resolve_checkpoint_dir(path)
     mgr = manager(d, create=False, item_names=ITEMS + ("train_state",))
     try:
@@ -56,12 +55,19 @@ def load_policy(path, step: int | None = None):
         if step not in steps:
             raise PolicyCheckpointError(f"{d}: no step {step} (available: {sorted(steps)})")
         try:
-            r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(),
-                                                          tokenizer=ocp.args.StandardRestore(),
-                                                          assets=ocp.args.JsonRestore()))
+            r = mgr.restore(
+                step,
+                args=ocp.args.Composite(
+                    params=ocp.args.StandardRestore(),
+                    tokenizer=ocp.args.StandardRestore(),
+                    assets=ocp.args.JsonRestore(),
+                ),
+            )
         except Exception as e:  # orbax raises many types for damaged or foreign directories
-            raise PolicyCheckpointError(f"{d}/{step}: cannot restore params/tokenizer/assets "
-                                        f"({type(e).__name__}: {e}); is this a policy checkpoint?") from None
+            raise PolicyCheckpointError(
+                f"{d}/{step}: cannot restore params/tokenizer/assets "
+                f"({type(e).__name__}: {e}); is this a policy checkpoint?"
+            ) from None
     finally:
         mgr.close()
     assets = dict(r["assets"])
@@ -71,16 +77,26 @@ def load_policy(path, step: int | None = None):
     try:  # e.g. a field this version does not know (a checkpoint of another mint_jax version)
         pcfg, scfg = PolicyConfig.from_dict(assets["policy_config"]), SDATConfig.from_dict(assets["sdat_config"])
     except (MintError, TypeError, ValueError, KeyError) as e:
-        raise PolicyCheckpointError(f"{d}/{step}/assets: unreadable policy/SDAT config ({type(e).__name__}: {e})") \
-            from None
+        raise PolicyCheckpointError(
+            f"{d}/{step}/assets: unreadable policy/SDAT config ({type(e).__name__}: {e})"
+        ) from None
     return r["params"], r["tokenizer"], pcfg, scfg, assets
 
 
 class Policy:
-    def __init__(self, params, tokenizer_params, cfg: PolicyConfig, sdat_cfg: SDATConfig, *,
-                 norm_stats: dict | None = None, sampling: SamplingConfig = SamplingConfig(),
-                 ensemble: ens.EnsembleConfig | None = ens.EnsembleConfig(), n_action_steps: int = 4,
-                 seed: int = 0):
+    def __init__(
+        self,
+        params,
+        tokenizer_params,
+        cfg: PolicyConfig,
+        sdat_cfg: SDATConfig,
+        *,
+        norm_stats: dict | None = None,
+        sampling: SamplingConfig = SamplingConfig(),
+        ensemble: ens.EnsembleConfig | None = ens.EnsembleConfig(),
+        n_action_steps: int = 4,
+        seed: int = 0,
+    ):
         check_tokenizer(cfg, sdat_cfg)
         if not 1 <= n_action_steps <= sdat_cfg.horizon:
             raise MintError(f"n_action_steps {n_action_steps} must be in 1..{sdat_cfg.horizon} (the horizon)")
@@ -96,7 +112,7 @@ class Policy:
         self._queue: list[np.ndarray] = []
 
     @staticmethod
-    def load(path, step: int | None = None, **kw) -> "Policy":
+    def load(path, step: int | None = None, **kw) -> Policy:
         params, tok, cfg, scfg, assets = load_policy(path, step)
         return Policy(params, tok, cfg, scfg, norm_stats=assets.get("norm_stats"), **kw)
 
@@ -119,20 +135,25 @@ class Policy:
         """A raw observation dict (images, image_masks, state in dataset units, prompt) -> model input."""
         unknown = sorted(set(raw) - {"images", "image_masks", "state", "prompt"})
         if unknown:
-            raise ObservationError(f"observation has unknown keys {unknown} (expected images, image_masks, "
-                                   "state, prompt)")
+            raise ObservationError(
+                f"observation has unknown keys {unknown} (expected images, image_masks, state, prompt)"
+            )
         state = raw.get("state")
         if state is not None:
             state = self.normalize_state(np.atleast_2d(np.asarray(state, np.float32)))
-        return make_observation(self.cfg, images=raw.get("images"), image_masks=raw.get("image_masks"),
-                                state=state, prompt=raw.get("prompt"))
+        return make_observation(
+            self.cfg,
+            images=raw.get("images"),
+            image_masks=raw.get("image_masks"),
+            state=state,
+            prompt=raw.get("prompt"),
+        )
 
     def generate(self, params, obs: dict, rng, *, sampling: SamplingConfig | None = None, forced=None) -> dict:
         """The generator's output (`policy/decode.py: generate`) for a model-input batch: pure and
         traceable, for callers that jit their own loop around it (the MJX evaluator). `sampling`
         defaults to the policy's."""
-        return generate(self.model, self.sdat, params, obs, rng, sampling=sampling or self.sampling,
-                        forced=forced)
+        return generate(self.model, self.sdat, params, obs, rng, sampling=sampling or self.sampling, forced=forced)
 
     def sample(self, obs: dict, *, forced=None, rng=None) -> dict:
         """Generator output for a model-input batch (see `policy/decode.py`), as numpy; `actions`
@@ -159,8 +180,7 @@ class Policy:
             raise ObservationError(f"demo chunks have shape {a.shape}, expected (B, {h}, {d})")
         fn = self.__dict__.get("_encode")
         if fn is None:
-            fn = self.__dict__["_encode"] = jax.jit(
-                lambda p, x: self.sdat.apply({"params": p}, x, method=SDAT.encode))
+            fn = self.__dict__["_encode"] = jax.jit(lambda p, x: self.sdat.apply({"params": p}, x, method=SDAT.encode))
         return [np.asarray(i) for i in jax.device_get(fn(self.params["tokenizer"], a))]
 
     # ------------------------------------------------------------------ stateful control loop
@@ -182,17 +202,21 @@ class Policy:
         obs = self.observation(raw)
         b = len(next(iter(jax.tree.leaves(obs))))
         if b != 1:
-            raise ObservationError(f"infer takes one observation (batch 1), got batch {b}; use sample() "
-                                   "for batches")
+            raise ObservationError(f"infer takes one observation (batch 1), got batch {b}; use sample() for batches")
         out = self.sample(obs, forced=forced)
         chunk = out["actions"][0]
         if self.ensemble_cfg is None:
-            acts = chunk[:self.n_action_steps]
+            acts = chunk[: self.n_action_steps]
         else:
             if self._ens is None:
                 cap = -(-self.sdat_cfg.horizon // self.n_action_steps) + 1
-                self._ens = ens.Ensembler(self.ensemble_cfg, capacity=cap, horizon=self.sdat_cfg.horizon,
-                                          action_dim=chunk.shape[-1], intent_dim=out["intent"].shape[-1])
+                self._ens = ens.Ensembler(
+                    self.ensemble_cfg,
+                    capacity=cap,
+                    horizon=self.sdat_cfg.horizon,
+                    action_dim=chunk.shape[-1],
+                    intent_dim=out["intent"].shape[-1],
+                )
             self._ens.add(jnp.asarray(chunk), jnp.asarray(out["intent"][0]), float(out["confidence"][0]))
             acts = np.asarray(self._ens.act(self.n_action_steps))
         return self.unnormalize_actions(acts)

@@ -46,10 +46,17 @@ def resolve_checkpoint_dir(path) -> pathlib.Path:
 manager = checkpoint_manager  # `mint_jax/files.py`'s; the name is kept for the modules that import it here
 
 
-def save_tokenizer(directory, params, cfg: SDATConfig, *, step: int = 0, norm_stats: dict | None = None,
-                   source: dict | None = None, overwrite: bool = False) -> pathlib.Path:
+def save_tokenizer(
+    directory,
+    params,
+    cfg: SDATConfig,
+    *,
+    step: int = 0,
+    norm_stats: dict | None = None,
+    source: dict | None = None,
+    overwrite: bool = False,
+) -> pathlib.Path:
     """Write params + assets as `step` of a new (or, with `overwrite`, replaced) checkpoint dir."""
-
 
     ocp = _ocp()
     d = pathlib.Path(directory).expanduser().resolve()
@@ -63,8 +70,7 @@ def save_tokenizer(directory, params, cfg: SDATConfig, *, step: int = 0, norm_st
     tmp = pathlib.Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.tmp-"))
     try:
         mgr = manager(tmp / "ckpt")
-        mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params),
-                                               assets=ocp.args.JsonSave(assets)))
+        mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params), assets=ocp.args.JsonSave(assets)))
         mgr.wait_until_finished()
         mgr.close()
         if d.exists():
@@ -88,8 +94,7 @@ def load_tokenizer(path, step: int | None = None):
     if step not in steps:
         raise CheckpointError(f"{d}: no step {step} (available: {sorted(steps)})")
     try:
-        r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(),
-                                                      assets=ocp.args.JsonRestore()))
+        r = mgr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore(), assets=ocp.args.JsonRestore()))
     except Exception as e:  # orbax raises many types for damaged directories
         raise CheckpointError(f"{d}/{step}: cannot restore params/assets ({type(e).__name__}: {e})") from None
     finally:
@@ -97,8 +102,10 @@ def load_tokenizer(path, step: int | None = None):
     assets = dict(r["assets"])
     if "policy_config" in assets:  # its `params` are the policy's; they would pass for SDAT's until applied
         trained_with = (assets.get("source") or {}).get("tokenizer")
-        raise CheckpointError(f"{d}/{step}: a policy checkpoint, not a tokenizer checkpoint"
-                              + (f" (its tokenizer: {trained_with})" if trained_with else ""))
+        raise CheckpointError(
+            f"{d}/{step}: a policy checkpoint, not a tokenizer checkpoint"
+            + (f" (its tokenizer: {trained_with})" if trained_with else "")
+        )
     if "sdat_config" not in assets:
         raise CheckpointError(f"{d}/{step}/assets: no 'sdat_config' (not a tokenizer checkpoint?)")
     try:  # e.g. a field this version does not know (a checkpoint of another mint_jax version)

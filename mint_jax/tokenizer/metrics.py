@@ -129,8 +129,10 @@ def _check_partials(cfg: SDATConfig, partials_raw, actions) -> tuple[list[np.nda
         raise ValueError(f"{len(parts)} partial reconstructions given, the tokenizer has {cfg.num_scales} scales")
     for k, x in enumerate(parts):
         if x.shape != (a.shape[0], cfg.horizon, out_dim):
-            raise ValueError(f"partial reconstruction x_{k + 1} has shape {x.shape}, expected the raw "
-                             f"decoder output ({a.shape[0]}, {cfg.horizon}, {out_dim})")
+            raise ValueError(
+                f"partial reconstruction x_{k + 1} has shape {x.shape}, expected the raw "
+                f"decoder output ({a.shape[0]}, {cfg.horizon}, {out_dim})"
+            )
     return parts, a
 
 
@@ -181,12 +183,20 @@ def _error_sums(cfg: SDATConfig, parts: list[np.ndarray], a: np.ndarray) -> dict
     groups = [np.asarray([pos[d] for d in g]) for _, g in cfg.layout.groups]
     tgt = a[..., dims_c]
     K, G = len(parts), len(groups)
-    s = {"sq": np.zeros(K), "abs": np.zeros(K), "n": float(tgt.size),
-         "g_sq": np.zeros((K, G)), "g_abs": np.zeros((K, G)),
-         "g_n": np.asarray([float(tgt[..., g].size) for g in groups]),
-         "grip_ok": np.zeros(K), "grip_n": 0.0,
-         "d_sq": np.zeros((K, len(dims_c))), "d_sum": tgt.sum(axis=(0, 1)), "d_sum2": (tgt * tgt).sum(axis=(0, 1)),
-         "d_n": float(tgt.shape[0] * tgt.shape[1])}
+    s = {
+        "sq": np.zeros(K),
+        "abs": np.zeros(K),
+        "n": float(tgt.size),
+        "g_sq": np.zeros((K, G)),
+        "g_abs": np.zeros((K, G)),
+        "g_n": np.asarray([float(tgt[..., g].size) for g in groups]),
+        "grip_ok": np.zeros(K),
+        "grip_n": 0.0,
+        "d_sq": np.zeros((K, len(dims_c))),
+        "d_sum": tgt.sum(axis=(0, 1)),
+        "d_sum2": (tgt * tgt).sum(axis=(0, 1)),
+        "d_n": float(tgt.shape[0] * tgt.shape[1]),
+    }
     grips = cfg.layout.grippers if cfg.patchwise else ()
     labels = [(a[..., d] > cfg.layout.gripper_threshold) for d in grips]
     s["grip_n"] = float(sum(lab.size for lab in labels))
@@ -198,7 +208,7 @@ def _error_sums(cfg: SDATConfig, parts: list[np.ndarray], a: np.ndarray) -> dict
         for gi, g in enumerate(groups):
             s["g_sq"][k, gi], s["g_abs"][k, gi] = np.sum(e[..., g] ** 2), np.sum(np.abs(e[..., g]))
         for i, lab in enumerate(labels):
-            pred = np.argmax(x[..., n + 2 * i:n + 2 * i + 2], axis=-1) == 1
+            pred = np.argmax(x[..., n + 2 * i : n + 2 * i + 2], axis=-1) == 1
             s["grip_ok"][k] += np.sum(pred == lab)
     return s
 
@@ -226,12 +236,13 @@ def _error_finalize(cfg: SDATConfig, s: dict) -> dict:
 def _explained_per_dim(cfg: SDATConfig, s: dict) -> dict:
     names = dim_names(cfg)
     _, dims_c = _continuous_channels(cfg)
-    dev = s["d_sum2"] - s["d_sum"] ** 2 / max(s["d_n"], 1.0)   # sum (a - mean a)^2 per dim
+    dev = s["d_sum2"] - s["d_sum"] ** 2 / max(s["d_n"], 1.0)  # sum (a - mean a)^2 per dim
     out = {}
     for j, d in enumerate(dims_c):
         const = dev[j] <= 1e-12 * max(s["d_n"], 1.0)
-        out[names.get(int(d), f"dim{int(d)}")] = None if const else [float(1.0 - s["d_sq"][k, j] / dev[j])
-                                                                     for k in range(len(s["sq"]))]
+        out[names.get(int(d), f"dim{int(d)}")] = (
+            None if const else [float(1.0 - s["d_sq"][k, j] / dev[j]) for k in range(len(s["sq"]))]
+        )
     return out
 
 
@@ -262,9 +273,9 @@ def _band_sums(cfg: SDATConfig, parts: list[np.ndarray], a: np.ndarray) -> dict:
 def _band_finalize(cfg: SDATConfig, s: dict, edges) -> dict:
     edges = tuple(int(e) for e in (edges if edges is not None else spectral.octave_edges(cfg.horizon)))
     M = spectral.band_masks(cfg.horizon, edges).astype(np.float64)  # (nb, H)
-    E = M @ s["target"]                    # (nb,)
-    R = s["resid"] @ M.T                   # (K, nb)
-    C = s["contrib"] @ M.T                 # (K, nb)
+    E = M @ s["target"]  # (nb,)
+    R = s["resid"] @ M.T  # (K, nb)
+    C = s["contrib"] @ M.T  # (K, nb)
     explained = 1.0 - _ratio(R, E[None])
     inc = np.diff(np.concatenate([np.zeros((1, len(E))), explained]), axis=0)
     f = np.arange(cfg.horizon, dtype=np.float64)
@@ -321,14 +332,14 @@ def evaluate(params, cfg: SDATConfig, actions, *, batch_size: int = 4096, edges=
     fwd = encode_partials_fn(cfg)
     counts, err, band = None, None, None
     for start in range(0, n, bs):
-        chunk = a[start:start + bs]
+        chunk = a[start : start + bs]
         m = chunk.shape[0]
         if m < bs:  # pad to the compiled batch shape, drop the padding from the outputs
             chunk = np.concatenate([chunk, np.repeat(chunk[-1:], bs - m, axis=0)])
         idx, parts = jax.device_get(fwd(params, jnp.asarray(chunk)))
         idx = [np.asarray(i)[:m] for i in idx]
         parts = [np.asarray(x, np.float64)[:m] for x in parts]
-        tgt = a[start:start + m].astype(np.float64)
+        tgt = a[start : start + m].astype(np.float64)
         c = _codebook_sums(idx, cfg.codebook_size)
         counts = c if counts is None else counts + c
         err = _add_sums(err, _error_sums(cfg, parts, tgt))
@@ -368,8 +379,14 @@ def plot_reconstructions(path, cfg: SDATConfig, actions, partials, n: int = 4, *
             ax = axes[r, j]
             ax.plot(t, a[b, :, dims_c[j]], color="black", lw=2.0, label="ground truth")
             for k in range(K):
-                ax.plot(t, parts[k][b, :, raw_c[j]], color=colors[k], lw=1.1,
-                        ls="--" if k < K - 1 else "-", label=f"x̂_{k + 1} (scales ≤ {k + 1})")
+                ax.plot(
+                    t,
+                    parts[k][b, :, raw_c[j]],
+                    color=colors[k],
+                    lw=1.1,
+                    ls="--" if k < K - 1 else "-",
+                    label=f"x̂_{k + 1} (scales ≤ {k + 1})",
+                )
             ax.tick_params(labelsize=7)
             if r == 0:
                 ax.set_title(names[int(dims_c[j])], fontsize=9)
@@ -399,8 +416,15 @@ def plot_band_energy(path, metrics: dict) -> str:
     for k in range(K):
         for b in range(nb):
             txt = "n/a" if not np.isfinite(inc[k, b]) else f"{inc[k, b]:.2f}"
-            ax1.text(b, k, txt, ha="center", va="center", fontsize=8,
-                     color="white" if np.isfinite(inc[k, b]) and abs(inc[k, b]) > 0.6 * lim else "black")
+            ax1.text(
+                b,
+                k,
+                txt,
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="white" if np.isfinite(inc[k, b]) and abs(inc[k, b]) > 0.6 * lim else "black",
+            )
     ax1.set_xticks(range(nb), labels, fontsize=8)
     ax1.set_yticks(range(K), [f"s{k + 1}" for k in range(K)], fontsize=8)
     ax1.set_xlabel("DCT band (frequency index)", fontsize=9)

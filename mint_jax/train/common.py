@@ -61,11 +61,15 @@ def prepare_workdir(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
         return wd
     if nonempty:
         if not overwrite:
-            raise ConfigError(f"workdir {wd} exists and is not empty: pass --resume to continue its "
-                              "training or --overwrite to delete it and start over")
+            raise ConfigError(
+                f"workdir {wd} exists and is not empty: pass --resume to continue its "
+                "training or --overwrite to delete it and start over"
+            )
         if not ((wd / "config.json").exists() or (wd / "checkpoints").exists()):
-            raise ConfigError(f"--overwrite: refusing to delete {wd}: it does not look like a training "
-                              "workdir (no config.json or checkpoints/)")
+            raise ConfigError(
+                f"--overwrite: refusing to delete {wd}: it does not look like a training "
+                "workdir (no config.json or checkpoints/)"
+            )
         shutil.rmtree(wd)
     wd.mkdir(parents=True, exist_ok=True)
     return wd
@@ -81,14 +85,16 @@ def barrier(name: str) -> None:
     """Wait for every process (no-op for one)."""
 
     if jax.process_count() > 1:
-
         multihost_utils.sync_global_devices(name)
 
 
 def prepare_workdir_all(workdir, *, resume: bool, overwrite: bool) -> pathlib.Path:
     """`prepare_workdir` on process 0, the others wait and use its result (a shared filesystem)."""
-    wd = prepare_workdir(workdir, resume=resume, overwrite=overwrite) if is_primary() else \
-        pathlib.Path(workdir).expanduser().resolve()
+    wd = (
+        prepare_workdir(workdir, resume=resume, overwrite=overwrite)
+        if is_primary()
+        else pathlib.Path(workdir).expanduser().resolve()
+    )
     barrier("prepare_workdir")
     return wd
 
@@ -118,12 +124,12 @@ def host_to_global(tree, shardings):
     def leaf(x, s):
         x = np.asarray(jax.device_get(x))
         return jax.make_array_from_callback(x.shape, s, lambda idx: x[idx])
+
     return jax.tree.map(leaf, tree, shardings)
 
 
 def rows_to_global(tree, sharding):
     """Each process's rows of a batch (its `Loader` share) -> one global batch laid out by `sharding`."""
-
 
     if jax.process_count() == 1:
         return jax.device_put(tree, sharding)
@@ -137,8 +143,11 @@ def save_train_state(mgr, state, assets: dict, *, extra: dict | None = None, wai
 
     step = int(jax.device_get(state["step"]))
     train_state = {k: v for k, v in state.items() if k != "ema_params"}
-    items = {"params": ocp.args.StandardSave(state.get("ema_params", state["params"])),
-             "train_state": ocp.args.StandardSave(train_state), "assets": ocp.args.JsonSave(assets)}
+    items = {
+        "params": ocp.args.StandardSave(state.get("ema_params", state["params"])),
+        "train_state": ocp.args.StandardSave(train_state),
+        "assets": ocp.args.JsonSave(assets),
+    }
     items.update({k: ocp.args.StandardSave(v) for k, v in (extra or {}).items()})
     mgr.save(step, args=ocp.args.Composite(**items), force=True)
     if wait:
@@ -160,8 +169,9 @@ def restore_train_state(mgr, target: dict, step: int):
     try:
         r = mgr.restore(step, args=ocp.args.Composite(**items))
     except Exception as e:  # orbax raises many types for a mismatched or damaged checkpoint
-        raise TrainError(f"{mgr.directory}/{step}: cannot restore the train state for this config "
-                         f"({type(e).__name__}: {e})") from None
+        raise TrainError(
+            f"{mgr.directory}/{step}: cannot restore the train state for this config ({type(e).__name__}: {e})"
+        ) from None
     state = dict(r["train_state"])
     if ema_target is not None:
         state["ema_params"] = r["params"]
@@ -175,8 +185,10 @@ def keep_if_finite(old: dict, new: dict, loss, grad_norm):
     fuses into the update). Returns (state, nonfinite: 1.0 for a dropped step, else 0.0)."""
 
     ok = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
-    kept = {k: (v if k in ("step", "rng") else jax.tree.map(lambda n, o: jnp.where(ok, n, o), v, old[k]))
-            for k, v in new.items()}
+    kept = {
+        k: (v if k in ("step", "rng") else jax.tree.map(lambda n, o: jnp.where(ok, n, o), v, old[k]))
+        for k, v in new.items()
+    }
     return kept, 1.0 - ok.astype(jnp.float32)
 
 
@@ -185,13 +197,18 @@ def check_finite(rec: dict | None, step: int, on_nonfinite: str, last_saved: int
     if not rec or not rec.get("nonfinite"):
         return
     if on_nonfinite == "skip":
-        print(f"mint: warning: non-finite loss/gradients in {rec['nonfinite']:.0%} of the steps before {step}: "
-              "those updates were skipped")
+        print(
+            f"mint: warning: non-finite loss/gradients in {rec['nonfinite']:.0%} of the steps before {step}: "
+            "those updates were skipped"
+        )
         return
-    raise TrainError(f"non-finite loss or gradients in the steps up to {step} (their updates were dropped); stopping. "
-                     f"The last checkpoint is step {last_saved}" + (" (none yet)" if last_saved is None else "") +
-                     ". Lower the learning rate, check the data (`mint data inspect`), or set the optimiser's "
-                     "on_nonfinite='skip'")
+    raise TrainError(
+        f"non-finite loss or gradients in the steps up to {step} (their updates were dropped); stopping. "
+        f"The last checkpoint is step {last_saved}"
+        + (" (none yet)" if last_saved is None else "")
+        + ". Lower the learning rate, check the data (`mint data inspect`), or set the optimiser's "
+        "on_nonfinite='skip'"
+    )
 
 
 class Preemption:
@@ -206,7 +223,6 @@ class Preemption:
     No Python handler then, as it would replace the service's."""
 
     def __enter__(self):
-
 
         self.requested, self._old, self._service = False, {}, False
         if jax.process_count() > 1:
@@ -223,20 +239,23 @@ class Preemption:
 
     def stop(self, step: int) -> bool:
         if self._service and not self.requested:
-
             try:
                 reached = multihost_utils.reached_preemption_sync_point(step)
             except RuntimeError as e:
                 if "not been initialized" not in str(e):  # only "the service is off" is expected here
                     raise
                 self._service = False
-                print("mint: warning: JAX's preemption service is off (jax_enable_preemption_service); SIGTERM "
-                      "will not stop this multi-process run at a common step", flush=True)
+                print(
+                    "mint: warning: JAX's preemption service is off (jax_enable_preemption_service); SIGTERM "
+                    "will not stop this multi-process run at a common step",
+                    flush=True,
+                )
                 return False
             if reached:
                 self.requested = True
-                print(f"mint: preemption notice (SIGTERM on some process): every process stops at step {step}",
-                      flush=True)
+                print(
+                    f"mint: preemption notice (SIGTERM on some process): every process stops at step {step}", flush=True
+                )
         return self.requested
 
     def __exit__(self, *exc):
@@ -246,8 +265,20 @@ class Preemption:
         return False
 
 
-def run_loop(state, step_fn, batches, *, start: int, steps: int, log, checkpoint_every: int, on_nonfinite: str,
-             save, after_step=None, at_step_end=None):
+def run_loop(
+    state,
+    step_fn,
+    batches,
+    *,
+    start: int,
+    steps: int,
+    log,
+    checkpoint_every: int,
+    on_nonfinite: str,
+    save,
+    after_step=None,
+    at_step_end=None,
+):
     """The step loop both trainers share. `step_fn(state, batch) -> (state, metrics, batch_size)`;
     `save(state, step, wait=False) -> step` writes a checkpoint (data position included);
     `after_step(state, step)` runs after each step (evaluation), `at_step_end(step)` once the step is
@@ -284,8 +315,10 @@ def run_loop(state, step_fn, batches, *, start: int, steps: int, log, checkpoint
             try:
                 save(state, step, wait=True)
             except Exception as e:  # e.g. interrupted inside a step whose input was donated
-                print(f"mint: could not save the interrupted state ({type(e).__name__}: {e}); "
-                      f"the latest checkpoint is step {saved}")
+                print(
+                    f"mint: could not save the interrupted state ({type(e).__name__}: {e}); "
+                    f"the latest checkpoint is step {saved}"
+                )
         raise
     return state, step, last, False
 

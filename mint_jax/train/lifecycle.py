@@ -62,10 +62,10 @@ class Trainer:
     name, seed, steps, data, log_every, checkpoint_every, keep_checkpoints, optim.on_nonfinite, to_dict)
     and the class attributes, and implements the methods that raise here."""
 
-    kind: str                # "tokenizer" / "policy" (messages)
-    section: str             # the config.json key a --resume must match ("sdat" / "policy")
-    items: tuple[str, ...]   # the checkpoint's orbax items
-    unit: str = "chunks"     # what one batch row is: the logger's unit, the summary's `<unit>_per_s`
+    kind: str  # "tokenizer" / "policy" (messages)
+    section: str  # the config.json key a --resume must match ("sdat" / "policy")
+    items: tuple[str, ...]  # the checkpoint's orbax items
+    unit: str = "chunks"  # what one batch row is: the logger's unit, the summary's `<unit>_per_s`
 
     def section_config(self) -> dict:
         """The current value of config.json's `section`."""
@@ -115,8 +115,15 @@ class Trainer:
         return {}
 
 
-def run(trainer: Trainer, workdir, *, resume: bool = False, overwrite: bool = False, progress: bool = True,
-        wandb: str | None = None) -> dict:
+def run(
+    trainer: Trainer,
+    workdir,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    wandb: str | None = None,
+) -> dict:
     """Train (or continue) `trainer.cfg` in `workdir`; returns the summary (see the module docstring)."""
     cfg, signal_hook = trainer.cfg, signal_at_step(os.environ.get(SIGNAL_AT_STEP))
     wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
@@ -134,8 +141,9 @@ def run(trainer: Trainer, workdir, *, resume: bool = False, overwrite: bool = Fa
             start = int(jax.device_get(state["step"]))
             print(f"mint: resuming {wd} from step {start}")
         if is_primary():
-            atomic_write_text(wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None},
-                                                             indent=2))
+            atomic_write_text(
+                wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None}, indent=2)
+            )
             if stats is not None:
                 stats.save(wd / "norm_stats.json")
         if start >= cfg.steps:
@@ -145,9 +153,19 @@ def run(trainer: Trainer, workdir, *, resume: bool = False, overwrite: bool = Fa
             state = trainer.init_state()
         one_step = trainer.prepare(state)
         batches = _data_stream(trainer, stats, wd, start)
-        log = TrainLogger(wd, total_steps=cfg.steps, start_step=start, log_every=cfg.log_every, progress=progress,
-                          unit=trainer.unit, writes=is_primary(), wandb=wandb, run_name=f"{cfg.name} {wd.name}",
-                          run_config=cfg.to_dict(), **trainer.logger_options())
+        log = TrainLogger(
+            wd,
+            total_steps=cfg.steps,
+            start_step=start,
+            log_every=cfg.log_every,
+            progress=progress,
+            unit=trainer.unit,
+            writes=is_primary(),
+            wandb=wandb,
+            run_name=f"{cfg.name} {wd.name}",
+            run_config=cfg.to_dict(),
+            **trainer.logger_options(),
+        )
         t_start = time.perf_counter()
 
         def save(state, step, wait=False):
@@ -156,16 +174,33 @@ def run(trainer: Trainer, workdir, *, resume: bool = False, overwrite: bool = Fa
 
         try:
             state, step, last, preempted = run_loop(
-                state, one_step, batches, start=start, steps=cfg.steps, log=log,
-                checkpoint_every=cfg.checkpoint_every, on_nonfinite=cfg.optim.on_nonfinite, save=save,
-                after_step=lambda state, step: trainer.after_step(state, step, log, wd), at_step_end=signal_hook)
+                state,
+                one_step,
+                batches,
+                start=start,
+                steps=cfg.steps,
+                log=log,
+                checkpoint_every=cfg.checkpoint_every,
+                on_nonfinite=cfg.optim.on_nonfinite,
+                save=save,
+                after_step=lambda state, step: trainer.after_step(state, step, log, wd),
+                at_step_end=signal_hook,
+            )
         finally:
             tput = log.throughput()
             log.close()
             mgr.wait_until_finished()
-        summary = {"workdir": str(wd), "start_step": start, "step": step, "trained_steps": step - start,
-                   "last": last, f"{trainer.unit}_per_s": tput, "seconds": time.perf_counter() - t_start,
-                   "checkpoint": str(wd / "checkpoints" / str(step)), "preempted": preempted}
+        summary = {
+            "workdir": str(wd),
+            "start_step": start,
+            "step": step,
+            "trained_steps": step - start,
+            "last": last,
+            f"{trainer.unit}_per_s": tput,
+            "seconds": time.perf_counter() - t_start,
+            "checkpoint": str(wd / "checkpoints" / str(step)),
+            "preempted": preempted,
+        }
         return {**summary, **trainer.finish(state, step, wd, preempted)}
     finally:
         mgr.close()
@@ -180,8 +215,10 @@ def check_resume_config(wd: pathlib.Path, kind: str, section: str, current: dict
     old, new = json.loads(p.read_text()).get(section, {}), json.loads(json.dumps(current))
     diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
     if diff:
-        raise ConfigError(f"--resume: the {kind} config differs from the run in {wd} in {diff}; "
-                          "resume with the same preset (or --overwrite to start over)")
+        raise ConfigError(
+            f"--resume: the {kind} config differs from the run in {wd} in {diff}; "
+            "resume with the same preset (or --overwrite to start over)"
+        )
 
 
 def _data_stream(trainer: Trainer, stats, wd: pathlib.Path, start: int):
@@ -193,8 +230,12 @@ def _data_stream(trainer: Trainer, stats, wd: pathlib.Path, start: int):
     n_dev = jax.device_count()
     if dcfg.batch_size % n_dev:
         raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_dev} devices")
-    loader = Loader(dcfg, process_index=jax.process_index(), process_count=jax.process_count(),
-                    norm_stats=[stats] * len(dcfg.datasets))
+    loader = Loader(
+        dcfg,
+        process_index=jax.process_index(),
+        process_count=jax.process_count(),
+        norm_stats=[stats] * len(dcfg.datasets),
+    )
     batches = loader.checkpointable()
     if start:
         resume_data_position(wd, start, batches)

@@ -137,8 +137,9 @@ def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
 def num_params(params, trainable_only: bool = True, freeze: str = "none") -> int:
 
     labels = frozen_labels(params, freeze)
-    return int(sum(x.size for x, f in zip(jax.tree.leaves(params), jax.tree.leaves(labels))
-                   if not (trainable_only and f)))
+    return int(
+        sum(x.size for x, f in zip(jax.tree.leaves(params), jax.tree.leaves(labels)) if not (trainable_only and f))
+    )
 
 
 # ------------------------------------------------------------------------------ augmentation
@@ -168,7 +169,6 @@ def augment_images(images: dict, key, *, max_shift_frac: float = 1 / 16, jitter:
 def token_targets(sdat, tok_params, actions):
     """Frozen SDAT: (targets (B, L) int32, teacher-forcing inputs (B, L - n_1, Z))."""
 
-
     tp = {"params": jax.lax.stop_gradient(tok_params)}
     idx = sdat.apply(tp, actions, method=SDAT.encode)
     if len(idx) > 1:
@@ -193,15 +193,16 @@ def scale_accuracy(pred_BL, targets_BL, scales) -> dict:
     out, off = {}, 0
     hit = (pred_BL == targets_BL).astype(jnp.float32)
     for k, n in enumerate(scales):
-        out[f"acc_s{k + 1}"] = hit[:, off:off + n].mean()
+        out[f"acc_s{k + 1}"] = hit[:, off : off + n].mean()
         off += n
     out["acc_all"] = hit.mean()
     return out
 
 
 @functools.lru_cache(maxsize=8)
-def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool,
-                    donate: bool = False):
+def make_train_step(
+    pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool, donate: bool = False
+):
     """Jitted (state, tok_params, obs, actions, total_steps) -> (state, metrics)."""
 
     step = train_step_fn(pcfg, scfg, optim, params_struct, augment)
@@ -211,7 +212,6 @@ def make_train_step(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct:
 def train_step_fn(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: Struct, augment: bool):
     """The pure step (state, tok_params, obs, actions, total_steps) -> (state, metrics), to jit with
     explicit shardings (`sharding.jit_train_step`) or plainly (`make_train_step`)."""
-
 
     policy, sdat = build_policy(pcfg), SDAT(scfg)
     tx = _optimizer(optim, params_struct, pcfg.freeze)
@@ -246,20 +246,24 @@ def train_step_fn(pcfg: PolicyConfig, scfg, optim: OptimConfig, params_struct: S
 def make_eval_fn(pcfg: PolicyConfig, scfg):
     """Jitted (params, tok_params, obs, actions) -> metrics and predicted actions, greedy decoding."""
 
-
     policy, sdat = build_policy(pcfg), SDAT(scfg)
     lay = scfg.layout
 
     def fn(params, tok_params, obs, actions):
         targets, _ = token_targets(sdat, tok_params, actions)
-        out = generate(policy, sdat, {"policy": params, "tokenizer": tok_params}, obs, jax.random.PRNGKey(0),
-                       sampling=GREEDY)
+        out = generate(
+            policy, sdat, {"policy": params, "tokenizer": tok_params}, obs, jax.random.PRNGKey(0), sampling=GREEDY
+        )
         pred = jnp.concatenate(out["idx"], axis=1)
         m = {f"eval_{k}": v for k, v in scale_accuracy(pred, targets, pcfg.scales).items()}
         cont = jnp.asarray(lay.continuous_dims)
         # compare with the tokenizer's own reconstruction too: the policy cannot beat it
-        recon = raw_to_actions(scfg, sdat.apply({"params": tok_params}, [targets[:, a:b] for a, b in
-                                                _bounds(pcfg.scales)], method=SDAT.decode_indices))
+        recon = raw_to_actions(
+            scfg,
+            sdat.apply(
+                {"params": tok_params}, [targets[:, a:b] for a, b in _bounds(pcfg.scales)], method=SDAT.decode_indices
+            ),
+        )
         m["eval_action_mse"] = jnp.mean(jnp.square(out["actions"][..., cont] - actions[..., cont]))
         m["eval_tokenizer_mse"] = jnp.mean(jnp.square(recon[..., cont] - actions[..., cont]))
         if lay.grippers:
@@ -317,7 +321,6 @@ class FsdpPlacement:
 
     def __init__(self, cfg: PolicyTrainConfig):
 
-
         fsdp = jax.local_device_count() if cfg.fsdp == -1 else cfg.fsdp
         self.mesh = sh.make_mesh(data=-1, fsdp=fsdp, devices=jax.devices())
         self.abstract = init_train_state(cfg, abstract=True)
@@ -349,15 +352,20 @@ class FsdpPlacement:
             params = host_to_global(loader.load(cfg.policy, init_key), p_sh)
             print(f"mint: initial weights: {loader.describe()}")
         else:
-            params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False),
-                             out_shardings=p_sh)(init_key)
+            params = jax.jit(lambda k: init_policy_params(cfg.policy, k, load_pretrained=False), out_shardings=p_sh)(
+                init_key
+            )
         tx = _optimizer(cfg.optim, struct_of(params), cfg.policy.freeze)
-        state = {"step": host_to_global(np.zeros((), np.int32), self.shardings["step"]), "params": params,
-                 "opt_state": jax.jit(tx.init, out_shardings=self.shardings["opt_state"])(params),
-                 "rng": host_to_global(train_key, self.shardings["rng"])}
+        state = {
+            "step": host_to_global(np.zeros((), np.int32), self.shardings["step"]),
+            "params": params,
+            "opt_state": jax.jit(tx.init, out_shardings=self.shardings["opt_state"])(params),
+            "rng": host_to_global(train_key, self.shardings["rng"]),
+        }
         if "ema_params" in self.abstract:
-            state["ema_params"] = jax.jit(lambda p: jax.tree.map(jnp.array, p),
-                                          out_shardings=self.shardings["ema_params"])(params)
+            state["ema_params"] = jax.jit(
+                lambda p: jax.tree.map(jnp.array, p), out_shardings=self.shardings["ema_params"]
+            )(params)
         return state
 
     def train_step(self, scfg, params_struct: Struct):
@@ -366,8 +374,12 @@ class FsdpPlacement:
         cfg, sh = self.cfg, self.sh
         raw = train_step_fn(cfg.policy, scfg, cfg.optim, params_struct, cfg.augment)
         total = np.int32(cfg.steps)
-        fn = sh.jit_train_step(lambda st, b: raw(st, b["tok"], b["obs"], b["actions"], total), self.shardings,
-                               {"tok": sh.replicated(self.mesh), "obs": self.batch, "actions": self.batch}, self.mesh)
+        fn = sh.jit_train_step(
+            lambda st, b: raw(st, b["tok"], b["obs"], b["actions"], total),
+            self.shardings,
+            {"tok": sh.replicated(self.mesh), "obs": self.batch, "actions": self.batch},
+            self.mesh,
+        )
         return lambda state, tok, obs, actions, _total: fn(state, {"tok": tok, "obs": obs, "actions": actions})
 
 
@@ -404,8 +416,10 @@ class _Run(lifecycle.Trainer):
     def prepare(self, state):
         cfg, struct = self.cfg, struct_of(state["params"])
         self.n_train = num_params(state["params"], freeze=cfg.policy.freeze)
-        print(f"mint: policy {cfg.name}: {self.n_train:,} trainable parameters "
-              f"({num_params(state['params'], False):,} total)")
+        print(
+            f"mint: policy {cfg.name}: {self.n_train:,} trainable parameters "
+            f"({num_params(state['params'], False):,} total)"
+        )
         self.held = None
         if cfg.eval_batch:
             hb = held_batch(cfg, self.stats, cfg.eval_batch)
@@ -430,18 +444,29 @@ class _Run(lifecycle.Trainer):
 
     def assets(self, step):
         cfg = self.cfg
-        return {"policy_config": cfg.policy.to_dict(), "sdat_config": self.scfg.to_dict(),
-                "norm_stats": self.stats_asset,
-                "source": {"kind": "mint train policy", "preset": cfg.name, "step": step, "params": "EMA",
-                           "tokenizer": str(self.tok_path), "config": cfg.to_dict()}}
+        return {
+            "policy_config": cfg.policy.to_dict(),
+            "sdat_config": self.scfg.to_dict(),
+            "norm_stats": self.stats_asset,
+            "source": {
+                "kind": "mint train policy",
+                "preset": cfg.name,
+                "step": step,
+                "params": "EMA",
+                "tokenizer": str(self.tok_path),
+                "config": cfg.to_dict(),
+            },
+        }
 
     def extra_items(self):
         return {"tokenizer": self.tok_params}
 
     def logger_options(self):
         peak = fl.device_peak(jax.devices()[0].device_kind)
-        return {"flops_per_item": fl.policy_train_flops_per_frame(self.cfg.policy),
-                "peak_flops": peak * jax.device_count() if peak else None}
+        return {
+            "flops_per_item": fl.policy_train_flops_per_frame(self.cfg.policy),
+            "peak_flops": peak * jax.device_count() if peak else None,
+        }
 
     def evaluate(self, state):
         """The EMA params (the params without EMA), greedy, on the held batch: (metrics, predicted actions)."""
@@ -466,27 +491,46 @@ class _Run(lifecycle.Trainer):
         if is_primary():
             d, actions = workdir / "eval", self.held[1]
             d.mkdir(exist_ok=True)
-            atomic_write_text(d / "metrics.json", json.dumps({"step": step, "num_frames": int(len(actions)), **m},
-                                                             indent=2))
+            atomic_write_text(
+                d / "metrics.json", json.dumps({"step": step, "num_frames": int(len(actions)), **m}, indent=2)
+            )
             plot_actions(d / "actions.png", np.asarray(actions), pred)
             scores = " ".join(f"{k[5:]} {v:.4f}" for k, v in m.items())
             print(f"mint: eval (EMA params, greedy) on {len(actions)} held frames: {scores} -> {d}")
         return out
 
 
-def train(cfg: PolicyTrainConfig, workdir, *, tokenizer=None, resume: bool = False, overwrite: bool = False,
-          progress: bool = True, wandb: str | None = None) -> dict:
+def train(
+    cfg: PolicyTrainConfig,
+    workdir,
+    *,
+    tokenizer=None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    wandb: str | None = None,
+) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict."""
     tok_path = tokenizer or cfg.tokenizer
     tok_params, scfg, tok_assets = load_frozen_tokenizer(tok_path, cfg.policy, cfg.data.horizon)
     stats_asset = tok_assets.get("norm_stats")
     if stats_from_asset(stats_asset) is None and cfg.data.normalization != "none":
-        raise ConfigError(f"tokenizer {tok_path} was trained without normalisation statistics but the data "
-                          f"config normalises ({cfg.data.normalization}); train both the same way")
+        raise ConfigError(
+            f"tokenizer {tok_path} was trained without normalisation statistics but the data "
+            f"config normalises ({cfg.data.normalization}); train both the same way"
+        )
     data = cfg.data
     if stats_asset:
-        data = data.replace(normalization=stats_asset["normalization"],
-                            clip_normalized=stats_asset.get("clip_normalized", data.clip_normalized))
+        data = data.replace(
+            normalization=stats_asset["normalization"],
+            clip_normalized=stats_asset.get("clip_normalized", data.clip_normalized),
+        )
     cfg = cfg.replace(data=data, tokenizer=str(tok_path))
-    return lifecycle.run(_Run(cfg, tok_path, tok_params, scfg, stats_asset), workdir, resume=resume,
-                         overwrite=overwrite, progress=progress, wandb=wandb)
+    return lifecycle.run(
+        _Run(cfg, tok_path, tok_params, scfg, stats_asset),
+        workdir,
+        resume=resume,
+        overwrite=overwrite,
+        progress=progress,
+        wandb=wandb,
+    )

@@ -77,25 +77,33 @@ def resolve_norm_stats(cfg: TokenizerTrainConfig, workdir: pathlib.Path | None =
         return NormStats.load(workdir / "norm_stats.json")
     files = {s.norm_stats for s in cfg.data.datasets}
     if len(files) > 1:
-        raise ConfigError(f"the datasets name different norm_stats files {sorted(map(str, files))}: a tokenizer "
-                          "is trained on one normalisation; compute joint statistics with `mint data stats "
-                          "--dataset A --dataset B --out FILE` and pass --norm-stats FILE")
+        raise ConfigError(
+            f"the datasets name different norm_stats files {sorted(map(str, files))}: a tokenizer "
+            "is trained on one normalisation; compute joint statistics with `mint data stats "
+            "--dataset A --dataset B --out FILE` and pass --norm-stats FILE"
+        )
     (path,) = files
     if path:
         return NormStats.load(path)
-    print("mint: computing normalisation statistics over "
-          f"{', '.join(s.path for s in cfg.data.datasets)} (precompute with `mint data stats`)")
-    return compute_norm_stats([open_dataset(s) for s in cfg.data.datasets], state_min_range=cfg.data.state_min_range,
-                              progress=progress)
+    print(
+        "mint: computing normalisation statistics over "
+        f"{', '.join(s.path for s in cfg.data.datasets)} (precompute with `mint data stats`)"
+    )
+    return compute_norm_stats(
+        [open_dataset(s) for s in cfg.data.datasets], state_min_range=cfg.data.state_min_range, progress=progress
+    )
 
 
 def norm_stats_asset(cfg: TokenizerTrainConfig, stats) -> dict | None:
     """What the checkpoint's assets record: the mode and the openpi-layout statistics."""
     if stats is None:
         return None
-    return {"normalization": cfg.data.normalization, "clip_normalized": cfg.data.clip_normalized,
-            "norm_stats": {"actions": stats.actions.to_json(), "state": stats.state.to_json()},
-            "metadata": stats.metadata}
+    return {
+        "normalization": cfg.data.normalization,
+        "clip_normalized": cfg.data.clip_normalized,
+        "norm_stats": {"actions": stats.actions.to_json(), "state": stats.state.to_json()},
+        "metadata": stats.metadata,
+    }
 
 
 # ------------------------------------------------------------------------------ state and step
@@ -121,13 +129,14 @@ def _optimizer(sdat: SDATConfig, optim: OptimConfig, params_struct):
 def _init_fn(sdat: SDATConfig, batch: int):
     """Jitted key -> initial params. The codebook mode and its EMA settings do not change the
     parameter tree or its init, so both modes share one compiled init."""
-    return _init_fn_cached(dataclasses.replace(sdat, codebook_mode="reference", ema_decay=0.99, ema_eps=1e-5,
-                                               dead_code_threshold=0.0), batch)
+    return _init_fn_cached(
+        dataclasses.replace(sdat, codebook_mode="reference", ema_decay=0.99, ema_eps=1e-5, dead_code_threshold=0.0),
+        batch,
+    )
 
 
 @functools.lru_cache(maxsize=8)
 def _init_fn_cached(sdat: SDATConfig, batch: int):
-
 
     model = SDAT(sdat)
     dummy = jnp.zeros((batch, sdat.horizon, sdat.action_dim), jnp.float32)
@@ -136,7 +145,6 @@ def _init_fn_cached(sdat: SDATConfig, batch: int):
 
 def init_train_state(cfg: TokenizerTrainConfig, *, abstract: bool = False):
     """The step-0 train state (or its `jax.eval_shape` skeleton, for restoring)."""
-
 
     def build():
         key = jax.random.PRNGKey(cfg.seed)
@@ -151,8 +159,12 @@ def init_train_state(cfg: TokenizerTrainConfig, *, abstract: bool = False):
     tx = _optimizer(cfg.sdat, cfg.optim, _struct(params))
 
     def rest(params):
-        state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": tx.init(params),
-                 "ema_params": jax.tree_util.tree_map(jnp.array, params)}
+        state = {
+            "step": jnp.zeros((), jnp.int32),
+            "params": params,
+            "opt_state": tx.init(params),
+            "ema_params": jax.tree_util.tree_map(jnp.array, params),
+        }
         if cfg.sdat.codebook_mode == "paper":
             # a copy: the state's leaves must be distinct buffers (the step donates them)
             state["codebook_ema"] = ema.init_state(cfg.sdat, jnp.array(params["quantizer"]["embedding"], copy=True))
@@ -182,7 +194,6 @@ def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct
     configuration (total_steps is traced), so a resumed run in the same process does not compile
     again."""
 
-
     model = SDAT(sdat)
     tx = _optimizer(sdat, optim, params_struct)
     paper = sdat.codebook_mode == "paper"
@@ -204,8 +215,9 @@ def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct
         params = apply_updates(state["params"], direction, lr)
         new = {"step": state["step"] + 1, "opt_state": opt_state, "rng": rng}
         if paper:
-            cb, new["codebook_ema"] = ema.update(sdat, state["codebook_ema"], params["quantizer"]["embedding"],
-                                                 out, ema_key)
+            cb, new["codebook_ema"] = ema.update(
+                sdat, state["codebook_ema"], params["quantizer"]["embedding"], out, ema_key
+            )
             params = {**params, "quantizer": {**params["quantizer"], "embedding": cb}}
         decay = model_ema_decay(optim, state["step"])
         new["params"] = params
@@ -248,7 +260,7 @@ def tokenize_partials(sdat: SDATConfig, params, actions, batch_size: int = 512):
     fwd = encode_partials_fn(sdat)
     idx, parts = [], []
     for i in range(0, n, bs):
-        chunk = actions[i:i + bs]
+        chunk = actions[i : i + bs]
         m = len(chunk)
         if m < bs:
             chunk = np.concatenate([chunk, np.repeat(chunk[-1:], bs - m, axis=0)])
@@ -264,10 +276,13 @@ def evaluate_run(cfg: TokenizerTrainConfig, params, stats, wd: pathlib.Path) -> 
     band-energy PNGs, with `tokenizer/metrics.py`."""
     actions = eval_chunks(cfg, stats, cfg.eval_chunks)
     idx, parts = tokenize_partials(cfg.sdat, params, actions)
-    m = {"num_chunks": int(len(actions)), "scales": [int(s) for s in cfg.sdat.scales],
-         "codebook": tm.codebook_stats(idx, cfg.sdat.codebook_size),
-         "reconstruction": tm.scale_errors(cfg.sdat, parts, actions),
-         "spectral": tm.band_energy(cfg.sdat, parts, actions)}
+    m = {
+        "num_chunks": int(len(actions)),
+        "scales": [int(s) for s in cfg.sdat.scales],
+        "codebook": tm.codebook_stats(idx, cfg.sdat.codebook_size),
+        "reconstruction": tm.scale_errors(cfg.sdat, parts, actions),
+        "spectral": tm.band_energy(cfg.sdat, parts, actions),
+    }
     out = wd / "eval"
     out.mkdir(exist_ok=True)
     atomic_write_text(out / "metrics.json", json.dumps(m, indent=2))
@@ -314,9 +329,17 @@ class _Run(lifecycle.Trainer):
 
     def assets(self, step):
         cfg = self.cfg
-        return {"sdat_config": cfg.sdat.to_dict(), "norm_stats": self.stats_asset,
-                "source": {"kind": "mint train tokenizer", "preset": cfg.name, "step": step,
-                           "params": "model EMA", "config": cfg.to_dict()}}
+        return {
+            "sdat_config": cfg.sdat.to_dict(),
+            "norm_stats": self.stats_asset,
+            "source": {
+                "kind": "mint train tokenizer",
+                "preset": cfg.name,
+                "step": step,
+                "params": "model EMA",
+                "config": cfg.to_dict(),
+            },
+        }
 
     def finish(self, state, step, workdir, preempted):
         if not self.cfg.eval_chunks or preempted or not is_primary():
@@ -325,14 +348,24 @@ class _Run(lifecycle.Trainer):
         mse, ex = m["reconstruction"]["mse"], m["reconstruction"].get("explained_per_dim", {})
         per_scale = " ".join(f"{v:.4g}" for v in mse)
         explained = " ".join(f"{k} {v[-1]:.2f}" for k, v in ex.items() if v is not None)
-        print(f"mint: eval on {m['num_chunks']} chunks: partial-reconstruction MSE per scale {per_scale}; "
-              f"variance explained per dim (all scales) {explained} -> {workdir / 'eval'}")
+        print(
+            f"mint: eval on {m['num_chunks']} chunks: partial-reconstruction MSE per scale {per_scale}; "
+            f"variance explained per dim (all scales) {explained} -> {workdir / 'eval'}"
+        )
         return {"eval_mse_per_scale": mse}
 
 
-def train(cfg: TokenizerTrainConfig, workdir, *, resume: bool = False, overwrite: bool = False,
-          progress: bool = True, wandb: str | None = None) -> dict:
+def train(
+    cfg: TokenizerTrainConfig,
+    workdir,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    wandb: str | None = None,
+) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict (steps, last logged metrics,
     throughput, paths). See the module docstring for what is written where."""
-    return lifecycle.run(_Run(cfg, progress), workdir, resume=resume, overwrite=overwrite, progress=progress,
-                         wandb=wandb)
+    return lifecycle.run(
+        _Run(cfg, progress), workdir, resume=resume, overwrite=overwrite, progress=progress, wandb=wandb
+    )
