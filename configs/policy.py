@@ -177,7 +177,7 @@ def mint30m_dummy(data_root: str | None = None) -> PolicyTrainConfig:
 
     Run: `mint train tokenizer --config sdat_dummy --workdir /tmp/sdat_dummy` then
     `mint train policy --config mint30m_dummy --workdir /tmp/mint30m_dummy --tokenizer /tmp/sdat_dummy`.
-    Measured: see tests/test_policy_train.py (the overfitting check) and the README."""
+    Measured: see tests/test_policy_train.py (the overfitting check)."""
     data = data_presets.dummy(data_root).replace(batch_size=16)
     optim = OptimConfig(
         lr=1e-3,
@@ -236,7 +236,7 @@ def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainC
     --dataset DEMOS_DIR`, then `mint eval mjx --checkpoint runs/mint_sim --out runs/eval`.
     Expected: `make quickstart` (80 demos per task, these 3,000 steps in ≈ 5 minutes) measures and reports
     the MJX success rate: 82.3% average over lift / place / push / stack (24 episodes each, 2-core CPU,
-    2026-12-20; README), above the 80% goal."""
+    2026-12-20; docs/results.md), above the 80% goal."""
     data = data_presets.sim(data_root).replace(batch_size=64)
     optim = OptimConfig(
         lr=1e-3,

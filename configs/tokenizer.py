@@ -293,7 +293,7 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
       alone 99.0%) on the quickstart's own, whose policy reached 66.7%.
       tests/test_sdat_sim_recipe.py checks the loss wiring and `init_gain`.
       The quickstart now trains it for 2,000 steps on 80 demos per task (2026-12-20): MSE 0.035 / 0.013 /
-      0.0055, explained 0.93 / 0.94 / 0.97, in 137 s; the time went to the policy (README).
+      0.0055, explained 0.93 / 0.94 / 0.97, in 137 s; the time went to the policy (docs/results.md).
     Run: `mint train tokenizer --config sdat_sim --workdir runs/sdat_sim --dataset DEMOS_DIR`.
     Expected: ≈ 0.0055 MSE at the last scale, pos dims ≳ 0.93 explained, after ≈ 2.5 minutes on
     2 CPU cores (4,000 steps: ≈ 0.0025 and ≳ 0.95 in ≈ 4 minutes)."""
