@@ -7,24 +7,17 @@ and `--resume` on 2 processes continues to the same losses as the uninterrupted 
 
 import json
 import os
-import pathlib
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
+from mint_jax.train.lifecycle import SIGNAL_AT_STEP
 from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path
 
 pytestmark = pytest.mark.multiprocess
 MAIN = "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))"
-
-
-def _logged(wd) -> bool:
-    m = wd / "metrics.jsonl"
-    return m.exists() and m.stat().st_size > 0
 
 
 def _losses(wd):
@@ -43,12 +36,14 @@ def _one(args, wd):
     return r.stdout
 
 
-def _two(args, wd, logs, **kw):
-    """2 processes x 4 fake devices through launch/local.sh (a Popen; logs per process in `logs`)."""
+def _two(args, wd, logs, signal_at=None):
+    """2 processes x 4 fake devices through launch/local.sh (a Popen; logs per process in `logs`); `signal_at`:
+    the trainers' test hook `$MINT_TEST_SIGNAL_AT_STEP` (train/lifecycle.py)."""
     return subprocess.Popen(["bash", str(REPO_ROOT / "launch" / "local.sh"), "--num-processes", "2",
                              "--devices-per-process", "4", "--log-dir", str(logs), "--",
                              sys.executable, "-c", MAIN, *args, "--workdir", str(wd)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV, cwd=REPO_ROOT, **kw)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO_ROOT,
+                            env={**ENV, SIGNAL_AT_STEP: signal_at} if signal_at else ENV)
 
 
 def _logs(logs):
@@ -57,19 +52,6 @@ def _logs(logs):
 
 def _wait(p, logs, what="run"):
     assert p.wait(timeout=900) == 0, f"the 2-process {what} failed:\n" + "\n".join(x[-2000:] for x in _logs(logs))
-
-
-def _pid_of(process_id: int, workdir) -> int:
-    """The pid of the `mint` process with MINT_PROCESS_ID=`process_id` training in `workdir` (Linux /proc)."""
-    for d in pathlib.Path("/proc").iterdir():
-        try:
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-            env = (d / "environ").read_bytes().split(b"\0")
-        except (OSError, ValueError):
-            continue
-        if str(workdir).encode() in cmd and f"MINT_PROCESS_ID={process_id}".encode() in env and b"-c" in cmd:
-            return int(d.name)
-    raise AssertionError(f"no process {process_id} training in {workdir}")
 
 
 def _one_vs_two(tmp_path, args):
@@ -105,19 +87,14 @@ def test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption(tmp_path, 
             "--data-streams", "2", "--fsdp", "4", "--no-progress"]
     one, two, logs = tmp_path / "one", tmp_path / "two", tmp_path / "logs"
     one_out = _one(args, one)
-    p = _two(args, two, logs)
-    deadline = time.time() + 600
-    while p.poll() is None and not _logged(two) and time.time() < deadline:
-        time.sleep(0.05)
-    assert p.poll() is None, "the 2-process run ended before its first logged step"
-    os.kill(_pid_of(1, two), signal.SIGTERM)  # process 1 only: the notice must reach process 0 too
-    _wait(p, logs, "preempted run")
+    # process 1 alone sends itself SIGTERM after step 2 (the test hook): the notice must reach process 0 too
+    _wait(_two(args, two, logs, signal_at="2:SIGTERM:1"), logs, "preempted run")
     first = _logs(logs)
     stops = [[int(x.split("stops at step ")[1].split()[0]) for x in log.splitlines() if "stops at step" in x]
              for log in first]
     assert len(stops[0]) == len(stops[1]) == 1 and stops[0] == stops[1], first
     stop = stops[0][0]
-    assert 1 <= stop < steps, f"stopped at {stop}: the run should end early"
+    assert 2 <= stop < steps, f"stopped at {stop}: the run should end early, not before the signal"
     assert sorted(int(d.name) for d in (two / "checkpoints").iterdir() if d.name.isdigit()) == [stop]
     assert len(_losses(two)) == stop
     _wait(_two([*args, "--resume"], two, tmp_path / "logs_resume"), tmp_path / "logs_resume", "resume")
