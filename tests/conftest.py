@@ -24,9 +24,14 @@ import tempfile
 import pytest
 
 # The slow tier: `make test-all` (CI) runs it, `make test` does not. Only tests that cannot be made cheap: whole
-# runs end to end, several processes, minutes of MJX compilation. Seconds measured on the 2-core CI-class machine
-# beside the other xdist worker (README "Tests"); each gets a time limit of 3x that (at least 10 min), and the
-# files holding them run first so the short ones fill in around them.
+# runs end to end (a trainer through the CLI, its module fixture's run included), several processes, minutes of
+# MJX or full-size compilation. Seconds: the first ten measured on the 2-core CI machine beside the other xdist
+# worker (2026-12-21), the rest in `make test` on 2026-12-22 beside other work (load ~6, so high). Each gets a
+# time limit of 3x that (at least 10 min), and the files holding them run first so the short ones fill in.
+# What stays in the fast tier of the same modules: the trainers' steps, optimizers, presets and resume checks
+# in process (test_mint4b, test_tokenizer_train, test_load_errors), the step loop and its signal hook
+# (test_train_resilience), the layouts and rules of sharding (test_sharding, test_fsdp_layout), MJX's tasks,
+# controller and success checks (test_sim).
 SLOW = {
     "test_quickstart.py::test_quickstart_dummy_end_to_end": 1020,
     "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 440,
@@ -38,6 +43,21 @@ SLOW = {
     "test_sim.py::test_dart_noise_perturbs_the_states_not_the_labels": 105,
     "test_sim.py::test_experts_solve_every_task": 80,
     "test_sim.py::test_demos_round_trip_through_the_data_layer": 80,
+    "test_policy_train.py::test_overfits_a_small_set": 144,
+    "test_policy_train.py::test_mint4b_dummy_cli_from_openpi": 109,
+    "test_policy_train.py::test_cli_run_and_resume": 71,  # its module fixture trains mint30m_dummy via the CLI
+    "test_policy_train.py::test_inference_api": 10,
+    "test_policy_train.py::test_intent_injection": 10,
+    "test_tokenizer_train.py::test_workdir_layout": 121,  # its module fixture trains sdat_dummy via the CLI
+    "test_tokenizer_train.py::test_loss_falls": 5,
+    "test_tokenizer_train.py::test_checkpoint_loads_and_partials_improve_with_scale": 20,
+    "test_tokenizer_train.py::test_resume_continues": 30,
+    "test_tokenizer_train.py::test_existing_workdir_needs_a_flag": 5,
+    "test_tokenizer_train.py::test_paper_codebook_is_its_ema": 10,
+    "test_mint4b_sharded.py::test_dummy_losses_on_2x4_mesh_equal_one_device": 111,
+    "test_mint4b_sharded.py::test_full_size_train_step_compiles_sharded": 83,
+    "test_sim.py::test_mjx_matches_mujoco_c": 96,
+    "test_train_resilience.py::test_sigterm_checkpoints_and_resume_continues": 78,
 }
 
 _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
