@@ -1,9 +1,9 @@
-"""What the FSDP tests expect of `mint4b_dummy`'s state, and readers of a layout off live arrays or a checkpoint.
+"""What the FSDP tests expect of `mint4b_dummy`'s state, and the reader of a layout off a checkpoint.
 
 A layout is {'/'-joined leaf path: Leaf(spec, mesh, shape, itemsize, chunk)}, `spec` a PartitionSpec as a tuple
-without trailing Nones (() = replicated), `mesh` the mesh's axis sizes. `live_layout` reads it off arrays
-(`leaf.sharding`), `saved_layout` off an orbax item's metadata (what the saving processes' arrays carried; `chunk`
-is the shape of the chunks written: a shard, or a part of one that one of its replicas wrote).
+without trailing Nones (() = replicated), `mesh` the mesh's axis sizes. `saved_layout` reads it off an orbax item's
+metadata: the sharding the saving processes' arrays carried (`leaf.sharding`), and `chunk`, the shape of the chunks
+written (a shard, or the part of one that one of its replicas wrote).
 
 The golden table `DUMMY_SPLIT` is written by hand from the dummy's shapes, not from `mint_jax/sharding.py`: with
 `fsdp_min_size_mb` = 1/32 (32 KiB) the 13 weights of >= 32 KiB (float32: >= 8192 elements) are split over the
@@ -19,26 +19,30 @@ import math
 import pathlib
 from typing import NamedTuple
 
+import jax
 import numpy as np
+import orbax.checkpoint as ocp
+
+from mint_jax import sharding as sh
 
 MIN_SIZE_MB = 1 / 32  # what configs/policy.py's mint4b_dummy sets
 STATE_LEAVES = 141
 
 # param path -> (shape, the array axis split over "fsdp")
 DUMMY_SPLIT = {
-    "PaliGemma/llm/embedder/input_embedding": ((2048, 64), 0),           # vocab
-    "PaliGemma/llm/layers/mlp/gating_einsum": ((4, 2, 64, 128), 3),      # mlp width (not the layer axis)
+    "PaliGemma/llm/embedder/input_embedding": ((2048, 64), 0),  # vocab
+    "PaliGemma/llm/layers/mlp/gating_einsum": ((4, 2, 64, 128), 3),  # mlp width (not the layer axis)
     "PaliGemma/llm/layers/mlp_1/gating_einsum": ((4, 2, 64, 128), 3),
-    "PaliGemma/llm/layers/mlp/linear": ((4, 128, 64), 1),                # mlp width
+    "PaliGemma/llm/layers/mlp/linear": ((4, 128, 64), 1),  # mlp width
     "PaliGemma/llm/layers/mlp_1/linear": ((4, 128, 64), 1),
-    "PaliGemma/llm/layers/attn/q_einsum/w": ((4, 8, 64, 16), 2),         # model width
+    "PaliGemma/llm/layers/attn/q_einsum/w": ((4, 8, 64, 16), 2),  # model width
     "PaliGemma/llm/layers/attn/q_einsum_1/w": ((4, 8, 64, 16), 2),
     "PaliGemma/llm/layers/attn/attn_vec_einsum/w": ((4, 8, 16, 64), 3),  # model width
     "PaliGemma/llm/layers/attn/attn_vec_einsum_1/w": ((4, 8, 16, 64), 3),
-    "PaliGemma/llm/layers/attn/kv_einsum/w": ((4, 2, 1, 64, 16), 3),     # model width
+    "PaliGemma/llm/layers/attn/kv_einsum/w": ((4, 2, 1, 64, 16), 3),  # model width
     "PaliGemma/llm/layers/attn/kv_einsum_1/w": ((4, 2, 1, 64, 16), 3),
-    "PaliGemma/img/embedding/kernel": ((14, 14, 3, 32), 3),              # SigLIP width (14 is not divisible)
-    "PaliGemma/img/pos_embedding": ((1, 256, 32), 1),                    # patches
+    "PaliGemma/img/embedding/kernel": ((14, 14, 3, 32), 3),  # SigLIP width (14 is not divisible)
+    "PaliGemma/img/pos_embedding": ((1, 256, 32), 1),  # patches
 }
 
 
@@ -68,41 +72,15 @@ def _itemsize(dtype) -> int:
         return 8
 
 
-def _path(path) -> str:
-    import jax
-
-    parts = []
-    for k in path:
-        if isinstance(k, jax.tree_util.DictKey):
-            parts.append(str(k.key))
-        elif isinstance(k, jax.tree_util.SequenceKey):
-            parts.append(str(k.idx))
-        elif isinstance(k, jax.tree_util.GetAttrKey):
-            parts.append(k.name)
-        else:
-            parts.append(str(getattr(k, "key", k)))
-    return "/".join(parts)
-
-
-def live_layout(tree) -> dict[str, Leaf]:
-    """The layout of a tree of jax arrays, read off each array's NamedSharding."""
-    import jax
-
-    return {_path(p): Leaf(_spec(x.sharding.spec), dict(x.sharding.mesh.shape), tuple(x.shape), _itemsize(x.dtype))
-            for p, x in jax.tree_util.tree_leaves_with_path(tree)}
-
-
 def saved_layout(item_dir) -> dict[str, Leaf]:
     """The layout recorded in an orbax item (`<ckpt>/<step>/train_state`), with each leaf's saved chunk shape."""
-    import jax
-    import orbax.checkpoint as ocp
-
     meta = ocp.StandardCheckpointer().metadata(pathlib.Path(item_dir)).item_metadata.tree
     out = {}
     for p, m in jax.tree_util.tree_leaves_with_path(meta, is_leaf=lambda x: hasattr(x, "sharding")):
         mesh = dict(zip(m.sharding.axis_names, (int(n) for n in m.sharding.shape)))
-        out[_path(p)] = Leaf(_spec(m.sharding.partition_spec), mesh, tuple(m.shape), _itemsize(m.dtype),
-                             tuple(m.storage.write_shape))
+        out[sh.path_str(p)] = Leaf(
+            _spec(m.sharding.partition_spec), mesh, tuple(m.shape), _itemsize(m.dtype), tuple(m.storage.write_shape)
+        )
     return out
 
 

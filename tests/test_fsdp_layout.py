@@ -35,8 +35,10 @@ def test_fsdp_min_size_mb_field():
 def _planned(abstract, min_size_mb):
     specs = sh.param_specs(abstract, MESH, min_size_mb=min_size_mb)
     flat = dict(jax.tree_util.tree_leaves_with_path(specs, is_leaf=lambda s: isinstance(s, sh.PartitionSpec)))
-    return {fl._path(p): fl.Leaf(fl._spec(flat[p]), MESH, tuple(x.shape), fl._itemsize(x.dtype))
-            for p, x in jax.tree_util.tree_leaves_with_path(abstract)}
+    return {
+        sh.path_str(p): fl.Leaf(fl._spec(flat[p]), MESH, tuple(x.shape), fl._itemsize(x.dtype))
+        for p, x in jax.tree_util.tree_leaves_with_path(abstract)
+    }
 
 
 def test_mint4b_dummy_plan_splits_39_of_141_leaves():
