@@ -36,10 +36,12 @@ def test_dummy_losses_on_2x4_mesh_equal_one_device():
 
 
 def test_mint_train_policy_fsdp_equals_data_parallel(tmp_path):
-    """`mint train policy --config mint4b_dummy --fsdp 4` on 4 fake devices: the state is sharded and the
-    per-step losses equal the data-parallel run's (`--fsdp 1`, replicated state)."""
+    """`mint train policy --config mint4b_dummy --fsdp 4` on 4 fake devices: the state is sharded (read off its
+    checkpoint: the 39 leaves of tests/fsdp_layout.py split over `fsdp`, each along its table axis, the other 102
+    replicated) and the per-step losses equal the data-parallel run's (`--fsdp 1`, every leaf replicated)."""
     import numpy as np
 
+    from tests import fsdp_layout as fl
     from tests.fixtures import fixtures_root, rlds_path, untrained_tokenizer
 
     rlds_path("libero_10_no_noops")
@@ -56,4 +58,11 @@ def test_mint_train_policy_fsdp_equals_data_parallel(tmp_path):
         assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
         assert ("FSDP mesh {'data': 1, 'fsdp': 4}" in p.stdout) == (n == 4)
         losses[n] = [json.loads(x)["total"] for x in (wd / "metrics.jsonl").read_text().splitlines()]
+        state, params = (fl.saved_layout(wd / "checkpoints" / "2" / item) for item in ("train_state", "params"))
+        if n == 1:  # data parallel: a 1-D mesh, nothing split
+            assert len(state) == fl.STATE_LEAVES and fl.sharded(state) == fl.sharded(params) == {}
+            assert {tuple(leaf.mesh.items()) for leaf in state.values()} == {(("data", 4),)}
+        else:
+            assert len(fl.check_dummy_layout(state, {"data": 1, "fsdp": 4})) == 39
+            assert len(fl.check_dummy_layout(params, {"data": 1, "fsdp": 4}, state=False)) == 13
     np.testing.assert_allclose(losses[4], losses[1], rtol=1e-5)
