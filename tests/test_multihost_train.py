@@ -3,7 +3,10 @@ train `sdat_dummy` (data parallel) and `mint4b_dummy` (FSDP, mesh data 2 x fsdp 
 process) with the same per-step losses as 1 process x 8 devices on the same mesh (fixed data streams: the
 same global batches), and only process 0 writes the workdir's logs. The FSDP run is also preempted: SIGTERM
 to process 1 alone stops *both* processes at one common step with a checkpoint (JAX's preemption service),
-and `--resume` on 2 processes continues to the same losses as the uninterrupted run."""
+and `--resume` on 2 processes continues to the same losses as the uninterrupted run. Its state is sharded:
+every FSDP checkpoint (1 process; 2 processes before the preemption, from the fresh init, and at the end, from
+the restored state) records the 39 leaves of tests/fsdp_layout.py split over `fsdp` along their table axes,
+written in chunks that each lie within one shard, and the other 102 replicated."""
 
 import json
 import os
@@ -14,6 +17,7 @@ import numpy as np
 import pytest
 
 from mint_jax.train.lifecycle import SIGNAL_AT_STEP
+from tests import fsdp_layout as fl
 from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path
 
 pytestmark = pytest.mark.multiprocess
@@ -96,6 +100,7 @@ def test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption(tmp_path, 
     stop = stops[0][0]
     assert 2 <= stop < steps, f"stopped at {stop}: the run should end early, not before the signal"
     assert sorted(int(d.name) for d in (two / "checkpoints").iterdir() if d.name.isdigit()) == [stop]
+    _check_sharded(two / "checkpoints" / str(stop))  # saved by 2 processes from the fresh sharded init
     assert len(_losses(two)) == stop
     _wait(_two([*args, "--resume"], two, tmp_path / "logs_resume"), tmp_path / "logs_resume", "resume")
     a, b = _losses(one), _losses(two)
@@ -103,3 +108,11 @@ def test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption(tmp_path, 
     np.testing.assert_allclose(b, a, rtol=1e-5)
     for out in (one_out, *first):
         assert "FSDP mesh {'data': 2, 'fsdp': 4}" in out, out[-2000:]
+    for wd in (one, two):  # two: saved by 2 processes from the state restored at `stop` and trained on
+        _check_sharded(wd / "checkpoints" / str(steps))
+
+
+def _check_sharded(step_dir):
+    mesh = {"data": 2, "fsdp": 4}
+    assert len(fl.check_dummy_layout(fl.saved_layout(step_dir / "train_state"), mesh)) == 39
+    assert len(fl.check_dummy_layout(fl.saved_layout(step_dir / "params"), mesh, state=False)) == 13
