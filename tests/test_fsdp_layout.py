@@ -50,5 +50,8 @@ def test_mint4b_dummy_plan_splits_39_of_141_leaves():
     assert fl.axes_count(layout) == {("fsdp", 0): 3, ("fsdp", 1): 9, ("fsdp", 2): 6, ("fsdp", 3): 21}
     # the old fixed threshold (4 MiB) splits nothing of this preset: the check above would fail
     assert max(leaf.nbytes for leaf in layout.values()) == 512 * 2**10 < 4 * 2**20
-    assert fl.sharded(_planned(abstract, 4.0)) == {}
+    old = _planned(abstract, 4.0)
+    assert fl.sharded(old) == {}
+    with pytest.raises(AssertionError):  # the checks the trainer's checkpoints go through
+        fl.check_dummy_layout(old, MESH)
     assert math.prod(fl.DUMMY_SPLIT["PaliGemma/llm/embedder/input_embedding"][0]) * 4 == 512 * 2**10
