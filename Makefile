@@ -31,7 +31,7 @@ quickstart: $(STAMP)
 	$(BIN)/mint quickstart --out runs/quickstart
 
 ## make test: the fast tier, every module (tiny configs; fixtures from $$MINT_FIXTURES or ../shared/fixtures):
-## <= 10 min on 2 cores, run it before every commit. The tests marked slow (end-to-end runs, several
+## goal <= 10 min on 2 cores (measured: docs/results.md), run it before every commit. The tests marked slow (end-to-end runs, several
 ## processes; tests/conftest.py lists them with their measured times) are left to make test-all.
 ## TEST_WORKERS pytest-xdist workers (default 2: much of the suite is XLA compiling on one core).
 TEST_WORKERS ?= 2
@@ -39,7 +39,7 @@ PYTEST := $(BIN)/python -m pytest -q --durations=15 -n $(TEST_WORKERS) --dist lo
 test: $(STAMP)
 	$(PYTEST) -m "not slow" tests
 
-## make test-all: every test, the slow tier included (what CI runs; <= 30 min on 2 cores)
+## make test-all: every test, the slow tier included (what CI runs; goal <= 30 min on 2 cores)
 test-all: $(STAMP) $(WARP)
 	$(PYTEST) tests
 
