@@ -117,50 +117,37 @@ def _announce(args, preset, cfg) -> bool:
     return False
 
 
-def cmd_train_tokenizer(args) -> int:
-    preset, cfg = effective_config(args, "tokenizer")
+def _run(args, kind: str, metrics, unit: str) -> int:
+    """`mint train tokenizer|policy`: the effective config, the run, its one summary line."""
+    preset, cfg = effective_config(args, kind)
     if _announce(args, preset, cfg):
         return 0
+    from mint_jax.train import policy, tokenizer
     from mint_jax.train.distributed import initialize_from_args
-    from mint_jax.train.tokenizer import train
 
+    train = {"tokenizer": tokenizer.train, "policy": policy.train}[kind]
     initialize_from_args(args)
     s = train(
         cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress, wandb=args.wandb
     )
     if s["trained_steps"]:
         last = s.get("last") or {}
-        tput = s.get("chunks_per_s")
+        tput = s.get(f"{unit}_per_s")
         print(
             f"mint: trained {cfg.name} steps {s['start_step']}..{s['step']} in {s['seconds']:.1f}s"
-            + (f", loss {last['total']:.4f}" if "total" in last else "")
-            + (f", {tput:,.0f} chunks/s (after the first step)" if tput else "")
+            + (metrics(last) if "total" in last else "")
+            + (f", {tput:,.0f} {unit}/s (after the first step)" if tput else "")
             + f"; checkpoint {s['checkpoint']}"
         )
     return 0
+
+
+def cmd_train_tokenizer(args) -> int:
+    return _run(args, "tokenizer", lambda last: f", loss {last['total']:.4f}", "chunks")
 
 
 def cmd_train_policy(args) -> int:
-    preset, cfg = effective_config(args, "policy")
-    if _announce(args, preset, cfg):
-        return 0
-    from mint_jax.train.distributed import initialize_from_args
-    from mint_jax.train.policy import train
-
-    initialize_from_args(args)
-    s = train(
-        cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress, wandb=args.wandb
-    )
-    if s["trained_steps"]:
-        last = s.get("last") or {}
-        tput = s.get("frames_per_s")
-        print(
-            f"mint: trained {cfg.name} steps {s['start_step']}..{s['step']} in {s['seconds']:.1f}s"
-            + (f", loss {last['total']:.4f}, token acc {last['acc_all']:.3f}" if "total" in last else "")
-            + (f", {tput:,.0f} frames/s (after the first step)" if tput else "")
-            + f"; checkpoint {s['checkpoint']}"
-        )
-    return 0
+    return _run(args, "policy", lambda last: f", loss {last['total']:.4f}, token acc {last['acc_all']:.3f}", "frames")
 
 
 def add_set_arguments(p, where: str = "the preset") -> None:
