@@ -51,9 +51,28 @@ def test_mint_train_policy_fsdp_equals_data_parallel(tmp_path):
     losses = {}
     for n in (1, 4):
         wd = tmp_path / f"fsdp{n}"
-        cmd = [sys.executable, "-c", "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))",
-               "train", "policy", "--config", "mint4b_dummy", "--workdir", str(wd), "--tokenizer", str(tok),
-               "--data-root", root, "--steps", "2", "--log-every", "1", "--no-progress", "--fsdp", str(n)]
+        cmd = [
+            sys.executable,
+            "-c",
+            "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))",
+            "train",
+            "policy",
+            "--config",
+            "mint4b_dummy",
+            "--workdir",
+            str(wd),
+            "--tokenizer",
+            str(tok),
+            "--data-root",
+            root,
+            "--steps",
+            "2",
+            "--log-every",
+            "1",
+            "--no-progress",
+            "--fsdp",
+            str(n),
+        ]
         p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, cwd=REPO_ROOT)
         assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
         assert ("FSDP mesh {'data': 1, 'fsdp': 4}" in p.stdout) == (n == 4)

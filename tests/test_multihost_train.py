@@ -33,9 +33,14 @@ ENV = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
 
 def _one(args, wd):
     """1 process x 8 fake devices -> its stdout."""
-    r = subprocess.run([sys.executable, "-c", MAIN, *args, "--workdir", str(wd)], capture_output=True, text=True,
-                       env={**ENV, "XLA_FLAGS": "--xla_force_host_platform_device_count=8", "JAX_PLATFORMS": "cpu"},
-                       cwd=REPO_ROOT, timeout=900)
+    r = subprocess.run(
+        [sys.executable, "-c", MAIN, *args, "--workdir", str(wd)],
+        capture_output=True,
+        text=True,
+        env={**ENV, "XLA_FLAGS": "--xla_force_host_platform_device_count=8", "JAX_PLATFORMS": "cpu"},
+        cwd=REPO_ROOT,
+        timeout=900,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     return r.stdout
 
@@ -43,11 +48,29 @@ def _one(args, wd):
 def _two(args, wd, logs, signal_at=None):
     """2 processes x 4 fake devices through launch/local.sh (a Popen; logs per process in `logs`); `signal_at`:
     the trainers' test hook `$MINT_TEST_SIGNAL_AT_STEP` (train/lifecycle.py)."""
-    return subprocess.Popen(["bash", str(REPO_ROOT / "launch" / "local.sh"), "--num-processes", "2",
-                             "--devices-per-process", "4", "--log-dir", str(logs), "--",
-                             sys.executable, "-c", MAIN, *args, "--workdir", str(wd)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO_ROOT,
-                            env={**ENV, SIGNAL_AT_STEP: signal_at} if signal_at else ENV)
+    return subprocess.Popen(
+        [
+            "bash",
+            str(REPO_ROOT / "launch" / "local.sh"),
+            "--num-processes",
+            "2",
+            "--devices-per-process",
+            "4",
+            "--log-dir",
+            str(logs),
+            "--",
+            sys.executable,
+            "-c",
+            MAIN,
+            *args,
+            "--workdir",
+            str(wd),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=REPO_ROOT,
+        env={**ENV, SIGNAL_AT_STEP: signal_at} if signal_at else ENV,
+    )
 
 
 def _logs(logs):
@@ -75,8 +98,24 @@ def root():
 
 
 def test_sdat_dummy_two_processes_match_one(tmp_path, root):
-    _, two, _, _ = _one_vs_two(tmp_path, ["train", "tokenizer", "--config", "sdat_dummy", "--data-root", root,
-                                    "--steps", "3", "--log-every", "1", "--data-streams", "2", "--no-progress"])
+    _, two, _, _ = _one_vs_two(
+        tmp_path,
+        [
+            "train",
+            "tokenizer",
+            "--config",
+            "sdat_dummy",
+            "--data-root",
+            root,
+            "--steps",
+            "3",
+            "--log-every",
+            "1",
+            "--data-streams",
+            "2",
+            "--no-progress",
+        ],
+    )
     assert sorted(p.name for p in (two / "checkpoints").iterdir() if p.name.isdigit()) == ["3"]
     assert sorted(p.name for p in (two / "data_state" / "3").iterdir()) == ["process_0", "process_1"]
 
@@ -86,16 +125,38 @@ def test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption(tmp_path, 
 
     steps = 16
     tok = untrained_tokenizer(tmp_path / "sdat", root)
-    args = ["train", "policy", "--config", "mint4b_dummy", "--tokenizer", str(tok), "--data-root", root,
-            "--batch-size", "8", "--steps", str(steps), "--checkpoint-every", "100", "--log-every", "1",
-            "--data-streams", "2", "--fsdp", "4", "--no-progress"]
+    args = [
+        "train",
+        "policy",
+        "--config",
+        "mint4b_dummy",
+        "--tokenizer",
+        str(tok),
+        "--data-root",
+        root,
+        "--batch-size",
+        "8",
+        "--steps",
+        str(steps),
+        "--checkpoint-every",
+        "100",
+        "--log-every",
+        "1",
+        "--data-streams",
+        "2",
+        "--fsdp",
+        "4",
+        "--no-progress",
+    ]
     one, two, logs = tmp_path / "one", tmp_path / "two", tmp_path / "logs"
     one_out = _one(args, one)
     # process 1 alone sends itself SIGTERM after step 2 (the test hook): the notice must reach process 0 too
     _wait(_two(args, two, logs, signal_at="2:SIGTERM:1"), logs, "preempted run")
     first = _logs(logs)
-    stops = [[int(x.split("stops at step ")[1].split()[0]) for x in log.splitlines() if "stops at step" in x]
-             for log in first]
+    stops = [
+        [int(x.split("stops at step ")[1].split()[0]) for x in log.splitlines() if "stops at step" in x]
+        for log in first
+    ]
     assert len(stops[0]) == len(stops[1]) == 1 and stops[0] == stops[1], first
     stop = stops[0][0]
     assert 2 <= stop < steps, f"stopped at {stop}: the run should end early, not before the signal"
