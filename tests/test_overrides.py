@@ -3,8 +3,6 @@ trainer is replaced by a stub that records the config it is given)."""
 
 import dataclasses
 import json
-import sys
-import types
 from typing import Literal
 
 import pytest
@@ -359,7 +357,10 @@ def test_alias_flags_behave_as_before(argv):
 
 
 def test_print_config_is_the_applied_config(capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "mint_jax.train.tokenizer", None)  # importing the trainer would fail
+    def no_training(*a, **kw):
+        raise AssertionError("--print-config must not train")
+
+    monkeypatch.setattr("mint_jax.train.tokenizer.train", no_training)
     argv = [
         "train",
         "tokenizer",
@@ -382,9 +383,12 @@ def test_print_config_is_the_applied_config(capsys, monkeypatch):
 def test_the_trainer_gets_the_effective_config(capsys, monkeypatch, tmp_path):
     """What `train` receives (and writes to WORKDIR/config.json as `cfg.to_dict()`), and the start line."""
     seen = {}
-    stub = types.ModuleType("stub")
-    stub.train = lambda cfg, workdir, **kw: seen.update(cfg=cfg, workdir=workdir, kw=kw) or {"trained_steps": 0}
-    monkeypatch.setitem(sys.modules, "mint_jax.train.policy", stub)
+    # Patch the attribute of the real module: `from mint_jax.train import policy` returns the package's
+    # attribute once another test has imported it, so a stub in sys.modules alone would not be seen.
+    monkeypatch.setattr(
+        "mint_jax.train.policy.train",
+        lambda cfg, workdir, **kw: seen.update(cfg=cfg, workdir=workdir, kw=kw) or {"trained_steps": 0},
+    )
     monkeypatch.setattr("mint_jax.train.distributed.initialize_from_args", lambda args: None)
     argv = [
         "train",
