@@ -137,14 +137,15 @@ def policy_parts(policy, n: int, repeats: int):
     """The policy's own cost per call at batch n (no env), split as `policy/decode.py` runs it: the whole
     `generate`, the context encoding + prefill, the K cached scale steps + sampling, the SDAT decoder."""
     from mint_jax.policy import decode
-    from mint_jax.policy.observation import tokenize_prompts
+    from mint_jax.policy.observation import tokenize_prompts, trim_text_padding
     from mint_jax.sim.tasks import DEFAULT_SUITE, get_task
     from mint_jax.tokenizer.model import SDAT
 
     model, sdat, params, cfg = policy.model, policy.sdat, policy.params, policy.cfg
     obs = {"state": jax.random.normal(jax.random.PRNGKey(0), (n, cfg.context.state_dim))}
     if cfg.context.text != "none":
-        ids, mask = tokenize_prompts(cfg.context, [get_task(t).instruction for t in DEFAULT_SUITE])
+        # as the evaluator: the padding past the longest prompt trimmed (`observation.trim_text_padding`)
+        ids, mask = trim_text_padding(*tokenize_prompts(cfg.context, [get_task(t).instruction for t in DEFAULT_SUITE]))
         tid = np.arange(n) % len(DEFAULT_SUITE)
         obs["text_ids"], obs["text_mask"] = jnp.asarray(ids[tid]), jnp.asarray(mask[tid])
     rng = jax.random.PRNGKey(1)

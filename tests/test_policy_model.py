@@ -18,6 +18,7 @@ from mint_jax.policy.observation import (
     ObservationError,
     dummy_observation,
     make_observation,
+    trim_text_padding,
 )
 from mint_jax.policy.weights import init_policy_params
 from mint_jax.tokenizer.config import ActionLayout, SDATConfig
@@ -121,6 +122,26 @@ def test_cached_decode_equals_full_pass(variant, tok_params):
         np.testing.assert_allclose(np.asarray(out["intent"]), np.asarray(hidden[:, : cfg.scales[0]].mean(1)), atol=1e-5)
     conf = np.asarray(out["confidence"])
     assert ((conf >= 0) & (conf <= 1)).all()
+
+
+def test_trimmed_text_padding_decodes_the_same(tok_params):
+    """The evaluator's trim of the language padding past the longest prompt (`trim_text_padding`) changes no
+    logit beyond float summation order, and keeps the columns a prompt uses."""
+    cfg = tiny()
+    policy, sdat, params = setup(cfg, tok_params)
+    obs = dict(observation(cfg))
+    obs["text_ids"], obs["text_mask"] = map(jnp.asarray, encode_texts(["pick it", "go", ""], cfg.context.max_text_len))
+    ids, mask = trim_text_padding(obs["text_ids"], obs["text_mask"])
+    used = int(np.asarray(obs["text_mask"]).sum(1).max())
+    assert ids.shape[1] == -(-used // 8) * 8 < cfg.context.max_text_len and mask[:, :used].any(0).all()
+    g = decode.generate_fn(policy, sdat, decode.GREEDY)
+    a = g(params, obs, jax.random.PRNGKey(0))
+    b = g(params, {**obs, "text_ids": jnp.asarray(ids), "text_mask": jnp.asarray(mask)}, jax.random.PRNGKey(0))
+    for la, lb in zip(a["logits"], b["logits"]):
+        np.testing.assert_allclose(np.asarray(la), np.asarray(lb), atol=1e-5)
+    assert all((np.asarray(x) == np.asarray(y)).all() for x, y in zip(a["idx"], b["idx"]))
+    none = trim_text_padding(np.zeros((2, 24), np.int32), np.zeros((2, 24), bool))
+    assert none[0].shape == (2, 8)  # no prompt at all: one block kept (a zero-length axis would not compile)
 
 
 def test_context_padding_is_invisible(tok_params):

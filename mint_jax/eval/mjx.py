@@ -46,7 +46,7 @@ from mint_jax.policy import ensemble as ens
 from mint_jax.policy.api import Policy
 from mint_jax.policy.decode import SamplingConfig
 from mint_jax.policy.injection import IntentInjector
-from mint_jax.policy.observation import tokenize_prompts
+from mint_jax.policy.observation import tokenize_prompts, trim_text_padding
 from mint_jax.sim import tasks as sim_tasks
 from mint_jax.sim.demos import collect
 from mint_jax.sim.env import IMPLS, State, TabletopEnv
@@ -211,7 +211,7 @@ def make_loop(policy: Policy, cfg: EvalConfig, env: TabletopEnv, inject=None) ->
     pcfg, h, nb = policy.cfg, policy.sdat_cfg.horizon, cfg.batch()
     text = None
     if pcfg.context.text != "none":
-        ids, mask = tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks])
+        ids, mask = trim_text_padding(*tokenize_prompts(pcfg.context, [t.instruction for t in env.tasks]))
         text = (jnp.asarray(ids), jnp.asarray(mask))
     hidden = pcfg.intent == "hidden" and cfg.actor == "policy"
     return Loop(

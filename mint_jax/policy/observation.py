@@ -69,6 +69,18 @@ def tokenize_prompts(ctx: ContextConfig, prompts, states=None) -> tuple[np.ndarr
     raise ObservationError(f"text encoder '{ctx.text}' takes no prompt")
 
 
+def trim_text_padding(ids, mask, multiple: int = 8):
+    """(ids, mask) (B, L) -> the same without the trailing columns no prompt uses, kept to a multiple of
+    `multiple` (fewer distinct shapes): the language tokens past a prompt's end are hidden from attention and
+    from the pooled condition, so the context without them encodes the same (up to float summation order).
+    The evaluator's prompts are fixed for a whole run: each plan then attends over only what is there."""
+    ids, mask = np.asarray(ids), np.asarray(mask, bool)
+    used = np.flatnonzero(mask.any(axis=0))
+    keep = 0 if used.size == 0 else int(used[-1]) + 1
+    keep = min(ids.shape[1], max(multiple, -(-keep // multiple) * multiple))
+    return ids[:, :keep], mask[:, :keep]
+
+
 def _check_images(ctx: ContextConfig, images, masks, batch: int | None):
     out_i, out_m = {}, {}
     if ctx.vision == "none":
