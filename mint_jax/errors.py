@@ -13,6 +13,8 @@ which every subclass inherits):
           e.g. `CheckpointError`, `TrainError`), as one `mint: error: ...` line; also a command-line
           usage error (argparse: unknown option, missing argument)
     130   interrupted (Ctrl-C / SIGINT, 128 + 2): a training run first checkpoints its last finished step
+    143   terminated (SIGTERM, 128 + 15) inside `mint quickstart`: the stage stops (a trainer checkpoints),
+          nothing downstream runs, and the next `mint quickstart` resumes it
 
 `MINT_DEBUG=1` re-raises a `MintError` with its traceback instead (status 1).
 """
@@ -21,6 +23,7 @@ EXIT_OK = 0
 EXIT_BUG = 1
 EXIT_INPUT = 2
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
 
 
 class MintError(Exception):

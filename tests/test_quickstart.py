@@ -3,37 +3,68 @@
 set before jax is imported (the `mint` command sets it)."""
 
 import json
+import os
 import subprocess
 import sys
 
 import numpy as np
 
+from mint_jax.train.lifecycle import SIGNAL_AT_STEP
 from tests.fixtures import REPO_ROOT
 
 
-def test_quickstart_dummy_end_to_end(tmp_path):
-    out = tmp_path / "qs"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "mint_jax.cli",
-            "quickstart",
-            "--dummy",
-            "--out",
-            str(out),
-            "--task",
-            "lift",
-            "--task",
-            "push",
-            "--no-progress",
-        ],
+def _quickstart(out, *extra, signal_at=None, timeout=1500):
+    env = {k: v for k, v in os.environ.items() if k != SIGNAL_AT_STEP}
+    if signal_at:
+        env[SIGNAL_AT_STEP] = signal_at
+    argv = ["quickstart", "--dummy", "--out", str(out), "--task", "lift", "--task", "push", "--policy-steps", "30"]
+    return subprocess.run(
+        [sys.executable, "-m", "mint_jax.cli", *argv, "--no-progress", *extra],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
-        timeout=1500,
+        timeout=timeout,
+        env=env,
     )
+
+
+def _records(out):
+    return {p.stem: json.loads(p.read_text()) for p in (out / "stages").glob("*.json")}
+
+
+def test_quickstart_dummy_end_to_end(tmp_path):
+    """Interrupted (SIGTERM through the trainers' step hook) in the tokenizer stage, then in the policy stage,
+    each rerun resumes the stage from its checkpoint and nothing downstream of an interrupted stage runs; the
+    finished report names the checkpoints the stage records hold; a fourth run skips every stage."""
+    out = tmp_path / "qs"
+    # 1: SIGTERM at the tokenizer's step 10 of 20
+    r = _quickstart(out, signal_at="10:SIGTERM")
+    assert r.returncode == 143, r.stdout[-2000:] + r.stderr[-4000:]
+    assert "mint: quickstart stopped in the tokenizer stage (SIGTERM at step 10, checkpoint written)" in r.stdout
+    recs = _records(out)
+    assert recs["demos"]["complete"] and recs["tokenizer"]["complete"] is False and set(recs) == {"demos", "tokenizer"}
+    assert not (out / "policy").exists() and not (out / "report.md").exists()
+    assert (out / "sdat" / "checkpoints" / "10").is_dir()
+
+    # 2: the tokenizer resumes at 10 and finishes; SIGTERM at the policy's step 25 of 30
+    r = _quickstart(out, signal_at="25:SIGTERM")
+    assert r.returncode == 143, r.stdout[-2000:] + r.stderr[-4000:]
+    assert "demos: done earlier" in r.stdout and "tokenizer: resuming the interrupted run" in r.stdout
+    assert "resuming" in r.stdout and "from step 10" in r.stdout
+    recs = _records(out)
+    assert recs["tokenizer"]["complete"] and recs["tokenizer"]["outputs"]["step"] == 20
+    assert recs["policy"]["complete"] is False and "evaluation" not in recs
+    assert recs["policy"]["inputs"]["tokenizer"] == recs["tokenizer"]["id"]
+    assert not (out / "eval").exists()
+
+    # 3: the policy resumes at 25, then the evaluation and the report
+    r = _quickstart(out)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    assert "policy: resuming the interrupted run" in r.stdout and "from step 25" in r.stdout
+    recs = _records(out)
+    assert all(recs[k]["complete"] for k in ("demos", "tokenizer", "policy", "evaluation"))
+    assert recs["policy"]["outputs"]["step"] == 30 and recs["evaluation"]["inputs"]["policy"] == recs["policy"]["id"]
+    assert recs["evaluation"]["outputs"]["policy_checkpoint_step"] == 30
     res = json.loads((out / "eval" / "results.json").read_text())
     assert set(res["tasks"]) == {"lift", "push"}
     for t in res["tasks"].values():
@@ -44,7 +75,13 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     assert res["timing"]["timed_control_steps"] > 0
     report = (out / "report.md").read_text()
     assert "| lift |" in report and "| push |" in report and "Dummy run" in report
-    assert "Variance explained per action dim" in report and "pos[1]" in report
+    assert "Variance explained per action dim" not in report and "variance explained per action dim" in report
+    assert "pos[1]" in report
+    for ckpt in ("sdat/checkpoints/20", "policy/checkpoints/30"):  # every figure names its checkpoint
+        assert f"`{ckpt}`" in report
+    assert report.count("policy/checkpoints/30](") == 3 and report.count("sdat/checkpoints/20](") == 2
+    for name in ("demos", "tokenizer", "policy", "evaluation"):
+        assert recs[name]["id"] in report
     for f in (
         "eval/success.png",
         "sdat/eval/reconstructions.png",
@@ -52,34 +89,18 @@ def test_quickstart_dummy_end_to_end(tmp_path):
         "policy/eval/actions.png",
     ):
         assert (out / f).stat().st_size > 1000, f
+        assert f"]({f})" in report  # the report links every figure it shows
     gif = out / "eval" / "rollouts.gif"
     assert gif.exists() and gif.stat().st_size > 1000
     from PIL import Image
 
     with Image.open(gif) as im:
         assert im.n_frames > 1
-    # cached stages: a second run only rewrites the report
-    r2 = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "mint_jax.cli",
-            "quickstart",
-            "--dummy",
-            "--out",
-            str(out),
-            "--task",
-            "lift",
-            "--task",
-            "push",
-            "--no-progress",
-        ],
-        cwd=REPO_ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert r2.returncode == 0 and r2.stdout.count("skipped") == 4, r2.stdout[-2000:]
+
+    # 4: everything done: every stage skipped, the same records
+    r2 = _quickstart(out, timeout=600)
+    assert r2.returncode == 0 and r2.stdout.count("done earlier") >= 4, r2.stdout[-2000:]
+    assert _records(out) == recs
 
     # one-shot intent injection as an eval mode: the quickstart's policy, its own demo of `lift`
     inj = tmp_path / "inject"

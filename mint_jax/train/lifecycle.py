@@ -15,7 +15,8 @@ One run, in order:
     the loop                      `common.run_loop`: logs (`TrainLogger`), checkpoints (+ data position),
                                   SIGTERM -> checkpoint and return, Ctrl-C -> checkpoint and re-raise
     the summary                   steps, last logged record, throughput, checkpoint path, plus the
-                                  trainer's final evaluation (`Trainer.finish`)
+                                  trainer's final evaluation (`Trainer.finish`; a --resume of a run stopped
+                                  after its last checkpoint but before that evaluation runs only it)
 
 What differs between the trainers is a `Trainer`: the config section a resume checks, the checkpoint's
 items and assets, the state (fresh, abstract, placed), the step, the data config, the logger's units
@@ -114,6 +115,11 @@ class Trainer:
         """After the loop (the final evaluation); returns entries for the summary."""
         return {}
 
+    def finished(self, workdir: pathlib.Path) -> bool:
+        """Whether `finish`'s files are in `workdir` (a run stopped after its last checkpoint has none: a
+        --resume then restores that step and runs `prepare` + `finish` only)."""
+        return True
+
 
 def run(
     trainer: Trainer,
@@ -148,7 +154,13 @@ def run(
                 stats.save(wd / "norm_stats.json")
         if start >= cfg.steps:
             print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
-            return {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
+            summary = {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
+            if latest is not None and not trainer.finished(wd):
+                print(f"mint: {wd}: step {start} has no final evaluation (stopped after its checkpoint); running it")
+                trainer.prepare(state)
+                summary.update(checkpoint=str(wd / "checkpoints" / str(start)), preempted=False)
+                summary.update(trainer.finish(state, start, wd, False))
+            return summary
         if latest is None:
             state = trainer.init_state()
         one_step = trainer.prepare(state)

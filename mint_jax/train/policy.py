@@ -294,20 +294,25 @@ def held_batch(cfg: PolicyTrainConfig, stats, n: int) -> dict:
 
 
 def plot_actions(path, true_BHA, pred_BHA, n: int = 4):
+    """Held chunks: data vs the greedy decode, one column per action dim that varies in the data."""
     n = min(n, len(true_BHA))
-    a = true_BHA.shape[-1]
-    fig = figure(2.2 * a, 1.8 * n)
-    axes = fig.subplots(n, a, squeeze=False)
+    true_BHA, pred_BHA = np.asarray(true_BHA), np.asarray(pred_BHA)
+    dims = [d for d in range(true_BHA.shape[-1]) if np.ptp(true_BHA[..., d]) > 1e-6] or [0]
+    skipped = true_BHA.shape[-1] - len(dims)
+    fig = figure(2.2 * len(dims), 1.8 * n)
+    axes = fig.subplots(n, len(dims), squeeze=False)
     for i in range(n):
-        for d in range(a):
-            ax = axes[i, d]
+        for c, d in enumerate(dims):
+            ax = axes[i, c]
             ax.plot(true_BHA[i, :, d], "k-", lw=1.2, label="data")
             ax.plot(pred_BHA[i, :, d], "r--", lw=1.2, label="policy")
             ax.tick_params(labelsize=6)
+            ax.ticklabel_format(axis="y", useOffset=False)
             if i == 0:
                 ax.set_title(f"dim {d}", fontsize=8)
     axes[0, 0].legend(fontsize=6)
-    fig.suptitle("held chunks: data (black) vs greedy policy decode (red), normalised units", fontsize=9)
+    note = f"; {skipped} dims constant in the data not shown" if skipped else ""
+    fig.suptitle(f"held chunks: data (black) vs greedy policy decode (red), normalised units{note}", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
 
@@ -481,6 +486,9 @@ class _Run(lifecycle.Trainer):
             if is_primary():
                 with open(workdir / "eval_metrics.jsonl", "a") as f:
                     f.write(json.dumps({"step": step, **m}) + "\n")
+
+    def finished(self, workdir):
+        return not self.cfg.eval_batch or (workdir / "eval" / "metrics.json").exists()
 
     def finish(self, state, step, workdir, preempted):
         out = {"trainable_params": self.n_train}

@@ -341,6 +341,9 @@ class _Run(lifecycle.Trainer):
             },
         }
 
+    def finished(self, workdir):
+        return not self.cfg.eval_chunks or (workdir / "eval" / "metrics.json").exists()
+
     def finish(self, state, step, workdir, preempted):
         if not self.cfg.eval_chunks or preempted or not is_primary():
             return {}

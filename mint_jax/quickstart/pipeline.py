@@ -1,0 +1,247 @@
+"""`mint quickstart`: the project's main job on an embedded default, end to end on a laptop CPU.
+
+    demos (MJX scripted experts, `mint sim demos`)  ->  SDAT (`sdat_sim`)  ->  MINT policy
+    (`mint30m_sim`)  ->  batched MJX evaluation (`mint eval mjx`)  ->  OUT/report.md
+
+Each stage writes under OUT (demos/, sdat/, policy/, eval/) and records what it was made from in
+OUT/stages/NAME.json (`quickstart/stages.py`): a stage is skipped when its record is complete and its inputs
+(parameters, the upstream stages' ids) are unchanged; an interrupted trainer stage resumes from its last
+checkpoint; a stage whose upstream changed is redone. SIGTERM or Ctrl-C stops the pipeline (exit 143 /
+130) with nothing downstream run. `--overwrite` redoes every stage. `--dummy` is a seconds-scale smoke run
+(tests/test_quickstart.py), not a meaningful policy.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import shutil
+import time
+
+from mint_jax.quickstart import stages as st
+from mint_jax.quickstart.report import write_report
+
+DEFAULTS = dict(episodes=80, demo_noise=0.0, tokenizer_steps=2000, policy_steps=3000, num_envs=96, episodes_per_task=24)
+DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
+STAGES = ("demos", "tokenizer", "policy", "evaluation")
+
+# Seconds per stage on a 2-core AMD EPYC (the CI machine) as (fixed, per unit): demos per episode per task,
+# the trainers per step, the evaluation per episode. Measured 2026-12-22 (docs/results.md); the estimate the
+# quickstart prints before it starts. Another machine differs: the report has what this one took.
+COST = {
+    "demos": (40.0, 0.65, "episodes"),
+    "tokenizer": (55.0, 0.14, "tokenizer_steps"),
+    "policy": (20.0, 0.22, "policy_steps"),
+    "evaluation": (70.0, 2.4, "episodes_per_task"),
+}
+COST_MACHINE = "a 2-core AMD EPYC, 2026-12-22"
+
+
+def _say(msg: str):
+    print(f"[quickstart] {msg}", flush=True)
+
+
+def estimate(p: dict, n_tasks: int) -> dict[str, float]:
+    """Seconds each stage takes on the reference machine (`COST`) with parameters `p`."""
+    out = {}
+    for name, (fixed, per, key) in COST.items():
+        units = p[key] * (n_tasks if key in ("episodes", "episodes_per_task") else 1)
+        out[name] = fixed + per * units
+    return out
+
+
+def run(
+    out="runs/quickstart",
+    *,
+    tasks=None,
+    episodes=None,
+    demo_noise=None,
+    tokenizer_steps=None,
+    policy_steps=None,
+    num_envs=None,
+    episodes_per_task=None,
+    dummy: bool = False,
+    overwrite: bool = False,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
+    """Run (or continue) the pipeline under `out`; returns {params, tasks, dummy, records, timings_s}.
+    Raises `stages.Interrupted` on SIGTERM (the interrupted stage's record stays incomplete)."""
+    from mint_jax.configs.policy import get_preset as policy_preset
+    from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
+    from mint_jax.sim import tasks as sim_tasks
+
+    p = dict(DUMMY if dummy else DEFAULTS)
+    given = dict(
+        episodes=episodes,
+        demo_noise=demo_noise,
+        tokenizer_steps=tokenizer_steps,
+        policy_steps=policy_steps,
+        num_envs=num_envs,
+        episodes_per_task=episodes_per_task,
+    )
+    p.update({k: v for k, v in given.items() if v is not None})
+    task_names = tuple(tasks or sim_tasks.DEFAULT_SUITE)
+    for t in task_names:
+        sim_tasks.get_task(t)  # an unknown task is an error before anything runs
+    out = pathlib.Path(out)
+    if overwrite and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dirs = {"demos": out / "demos", "tokenizer": out / "sdat", "policy": out / "policy", "evaluation": out / "eval"}
+    records_dir = out / "stages"
+    info = {"params": p, "tasks": list(task_names), "dummy": dummy, "records": {}, "timings_s": {}}
+
+    tcfg = tokenizer_preset("sdat_sim_dummy" if dummy else "sdat_sim").with_datasets([str(dirs["demos"])])
+    tcfg = tcfg.replace(steps=p["tokenizer_steps"], checkpoint_every=_every(p["tokenizer_steps"]), seed=seed)
+    pcfg = policy_preset("mint30m_sim_dummy" if dummy else "mint30m_sim").with_datasets([str(dirs["demos"])])
+    pcfg = pcfg.replace(
+        steps=p["policy_steps"], checkpoint_every=_every(p["policy_steps"]), tokenizer=str(dirs["tokenizer"]), seed=seed
+    )
+    eval_params = dict(
+        tasks=list(task_names), num_envs=p["num_envs"], episodes_per_task=p["episodes_per_task"], seed=seed + 1
+    )
+
+    def demos(resume: bool) -> dict:
+        from mint_jax.sim import demos as d
+
+        eps, stats = d.collect(task_names, p["episodes"], seed=seed, noise=p["demo_noise"], progress=progress)
+        path = d.write_demos(eps, dirs["demos"], overwrite=True, progress=progress)
+        (path / "expert_stats.json").write_text(json.dumps(stats, indent=2))
+        return {"dataset": str(path.relative_to(out)), "files": st.digest_files(path), "expert": stats}
+
+    def trainer(kind: str, cfg, workdir: pathlib.Path):
+        def go(resume: bool) -> dict:
+            if kind == "tokenizer":
+                from mint_jax.train.tokenizer import train
+            else:
+                from mint_jax.train.policy import train
+            s = train(cfg, workdir, resume=resume, overwrite=not resume, progress=progress)
+            if s.get("preempted"):
+                raise st.Interrupted("SIGTERM", f"at step {s['step']}, checkpoint written")
+            ckpt = workdir / "checkpoints" / str(s["step"])
+            metrics = json.loads((workdir / "eval" / "metrics.json").read_text())
+            return {
+                "checkpoint": str(ckpt.relative_to(out)),
+                "step": s["step"],
+                "files": st.digest_files(ckpt),
+                "eval": metrics,
+            }
+
+        return go
+
+    def evaluate(resume: bool) -> dict:
+        from mint_jax.eval.mjx import EvalConfig, Evaluator
+        from mint_jax.eval.report import write_all
+        from mint_jax.policy.api import Policy
+
+        ecfg = EvalConfig(**{**eval_params, "tasks": task_names})
+        step = info["records"]["policy"]["outputs"]["step"]
+        ev = Evaluator(Policy.load(dirs["policy"], step=step), ecfg)
+        res = ev.run(progress=progress)
+        write_all(res, ev.env, dirs["evaluation"])
+        per_task = {k: v["success_rate"] for k, v in res["tasks"].items()}
+        return {"average_success": res["average_success"], "success": per_task, "policy_checkpoint_step": step}
+
+    def ids(*names):  # the upstream stages' ids (from their records on disk before they have run here)
+        recs = {n: info["records"].get(n) or st.read_record(st.record_path(records_dir, n)) or {} for n in names}
+        return {n: r.get("id") if r.get("complete") else None for n, r in recs.items()}
+
+    def present(*files):
+        return lambda: all(f.exists() for f in files)
+
+    plan = [
+        ("demos", lambda: {"tasks": list(task_names), **{k: p[k] for k in ("episodes", "demo_noise")}, "seed": seed},
+         demos, False, present(dirs["demos"] / "1.0.0" / "expert_stats.json")),
+        ("tokenizer", lambda: {"config": tcfg.to_dict(), **ids("demos")},
+         trainer("tokenizer", tcfg, dirs["tokenizer"]), True, present(dirs["tokenizer"] / "eval" / "metrics.json")),
+        ("policy", lambda: {"config": pcfg.to_dict(), **ids("demos", "tokenizer")},
+         trainer("policy", pcfg, dirs["policy"]), True, present(dirs["policy"] / "eval" / "metrics.json")),
+        ("evaluation", lambda: {**eval_params, **ids("policy")},
+         evaluate, False, present(dirs["evaluation"] / "results.json")),
+    ]  # fmt: skip
+    _announce(plan, dirs, records_dir, p, len(task_names))
+    t_all = time.time()
+    for name, inputs, fn, resumable, outputs_present in plan:
+        stage = st.Stage(name, dirs[name], inputs(), fn, outputs_present, resumable)
+        rec = st.run_stage(stage, records_dir, say=_say)
+        info["records"][name] = rec
+        info["timings_s"][name] = None if rec.get("skipped") else rec["seconds"]
+    info["timings_s"]["total"] = time.time() - t_all
+    report = write_report(out, info)
+    _say(f"report: {report}")
+    return info
+
+
+def _every(steps: int) -> int:
+    """Checkpoint interval: about every 500 steps (a resume loses at most that much), and at the end."""
+    return min(steps, 500)
+
+
+def _announce(plan, dirs, records_dir, p, n_tasks) -> None:
+    """The stages, what each will do (run / resume / skip) and how long it takes on the reference machine."""
+    est = estimate(p, n_tasks)
+    lines, total = [], 0.0
+    upstream_changed = False
+    for name, inputs, _fn, resumable, outputs_present in plan:
+        how = st.status(st.Stage(name, dirs[name], inputs(), None, outputs_present, resumable), records_dir)
+        if upstream_changed and how == "done":
+            how = "run"
+        upstream_changed |= how != "done"
+        if how != "done":
+            total += est[name]
+        what = {"done": "done earlier, skipped", "resume": "resumes from its last checkpoint", "run": "runs"}[how]
+        lines.append(f"  {name:<11} {what}" + (f" (≈ {est[name] / 60:.1f} min)" if how != "done" else ""))
+    _say(f"stages (estimates measured on {COST_MACHINE}; total ≈ {total / 60:.1f} min):")
+    for line in lines:
+        _say(line)
+
+
+def cmd_quickstart(args) -> int:
+    from mint_jax.errors import EXIT_INTERRUPTED
+
+    try:
+        with st.interruptions():
+            info = run(
+                args.out,
+                tasks=args.task,
+                episodes=args.episodes,
+                demo_noise=args.demo_noise,
+                tokenizer_steps=args.tokenizer_steps,
+                policy_steps=args.policy_steps,
+                num_envs=args.num_envs,
+                episodes_per_task=args.episodes_per_task,
+                dummy=args.dummy,
+                overwrite=args.overwrite,
+                seed=args.seed,
+                progress=not args.no_progress,
+            )
+    except st.Interrupted as e:
+        where = f" in the {e.stage} stage" if e.stage else ""
+        print(f"mint: quickstart stopped{where} ({e}); `mint quickstart` again resumes it", flush=True)
+        return e.exit_code
+    except KeyboardInterrupt:
+        recs = [st.read_record(q) or {} for q in sorted((pathlib.Path(args.out) / "stages").glob("*.json"))]
+        open_ = [r["stage"] for r in recs if r.get("complete") is False and "stage" in r]
+        where = f" in the {open_[0]} stage" if open_ else ""
+        print(f"mint: quickstart interrupted{where} (Ctrl-C); `mint quickstart` again resumes it", flush=True)
+        return EXIT_INTERRUPTED
+    avg = info["records"]["evaluation"]["outputs"]["average_success"]
+    print(
+        f"mint: quickstart average success {100 * avg:.1f}% in "
+        f"{info['timings_s']['total']:.0f} s -> {pathlib.Path(args.out) / 'report.md'}"
+    )
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("quickstart", help="demos -> SDAT -> MINT -> MJX evaluation -> report, on this machine")
+    p.add_argument("--out", default="runs/quickstart")
+    p.add_argument("--task", action="append", help="task (repeat; default: the default suite)")
+    for k, v in DEFAULTS.items():
+        p.add_argument("--" + k.replace("_", "-"), type=type(v), default=None, help=f"default {v}")
+    p.add_argument("--dummy", action="store_true", help="tiny smoke run (seconds of training)")
+    p.add_argument("--overwrite", action="store_true", help="redo every stage")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_quickstart)
