@@ -319,3 +319,17 @@ def test_plots_write_png(model, tmp_path):
         f for f in os.listdir(tmp_path / "sub") if f.endswith(".tmp")
     ]
     assert leftovers == []
+
+
+def test_reconstruction_figure_leaves_out_constant_dims(model, tmp_path):
+    cfg, params, a = model
+    a = np.array(a[:3])
+    raw_c, dims_c = metrics._continuous_channels(cfg)
+    names = metrics.dim_names(cfg)
+    assert metrics.plotted_dims(cfg, a)[2] == []  # random actions: every dim varies
+    a[:, :, dims_c[1]] = 0.25 + 1e-9 * np.arange(cfg.horizon)  # constant up to float noise, as rot in the sim tasks
+    raw, dims, constant = metrics.plotted_dims(cfg, a)
+    assert constant == [names[int(dims_c[1])]] and list(dims) == [d for i, d in enumerate(dims_c) if i != 1]
+    assert list(raw) == [c for i, c in enumerate(raw_c) if i != 1]
+    idx, parts = jax.device_get(metrics.encode_partials_fn(cfg)(params, a))
+    assert os.path.getsize(metrics.plot_reconstructions(tmp_path / "r.png", cfg, a, parts, n=3)) > 1000

@@ -364,7 +364,7 @@ def plot_reconstructions(path, cfg: SDATConfig, actions, partials, n: int = 4, *
     if indices is None:
         indices = np.unique(np.linspace(0, B - 1, min(n, B)).round().astype(int))
     indices = [int(i) for i in indices]
-    raw_c, dims_c = _continuous_channels(cfg)
+    raw_c, dims_c, constant = plotted_dims(cfg, a)
     names = dim_names(cfg)
     K, C, rows = len(parts), len(raw_c), len(indices)
     fig = figure(max(4.0, 2.3 * C), 1.9 * rows + 0.8)
@@ -388,6 +388,7 @@ def plot_reconstructions(path, cfg: SDATConfig, actions, partials, n: int = 4, *
                     label=f"x̂_{k + 1} (scales ≤ {k + 1})",
                 )
             ax.tick_params(labelsize=7)
+            ax.ticklabel_format(axis="y", useOffset=False)
             if r == 0:
                 ax.set_title(names[int(dims_c[j])], fontsize=9)
             if j == 0:
@@ -396,8 +397,28 @@ def plot_reconstructions(path, cfg: SDATConfig, actions, partials, n: int = 4, *
                 ax.set_xlabel("step", fontsize=8)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper center", ncol=K + 1, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / (1.9 * rows + 0.8)))
+    if constant:
+        fig.text(0.5, 0.005, f"not shown, constant in these chunks: {', '.join(constant)}", ha="center", fontsize=7)
+    fig.tight_layout(rect=(0, 0.02 if constant else 0, 1, 1 - 0.45 / (1.9 * rows + 0.8)))
     return str(save_figure(fig, path, dpi=100))
+
+
+def plotted_dims(cfg: SDATConfig, actions):
+    """The continuous dims a reconstruction figure shows: (decoder channels, action dims, names of the dims
+    left out because they are constant in `actions` (B, H, A); their error would be plotted as noise)."""
+    raw_c, dims_c = _continuous_channels(cfg)
+    names = dim_names(cfg)
+    varies = [j for j in range(len(raw_c)) if not _constant(np.asarray(actions)[:, :, dims_c[j]])]
+    if not varies:  # all constant: show them all rather than an empty figure
+        return list(raw_c), list(dims_c), []
+    constant = [names[int(dims_c[j])] for j in range(len(raw_c)) if j not in varies]
+    return [raw_c[j] for j in varies], [dims_c[j] for j in varies], constant
+
+
+def _constant(x) -> bool:
+    """Whether values `x` are constant up to float noise (relative 1e-6)."""
+    x = np.asarray(x, np.float64)
+    return bool(np.ptp(x) <= 1e-6 * max(1.0, float(np.abs(x).max())))
 
 
 def plot_band_energy(path, metrics: dict) -> str:
