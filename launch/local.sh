@@ -6,7 +6,7 @@
 #       .venv/bin/mint train tokenizer --config sdat_dummy --workdir /tmp/sdat
 #
 # Each process gets MINT_COORDINATOR_ADDRESS=127.0.0.1:P, MINT_NUM_PROCESSES=N, MINT_PROCESS_ID=i,
-# JAX_PLATFORMS=cpu and XLA_FLAGS=--xla_force_host_platform_device_count=K (mint_jax/train/distributed.py
+# JAX_PLATFORMS=cpu and --xla_force_host_platform_device_count=K added to XLA_FLAGS (mint_jax/train/distributed.py
 # reads the MINT_* variables). Output: process 0 on this terminal, every process in DIR/process_<i>.log
 # (default: a temporary folder). Exit status: the first non-zero one, else 0. --dry-run prints the
 # commands and runs nothing.
@@ -32,13 +32,16 @@ if [[ -z "$PORT" ]]; then
   PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 fi
 
-env_of() {  # the environment of process $1
-  echo "JAX_PLATFORMS=cpu XLA_FLAGS=--xla_force_host_platform_device_count=$K MINT_COORDINATOR_ADDRESS=127.0.0.1:$PORT MINT_NUM_PROCESSES=$N MINT_PROCESS_ID=$1"
+XLA="${XLA_FLAGS:+$XLA_FLAGS }--xla_force_host_platform_device_count=$K"  # the caller's XLA flags are kept
+env_of() {  # the environment of process $1, one VAR=VALUE per line
+  printf '%s\n' "JAX_PLATFORMS=cpu" "XLA_FLAGS=$XLA" "MINT_COORDINATOR_ADDRESS=127.0.0.1:$PORT" \
+    "MINT_NUM_PROCESSES=$N" "MINT_PROCESS_ID=$1"
 }
 
 if [[ "$DRY" == 1 ]]; then
   for ((i = 0; i < N; i++)); do
-    echo "$(env_of "$i") $(printf '%q ' "$@")"
+    mapfile -t e < <(env_of "$i")
+    echo "$(printf '%q ' "${e[@]}")$(printf '%q ' "$@")"
   done
   exit 0
 fi
@@ -47,11 +50,11 @@ LOGDIR=${LOGDIR:-$(mktemp -d -t mint_local_XXXX)}
 mkdir -p "$LOGDIR"
 pids=()
 for ((i = 0; i < N; i++)); do
-  # shellcheck disable=SC2046
+  mapfile -t e < <(env_of "$i")
   if [[ $i == 0 ]]; then  # $! must be the process itself (not a tee), so its status is waited for
-    env $(env_of "$i") "$@" > >(tee "$LOGDIR/process_$i.log") 2>&1 &
+    env "${e[@]}" "$@" > >(tee "$LOGDIR/process_$i.log") 2>&1 &
   else
-    env $(env_of "$i") "$@" > "$LOGDIR/process_$i.log" 2>&1 &
+    env "${e[@]}" "$@" > "$LOGDIR/process_$i.log" 2>&1 &
   fi
   pids+=($!)
 done

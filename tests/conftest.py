@@ -64,11 +64,21 @@ _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
 _made_cache = None
 
 
+# The suite compiles far more than it runs: XLA:CPU with LLVM's optimisation level 0 compiles the same programs
+# in about half the CPU time (tests/test_policy_model.py's cached-decode tests: 91 -> 42 CPU-s). Every process
+# of the suite gets it through XLA_FLAGS (subprocesses: `tests.fixtures.xla_flags`); `MINT_TEST_XLA_OPT=1` keeps
+# XLA's default optimisation instead.
+FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
+
+
 def pytest_configure(config):
     """Before xdist starts its workers (they inherit os.environ) and before the tests import jax."""
     global _made_cache
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has set the environment
         return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if os.environ.get("MINT_TEST_XLA_OPT") != "1" and "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAG}".strip()
     want = os.environ.get("MINT_TEST_COMPILE_CACHE", "")
     if want == "0" or _CACHE_ENV in os.environ:
         return

@@ -65,3 +65,8 @@ def untrained_tokenizer(directory, data_root: str):
     params = jax.jit(SDAT(tcfg.sdat).init)(jax.random.PRNGKey(0), jnp.zeros((1, tcfg.sdat.horizon, 7)))["params"]
     save_tokenizer(directory, params, tcfg.sdat, norm_stats=norm_stats_asset(tcfg, stats), source={"kind": "test"})
     return directory
+
+
+def xla_flags(*extra: str) -> str:
+    """XLA_FLAGS for a test's subprocess: the suite's own (tests/conftest.py: fast compilation) plus `extra`."""
+    return " ".join(f for f in (os.environ.get("XLA_FLAGS", ""), *extra) if f)

@@ -1,6 +1,8 @@
 """Launch scripts (`launch/`): every --dry-run prints exactly what would run; `local.sh` really starts N
 jax.distributed processes that find each other through `mint_jax/train/distributed.py`; cluster detection."""
 
+import os
+import shlex
 import subprocess
 import sys
 
@@ -14,24 +16,32 @@ LAUNCH = REPO_ROOT / "launch"
 CMD = [".venv/bin/mint", "train", "policy", "--config", "mint4b_bridge", "--workdir", "/runs/m 4b", "--resume"]
 
 
-def _sh(script, *args, check=True):
-    p = subprocess.run(["bash", str(LAUNCH / script), *args], capture_output=True, text=True, timeout=300)
+def _sh(script, *args, check=True, env=None):
+    p = subprocess.run(["bash", str(LAUNCH / script), *args], capture_output=True, text=True, timeout=300, env=env)
     if check:
         assert p.returncode == 0, p.stderr
     return p
 
 
-def test_local_dry_run():
-    out = _sh(
-        "local.sh", "--num-processes", "3", "--devices-per-process", "2", "--port", "4567", "--dry-run", "--", *CMD
-    ).stdout.splitlines()
+@pytest.mark.parametrize("caller_flags", ["", "--xla_dump_to=/tmp/x --xla_backend_optimization_level=0"])
+def test_local_dry_run(caller_flags):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    if caller_flags:
+        env["XLA_FLAGS"] = caller_flags
+    args = ("--num-processes", "3", "--devices-per-process", "2", "--port", "4567", "--dry-run", "--", *CMD)
+    out = _sh("local.sh", *args, env=env).stdout.splitlines()
     assert len(out) == 3
+    xla = f"XLA_FLAGS={caller_flags + ' ' if caller_flags else ''}--xla_force_host_platform_device_count=2"
     for i, line in enumerate(out):
-        assert line.startswith(
-            "JAX_PLATFORMS=cpu XLA_FLAGS=--xla_force_host_platform_device_count=2 "
-            f"MINT_COORDINATOR_ADDRESS=127.0.0.1:4567 MINT_NUM_PROCESSES=3 MINT_PROCESS_ID={i} "
-        )
-        assert line.rstrip().endswith(r"--workdir /runs/m\ 4b --resume")
+        words = shlex.split(line)  # the line as the shell reads it back
+        assert words[:5] == [
+            "JAX_PLATFORMS=cpu",
+            xla,
+            "MINT_COORDINATOR_ADDRESS=127.0.0.1:4567",
+            "MINT_NUM_PROCESSES=3",
+            f"MINT_PROCESS_ID={i}",
+        ], line
+        assert words[5:] == CMD
 
 
 def test_slurm_dry_run_per_gpu_and_per_host():

@@ -7,13 +7,13 @@ import os
 import subprocess
 import sys
 
-from tests.fixtures import REPO_ROOT
+from tests.fixtures import REPO_ROOT, xla_flags
 
 SCRIPT = REPO_ROOT / "benchmarks" / "mint4b_sharded.py"
 
 
 def _run(*args, timeout=900):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=8", "CUDA_VISIBLE_DEVICES": ""}
+    env = {**os.environ, "XLA_FLAGS": xla_flags("--xla_force_host_platform_device_count=8"), "CUDA_VISIBLE_DEVICES": ""}
     p = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, env=env, timeout=timeout)
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -47,7 +47,7 @@ def test_mint_train_policy_fsdp_equals_data_parallel(tmp_path):
     rlds_path("libero_10_no_noops")
     root = str(fixtures_root() / "rlds")
     tok = untrained_tokenizer(tmp_path / "sdat", root)
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "CUDA_VISIBLE_DEVICES": ""}
+    env = {**os.environ, "XLA_FLAGS": xla_flags("--xla_force_host_platform_device_count=4"), "CUDA_VISIBLE_DEVICES": ""}
     losses = {}
     for n in (1, 4):
         wd = tmp_path / f"fsdp{n}"

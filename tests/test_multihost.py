@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from tests.fixtures import REPO_ROOT, rlds_path
+from tests.fixtures import REPO_ROOT, rlds_path, xla_flags
 
 pytestmark = pytest.mark.multiprocess
 
@@ -26,7 +26,7 @@ def _run_two_hosts(tmp_path, dataset, split):
     port = _free_port()
     env = {
         **os.environ,
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "XLA_FLAGS": xla_flags("--xla_force_host_platform_device_count=2"),
         "JAX_PLATFORMS": "cpu",
         "PYTHONPATH": str(REPO_ROOT),
     }

@@ -18,7 +18,7 @@ import pytest
 
 from mint_jax.train.lifecycle import SIGNAL_AT_STEP
 from tests import fsdp_layout as fl
-from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path
+from tests.fixtures import REPO_ROOT, fixtures_root, rlds_path, xla_flags
 
 pytestmark = pytest.mark.multiprocess
 MAIN = "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -37,7 +37,7 @@ def _one(args, wd):
         [sys.executable, "-c", MAIN, *args, "--workdir", str(wd)],
         capture_output=True,
         text=True,
-        env={**ENV, "XLA_FLAGS": "--xla_force_host_platform_device_count=8", "JAX_PLATFORMS": "cpu"},
+        env={**ENV, "XLA_FLAGS": xla_flags("--xla_force_host_platform_device_count=8"), "JAX_PLATFORMS": "cpu"},
         cwd=REPO_ROOT,
         timeout=900,
     )

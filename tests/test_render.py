@@ -25,7 +25,7 @@ import pytest
 from PIL import Image
 
 from mint_jax.sim import render, scene
-from tests.fixtures import REPO_ROOT
+from tests.fixtures import REPO_ROOT, xla_flags
 
 
 def _run(code: str, env_extra: dict, drop=(), timeout=240) -> dict:
@@ -190,7 +190,7 @@ print('RESULT ' + json.dumps(out))
 
 
 def test_raycam_batch_matches_mj_ray():
-    out = _run(_RAY_CODE, {"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false", "JAX_PLATFORMS": "cpu"})
+    out = _run(_RAY_CODE, {"XLA_FLAGS": xla_flags("--xla_cpu_use_fusion_emitters=false"), "JAX_PLATFORMS": "cpu"})
     for key in ("front_pinhole", "wrist_pinhole", "front_mjx"):
         r = out[key]
         assert r["shapes"] == [[2, 16, 16], [2, 16, 16], [2, 16, 16, 3]], (key, r)

@@ -19,7 +19,7 @@ import pytest
 from mint_jax import sharding as sh
 from tests import fsdp_layout as fl
 from tests import sharded_checkpoint_worker as w
-from tests.fixtures import REPO_ROOT
+from tests.fixtures import REPO_ROOT, xla_flags
 
 pytestmark = pytest.mark.multiprocess
 WORKER = REPO_ROOT / "tests" / "sharded_checkpoint_worker.py"
@@ -37,7 +37,7 @@ def _run(workdir, role: str, nproc: int, devices: int) -> list[dict]:
     port = _free_port()
     env = {
         **os.environ,
-        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+        "XLA_FLAGS": xla_flags(f"--xla_force_host_platform_device_count={devices}"),
         "JAX_PLATFORMS": "cpu",
         "CUDA_VISIBLE_DEVICES": "",
         "PYTHONPATH": str(REPO_ROOT),

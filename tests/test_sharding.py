@@ -19,7 +19,7 @@ from jax.sharding import PartitionSpec as P
 
 from mint_jax import sharding as sh
 from mint_jax.errors import ConfigError
-from tests.fixtures import REPO_ROOT, fixture_path
+from tests.fixtures import REPO_ROOT, fixture_path, xla_flags
 
 FSDP8 = {"data": 1, "fsdp": 8}
 
@@ -156,7 +156,7 @@ def worker(tmp_path_factory):
     out = tmp_path_factory.mktemp("sharding") / "out.json"
     env = {
         **os.environ,
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=8",
+        "XLA_FLAGS": xla_flags("--xla_force_host_platform_device_count=8"),
         "JAX_PLATFORMS": "cpu",
         "PYTHONPATH": str(REPO_ROOT),
     }
