@@ -143,11 +143,16 @@ def policy_parts(policy, n: int, repeats: int):
 
     model, sdat, params, cfg = policy.model, policy.sdat, policy.params, policy.cfg
     obs = {"state": jax.random.normal(jax.random.PRNGKey(0), (n, cfg.context.state_dim))}
+    padded = None
     if cfg.context.text != "none":
-        # as the evaluator: the padding past the longest prompt trimmed (`observation.trim_text_padding`)
-        ids, mask = trim_text_padding(*tokenize_prompts(cfg.context, [get_task(t).instruction for t in DEFAULT_SUITE]))
+        # as the evaluator: the padding past the longest prompt trimmed (`observation.trim_text_padding`);
+        # `padded_*` below: the same with the prompts padded to max_text_len (before 2026-12-22)
+        full = tokenize_prompts(cfg.context, [get_task(t).instruction for t in DEFAULT_SUITE])
+        ids, mask = trim_text_padding(*full)
         tid = np.arange(n) % len(DEFAULT_SUITE)
         obs["text_ids"], obs["text_mask"] = jnp.asarray(ids[tid]), jnp.asarray(mask[tid])
+        padded = {**obs, "text_ids": jnp.asarray(full[0][tid]), "text_mask": jnp.asarray(full[1][tid])}
+        log(f"[policy parts N={n}] language tokens {full[0].shape[1]} -> {ids.shape[1]} (trimmed)")
     rng = jax.random.PRNGKey(1)
     g = decode.GREEDY
     ctx = jax.jit(lambda p, o: decode.prefill_context(model, p, o))(params, obs)
@@ -163,6 +168,9 @@ def policy_parts(policy, n: int, repeats: int):
         "scales_and_sdat": (jax.jit(lambda p, c: dec(p, c)["actions"]), (params, ctx)),
         "sdat_decoder": (jax.jit(lambda t, f: sdat.apply(t, f, method=SDAT.decode_latent)), (tp, fhat)),
     }
+    if padded is not None:
+        progs["padded_generate"] = (progs["generate"][0], (params, padded))
+        progs["padded_context_prefill"] = (progs["context_prefill"][0], (params, padded))
     out = {}
     for name, (fn, args) in progs.items():
         _, sec, _ = timed(lambda _, fn=fn, args=args: fn(*args), None, max(repeats, 5))
