@@ -1,0 +1,117 @@
+"""Where the quickstart's trainer stages spend their time on this machine: the input stream alone, the compiled
+step alone (one batch, reused) and the two together, as `mint quickstart` runs them (prints one JSON line).
+
+    python benchmarks/quickstart_stages.py --demos runs/quickstart/demos --tokenizer runs/quickstart/sdat \
+        [--steps 200] [--what tokenizer,policy]
+
+`--demos`: a `mint sim demos` dataset (the quickstart's OUT/demos); `--tokenizer`: a trained `sdat_sim`
+checkpoint dir (OUT/sdat), needed for the policy. Seconds per step after `--warmup` steps (compilation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+
+import jax
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+
+def _time(fn, n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        out = fn()
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t0) / n
+
+
+def profile(trainer, steps: int, warmup: int) -> dict:
+    from mint_jax.train import lifecycle
+
+    with tempfile.TemporaryDirectory() as wd:
+        import pathlib
+
+        stats = trainer.norm_stats(None)
+        t0 = time.perf_counter()
+        batches = lifecycle._data_stream(trainer, stats, pathlib.Path(wd), 0)
+        first = next(batches)
+        t_open = time.perf_counter() - t0
+        state = trainer.init_state()
+        one_step = trainer.prepare(state)
+        t0 = time.perf_counter()
+        for _ in range(warmup):
+            state, m, _ = one_step(state, first)
+        jax.block_until_ready(state)
+        t_compile = time.perf_counter() - t0
+
+        def fixed():
+            nonlocal state
+            state, m, _ = one_step(state, first)
+            return m
+
+        def loader():
+            return next(batches)
+
+        def both():
+            nonlocal state
+            state, m, _ = one_step(state, next(batches))
+            return m
+
+        return {
+            "open_and_first_batch_s": round(t_open, 2),
+            "compile_and_warmup_s": round(t_compile, 2),
+            "step_fixed_batch_ms": 1e3 * _time(fixed, steps),
+            "loader_ms": 1e3 * _time(loader, steps),
+            "step_with_loader_ms": 1e3 * _time(both, steps),
+            "batch": len(first["actions"]),
+        }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--demos", required=True)
+    ap.add_argument("--tokenizer")
+    ap.add_argument("--what", default="tokenizer,policy")
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--warmup", type=int, default=3)
+    args = ap.parse_args()
+    from mint_jax.configs.policy import get_preset as policy_preset
+    from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
+
+    out = {
+        "benchmark": "quickstart_stages",
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "jax": jax.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+    what = args.what.split(",")
+    if "tokenizer" in what:
+        from mint_jax.train import tokenizer as tt
+
+        cfg = tokenizer_preset("sdat_sim").with_datasets([args.demos])
+        out["tokenizer"] = profile(tt._Run(cfg, progress=False), args.steps, args.warmup)
+        print(json.dumps(out["tokenizer"]), file=sys.stderr)
+    if "policy" in what:
+        if not args.tokenizer:
+            ap.error("--what policy needs --tokenizer (a trained sdat_sim checkpoint dir)")
+        from mint_jax.policy.frozen_tokenizer import load_frozen_tokenizer
+        from mint_jax.train import policy as tp
+
+        cfg = policy_preset("mint30m_sim").with_datasets([args.demos]).replace(tokenizer=args.tokenizer)
+        tok_params, scfg, assets = load_frozen_tokenizer(args.tokenizer, cfg.policy, cfg.data.horizon)
+        stats = assets.get("norm_stats")
+        cfg = cfg.replace(data=cfg.data.replace(normalization=stats["normalization"]))
+        out["policy"] = profile(tp._Run(cfg, args.tokenizer, tok_params, scfg, stats), args.steps, args.warmup)
+        print(json.dumps(out["policy"]), file=sys.stderr)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
