@@ -46,7 +46,7 @@ def policy_checkpoint(
 ) -> pathlib.Path:
     """A `mint train policy` workdir with one checkpoint `step`; `assets` replaces asset entries (DROP:
     removes one)."""
-    from mint_jax.tokenizer.checkpoint import manager
+    from mint_jax.files import checkpoint_manager as manager
     from mint_jax.train.common import save_train_state
     from mint_jax.train.policy import ITEMS
 

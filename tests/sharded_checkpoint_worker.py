@@ -151,7 +151,7 @@ def main(role, pid, nproc, port, workdir, out):
     if nproc > 1:
         jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processes=nproc, process_id=pid)
     from mint_jax import sharding as sh
-    from mint_jax.tokenizer.checkpoint import manager
+    from mint_jax.files import checkpoint_manager as manager
     from mint_jax.train.common import host_to_global, restore_train_state, save_train_state
 
     mesh = sh.make_mesh(**MESH)

@@ -189,7 +189,7 @@ def test_dataset_override():
 def _train_state(workdir, step):
     import orbax.checkpoint as ocp
 
-    from mint_jax.tokenizer.checkpoint import manager
+    from mint_jax.files import checkpoint_manager as manager
 
     mgr = manager(workdir / "checkpoints", create=False, item_names=("train_state",))
     try:

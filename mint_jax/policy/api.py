@@ -24,13 +24,14 @@ import orbax.checkpoint as ocp
 
 from mint_jax.data.normalize import Normalizer
 from mint_jax.errors import DataError, MintError
+from mint_jax.files import checkpoint_manager
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.decode import SamplingConfig, generate, generate_fn
 from mint_jax.policy.frozen_tokenizer import check_tokenizer
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import ObservationError, make_observation
-from mint_jax.tokenizer.checkpoint import manager, resolve_checkpoint_dir
+from mint_jax.tokenizer.checkpoint import resolve_checkpoint_dir
 from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.tokenizer.model import SDAT
 
@@ -46,7 +47,7 @@ def load_policy(path, step: int | None = None):
     training workdir (latest step by default)."""
 
     d = resolve_checkpoint_dir(path)
-    mgr = manager(d, create=False, item_names=ITEMS + ("train_state",))
+    mgr = checkpoint_manager(d, create=False, item_names=ITEMS + ("train_state",))
     try:
         steps = mgr.all_steps()
         if not steps:

@@ -43,9 +43,6 @@ def resolve_checkpoint_dir(path) -> pathlib.Path:
     return p
 
 
-manager = checkpoint_manager  # `mint_jax/files.py`'s; the name is kept for the modules that import it here
-
-
 def save_tokenizer(
     directory,
     params,
@@ -69,7 +66,7 @@ def save_tokenizer(
     d.parent.mkdir(parents=True, exist_ok=True)
     tmp = pathlib.Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.tmp-"))
     try:
-        mgr = manager(tmp / "ckpt")
+        mgr = checkpoint_manager(tmp / "ckpt")
         mgr.save(step, args=ocp.args.Composite(params=ocp.args.StandardSave(params), assets=ocp.args.JsonSave(assets)))
         mgr.wait_until_finished()
         mgr.close()
@@ -86,7 +83,7 @@ def load_tokenizer(path, step: int | None = None):
     """(params, SDATConfig, assets) from a checkpoint dir or training workdir (latest step by default)."""
     ocp = _ocp()
     d = resolve_checkpoint_dir(path)
-    mgr = manager(d, create=False)
+    mgr = checkpoint_manager(d, create=False)
     steps = mgr.all_steps()
     if not steps:
         raise CheckpointError(f"{d}: no checkpoint steps found")
