@@ -25,16 +25,17 @@ import pytest
 
 # The slow tier: `make test-all` (CI) runs it, `make test` does not. Only tests that cannot be made cheap: whole
 # runs end to end (a trainer through the CLI, its module fixture's run included), several processes, minutes of
-# MJX or full-size compilation. Seconds: the first ten measured on the 2-core CI machine beside the other xdist
-# worker (2026-12-21), the rest in `make test` on 2026-12-22 beside other work (load ~6, so high). Each gets a
+# MJX or full-size compilation. Seconds: the first two measured in `make test-all` on a fresh clone (2-core AMD
+# EPYC, beside the other xdist worker, 2026-12-22), the next eight on the CI machine (2026-12-21, before the
+# fast-compile flag below), the rest in `make test` on 2026-12-22 beside other work (load ~6, so high). Each gets a
 # time limit of 3x that (at least 10 min), and the files holding them run first so the short ones fill in.
 # What stays in the fast tier of the same modules: the trainers' steps, optimizers, presets and resume checks
 # in process (test_mint4b, test_tokenizer_train, test_load_errors), the step loop and its signal hook
 # (test_train_resilience), the layouts and rules of sharding (test_sharding, test_fsdp_layout), MJX's tasks,
 # controller and success checks (test_sim).
 SLOW = {
-    "test_quickstart.py::test_quickstart_dummy_end_to_end": 1020,
-    "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 440,
+    "test_quickstart.py::test_quickstart_dummy_end_to_end": 502,  # 4 quickstart runs (2 interrupted) + 3 evals
+    "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 492,
     "test_multihost_train.py::test_sdat_dummy_two_processes_match_one": 300,
     "test_mint4b_sharded.py::test_mint_train_policy_fsdp_equals_data_parallel": 180,
     "test_exact_resume.py::test_sdat_dummy_killed_and_resumed_is_bit_exact": 135,
