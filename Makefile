@@ -26,7 +26,8 @@ $(WARP): $(STAMP)
 	@touch $(WARP)
 
 ## make quickstart: the main job on this machine: MJX demos -> SDAT -> MINT policy -> MJX evaluation
-## -> runs/quickstart/report.md (about 15 minutes on 2 CPU cores; stages already done are skipped).
+## -> runs/quickstart/report.md (10.5 min on a 2-core AMD EPYC on 2026-12-22, 27 min on 2026-12-21: docs/results.md;
+## stages done and current are skipped, an interrupted one resumes).
 quickstart: $(STAMP)
 	$(BIN)/mint quickstart --out runs/quickstart
 

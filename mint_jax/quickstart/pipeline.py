@@ -25,14 +25,17 @@ DEFAULTS = dict(episodes=80, demo_noise=0.0, tokenizer_steps=2000, policy_steps=
 DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
 STAGES = ("demos", "tokenizer", "policy", "evaluation")
 
-# Seconds per stage on a 2-core AMD EPYC (the CI machine) as (fixed, per unit): demos per episode per task,
-# the trainers per step, the evaluation per episode. Measured 2026-12-22 (docs/results.md); the estimate the
-# quickstart prints before it starts. Another machine differs: the report has what this one took.
+# Seconds per stage on a 2-core AMD EPYC (the CI machine) as (fixed, per unit, unit): demos per episode (all
+# tasks), the trainers per step, the evaluation per episode (all tasks). Fitted to two runs each, measured
+# 2026-12-22 (a full `make quickstart` on a fresh clone: demos 81 s, tokenizer 138 s, policy 302 s, evaluation
+# 104 s; and one with 20 episodes per task, 300 steps each, 2 evaluation episodes per task: 56 / 67 / 48 / 79 s;
+# docs/results.md). Printed as the estimate before the stages run; another machine differs (2.5x slower on
+# 2026-12-21), the report has what this one took.
 COST = {
-    "demos": (40.0, 0.65, "episodes"),
-    "tokenizer": (55.0, 0.14, "tokenizer_steps"),
-    "policy": (20.0, 0.22, "policy_steps"),
-    "evaluation": (70.0, 2.4, "episodes_per_task"),
+    "demos": (48.0, 0.104, "episodes"),
+    "tokenizer": (55.0, 0.042, "tokenizer_steps"),
+    "policy": (20.0, 0.094, "policy_steps"),
+    "evaluation": (77.0, 0.28, "episodes_per_task"),
 }
 COST_MACHINE = "a 2-core AMD EPYC, 2026-12-22"
 
