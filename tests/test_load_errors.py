@@ -376,7 +376,7 @@ def test_bad_norm_stats_through_the_cli(tmp_path, capsys, content, needle):
     )
     line = _one_error_line(capsys)
     assert line.startswith(f"mint: error: {f}") and needle in line
-    assert not (tmp_path / "w" / "checkpoints").exists() or not any((tmp_path / "w" / "checkpoints").iterdir())
+    assert not (tmp_path / "w").exists()  # the run wrote nothing: no empty workdir left behind
 
 
 def test_statistics_of_another_size_are_refused_by_the_loader():

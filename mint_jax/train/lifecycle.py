@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import shutil
 import signal
 import time
 
@@ -132,90 +133,101 @@ def run(
 ) -> dict:
     """Train (or continue) `trainer.cfg` in `workdir`; returns the summary (see the module docstring)."""
     cfg, signal_hook = trainer.cfg, signal_at_step(os.environ.get(SIGNAL_AT_STEP))
+    existed = pathlib.Path(workdir).expanduser().exists()
     wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
     mgr = checkpoint_manager(wd / "checkpoints", max_to_keep=cfg.keep_checkpoints, item_names=trainer.items)
     try:
-        start, latest = 0, None
-        if resume:
-            check_resume_config(wd, trainer.kind, trainer.section, trainer.section_config())
-            latest = mgr.latest_step()
-            if latest is None:  # e.g. killed before its first checkpoint completed: a requeued job starts over
-                print(f"mint: --resume: {wd / 'checkpoints'} holds no complete checkpoint yet; starting at step 0")
-        stats = trainer.norm_stats(wd if latest is not None else None)
-        if latest is not None:
-            state = trainer.put_state(restore_train_state(mgr, trainer.abstract_state(), latest))
-            start = int(jax.device_get(state["step"]))
-            print(f"mint: resuming {wd} from step {start}")
-        if is_primary():
-            atomic_write_text(
-                wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None}, indent=2)
-            )
-            if stats is not None:
-                stats.save(wd / "norm_stats.json")
-        if start >= cfg.steps:
-            print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
-            summary = {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
-            if latest is not None and not trainer.finished(wd):
-                print(f"mint: {wd}: step {start} has no final evaluation (stopped after its checkpoint); running it")
-                trainer.prepare(state)
-                summary.update(checkpoint=str(wd / "checkpoints" / str(start)), preempted=False)
-                summary.update(trainer.finish(state, start, wd, False))
-            return summary
-        if latest is None:
-            state = trainer.init_state()
-        one_step = trainer.prepare(state)
-        batches = _data_stream(trainer, stats, wd, start)
-        log = TrainLogger(
-            wd,
-            total_steps=cfg.steps,
-            start_step=start,
-            log_every=cfg.log_every,
-            progress=progress,
-            unit=trainer.unit,
-            writes=is_primary(),
-            wandb=wandb,
-            run_name=f"{cfg.name} {wd.name}",
-            run_config=cfg.to_dict(),
-            **trainer.logger_options(),
-        )
-        t_start = time.perf_counter()
-
-        def save(state, step, wait=False):
-            save_data_position(wd, step, batches, mgr.all_steps())
-            return save_train_state(mgr, state, trainer.assets(step), extra=trainer.extra_items(), wait=wait)
-
-        try:
-            state, step, last, preempted = run_loop(
-                state,
-                one_step,
-                batches,
-                start=start,
-                steps=cfg.steps,
-                log=log,
-                checkpoint_every=cfg.checkpoint_every,
-                on_nonfinite=cfg.optim.on_nonfinite,
-                save=save,
-                after_step=lambda state, step: trainer.after_step(state, step, log, wd),
-                at_step_end=signal_hook,
-            )
-        finally:
-            tput = log.throughput()
-            log.close()
-            mgr.wait_until_finished()
-        summary = {
-            "workdir": str(wd),
-            "start_step": start,
-            "step": step,
-            "trained_steps": step - start,
-            "last": last,
-            f"{trainer.unit}_per_s": tput,
-            "seconds": time.perf_counter() - t_start,
-            "checkpoint": str(wd / "checkpoints" / str(step)),
-            "preempted": preempted,
-        }
-        return {**summary, **trainer.finish(state, step, wd, preempted)}
+        return _run(trainer, wd, mgr, cfg, signal_hook, resume, progress, wandb)
+    except BaseException:
+        # a run that fails before writing anything (a bad --norm-stats file, ...) leaves no empty workdir behind
+        if not existed and is_primary() and not any(p.is_file() for p in wd.rglob("*")):
+            shutil.rmtree(wd, ignore_errors=True)
+        raise
     finally:
         mgr.close()
+
+
+def _run(trainer: Trainer, wd: pathlib.Path, mgr, cfg, signal_hook, resume: bool, progress: bool, wandb) -> dict:
+    """The body of `run`, inside its clean-up."""
+    start, latest = 0, None
+    if resume:
+        check_resume_config(wd, trainer.kind, trainer.section, trainer.section_config())
+        latest = mgr.latest_step()
+        if latest is None:  # e.g. killed before its first checkpoint completed: a requeued job starts over
+            print(f"mint: --resume: {wd / 'checkpoints'} holds no complete checkpoint yet; starting at step 0")
+    stats = trainer.norm_stats(wd if latest is not None else None)
+    if latest is not None:
+        state = trainer.put_state(restore_train_state(mgr, trainer.abstract_state(), latest))
+        start = int(jax.device_get(state["step"]))
+        print(f"mint: resuming {wd} from step {start}")
+    if is_primary():
+        atomic_write_text(
+            wd / "config.json", json.dumps({**cfg.to_dict(), "resumed_from_step": start or None}, indent=2)
+        )
+        if stats is not None:
+            stats.save(wd / "norm_stats.json")
+    if start >= cfg.steps:
+        print(f"mint: {wd} is already at step {start} of {cfg.steps}; pass --steps N > {start} to train longer")
+        summary = {"workdir": str(wd), "start_step": start, "step": start, "trained_steps": 0}
+        if latest is not None and not trainer.finished(wd):
+            print(f"mint: {wd}: step {start} has no final evaluation (stopped after its checkpoint); running it")
+            trainer.prepare(state)
+            summary.update(checkpoint=str(wd / "checkpoints" / str(start)), preempted=False)
+            summary.update(trainer.finish(state, start, wd, False))
+        return summary
+    if latest is None:
+        state = trainer.init_state()
+    one_step = trainer.prepare(state)
+    batches = _data_stream(trainer, stats, wd, start)
+    log = TrainLogger(
+        wd,
+        total_steps=cfg.steps,
+        start_step=start,
+        log_every=cfg.log_every,
+        progress=progress,
+        unit=trainer.unit,
+        writes=is_primary(),
+        wandb=wandb,
+        run_name=f"{cfg.name} {wd.name}",
+        run_config=cfg.to_dict(),
+        **trainer.logger_options(),
+    )
+    t_start = time.perf_counter()
+
+    def save(state, step, wait=False):
+        save_data_position(wd, step, batches, mgr.all_steps())
+        return save_train_state(mgr, state, trainer.assets(step), extra=trainer.extra_items(), wait=wait)
+
+    try:
+        state, step, last, preempted = run_loop(
+            state,
+            one_step,
+            batches,
+            start=start,
+            steps=cfg.steps,
+            log=log,
+            checkpoint_every=cfg.checkpoint_every,
+            on_nonfinite=cfg.optim.on_nonfinite,
+            save=save,
+            after_step=lambda state, step: trainer.after_step(state, step, log, wd),
+            at_step_end=signal_hook,
+        )
+    finally:
+        tput = log.throughput()
+        log.close()
+        mgr.wait_until_finished()
+    summary = {
+        "workdir": str(wd),
+        "start_step": start,
+        "step": step,
+        "trained_steps": step - start,
+        "last": last,
+        f"{trainer.unit}_per_s": tput,
+        "seconds": time.perf_counter() - t_start,
+        "checkpoint": str(wd / "checkpoints" / str(step)),
+        "preempted": preempted,
+    }
+    return {**summary, **trainer.finish(state, step, wd, preempted)}
 
 
 def check_resume_config(wd: pathlib.Path, kind: str, section: str, current: dict) -> None:
