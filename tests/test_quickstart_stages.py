@@ -8,6 +8,7 @@ import signal
 
 import pytest
 
+from mint_jax.errors import EXIT_TERMINATED
 from mint_jax.quickstart import estimate, stages
 from mint_jax.quickstart.report import ReportError, check_chain
 
@@ -47,7 +48,7 @@ def test_an_interrupted_resumable_stage_continues(tmp_path):
     s, calls = _stage(tmp_path, fail_at=2)
     with pytest.raises(stages.Interrupted) as e:
         stages.run_stage(s, recs, say=lambda m: None)
-    assert e.value.exit_code == 143 and "at unit 2" in str(e.value) and e.value.stage == "s"
+    assert e.value.exit_code == EXIT_TERMINATED == 143 and "at unit 2" in str(e.value) and e.value.stage == "s"
     rec = json.loads((recs / "s.json").read_text())
     assert rec["complete"] is False and "outputs" not in rec  # nothing downstream may use it
     assert stages.status(s, recs) == "resume"

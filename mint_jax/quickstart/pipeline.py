@@ -19,11 +19,10 @@ import shutil
 import time
 
 from mint_jax.quickstart import stages as st
-from mint_jax.quickstart.report import write_report
+from mint_jax.quickstart.report import UPSTREAM, write_report
 
 DEFAULTS = dict(episodes=80, demo_noise=0.0, tokenizer_steps=2000, policy_steps=3000, num_envs=96, episodes_per_task=24)
 DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
-STAGES = ("demos", "tokenizer", "policy", "evaluation")
 
 # Seconds per stage on a 2-core AMD EPYC (the CI machine) as (fixed, per unit, unit): demos per episode (all
 # tasks), the trainers per step, the evaluation per episode (all tasks). Fitted to two runs each, measured
@@ -57,33 +56,24 @@ def run(
     out="runs/quickstart",
     *,
     tasks=None,
-    episodes=None,
-    demo_noise=None,
-    tokenizer_steps=None,
-    policy_steps=None,
-    num_envs=None,
-    episodes_per_task=None,
+    params: dict | None = None,
     dummy: bool = False,
     overwrite: bool = False,
     seed: int = 0,
     progress: bool = True,
 ) -> dict:
-    """Run (or continue) the pipeline under `out`; returns {params, tasks, dummy, records, timings_s}.
-    Raises `stages.Interrupted` on SIGTERM (the interrupted stage's record stays incomplete)."""
+    """Run (or continue) the pipeline under `out`; `params` overrides `DEFAULTS` (or `DUMMY`) where not None.
+    Returns {params, tasks, dummy, records, timings_s}; raises `stages.Interrupted` on SIGTERM (the interrupted
+    stage's record stays incomplete)."""
     from mint_jax.configs.policy import get_preset as policy_preset
     from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
     from mint_jax.sim import tasks as sim_tasks
 
     p = dict(DUMMY if dummy else DEFAULTS)
-    given = dict(
-        episodes=episodes,
-        demo_noise=demo_noise,
-        tokenizer_steps=tokenizer_steps,
-        policy_steps=policy_steps,
-        num_envs=num_envs,
-        episodes_per_task=episodes_per_task,
-    )
-    p.update({k: v for k, v in given.items() if v is not None})
+    unknown = set(params or {}) - set(p)
+    if unknown:
+        raise ValueError(f"unknown quickstart parameters {sorted(unknown)} (known: {sorted(p)})")
+    p.update({k: v for k, v in (params or {}).items() if v is not None})
     task_names = tuple(tasks or sim_tasks.DEFAULT_SUITE)
     for t in task_names:
         sim_tasks.get_task(t)  # an unknown task is an error before anything runs
@@ -156,11 +146,11 @@ def run(
     plan = [
         ("demos", lambda: {"tasks": list(task_names), **{k: p[k] for k in ("episodes", "demo_noise")}, "seed": seed},
          demos, False, present(dirs["demos"] / "1.0.0" / "expert_stats.json")),
-        ("tokenizer", lambda: {"config": tcfg.to_dict(), **ids("demos")},
+        ("tokenizer", lambda: {"config": tcfg.to_dict(), **ids(*UPSTREAM["tokenizer"])},
          trainer("tokenizer", tcfg, dirs["tokenizer"]), True, present(dirs["tokenizer"] / "eval" / "metrics.json")),
-        ("policy", lambda: {"config": pcfg.to_dict(), **ids("demos", "tokenizer")},
+        ("policy", lambda: {"config": pcfg.to_dict(), **ids(*UPSTREAM["policy"])},
          trainer("policy", pcfg, dirs["policy"]), True, present(dirs["policy"] / "eval" / "metrics.json")),
-        ("evaluation", lambda: {**eval_params, **ids("policy")},
+        ("evaluation", lambda: {**eval_params, **ids(*UPSTREAM["evaluation"])},
          evaluate, False, present(dirs["evaluation"] / "results.json")),
     ]  # fmt: skip
     _announce(plan, dirs, records_dir, p, len(task_names))
@@ -208,12 +198,7 @@ def cmd_quickstart(args) -> int:
             info = run(
                 args.out,
                 tasks=args.task,
-                episodes=args.episodes,
-                demo_noise=args.demo_noise,
-                tokenizer_steps=args.tokenizer_steps,
-                policy_steps=args.policy_steps,
-                num_envs=args.num_envs,
-                episodes_per_task=args.episodes_per_task,
+                params={k: getattr(args, k) for k in DEFAULTS},
                 dummy=args.dummy,
                 overwrite=args.overwrite,
                 seed=args.seed,

@@ -11,6 +11,7 @@ import pathlib
 
 from mint_jax.errors import MintError
 
+# The stages in order, each with the stages it is made from (the pipeline's inputs and this report's check)
 UPSTREAM = {"demos": (), "tokenizer": ("demos",), "policy": ("demos", "tokenizer"), "evaluation": ("policy",)}
 
 

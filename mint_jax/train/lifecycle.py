@@ -132,12 +132,11 @@ def run(
     wandb: str | None = None,
 ) -> dict:
     """Train (or continue) `trainer.cfg` in `workdir`; returns the summary (see the module docstring)."""
-    cfg, signal_hook = trainer.cfg, signal_at_step(os.environ.get(SIGNAL_AT_STEP))
     existed = pathlib.Path(workdir).expanduser().exists()
     wd = prepare_workdir_all(workdir, resume=resume, overwrite=overwrite)
-    mgr = checkpoint_manager(wd / "checkpoints", max_to_keep=cfg.keep_checkpoints, item_names=trainer.items)
+    mgr = checkpoint_manager(wd / "checkpoints", max_to_keep=trainer.cfg.keep_checkpoints, item_names=trainer.items)
     try:
-        return _run(trainer, wd, mgr, cfg, signal_hook, resume, progress, wandb)
+        return _run(trainer, wd, mgr, resume=resume, progress=progress, wandb=wandb)
     except BaseException:
         # a run that fails before writing anything (a bad --norm-stats file, ...) leaves no empty workdir behind
         if not existed and is_primary() and not any(p.is_file() for p in wd.rglob("*")):
@@ -147,8 +146,9 @@ def run(
         mgr.close()
 
 
-def _run(trainer: Trainer, wd: pathlib.Path, mgr, cfg, signal_hook, resume: bool, progress: bool, wandb) -> dict:
+def _run(trainer: Trainer, wd: pathlib.Path, mgr, *, resume: bool, progress: bool, wandb) -> dict:
     """The body of `run`, inside its clean-up."""
+    cfg, signal_hook = trainer.cfg, signal_at_step(os.environ.get(SIGNAL_AT_STEP))
     start, latest = 0, None
     if resume:
         check_resume_config(wd, trainer.kind, trainer.section, trainer.section_config())
