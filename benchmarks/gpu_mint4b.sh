@@ -5,10 +5,14 @@
 #
 #   bash benchmarks/gpu_mint4b.sh a     # latency (settings a, b) + train step, remat nothing_saveable
 #   bash benchmarks/gpu_mint4b.sh b     # train step, remat dots_saveable + the scaling script at n = 1
+#   bash benchmarks/gpu_mint4b.sh l     # latency levers, setting a: layer loops vs none (layer_unroll 27), the
+#                                       # Gemma attention einsum vs cuDNN's fused kernel; batch 8 and 32 throughput
+#   bash benchmarks/gpu_mint4b.sh m     # the unrolled program by part, with cuDNN attention, and the looped
+#                                       # program with XLA's while loops captured as CUDA graphs
 #
 # XLA_PYTHON_CLIENT_MEM_FRACTION=0.95: with JAX's 0.75 default an 80 GB card offers only 60 GB.
 set -u
-stage=${1:?usage: gpu_mint4b.sh a|b}
+stage=${1:?usage: gpu_mint4b.sh a|b|l|m}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 export PYTHONPATH=. PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.95
@@ -30,5 +34,18 @@ case $stage in
     run scaling_n1 340 python benchmarks/mint4b_scaling.py --sizes 1 --search-sizes 1 --search-batches 48 \
         --per-device-batch 16 --repeats 5 --timeout-s 165
     cp "$out/scaling_n1.stdout" "$out/scaling_n1.json" 2>/dev/null ;;
-  *) echo "unknown stage $stage (a | b)"; exit 2 ;;
+  l)
+    run levers_loop 230 python benchmarks/mint4b.py --what latency --settings a --repeats 20 --layer-unroll 1 \
+        --latency-batches 8,32 --out "$out/levers_loop.json"
+    run levers_unroll 330 python benchmarks/mint4b.py --what latency --settings a --repeats 20 --layer-unroll 27 \
+        --attention einsum,cudnn --latency-batches 8,32 --out "$out/levers_unroll.json" ;;
+  m)  # the unrolled program by part; cuDNN attention; the looped program with while loops as CUDA graphs
+    run unroll_parts 260 python benchmarks/mint4b.py --what latency --settings a --repeats 20 --layer-unroll 27 \
+        --parts llm_prefix,scales --out "$out/unroll_parts.json"
+    run unroll_cudnn 150 python benchmarks/mint4b.py --what latency --settings a --repeats 20 --layer-unroll 27 \
+        --attention cudnn --parts "" --out "$out/unroll_cudnn.json"
+    XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL" \
+    run loop_graphs 120 python benchmarks/mint4b.py --what latency --settings a --repeats 20 --layer-unroll 1 \
+        --parts "" --out "$out/loop_graphs.json" ;;
+  *) echo "unknown stage $stage (a | b | l | m)"; exit 2 ;;
 esac

@@ -22,6 +22,8 @@ What it measures (random weights: speed does not depend on them; bf16 compute)
 Run
     python benchmarks/mint4b.py --what latency              # on the GPU
     python benchmarks/mint4b.py --what train --train-batches 8,16,32
+    python benchmarks/mint4b.py --what latency --settings a --layer-unroll 1,27 --attention einsum,cudnn \
+        --latency-batches 8,32 --parts llm_prefix,scales    # the inference levers, batch 8 / 32 throughput
     python benchmarks/mint4b.py --quick                     # CPU smoke run at the π0.5 fixture's sizes
 Progress on stderr; stdout gets one JSON line.
 """
@@ -51,6 +53,7 @@ from mint_jax.tokenizer.config import SDATConfig  # noqa: E402
 from mint_jax.tokenizer.model import SDAT  # noqa: E402
 from mint_jax.train import flops as fl  # noqa: E402
 
+PARTS = ("vision", "vision_per_camera", "llm_prefix", "scales")  # timed besides `total` and `prefix`
 CAMS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
 SETTINGS = {"a": (3, 200, True), "b": (2, 48, False)}  # cameras, prompt tokens, third camera masked
 
@@ -59,7 +62,14 @@ def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-def policy_config(setting: str, quick: bool, dtype: str = "bfloat16", remat: str = "nothing_saveable") -> PolicyConfig:
+def policy_config(
+    setting: str,
+    quick: bool,
+    dtype: str = "bfloat16",
+    remat: str = "nothing_saveable",
+    unroll: int = 1,
+    attention: str = "einsum",
+) -> PolicyConfig:
     n_cam, n_tok, _ = SETTINGS[setting]
     ctx = ContextConfig(
         vision="paligemma",
@@ -81,6 +91,8 @@ def policy_config(setting: str, quick: bool, dtype: str = "bfloat16", remat: str
         intent="codebook",
         dtype=dtype,
         remat=remat,
+        layer_unroll=unroll,
+        attention=attention,
     )
 
 
@@ -124,7 +136,7 @@ def matmul_peak(quick: bool) -> float:
 
 
 def init_params(cfg: PolicyConfig, setting: str):
-    policy = Mint4BPolicy(cfg)
+    policy = Mint4BPolicy(cfg.replace(layer_unroll=1, attention="einsum"))  # the fastest init to compile
     obs = observation(cfg, setting, 1, 0)
     tf_in = jnp.zeros((1, cfg.num_action_tokens - cfg.scales[0], cfg.code_dim), jnp.float32)
     t0 = time.perf_counter()
@@ -135,16 +147,31 @@ def init_params(cfg: PolicyConfig, setting: str):
     return policy, params, n
 
 
-def latency(setting: str, quick: bool, repeats: int) -> dict:
-    cfg = policy_config(setting, quick)
-    policy, params, n = init_params(cfg, setting)
-    params = jax.tree.map(lambda x: x.astype(jnp.bfloat16), params)  # openpi's serving dtype
+def latency(
+    setting: str,
+    quick: bool,
+    repeats: int,
+    unroll: int = 1,
+    attention: str = "einsum",
+    batches=(),
+    params=None,
+    parts=PARTS,
+) -> tuple[dict, dict]:
+    """Batch-1 latency by part with layer loops unrolled `unroll` layers per iteration and the Gemma attention
+    `attention`; with `batches`, also the end-to-end time (and observations/s) at those batch sizes. `params`
+    (bf16) are reused when given; `parts` picks what is timed besides `total` (each is compiled first)."""
+    cfg = policy_config(setting, quick, unroll=unroll, attention=attention)
+    if params is None:
+        _, params, _ = init_params(cfg, setting)
+        params = jax.tree.map(lambda x: x.astype(jnp.bfloat16), params)  # openpi's serving dtype
+    policy = Mint4BPolicy(cfg)
+    n = sum(x.size for x in jax.tree.leaves(params))
     sdat = SDAT(SDATConfig())
     tok = jax.jit(sdat.init)(jax.random.PRNGKey(1), jnp.zeros((1, 16, 7)))["params"]
     full = {"policy": params, "tokenizer": tok}
     obs = [observation(cfg, setting, 1, s) for s in range(3)]
     pg = paligemma_config(cfg)
-    pgm = PaliGemma(pg, jnp.bfloat16, cfg.remat)
+    pgm = PaliGemma(pg, jnp.bfloat16, cfg.remat, cfg.layer_unroll, cfg.attention)
     pgp = {"params": params["PaliGemma"]}
 
     def unit(o, c):
@@ -161,44 +188,64 @@ def latency(setting: str, quick: bool, repeats: int) -> dict:
         lambda p, o: [pgm.apply(p, unit(o, c), method=PaliGemma.embed_images) for c in cfg.context.cameras]
     )
     prefix = jax.jit(lambda p, o: decode.prefill_context(policy, p, o))
-    ctx0 = policy.apply({"params": params}, obs[0], method=Mint4BPolicy.encode_context)
+    ctx0 = jax.jit(lambda p, o: policy.apply({"params": p}, o, method=Mint4BPolicy.encode_context))(params, obs[0])
     llm_prefix = jax.jit(
         lambda p, x, v: pgm.apply(p, [x, None], prefix_positions(v), prefix_attention(v), method=PaliGemma.llm_call)[1]
     )
     total = jax.jit(
         lambda p, o: decode.generate(policy, sdat, p, o, jax.random.PRNGKey(0), sampling=decode.GREEDY)["actions"]
     )
-    res = {"setting": setting, "params": n, "prefix_tokens": int(ctx0[1].shape[1]), "compile_s": {}, "ms": {}}
+    res = {
+        "setting": setting,
+        "layer_unroll": unroll,
+        "attention": attention,
+        "params": n,
+        "prefix_tokens": int(ctx0[1].shape[1]),
+        "compile_s": {},
+        "ms": {},
+    }
     res["compile_s"]["total"] = compile_s(total, full, obs[0])
     res["ms"]["total"] = 1e3 * timed(total, [(full, o) for o in obs], repeats)
-    log(f"  [{setting}] total {res['ms']['total']:.2f} ms (compile {res['compile_s']['total']:.0f}s)")
-    res["ms"]["vision"] = 1e3 * timed(vision, [(pgp, o) for o in obs], repeats)
-    res["ms"]["vision_per_camera"] = 1e3 * timed(vision_per_cam, [(pgp, o) for o in obs], repeats)
-    res["ms"]["prefix"] = 1e3 * timed(prefix, [(full, o) for o in obs], repeats)
-    res["ms"]["llm_prefix"] = 1e3 * timed(llm_prefix, [(pgp, ctx0[0], ctx0[1])], repeats)
-    valid, cond, cache = prefix(full, obs[0])
-    x = policy.apply({"params": params}, cond, method=Mint4BPolicy.start_inputs)
-    for k in range(cfg.num_scales):
-        xk = policy.apply(
-            {"params": params},
-            k,
-            x if k == 0 else jnp.zeros((1, cfg.scales[k], x.shape[-1]), x.dtype),
-            method=Mint4BPolicy.embed_scale,
+    tag = f"[{setting} unroll {unroll} {attention}]"
+    log(f"  {tag} total {res['ms']['total']:.2f} ms (compile {res['compile_s']['total']:.0f}s)")
+    for b in batches:  # throughput: one end-to-end call on a batch of observations
+        obs_b = [observation(cfg, setting, b, 10 + s) for s in range(2)]
+        ms = 1e3 * timed(total, [(full, o) for o in obs_b], max(5, repeats // 2))
+        res.setdefault("batch", {})[str(b)] = {"ms": ms, "observations_per_s": b / ms * 1e3}
+        log(f"  {tag} batch {b}: {ms:.2f} ms, {b / ms * 1e3:.0f} observations/s")
+    if "vision" in parts:
+        res["ms"]["vision"] = 1e3 * timed(vision, [(pgp, o) for o in obs], repeats)
+    if "vision_per_camera" in parts:
+        res["ms"]["vision_per_camera"] = 1e3 * timed(vision_per_cam, [(pgp, o) for o in obs], repeats)
+    res["ms"]["prefix"] = 1e3 * timed(prefix, [(full, o) for o in obs], repeats)  # always: the prefix's TFLOP/s
+    if "llm_prefix" in parts:
+        res["ms"]["llm_prefix"] = 1e3 * timed(llm_prefix, [(pgp, ctx0[0], ctx0[1])], repeats)
+    if "scales" in parts:
+        valid, cond, cache = prefix(full, obs[0])
+        x = policy.apply({"params": params}, cond, method=Mint4BPolicy.start_inputs)
+        scale = jax.jit(
+            lambda p, k, xk, v, c, cache: policy.apply(
+                {"params": p}, k, xk, v, c, cache, method=Mint4BPolicy.decode_scale
+            ),
+            static_argnums=1,
         )
-        step = jax.jit(
-            lambda p, xk, v, c, cache, k=k: jnp.argmax(
-                policy.apply({"params": p}, k, xk, v, c, cache, method=Mint4BPolicy.decode_scale)[0], -1
+        for k in range(cfg.num_scales):
+            xk = policy.apply(
+                {"params": params},
+                k,
+                x if k == 0 else jnp.zeros((1, cfg.scales[k], x.shape[-1]), x.dtype),
+                method=Mint4BPolicy.embed_scale,
             )
-        )
-        res["ms"][f"scale_{k + 1}"] = 1e3 * timed(step, [(params, xk, valid, cond, cache)], repeats)
-        cache = policy.apply({"params": params}, k, xk, valid, cond, cache, method=Mint4BPolicy.decode_scale)[2]
-    log(f"  [{setting}] " + " ".join(f"{k} {v:.2f}" for k, v in res["ms"].items()))
+            step = jax.jit(lambda p, xk, v, c, cache, k=k: jnp.argmax(scale(p, k, xk, v, c, cache)[0], -1))
+            res["ms"][f"scale_{k + 1}"] = 1e3 * timed(step, [(params, xk, valid, cond, cache)], repeats)
+            cache = scale(params, k, xk, valid, cond, cache)[2]
+    log(f"  {tag} " + " ".join(f"{k} {v:.2f}" for k, v in res["ms"].items()))
     prefix_flops = fl.siglip_forward_flops(pg.siglip, len(cfg.context.cameras)) + fl.gemma_forward_flops(
         pg.experts[:1], (res["prefix_tokens"],)
     )
     res["prefix_tflops"] = prefix_flops / 1e12
     res["prefix_tflop_per_s"] = prefix_flops / (res["ms"]["prefix"] / 1e3) / 1e12
-    return res
+    return res, params
 
 
 def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str, out: list, dump) -> None:
@@ -287,6 +334,16 @@ def main():
     ap.add_argument("--train-setting", default="b")
     ap.add_argument("--train-batches", default="8,16,32")
     ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument(
+        "--layer-unroll",
+        default="1",
+        help="comma-separated PolicyConfig.layer_unroll values (1: layer loops; 27: no loop in SigLIP or Gemma)",
+    )
+    ap.add_argument(
+        "--attention", default="einsum", help="comma-separated PolicyConfig.attention values (einsum, xla, cudnn)"
+    )
+    ap.add_argument("--parts", default=",".join(PARTS), help=f"latency parts besides total and prefix: {PARTS}")
+    ap.add_argument("--latency-batches", default="", help="also time end to end at these batch sizes, e.g. 8,32")
     ap.add_argument("--train-budget-s", type=float, default=400.0, help="per remat policy")
     ap.add_argument(
         "--train-remat",
@@ -319,10 +376,27 @@ def main():
     log(f"bf16 matmul: {res['matmul_bf16_tflop_per_s']:.0f} TFLOP/s")
     if "latency" in what:
         res["latency"] = {}
+        batches = [int(b) for b in args.latency_batches.split(",") if b]
+        parts = [p for p in args.parts.split(",") if p]
+        unknown = sorted(set(parts) - set(PARTS))
+        if unknown:
+            ap.error(f"--parts {unknown} unknown; known: {PARTS}")
         for s in args.settings.split(","):
-            r = res["latency"][s] = latency(s, args.quick, 5 if args.quick else args.repeats)
-            r["prefix_mfu_measured_peak"] = r["prefix_tflop_per_s"] / res["matmul_bf16_tflop_per_s"]
-            dump()
+            params = None
+            for u in [int(u) for u in args.layer_unroll.split(",")]:
+                for a in args.attention.split(","):
+                    key = s if (u, a) == (1, "einsum") else f"{s}_unroll{u}_{a}"
+                    try:
+                        r, params = latency(
+                            s, args.quick, 5 if args.quick else args.repeats, u, a, batches, params, parts
+                        )
+                    except Exception as e:  # e.g. cuDNN refusing a shape: the other variants still run
+                        log(f"  [{key}] failed: {type(e).__name__}: {str(e)[:300]}")
+                        res["latency"][key] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+                        continue
+                    r["prefix_mfu_measured_peak"] = r["prefix_tflop_per_s"] / res["matmul_bf16_tflop_per_s"]
+                    res["latency"][key] = r
+                    dump()
     if "train" in what:
         batches = [int(b) for b in args.train_batches.split(",")]
         res["train"] = []

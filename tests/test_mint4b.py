@@ -103,6 +103,27 @@ def test_cached_decode_equals_joint_pass(tok_params, adarms):
     np.testing.assert_allclose(out["intent"], e, rtol=1e-6)
 
 
+@pytest.mark.parametrize("kw", [{"layer_unroll": 4}, {"attention": "xla"}], ids=["unrolled", "xla_attention"])
+def test_inference_variants_decode_the_same(tok_params, kw):
+    """The GPU inference levers (no layer loops in SigLIP / Gemma; `jax.nn.dot_product_attention` for the
+    Gemma attention) keep the parameter tree, the logits and the decoded tokens."""
+    cfg = cfg4b()
+    p = init_policy_params(cfg, jax.random.PRNGKey(1))
+    p = {**p, "sos": jax.random.normal(jax.random.PRNGKey(2), p["sos"].shape)}
+    variant = build_policy(cfg.replace(**kw))
+    obs = observation(cfg)
+    x = jnp.zeros((2, cfg.num_action_tokens - cfg.scales[0], cfg.code_dim))
+    shapes = jax.tree.map(jnp.shape, jax.eval_shape(variant.init, jax.random.PRNGKey(0), obs, x)["params"])
+    assert shapes == jax.tree.map(jnp.shape, p)
+    full = {"policy": p, "tokenizer": tok_params}
+    a = decode.generate_fn(build_policy(cfg), SDAT(SDAT_CFG), decode.GREEDY)(full, obs, jax.random.PRNGKey(0))
+    b = decode.generate_fn(variant, SDAT(SDAT_CFG), decode.GREEDY)(full, obs, jax.random.PRNGKey(0))
+    for la, lb in zip(a["logits"], b["logits"]):
+        assert float(jnp.abs(la).max()) > 1e-3
+        np.testing.assert_allclose(np.asarray(la), np.asarray(lb), rtol=2e-4, atol=2e-4)
+    assert all((np.asarray(i) == np.asarray(j)).all() for i, j in zip(a["idx"], b["idx"]))
+
+
 def test_forced_intent_changes_only_finer_scales(tok_params):
     cfg = cfg4b()
     policy, p = build_policy(cfg), init_policy_params(cfg, jax.random.PRNGKey(1))

@@ -144,6 +144,25 @@ def test_trimmed_text_padding_decodes_the_same(tok_params):
     assert none[0].shape == (2, 8)  # no prompt at all: one block kept (a zero-length axis would not compile)
 
 
+def test_unrolled_layers_compute_the_same(tok_params):
+    """`layer_unroll` (no layer loop, for GPU inference) keeps the parameter tree and the decoded tokens."""
+    cfg = tiny().replace(depth=3)
+    policy, sdat, params = setup(cfg, tok_params)
+    unrolled = MintPolicy(cfg.replace(layer_unroll=3))
+    obs = observation(cfg)
+    x = jnp.zeros((B, cfg.num_action_tokens - cfg.scales[0], cfg.code_dim))
+    shapes = jax.tree.map(jnp.shape, jax.eval_shape(unrolled.init, jax.random.PRNGKey(0), obs, x)["params"])
+    assert shapes == jax.tree.map(jnp.shape, params["policy"])
+    a = decode.generate_fn(policy, sdat, decode.GREEDY)(params, obs, jax.random.PRNGKey(0))
+    b = decode.generate_fn(unrolled, sdat, decode.GREEDY)(params, obs, jax.random.PRNGKey(0))
+    for la, lb in zip(a["logits"], b["logits"]):
+        assert float(jnp.abs(la).max()) > 1e-3
+        np.testing.assert_allclose(np.asarray(la), np.asarray(lb), atol=1e-5)
+    assert all((np.asarray(x) == np.asarray(y)).all() for x, y in zip(a["idx"], b["idx"]))
+    with pytest.raises(ConfigError, match="layer_unroll"):
+        cfg.replace(layer_unroll=0)
+
+
 def test_context_padding_is_invisible(tok_params):
     """A missing camera's pixels and padded text ids do not change anything."""
     cfg = tiny()

@@ -152,8 +152,15 @@ class _Einsum(nn.Module):
         return jnp.einsum(eqn, x, w.astype(x.dtype))
 
 
+ATTENTION_IMPLS = ("einsum", "xla", "cudnn")
+
+
 class Attention(nn.Module):
+    """impl: 'einsum' (openpi's computation: fp32 logits, masked by a finite minimum), 'xla' or 'cudnn'
+    (`jax.nn.dot_product_attention`, the latter cuDNN's fused kernel: NVIDIA GPUs, head dim <= 256 on Hopper)."""
+
     configs: tuple[GemmaConfig, ...]
+    impl: str = "einsum"
 
     @nn.compact
     def __call__(self, xs, positions_BT, mask_BTS, kv_cache):
@@ -187,11 +194,16 @@ class Attention(nn.Module):
                 f"attention mask has shape {mask_BTS.shape}, expected (B, T, S) = "
                 f"{(b, t, k.shape[1])} (S = cached + new keys)"
             )
-        q = q.reshape(b, t, kh, n // kh, h)
-        logits = jnp.einsum("BTKGH,BSKH->BKGTS", q, k, preferred_element_type=jnp.float32)
-        logits = jnp.where(mask_BTS[:, None, None, :, :], logits, _BIG_NEG)
-        probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
-        enc = jnp.einsum("BKGTS,BSKH->BTKGH", probs, v).reshape(b, t, n, h)
+        if self.impl == "einsum":
+            q = q.reshape(b, t, kh, n // kh, h)
+            logits = jnp.einsum("BTKGH,BSKH->BKGTS", q, k, preferred_element_type=jnp.float32)
+            logits = jnp.where(mask_BTS[:, None, None, :, :], logits, _BIG_NEG)
+            probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
+            enc = jnp.einsum("BKGTS,BSKH->BTKGH", probs, v).reshape(b, t, n, h)
+        else:  # jax's fused attention (GQA by head groups; q is already scaled)
+            enc = jax.nn.dot_product_attention(
+                q, k, v, mask=mask_BTS[:, None], scale=1.0, implementation=self.impl
+            ).astype(dtype)
         outs, start = [], 0
         for i, (x, c) in enumerate(zip(xs, self.configs)):
             if x is None:
@@ -230,6 +242,7 @@ class Block(nn.Module):
     configs: tuple[GemmaConfig, ...]
     dropout: float = 0.0
     deterministic: bool = True
+    attention: str = "einsum"
 
     @nn.compact
     def __call__(self, xs, kv_cache, positions_BT, mask_BTS, conds):
@@ -240,7 +253,7 @@ class Block(nn.Module):
         for i, x in enumerate(xs):
             y, g = (None, None) if x is None else RMSNorm(name=_name("pre_attention_norm", i))(x, conds[i])
             normed.append(y), gates.append(g)
-        ys, kv = Attention(self.configs, name="attn")(normed, positions_BT, mask_BTS, kv_cache)
+        ys, kv = Attention(self.configs, self.attention, name="attn")(normed, positions_BT, mask_BTS, kv_cache)
         xs = [None if x is None else _residual(x, drop(y), g) for x, y, g in zip(xs, ys, gates)]
         out = []
         for i, (x, c) in enumerate(zip(xs, self.configs)):
@@ -271,10 +284,14 @@ class Gemma(nn.Module):
     remat: str = "nothing_saveable"
     dropout: float = 0.0
     deterministic: bool = True  # False (with dropout > 0) in training; needs a 'dropout' rng
+    unroll: int = 1  # layers per iteration of the layer loop (`depth`: no loop; same parameters either way)
+    attention: str = "einsum"  # `ATTENTION_IMPLS`
 
     def setup(self):
         if self.remat not in REMAT_POLICIES:
             raise ConfigError(f"Gemma remat must be one of {sorted(REMAT_POLICIES)}, got {self.remat!r}")
+        if self.attention not in ATTENTION_IMPLS:
+            raise ConfigError(f"Gemma attention must be one of {ATTENTION_IMPLS}, got {self.attention!r}")
         adarms = self.adarms or (False,) * len(self.configs)
         if len(adarms) != len(self.configs):
             raise ConfigError(f"adarms has {len(adarms)} entries for {len(self.configs)} experts")
@@ -288,7 +305,8 @@ class Gemma(nn.Module):
             split_rngs={"params": True, "dropout": True},
             in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
             length=self.configs[0].depth,
-        )(self.configs, self.dropout, self.deterministic)
+            unroll=min(max(int(self.unroll), 1), self.configs[0].depth),
+        )(self.configs, self.dropout, self.deterministic, self.attention)
         self.final_norms = [RMSNorm(name=_name("final_norm", i)) for i in range(len(self.configs))]
         for c in self.configs[1:]:
             if c.depth != self.configs[0].depth:

@@ -76,12 +76,16 @@ class PaliGemma(nn.Module):
     cfg: PaliGemmaConfig
     dtype: Dtype = jnp.bfloat16
     remat: str = "nothing_saveable"
+    unroll: int = 1  # layers per loop iteration in SigLIP and Gemma (large: no loop, for GPU inference)
+    attention: str = "einsum"  # the LLM's attention (`gemma.ATTENTION_IMPLS`)
 
     def setup(self):
         c = self.cfg
-        self.img = SigLIP(c.siglip, self.dtype)
+        self.img = SigLIP(c.siglip, self.dtype, self.unroll)
         adarms = (False,) if c.expert is None else (False, c.expert_adarms)
-        self.llm = gemma.Gemma(c.experts, adarms, c.vocab_size, self.dtype, self.remat)
+        self.llm = gemma.Gemma(
+            c.experts, adarms, c.vocab_size, self.dtype, self.remat, unroll=self.unroll, attention=self.attention
+        )
 
     def embed_images(self, images_BHWC):
         tokens, _ = self.img(images_BHWC)

@@ -105,10 +105,17 @@ class _EncoderBlock(nn.Module):
 class _Encoder(nn.Module):
     cfg: SigLIPConfig
     dtype: Dtype = jnp.float32
+    unroll: int = 1
 
     @nn.compact
     def __call__(self, x):
-        scan = nn.scan(_EncoderBlock, variable_axes={"params": 0}, split_rngs={"params": True}, length=self.cfg.depth)
+        scan = nn.scan(
+            _EncoderBlock,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            length=self.cfg.depth,
+            unroll=min(max(int(self.unroll), 1), self.cfg.depth),
+        )
         x, _ = scan(self.cfg.mlp_dim, self.cfg.num_heads, self.dtype, name="encoderblock")(x, None)
         return nn.LayerNorm(name="encoder_norm", dtype=self.dtype)(x)
 
@@ -116,6 +123,7 @@ class _Encoder(nn.Module):
 class SigLIP(nn.Module):
     cfg: SigLIPConfig
     dtype: Dtype = jnp.float32
+    unroll: int = 1  # encoder blocks per iteration of the block loop (`depth`: no loop; same parameters)
 
     @nn.compact
     def __call__(self, images_BHWC):
@@ -130,7 +138,7 @@ class SigLIP(nn.Module):
         x = x.reshape(b, h * w, d)
         pos = self.param("pos_embedding", nn.initializers.normal(stddev=1 / d**0.5), (1, h * w, d), jnp.float32)
         x = x + pos
-        x = _Encoder(c, self.dtype, name="Transformer")(x)
+        x = _Encoder(c, self.dtype, self.unroll, name="Transformer")(x)
         extra = {"pre_logits_2d": x.reshape(b, h, w, d)}
         if c.head_dim:
             x = nn.Dense(c.head_dim, name="head", dtype=self.dtype, kernel_init=nn.initializers.zeros)(x)

@@ -36,6 +36,17 @@ from mint_jax.tokenizer.config import SDATConfig
 from mint_jax.tokenizer.model import SDAT
 
 ITEMS = ("params", "tokenizer", "assets")
+# PolicyConfig.layer_unroll that removes every layer loop (the modules clamp it to their depth)
+NO_LAYER_LOOP = 1024
+
+
+def inference_config(cfg: PolicyConfig, layer_unroll: int | None = None) -> PolicyConfig:
+    """The config a `Policy` runs: `layer_unroll` as given, else no layer loops on an accelerator (a GPU pays a
+    host round trip per loop iteration: MINT-4B batch-1 latency 25.96 -> 20.10 ms on an H100, 2026-12-22,
+    for a 54 s instead of 11 s compile) and the trained config's loops on the CPU (shorter compile)."""
+    if layer_unroll is None:
+        layer_unroll = cfg.layer_unroll if jax.default_backend() == "cpu" else NO_LAYER_LOOP
+    return cfg.replace(layer_unroll=layer_unroll)
 
 
 class PolicyCheckpointError(MintError):
@@ -97,8 +108,11 @@ class Policy:
         ensemble: ens.EnsembleConfig | None = ens.EnsembleConfig(),
         n_action_steps: int = 4,
         seed: int = 0,
+        layer_unroll: int | None = None,
     ):
+        """`layer_unroll`: see `inference_config` (None: no layer loops on accelerators)."""
         check_tokenizer(cfg, sdat_cfg)
+        cfg = inference_config(cfg, layer_unroll)
         if not 1 <= n_action_steps <= sdat_cfg.horizon:
             raise MintError(f"n_action_steps {n_action_steps} must be in 1..{sdat_cfg.horizon} (the horizon)")
         self.cfg, self.sdat_cfg = cfg, sdat_cfg

@@ -123,6 +123,12 @@ class PolicyConfig:
     expert_adarms: the expert uses π0.5's adaRMS norms (one learned condition), so π0.5's own expert
                   weights load; default plain RMSNorm (a fresh expert, as the paper).
     remat:        Gemma layer rematerialisation policy (`models/gemma.REMAT_POLICIES`).
+    layer_unroll: layers per iteration of every layer loop (the transformer's, SigLIP's, Gemma's): 1 a
+                  loop (smallest program, fastest compile; training), >= depth no loop (a GPU pays a
+                  host round trip per loop iteration, which batch-1 inference feels). Parameters and
+                  outputs are the same either way.
+    attention:    MINT-4B's Gemma attention: 'einsum' (openpi's), 'xla' / 'cudnn' (`jax.nn.dot_product_attention`;
+                  'cudnn' its fused kernel, NVIDIA GPUs only).
     freeze:       'none' | 'vision' (SigLIP gets no update) | 'backbone' (SigLIP + the PaliGemma LLM; only
                   the expert and MINT's heads train).
     """
@@ -147,6 +153,8 @@ class PolicyConfig:
     expert: str = "gemma_300m"
     expert_adarms: bool = False
     remat: str = "nothing_saveable"
+    layer_unroll: int = 1
+    attention: str = "einsum"
     freeze: str = "none"
 
     def __post_init__(self):
@@ -189,6 +197,10 @@ class PolicyConfig:
                 raise ConfigError(f"PolicyConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.scales or any(n < 1 for n in self.scales):
             raise ConfigError(f"PolicyConfig.scales must be positive token counts, got {self.scales}")
+        if self.attention not in ("einsum", "xla", "cudnn"):
+            raise ConfigError(f"PolicyConfig.attention='{self.attention}' is not 'einsum', 'xla' or 'cudnn'")
+        if self.layer_unroll < 1:
+            raise ConfigError(f"PolicyConfig.layer_unroll must be >= 1, got {self.layer_unroll}")
         if not 0.0 <= self.label_smoothing < 1.0:
             raise ConfigError(f"label_smoothing must be in [0, 1), got {self.label_smoothing}")
 

@@ -60,7 +60,7 @@ class Mint4BPolicy(nn.Module):
         self.pg_cfg = paligemma_config(cfg)
         w = self.pg_cfg.expert.width
         init = nn.initializers.normal(0.02)
-        self.PaliGemma = PaliGemma(self.pg_cfg, _dtype(cfg), cfg.remat)
+        self.PaliGemma = PaliGemma(self.pg_cfg, _dtype(cfg), cfg.remat, cfg.layer_unroll, cfg.attention)
         self.sos = self.param("sos", nn.initializers.zeros, (w,), jnp.float32)
         self.level_embedding = self.param("level_embedding", init, (cfg.num_scales, w), jnp.float32)
         self.code_in_proj = nn.Dense(w, kernel_init=nn.initializers.lecun_normal(), dtype=_dtype(cfg))

@@ -63,7 +63,15 @@ class MintPolicy(nn.Module):
         init = trunc_init(d)
         self.context = ContextEncoder(cfg.context, d, dtype)
         self.transformer = Transformer(
-            d, cfg.depth, cfg.num_heads, cfg.head_dim, cfg.mlp_dim, cfg.conditioning, cfg.dropout, dtype
+            d,
+            cfg.depth,
+            cfg.num_heads,
+            cfg.head_dim,
+            cfg.mlp_dim,
+            cfg.conditioning,
+            cfg.dropout,
+            dtype,
+            unroll=cfg.layer_unroll,
         )
         self.level_embedding = self.param("level_embedding", init, (cfg.num_scales + 1, d), jnp.float32)
         self.action_position_embedding = self.param(

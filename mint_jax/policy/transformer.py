@@ -203,6 +203,7 @@ class Transformer(nn.Module):
     conditioning: str = "film"
     dropout: float = 0.0
     dtype: Dtype = jnp.float32
+    unroll: int = 1  # layers per loop iteration (`depth`: no loop; same parameters)
 
     @nn.compact
     def __call__(self, x_BTD, cond_BD, mask_BTS, cache=None, pos: int = 0, mode: str = "full", train: bool = False):
@@ -228,6 +229,7 @@ class Transformer(nn.Module):
             split_rngs={"params": True, "dropout": True},
             in_axes=(0, nn.broadcast, nn.broadcast),
             length=self.depth,
+            unroll=min(max(int(self.unroll), 1), self.depth),
         )
         x_BTD, new_cache = scan(block=block, pos=int(pos), mode=mode, train=train, name="layers")(
             x_BTD.astype(jnp.float32), cache, cond_BD, mask_BTS
