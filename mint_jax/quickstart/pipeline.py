@@ -14,8 +14,10 @@ checkpoint; a stage whose upstream changed is redone. SIGTERM or Ctrl-C stops th
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import shutil
+import sys
 import time
 
 from mint_jax.quickstart import stages as st
@@ -109,7 +111,10 @@ def run(
                 from mint_jax.train.tokenizer import train
             else:
                 from mint_jax.train.policy import train
-            s = train(cfg, workdir, resume=resume, overwrite=not resume, progress=progress)
+            from mint_jax.train.lifecycle import stop_when
+
+            with stop_when(st.caught):  # a signal whose exception was dropped stops the trainer at its next step
+                s = train(cfg, workdir, resume=resume, overwrite=not resume, progress=progress)
             if s.get("preempted"):
                 raise st.Interrupted("SIGTERM", f"at step {s['step']}, checkpoint written")
             ckpt = workdir / "checkpoints" / str(s["step"])
@@ -155,15 +160,24 @@ def run(
     ]  # fmt: skip
     _announce(plan, dirs, records_dir, p, len(task_names))
     t_all = time.time()
-    for name, inputs, fn, resumable, outputs_present in plan:
-        stage = st.Stage(name, dirs[name], inputs(), fn, outputs_present, resumable)
-        rec = st.run_stage(stage, records_dir, say=_say)
-        info["records"][name] = rec
-        info["timings_s"][name] = None if rec.get("skipped") else rec["seconds"]
+    run_plan(plan, dirs, records_dir, info)
     info["timings_s"]["total"] = time.time() - t_all
+    st.check(None, "after the last stage, before the report")
     report = write_report(out, info)
     _say(f"report: {report}")
     return info
+
+
+def run_plan(plan, dirs, records_dir, info: dict, say=_say) -> None:
+    """Run `plan`'s stages in order (`stages.run_stage`), each made from the records before it, into
+    `info["records"]` / `info["timings_s"]`. The first interrupted one stops it: its `Interrupted` names it
+    (also one raised between two stages: it names the next), and no later stage starts."""
+    for name, inputs, fn, resumable, outputs_present in plan:
+        with st.named(name):
+            stage = st.Stage(name, dirs[name], inputs(), fn, outputs_present, resumable)
+            rec = st.run_stage(stage, records_dir, say=say)
+            info["records"][name] = rec
+            info["timings_s"][name] = None if rec.get("skipped") else rec["seconds"]
 
 
 def _every(steps: int) -> int:
@@ -207,19 +221,34 @@ def cmd_quickstart(args) -> int:
     except st.Interrupted as e:
         where = f" in the {e.stage} stage" if e.stage else ""
         print(f"mint: quickstart stopped{where} ({e}); `mint quickstart` again resumes it", flush=True)
-        return e.exit_code
-    except KeyboardInterrupt:
+        return _stopped(e.exit_code, args)
+    except KeyboardInterrupt as e:
         recs = [st.read_record(q) or {} for q in sorted((pathlib.Path(args.out) / "stages").glob("*.json"))]
         open_ = [r["stage"] for r in recs if r.get("complete") is False and "stage" in r]
-        where = f" in the {open_[0]} stage" if open_ else ""
+        stage = getattr(e, "stage", None) or (open_[0] if open_ else None)
+        where = f" in the {stage} stage" if stage else ""
         print(f"mint: quickstart interrupted{where} (Ctrl-C); `mint quickstart` again resumes it", flush=True)
-        return EXIT_INTERRUPTED
+        return _stopped(EXIT_INTERRUPTED, args)
     avg = info["records"]["evaluation"]["outputs"]["average_success"]
     print(
         f"mint: quickstart average success {100 * avg:.1f}% in "
         f"{info['timings_s']['total']:.0f} s -> {pathlib.Path(args.out) / 'report.md'}"
     )
     return 0
+
+
+def _stopped(code: int, args) -> int:
+    """The end of an interrupted quickstart: `code`, or, run as the `mint` command (`args.exit_at_once`), the
+    process ends here with it (stdout / stderr flushed, then `os._exit`). A signal can cut short the wait for a
+    jit compilation that goes on in an XLA thread; the interpreter's teardown then destroys the JAX client
+    under it and the process dies of a segfault (exit 139, not 143 / 130). Nothing is lost: the records are
+    written atomically, and a trainer's exception passed its checkpoint manager's `close` (which waits for
+    its saves; a save is atomic too) before it got here."""
+    if not getattr(args, "exit_at_once", False):
+        return code
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def register(sub) -> None:
@@ -232,4 +261,4 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="redo every stage")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=cmd_quickstart)
+    p.set_defaults(func=cmd_quickstart, exit_at_once=True)  # `_stopped`

@@ -1,6 +1,6 @@
 """Pipeline stages that know what they were made from, resume after an interruption and never mix runs.
 
-    with interruptions():                      # SIGTERM -> `Interrupted` (Ctrl-C stays KeyboardInterrupt)
+    with interruptions():                      # SIGTERM -> `Interrupted`, Ctrl-C -> KeyboardInterrupt
         rec = run_stage(Stage("tokenizer", OUT / "sdat", inputs, run, resumable=True), OUT / "stages")
 
 Each stage has a record, RECORDS/NAME.json (outside the stage's folder, which a trainer may empty):
@@ -17,6 +17,14 @@ checkpoint's files), so a downstream stage's inputs change whenever what it was 
 - incomplete, same inputs, `resumable`        `run(resume=True)`: the trainer continues from its last checkpoint
 - anything else (new inputs, no record, ...)  the folder is emptied and the stage runs from the start
 - `run` raises `Interrupted` / KeyboardInterrupt: the record stays incomplete, nothing downstream runs.
+
+Signals (`interruptions`): the handler first records the signal, then raises in the main thread. The raise
+alone is not enough: Python runs a handler at whatever the main thread is executing, and an exception raised
+inside a `__del__`, a weakref or GC callback or a generator's clean-up is printed ("Exception ignored in ...",
+ending `...stages.Interrupted: SIGTERM`) and dropped, and the code goes on. So the record is checked too
+(`check`): by `run_stage` before a stage starts and after its `run` returns (a stage that caught one is not
+recorded complete), by the trainers at every step (`train.lifecycle.stop_when`), and when `interruptions`
+is left.
 """
 
 from __future__ import annotations
@@ -36,7 +44,8 @@ from mint_jax.files import atomic_write_text
 
 
 class Interrupted(BaseException):
-    """A stage stopped before its outputs were complete: `signal_name` (SIGTERM) and where (`detail`). A
+    """A stage stopped before its outputs were complete: `signal_name` (SIGTERM; SIGINT when a Ctrl-C's own
+    KeyboardInterrupt was dropped, `check`), where (`detail`) and the stage (`stage`, set by `named`). A
     BaseException, as KeyboardInterrupt: an `except Exception` on the way (a best-effort plot) lets it pass."""
 
     def __init__(self, signal_name: str, detail: str = ""):
@@ -101,54 +110,110 @@ def status(stage: Stage, records) -> str:
 
 def run_stage(stage: Stage, records, say: Callable[[str], None] = print) -> dict:
     """Run, resume or skip `stage` (module docstring), its record in folder `records`; returns the complete
-    record (with `skipped: True` when it was done earlier)."""
-    how, path = status(stage, records), record_path(records, stage.name)
-    if how == "done":
-        say(f"{stage.name}: done earlier ({path}), skipped")
-        return {**read_record(path), "skipped": True}
-    if how == "run" and stage.dir.exists():
-        shutil.rmtree(stage.dir)
-    stage.dir.mkdir(parents=True, exist_ok=True)
-    inputs = _jsonable(stage.inputs)
-    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    _write(path, {"stage": stage.name, "inputs": inputs, "complete": False, "started": started})
-    say(f"{stage.name} ..." if how == "run" else f"{stage.name}: resuming the interrupted run")
-    t0 = time.time()
-    try:
+    record (with `skipped: True` when it was done earlier). An `Interrupted` raised inside names the stage."""
+    with named(stage.name):
+        check(stage.name, "before it started")
+        how, path = status(stage, records), record_path(records, stage.name)
+        if how == "done":
+            say(f"{stage.name}: done earlier ({path}), skipped")
+            return {**read_record(path), "skipped": True}
+        if how == "run" and stage.dir.exists():
+            shutil.rmtree(stage.dir)
+        stage.dir.mkdir(parents=True, exist_ok=True)
+        inputs = _jsonable(stage.inputs)
+        started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        _write(path, {"stage": stage.name, "inputs": inputs, "complete": False, "started": started})
+        say(f"{stage.name} ..." if how == "run" else f"{stage.name}: resuming the interrupted run")
+        t0 = time.time()
         outputs = _jsonable(stage.run(how == "resume"))
-    except Interrupted as e:
-        e.stage = e.stage or stage.name
+        check(stage.name, "while it ran; its outputs are not recorded")
+        rec = {
+            "stage": stage.name,
+            "inputs": inputs,
+            "complete": True,
+            "outputs": outputs,
+            "id": digest([inputs, outputs]),
+            "started": started,
+            "seconds": round(time.time() - t0, 1),
+        }
+        _write(path, rec)
+        say(f"{stage.name}: {rec['seconds']:.0f} s")
+        return rec
+
+
+@contextlib.contextmanager
+def named(stage: str):
+    """An `Interrupted` or KeyboardInterrupt raised inside that names no stage yet names `stage` (its `stage`
+    attribute: the one-line message says where)."""
+    try:
+        yield
+    except (Interrupted, KeyboardInterrupt) as e:
+        e.stage = getattr(e, "stage", None) or stage
         raise
-    rec = {
-        "stage": stage.name,
-        "inputs": inputs,
-        "complete": True,
-        "outputs": outputs,
-        "id": digest([inputs, outputs]),
-        "started": started,
-        "seconds": round(time.time() - t0, 1),
-    }
-    _write(path, rec)
-    say(f"{stage.name}: {rec['seconds']:.0f} s")
-    return rec
+
+
+class _Caught:
+    """What one `interruptions()` caught: the first signal's name (None: none yet); `quiet` while its handlers
+    are put back (the handler then only records, so an exception cannot cut the restoring short)."""
+
+    def __init__(self):
+        self.signal: str | None = None
+        self.quiet = False
+
+
+_CAUGHT: list[_Caught] = []  # one per active `interruptions()`, the innermost last
+
+
+def caught() -> str | None:
+    """The signal the innermost `interruptions()` caught ('SIGTERM' / 'SIGINT'; None: none, or not inside)."""
+    return _CAUGHT[-1].signal if _CAUGHT else None
+
+
+def check(stage: str | None = None, detail: str = "") -> None:
+    """Raise `Interrupted` (naming `stage`, with `detail`) if `interruptions()` caught a signal: one whose
+    exception was dropped on the way (module docstring) still stops the pipeline here."""
+    sig = caught()
+    if sig is not None:
+        e = Interrupted(sig, detail)
+        e.stage = stage
+        raise e
 
 
 @contextlib.contextmanager
 def interruptions():
-    """SIGTERM raises `Interrupted('SIGTERM')` in the main thread while inside (a trainer's own handler
-    takes over during its step loop and returns `preempted` instead); the old handler comes back after."""
+    """While inside, SIGTERM raises `Interrupted('SIGTERM')` and SIGINT (Ctrl-C) KeyboardInterrupt in the main
+    thread, each recorded first (`caught`, `check`); a signal caught but whose exception was dropped raises
+    `Interrupted` when the block is left. A trainer's own SIGTERM handler takes over during its step loop and
+    returns `preempted` instead. The old handlers come back after; a SIGINT that was ignored (a background job)
+    stays ignored. Outside the main thread: nothing (Python handles signals there only)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    mine = _Caught()
 
     def handle(signum, _frame):
-        raise Interrupted(signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        mine.signal = mine.signal or name
+        if mine.quiet:
+            return
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Interrupted(name)
 
-    old = signal.signal(signal.SIGTERM, handle)
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    old = {sig: h for sig, h in old.items() if h is not None and not (sig == signal.SIGINT and h == signal.SIG_IGN)}
+    _CAUGHT.append(mine)
     try:
+        for sig in old:  # installed inside the `try`: a signal that comes at once still finds them put back
+            signal.signal(sig, handle)
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        mine.quiet = True
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        _CAUGHT.remove(mine)
+    if mine.signal is not None:
+        raise Interrupted(mine.signal, "caught, but its exception was dropped on the way")
 
 
 def _jsonable(obj):

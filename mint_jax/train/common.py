@@ -309,6 +309,13 @@ def run_loop(
                         saved = save(state, step, wait=True)
                     print(f"mint: stopped at step {step} (checkpoint written); continue with --resume")
                     return state, step, last, True
+            if pre.requested:  # a SIGTERM after the last step's check: its checkpoint is written, the run is not done
+                print(
+                    f"mint: SIGTERM received after step {step}'s stop check: its checkpoint is written; stopping "
+                    "before the final evaluation (--resume runs it)",
+                    flush=True,
+                )
+                return state, step, last, True
     except KeyboardInterrupt:
         if step > start and saved != step:
             print(f"mint: interrupted at step {step}; saving a checkpoint")

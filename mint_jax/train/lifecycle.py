@@ -13,7 +13,9 @@ One run, in order:
     the data stream               one per (data seed, run seed), continued from the position saved
                                   with the checkpoint (`common.save_data_position`)
     the loop                      `common.run_loop`: logs (`TrainLogger`), checkpoints (+ data position),
-                                  SIGTERM -> checkpoint and return, Ctrl-C -> checkpoint and re-raise
+                                  SIGTERM -> checkpoint and return, Ctrl-C -> checkpoint and re-raise;
+                                  plus (`step_loop`) a stop a caller asked for (`stop_when`) at each step;
+                                  a SIGTERM after the loop's last check also counts as preempted
     the summary                   steps, last logged record, throughput, checkpoint path, plus the
                                   trainer's final evaluation (`Trainer.finish`; a --resume of a run stopped
                                   after its last checkpoint but before that evaluation runs only it)
@@ -31,12 +33,14 @@ timer. Unset in normal use.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
 import shutil
 import signal
 import time
+from collections.abc import Callable
 
 import jax
 
@@ -57,6 +61,9 @@ from mint_jax.train.common import (
 from mint_jax.train.logging import TrainLogger
 
 SIGNAL_AT_STEP = "MINT_TEST_SIGNAL_AT_STEP"
+
+# `stop_when`'s checks, asked after every step of every run in this process (the innermost last)
+_STOP_CHECKS: list[Callable[[], str | None]] = []
 
 
 class Trainer:
@@ -199,7 +206,7 @@ def _run(trainer: Trainer, wd: pathlib.Path, mgr, *, resume: bool, progress: boo
         return save_train_state(mgr, state, trainer.assets(step), extra=trainer.extra_items(), wait=wait)
 
     try:
-        state, step, last, preempted = run_loop(
+        state, step, last, preempted = step_loop(
             state,
             one_step,
             batches,
@@ -210,7 +217,7 @@ def _run(trainer: Trainer, wd: pathlib.Path, mgr, *, resume: bool, progress: boo
             on_nonfinite=cfg.optim.on_nonfinite,
             save=save,
             after_step=lambda state, step: trainer.after_step(state, step, log, wd),
-            at_step_end=signal_hook,
+            test_hook=signal_hook,
         )
     finally:
         tput = log.throughput()
@@ -228,6 +235,54 @@ def _run(trainer: Trainer, wd: pathlib.Path, mgr, *, resume: bool, progress: boo
         "preempted": preempted,
     }
     return {**summary, **trainer.finish(state, step, wd, preempted)}
+
+
+@contextlib.contextmanager
+def stop_when(check: Callable[[], str | None]):
+    """While inside, every run's step loop asks `check()` at the end of each step; a signal name stops the run
+    there as that signal would: 'SIGTERM' checkpoints and returns `preempted`, 'SIGINT' checkpoints and raises
+    KeyboardInterrupt. For a caller whose own handler caught a signal whose exception may have been dropped
+    before it reached the loop (`quickstart/stages.py`: one raised inside a `__del__` is printed and lost)."""
+    _STOP_CHECKS.append(check)
+    try:
+        yield
+    finally:
+        _STOP_CHECKS.remove(check)
+
+
+def stop_requested() -> str | None:
+    """The signal a `stop_when` check names (the innermost first; None: none)."""
+    for check in reversed(_STOP_CHECKS):
+        sig = check()
+        if sig is not None:
+            return sig
+    return None
+
+
+class _StepEnd:
+    """`run_loop`'s `at_step_end` in `step_loop`: the test hook, then a requested stop (`stop_when`: a SIGTERM
+    goes to the loop's own handler, once; a SIGINT raises KeyboardInterrupt)."""
+
+    def __init__(self, test_hook: Callable[[int], None] | None):
+        self.test_hook, self.delivered = test_hook, False
+
+    def __call__(self, step: int) -> None:
+        if self.test_hook is not None:
+            self.test_hook(step)
+        sig = stop_requested()
+        if sig == "SIGINT":
+            raise KeyboardInterrupt
+        if sig is not None and not self.delivered:
+            self.delivered = True
+            print(f"mint: {sig} caught before step {step} ended (its exception was lost): stopping", flush=True)
+            signal.raise_signal(signal.Signals[sig])  # the loop's handler: checkpoint and stop at this step
+
+
+def step_loop(state, one_step, batches, *, test_hook: Callable[[int], None] | None = None, **loop_options):
+    """`common.run_loop(state, one_step, batches, **loop_options)` with `test_hook(step)` (`signal_at_step`) at
+    each step's end and a stop a caller asked for (`stop_when`), taken at the end of the next step. Returns
+    run_loop's (state, step, last logged record, preempted)."""
+    return run_loop(state, one_step, batches, at_step_end=_StepEnd(test_hook), **loop_options)
 
 
 def check_resume_config(wd: pathlib.Path, kind: str, section: str, current: dict) -> None:
