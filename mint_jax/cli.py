@@ -10,6 +10,7 @@
     mint train policy --config NAME --workdir DIR [--tokenizer CKPT] [--steps N] [...]
     mint sim demos --task NAME [--task ...] --episodes N --out DIR
     mint eval mjx --checkpoint CKPT [--task NAME ...] --num-envs N --episodes-per-task M --out DIR
+    mint serve --checkpoint CKPT [--host 127.0.0.1] [--port 8000] [--layout libero|generic] [--replan-every K]
     mint quickstart [--out runs/quickstart]
 
 Bad input ends with one `mint: error: ...` line naming the file/key/episode, exit status 2, and no
@@ -154,12 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     from mint_jax import quickstart
     from mint_jax.commands import eval as eval_commands
+    from mint_jax.commands import serve as serve_commands
     from mint_jax.commands import sim as sim_commands
 
     sim = sub.add_parser("sim", help="MJX simulation: scripted demonstrations")
     sim_commands.register(sim.add_subparsers(dest="sim_command", required=True))
     ev = sub.add_parser("eval", help="closed-loop policy evaluation")
     eval_commands.register(ev.add_subparsers(dest="eval_command", required=True))
+    serve_commands.register(sub)
     quickstart.register(sub)
     return parser
 

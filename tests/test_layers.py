@@ -6,7 +6,7 @@ Layers, bottom to top (a module may import its own layer and the ones below, nev
     1  tokenizer/, interop/                          the tokenizer; readers of foreign formats (openpi, the
                                                      authors' PyTorch SDAT) into our trees
     2  policy/
-    3  train/, eval/, sim/
+    3  train/, eval/, sim/, serve/                    serve/: the policy server
     4  configs (the presets, `mint_jax.configs`)
     5  cli, commands/, quickstart                               the `mint` command
 
@@ -38,6 +38,7 @@ LAYERS = {
     "train": 3,
     "eval": 3,
     "sim": 3,
+    "serve": 3,
     "configs": 4,
     "cli": 5,
     "commands": 5,
@@ -204,7 +205,7 @@ def test_models_tokenizer_policy_sim_eval_import_without_tensorflow():
     """TensorFlow is the data pipeline's: inference, evaluation and a policy server (machines without TF, the
     GPU image) import it only where they read or write RLDS, inside the function that does."""
     assert "mint_jax.data._tf" in TF_MODULES  # the check sees TensorFlow at all
-    layers = ("models", "tokenizer", "policy", "sim", "eval", "interop", "sharding", "spectral", "files")
+    layers = ("models", "tokenizer", "policy", "sim", "eval", "serve", "interop", "sharding", "spectral", "files")
     bad = sorted(m for m in TF_MODULES if m.split(".")[1] in layers)
     assert not bad, f"these modules load TensorFlow when imported: {bad}"
 

@@ -13,9 +13,14 @@ jitted generator (prefill + one forward per scale + SDAT decode), adds the chunk
 Lower-level: `Policy.sample(obs, forced=...)` returns the whole generator output (tokens per scale,
 normalised chunk, confidence, intent) for a batch; `Policy.demo_tokens(actions)` tokenises demonstration
 chunks for intent injection (`forced=[idx_1]`).
+
+Several control loops on one model (a policy server's connections): `policy.session(seed)` is a copy with its
+own ensembler, pending actions and sampling key that shares the parameters and the compiled functions.
 """
 
 from __future__ import annotations
+
+import copy
 
 import jax
 import jax.numpy as jnp
@@ -125,11 +130,21 @@ class Policy:
         self.ensemble_cfg = ensemble
         self._ens = None
         self._queue: list[np.ndarray] = []
+        # compiled lazily, shared with every `session()` copy: the SDAT encoder, an ensembler to copy
+        self._compiled: dict = {}
 
     @staticmethod
     def load(path, step: int | None = None, **kw) -> Policy:
         params, tok, cfg, scfg, assets = load_policy(path, step)
         return Policy(params, tok, cfg, scfg, norm_stats=assets.get("norm_stats"), **kw)
+
+    def session(self, seed: int = 0) -> Policy:
+        """Another control loop on this model: a copy with its own ensembler, pending actions and sampling
+        key (`seed`) that shares the parameters and the compiled functions (no compile, no copy of weights)."""
+        s = copy.copy(self)
+        s._rng = jax.random.PRNGKey(seed)
+        s.reset()
+        return s
 
     # ------------------------------------------------------------------ units (`self.normalizer`)
     def normalize_state(self, state):
@@ -193,9 +208,10 @@ class Policy:
         h, d = self.sdat_cfg.horizon, self.sdat_cfg.action_dim
         if a.ndim != 3 or a.shape[1:] != (h, d):
             raise ObservationError(f"demo chunks have shape {a.shape}, expected (B, {h}, {d})")
-        fn = self.__dict__.get("_encode")
+        fn = self._compiled.get("encode")
         if fn is None:
-            fn = self.__dict__["_encode"] = jax.jit(lambda p, x: self.sdat.apply({"params": p}, x, method=SDAT.encode))
+            sdat = self.sdat
+            fn = self._compiled["encode"] = jax.jit(lambda p, x: sdat.apply({"params": p}, x, method=SDAT.encode))
         return [np.asarray(i) for i in jax.device_get(fn(self.params["tokenizer"], a))]
 
     # ------------------------------------------------------------------ stateful control loop
@@ -203,6 +219,11 @@ class Policy:
         """Forget the ensembler's chunks and the pending actions (new episode)."""
         self._ens = None
         self._queue = []
+
+    @property
+    def pending_actions(self) -> int:
+        """Actions of the last chunk `infer` has still to hand out (0: its next call generates a chunk)."""
+        return len(self._queue)
 
     def infer(self, raw: dict, *, forced=None) -> np.ndarray:
         """One control step: the next action (7,) in dataset units. A new chunk is generated every
@@ -212,8 +233,14 @@ class Policy:
             self._queue = list(chunk)
         return self._queue.pop(0)
 
-    def infer_chunk(self, raw: dict, *, forced=None) -> np.ndarray:
-        """Generate a chunk now and return the next `n_action_steps` blended actions (n, 7), dataset units."""
+    def infer_chunk(self, raw: dict, *, forced=None, n_return: int | None = None) -> np.ndarray:
+        """Generate a chunk now and return the next `n_action_steps` blended actions (n, 7), dataset units.
+        `n_return` (at most the horizon) returns that many instead, for a caller that executes the first
+        `n_action_steps` and plans again (openpi's clients); the ensembler's step still advances by
+        `n_action_steps`."""
+        n = self.n_action_steps if n_return is None else n_return
+        if not 1 <= n <= self.sdat_cfg.horizon:
+            raise MintError(f"n_return {n} must be in 1..{self.sdat_cfg.horizon} (the horizon)")
         obs = self.observation(raw)
         b = len(next(iter(jax.tree.leaves(obs))))
         if b != 1:
@@ -221,17 +248,27 @@ class Policy:
         out = self.sample(obs, forced=forced)
         chunk = out["actions"][0]
         if self.ensemble_cfg is None:
-            acts = chunk[: self.n_action_steps]
+            acts = chunk[:n]
         else:
             if self._ens is None:
-                cap = -(-self.sdat_cfg.horizon // self.n_action_steps) + 1
-                self._ens = ens.Ensembler(
-                    self.ensemble_cfg,
-                    capacity=cap,
-                    horizon=self.sdat_cfg.horizon,
-                    action_dim=chunk.shape[-1],
-                    intent_dim=out["intent"].shape[-1],
-                )
+                self._ens = self._new_ensembler(chunk.shape[-1], out["intent"].shape[-1])
             self._ens.add(jnp.asarray(chunk), jnp.asarray(out["intent"][0]), float(out["confidence"][0]))
-            acts = np.asarray(self._ens.act(self.n_action_steps))
+            acts = np.asarray(self._ens.act(n))
+            self._ens.now -= n - self.n_action_steps
         return self.unnormalize_actions(acts)
+
+    def _new_ensembler(self, action_dim: int, intent_dim: int) -> ens.Ensembler:
+        """An empty ensembler; all of this policy's (and its sessions') share one's compiled functions."""
+        proto = self._compiled.get("ensembler")
+        if proto is None:
+            cap = -(-self.sdat_cfg.horizon // self.n_action_steps) + 1
+            proto = self._compiled["ensembler"] = ens.Ensembler(
+                self.ensemble_cfg,
+                capacity=cap,
+                horizon=self.sdat_cfg.horizon,
+                action_dim=action_dim,
+                intent_dim=intent_dim,
+            )
+        e = copy.copy(proto)
+        e.reset()
+        return e
