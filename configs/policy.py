@@ -234,9 +234,9 @@ def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainC
     instruction, no cameras (`configs/data.py:sim`), SDAT `sdat_sim` (codebook 128 x 16, H = 8).
     Run: `mint train policy --config mint30m_sim --workdir runs/mint_sim --tokenizer runs/sdat_sim
     --dataset DEMOS_DIR`, then `mint eval mjx --checkpoint runs/mint_sim --out runs/eval`.
-    Expected: `make quickstart` (80 demos per task; these 3,000 steps in 302 s at 693 frames/s on a 2-core
+    Expected: `make quickstart` (120 demos per task; these 3,000 steps in 311 s at ≈ 680 frames/s on a 2-core
     AMD EPYC, 2026-12-22) measures and reports the MJX success rate over lift / place / push / stack (24
-    episodes each): 77.1% (evaluation seed 1) and 82.3% (seed 2) on 2026-12-22, 82.3% on 2026-12-20
+    episodes each): 82.3% (evaluation seed 1) and 85.4% (seed 2) on 2026-12-22; with 80 demos 77.1% / 82.3%
     (docs/results.md); the goal is 85% on two seeds."""
     data = data_presets.sim(data_root).replace(batch_size=64)
     optim = OptimConfig(

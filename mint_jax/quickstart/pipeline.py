@@ -23,7 +23,11 @@ import time
 from mint_jax.quickstart import stages as st
 from mint_jax.quickstart.report import UPSTREAM, write_report
 
-DEFAULTS = dict(episodes=80, demo_noise=0.0, tokenizer_steps=2000, policy_steps=3000, num_envs=96, episodes_per_task=24)
+# 120 demonstrations per task: 82.3% / 85.4% on evaluation seeds 1 / 2 in 644 s (80: 77.1% / 82.3% in 625 s; 160:
+# 82.3% / 81.3%; 120 with 2,500 policy steps: 80.2% on seed 1; 2026-12-22, docs/results.md)
+DEFAULTS = dict(
+    episodes=120, demo_noise=0.0, tokenizer_steps=2000, policy_steps=3000, num_envs=96, episodes_per_task=24
+)
 DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
 
 # Seconds per stage on a 2-core AMD EPYC (the CI machine) as (fixed, per unit, unit): demos per episode (all
