@@ -20,6 +20,17 @@ from mint_jax.quickstart.report import ReportError, check_chain
 
 # a signal's exception raised inside a finalizer is reported through sys.unraisablehook, not raised: expected here
 DROPPED = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+
+@pytest.fixture(autouse=True)
+def _sigint_as_a_terminal_delivers_it():
+    """A process started in the background (`nohup`, `cmd &` in a script, some CI runners) inherits SIGINT
+    ignored, and `interruptions()` rightly keeps it ignored; these tests are about Ctrl-C at a terminal."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
 EXIT = {signal.SIGTERM: EXIT_TERMINATED, signal.SIGINT: EXIT_INTERRUPTED}
 
 
