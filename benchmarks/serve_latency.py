@@ -50,7 +50,7 @@ import websockets.sync.client  # noqa: E402
 from mint_jax.configs.policy import get_preset  # noqa: E402
 from mint_jax.configs.tokenizer import get_preset as tokenizer_preset  # noqa: E402
 from mint_jax.policy.api import Policy  # noqa: E402
-from mint_jax.policy.weights import init_policy_params  # noqa: E402
+from mint_jax.policy.weights import init_policy_params, random_params  # noqa: E402
 from mint_jax.serve import wire  # noqa: E402
 from mint_jax.serve.adapters import ObservationSpec, make_adapter  # noqa: E402
 from mint_jax.serve.server import PolicyServer, ServeConfig  # noqa: E402
@@ -64,25 +64,13 @@ def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-def _random(shapes, seed: int):
-    rng = np.random.default_rng(seed)
-    return jax.tree_util.tree_map_with_path(
-        lambda path, s: (
-            np.ones(s.shape, s.dtype)
-            if "scale" in jax.tree_util.keystr(path)
-            else (0.05 * rng.standard_normal(s.shape)).astype(s.dtype)
-        ),
-        shapes,
-    )
-
-
 def build_policy(quick: bool) -> Policy:
     """MINT-30M's LIBERO shape (or the dummy's), random weights, identity-like quantile statistics."""
     pcfg = get_preset("mint30m_dummy" if quick else "mint30m_libero").policy
     scfg = tokenizer_preset("sdat_dummy").sdat if quick else SDATConfig()
     key = jax.random.PRNGKey(0)
-    params = _random(jax.eval_shape(lambda k: init_policy_params(pcfg, k, load_pretrained=False), key), 1)
-    tok = _random(jax.eval_shape(SDAT(scfg).init, key, np.zeros((1, scfg.horizon, 7), np.float32))["params"], 2)
+    params = random_params(jax.eval_shape(lambda k: init_policy_params(pcfg, k, load_pretrained=False), key), 1)
+    tok = random_params(jax.eval_shape(SDAT(scfg).init, key, np.zeros((1, scfg.horizon, 7), np.float32))["params"], 2)
 
     def stats(d):
         return {"mean": [0.0] * d, "std": [1.0] * d, "q01": [-1.0] * d, "q99": [1.0] * d}

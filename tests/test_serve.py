@@ -32,7 +32,7 @@ from mint_jax.data.standardize import LIBERO, to_dataset_actions
 from mint_jax.files import checkpoint_manager
 from mint_jax.policy import api
 from mint_jax.policy.api import Policy
-from mint_jax.policy.weights import init_policy_params
+from mint_jax.policy.weights import init_policy_params, random_params
 from mint_jax.serve import wire
 from mint_jax.serve.adapters import LiberoAdapter, ObservationSpec, make_adapter
 from mint_jax.serve.server import HARD_LIMIT_FACTOR, PolicyServer, ServeConfig, build_server
@@ -47,26 +47,13 @@ PROMPT = "put the bowl on the plate"
 
 
 # ------------------------------------------------------------------ the served checkpoint and server
-def _random(shapes, seed: int):
-    """Random parameters of the given shapes (no init compile): norm scales 1, the rest N(0, 0.05^2)."""
-    rng = np.random.default_rng(seed)
-    return jax.tree_util.tree_map_with_path(
-        lambda path, s: (
-            np.ones(s.shape, s.dtype)
-            if "scale" in jax.tree_util.keystr(path)
-            else (0.05 * rng.standard_normal(s.shape)).astype(s.dtype)
-        ),
-        shapes,
-    )
-
-
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> pathlib.Path:
     """A `mint train policy` workdir of `mint30m_dummy` (random weights, the LIBERO state's 8 dims)."""
     pcfg, scfg = policy_preset("mint30m_dummy").policy, tokenizer_preset("sdat_dummy").sdat
     key = jax.random.PRNGKey(0)
-    params = _random(jax.eval_shape(lambda k: init_policy_params(pcfg, k, load_pretrained=False), key), 1)
-    tok = _random(jax.eval_shape(SDAT(scfg).init, key, np.zeros((1, scfg.horizon, 7), np.float32))["params"], 2)
+    params = random_params(jax.eval_shape(lambda k: init_policy_params(pcfg, k, load_pretrained=False), key), 1)
+    tok = random_params(jax.eval_shape(SDAT(scfg).init, key, np.zeros((1, scfg.horizon, 7), np.float32))["params"], 2)
     wd = tmp_path_factory.mktemp("serve") / "run"
     state = {"step": np.int32(5), "params": params, "opt_state": {}, "rng": np.zeros(2, np.uint32)}
     assets = {

@@ -102,6 +102,20 @@ class MintCheckpoint:
         return f"every leaf from {self.path}" + (f" step {self.step}" if self.step is not None else "")
 
 
+def random_params(shapes, seed: int):
+    """Random parameters of the given shapes (`jax.eval_shape` of an init: no init compile), for speed tests and
+    servers under test: norm scales 1, the rest N(0, 0.05^2), as numpy."""
+    rng = np.random.default_rng(seed)
+    return jax.tree_util.tree_map_with_path(
+        lambda path, s: (
+            np.ones(s.shape, s.dtype)
+            if "scale" in jax.tree_util.keystr(path)
+            else (0.05 * rng.standard_normal(s.shape)).astype(s.dtype)
+        ),
+        shapes,
+    )
+
+
 def weight_loader(
     *, openpi: str | None = None, expert: bool = False, mint: str | None = None, load_pretrained: bool = True
 ) -> WeightLoader:
