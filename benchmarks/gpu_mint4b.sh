@@ -9,10 +9,12 @@
 #                                       # Gemma attention einsum vs cuDNN's fused kernel; batch 8 and 32 throughput
 #   bash benchmarks/gpu_mint4b.sh m     # the unrolled program by part, with cuDNN attention, and the looped
 #                                       # program with XLA's while loops captured as CUDA graphs
+#   bash benchmarks/gpu_mint4b.sh t     # training with SigLIP rematerialised too (2026-12-23): nothing_saveable at
+#                                       # batch 16 / 32 / 64, dots_saveable at 16 / 32, with each step's memory table
 #
 # XLA_PYTHON_CLIENT_MEM_FRACTION=0.95: with JAX's 0.75 default an 80 GB card offers only 60 GB.
 set -u
-stage=${1:?usage: gpu_mint4b.sh a|b|l|m}
+stage=${1:?usage: gpu_mint4b.sh a|b|l|m|t}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 export PYTHONPATH=. PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.95
@@ -47,5 +49,10 @@ case $stage in
     XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL" \
     run loop_graphs 120 python benchmarks/mint4b.py --what latency --settings a --repeats 20 --layer-unroll 1 \
         --parts "" --out "$out/loop_graphs.json" ;;
-  *) echo "unknown stage $stage (a | b | l | m)"; exit 2 ;;
+  t)
+    run train_nothing 330 python benchmarks/mint4b.py --what train --train-batches 16,32,64 \
+        --train-remat nothing_saveable --train-budget-s 250 --out "$out/train_nothing.json"
+    run train_dots 230 python benchmarks/mint4b.py --what train --train-batches 16,32 \
+        --train-remat dots_saveable --train-budget-s 120 --out "$out/train_dots.json" ;;
+  *) echo "unknown stage $stage (a | b | l | m | t)"; exit 2 ;;
 esac

@@ -248,13 +248,36 @@ def latency(
     return res, params
 
 
-def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str, out: list, dump) -> None:
-    """Appends one record per batch to `out` (and calls `dump` after each, so a run cut off keeps what it measured)."""
+def _nbytes(tree) -> int:
+    return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
+
+
+def memory_table(compiled, state) -> dict:
+    """GiB of the compiled step's buffers: the parameters and the optimizer state (its arguments, donated), the
+    temporaries (activations kept for the backward pass, gradients, workspace) and the outputs not aliased."""
+    ma = compiled.memory_analysis()
+    gib = 2.0**-30
+    if ma is None:
+        return {}
+    return {
+        "params_gib": _nbytes(state["params"]) * gib,
+        "optimizer_gib": _nbytes(state["opt_state"]) * gib,
+        "arguments_gib": ma.argument_size_in_bytes * gib,
+        "temporaries_gib": ma.temp_size_in_bytes * gib,
+        "outputs_not_aliased_gib": (ma.output_size_in_bytes - ma.alias_size_in_bytes) * gib,
+    }
+
+
+def train(
+    setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str, out: list, dump, unroll: int = 1
+) -> None:
+    """Appends one record per batch to `out` (and calls `dump` after each, so a run cut off keeps what it measured).
+    Each record has the compiled step's memory table (`memory_table`), also for a batch that does not fit."""
     from mint_jax.train.common import struct_of
     from mint_jax.train.config import OptimConfig
     from mint_jax.train.policy import _optimizer, train_step_fn
 
-    cfg = policy_config(setting, quick, remat=remat)
+    cfg = policy_config(setting, quick, remat=remat, unroll=unroll)
     pg = paligemma_config(cfg)
     policy, params, n = init_params(cfg, setting)
     scfg = SDATConfig()
@@ -287,31 +310,39 @@ def train(setting: str, quick: bool, batches, repeats: int, budget_s: float, rem
             break
         obs = observation(cfg, setting, b, 0)
         actions = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (b, 16, 7)), jnp.float32)
+        tag = {"batch": b, "remat": remat, "layer_unroll": unroll}
+        table = {}
         try:
             t0 = time.perf_counter()
-            state, m = step(state, tok, obs, actions, np.int32(30_000))
+            compiled = step.lower(state, tok, obs, actions, np.int32(30_000)).compile()
+            compile_s = time.perf_counter() - t0
+            table = memory_table(compiled, state)
+            log(f"  train [{remat}, unroll {unroll}] batch {b}: compiled in {compile_s:.0f} s, memory (GiB) {table}")
+            t0 = time.perf_counter()
+            state, m = compiled(state, tok, obs, actions, np.int32(30_000))
             jax.block_until_ready(m)
             first = time.perf_counter() - t0
             ts = []
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                state, m = step(state, tok, obs, actions, np.int32(30_000))
+                state, m = compiled(state, tok, obs, actions, np.int32(30_000))
                 jax.block_until_ready(m)
                 ts.append(time.perf_counter() - t0)
         except Exception as e:  # XlaRuntimeError RESOURCE_EXHAUSTED: the batch does not fit
             log(f"  train batch {b}: {type(e).__name__}: {str(e)[:200]}")
-            out.append({"batch": b, "remat": remat, "fits": False, "error": str(e)[:300]})
+            out.append({**tag, "fits": False, "memory": table, "error": str(e)[:300]})
             dump()
             break
         t = statistics.median(ts)
         f = fl.train_step_flops(fl.mint4b_forward_flops(pg, n_cam, n_tok, cfg.num_action_tokens, 512, 32, b))
         mem = jax.local_devices()[0].memory_stats() or {}
         rec = {
-            "batch": b,
-            "remat": remat,
+            **tag,
             "fits": True,
             "step_s": t,
+            "compile_s": compile_s,
             "first_call_s": first,
+            "memory": table,
             "samples_per_s": b / t,
             "tokens_per_s": b * (n_cam * 256 + n_tok + cfg.num_action_tokens) / t,
             "model_tflops": f / 1e12,
@@ -348,7 +379,10 @@ def main():
     ap.add_argument(
         "--train-remat",
         default="nothing_saveable",
-        help="comma-separated Gemma remat policies to measure (models/gemma.py REMAT_POLICIES)",
+        help="comma-separated remat policies of Gemma and SigLIP to measure (models/remat.py REMAT_POLICIES)",
+    )
+    ap.add_argument(
+        "--train-unroll", default="1", help="comma-separated layer_unroll values of the train step (1: layer loops)"
     )
     ap.add_argument("--quick", action="store_true")
     ap.add_argument(
@@ -400,17 +434,19 @@ def main():
     if "train" in what:
         batches = [int(b) for b in args.train_batches.split(",")]
         res["train"] = []
-        for remat in args.train_remat.split(","):
-            train(
-                args.train_setting,
-                args.quick,
-                batches,
-                2 if args.quick else 5,
-                args.train_budget_s,
-                remat,
-                res["train"],
-                dump,
-            )
+        for unroll in [int(u) for u in args.train_unroll.split(",")]:
+            for remat in args.train_remat.split(","):
+                train(
+                    args.train_setting,
+                    args.quick,
+                    batches,
+                    2 if args.quick else 5,
+                    args.train_budget_s,
+                    remat,
+                    res["train"],
+                    dump,
+                    unroll,
+                )
     dump()
     print(json.dumps(res))
 

@@ -54,7 +54,7 @@ def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-def policy_for(quick: bool, dtype: str, which: str = "mint30m"):
+def policy_for(quick: bool, dtype: str, which: str = "mint30m", layer_unroll: int | None = None):
     from mint_jax.policy.api import Policy
     from mint_jax.policy.config import ContextConfig, PolicyConfig
     from mint_jax.policy.weights import init_policy_params
@@ -81,7 +81,7 @@ def policy_for(quick: bool, dtype: str, which: str = "mint30m"):
     pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)
     tp = jax.jit(SDAT(scfg).init)(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, scfg.action_dim)))["params"]
     n = sum(x.size for x in jax.tree.leaves(pp))
-    return Policy(pp, tp, pcfg, scfg), n
+    return Policy(pp, tp, pcfg, scfg, layer_unroll=layer_unroll), n
 
 
 def timed(fn, carry, repeats: int):
@@ -130,6 +130,28 @@ def with_policy(policy, env, n: int, segment: int, repeats: int, replan_every: i
         "s_per_call": sec,
         "env_steps_per_s": steps / sec,
         "policy_calls_per_s": steps / replan_every / sec,
+    }
+
+
+def full_evaluation(policy, env, n: int, episodes: int, replan_every: int, segment: int):
+    """`mint eval mjx`'s whole run (`Evaluator.run`): `episodes` episodes over the suite's tasks on n envs,
+    wall time with and without the first call's compilation."""
+    from mint_jax.eval.mjx import EvalConfig, Evaluator
+
+    per_task = max(1, episodes // len(env.tasks))
+    cfg = EvalConfig(
+        num_envs=n, env_batch=n, episodes_per_task=per_task, segment=segment, record_envs=1, replan_every=replan_every
+    )
+    t0 = time.perf_counter()
+    ev = Evaluator(policy, cfg, env=env)
+    res = ev.run(progress=False)
+    wall = time.perf_counter() - t0
+    t = res["timing"] if "timing" in res else {}
+    return {
+        "episodes": per_task * len(env.tasks),
+        "wall_s": round(wall, 2),
+        "timing": t,
+        "average_success": res.get("average_success"),
     }
 
 
@@ -262,6 +284,18 @@ def main():
         help="MJX backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang)",
     )
     ap.add_argument(
+        "--layer-unroll",
+        type=int,
+        default=None,
+        help="the policy's PolicyConfig.layer_unroll (1: layer loops; default: none on accelerators, as `Policy`)",
+    )
+    ap.add_argument(
+        "--episodes",
+        type=int,
+        default=0,
+        help="also run `mint eval mjx`'s whole evaluation of this many episodes at the largest N (first replan)",
+    )
+    ap.add_argument(
         "--replan-every",
         default="1",
         help="comma-separated control steps per policy call in the policy runs (the reference: 4); "
@@ -303,7 +337,8 @@ def main():
     log(f"[mujoco_c] {out['mujoco_c']['env_steps_per_s']:,.0f} env-steps/s")
     policy = None
     if not args.skip_policy:
-        policy, n_params = policy_for(args.quick, args.dtype, args.policy)
+        policy, n_params = policy_for(args.quick, args.dtype, args.policy, args.layer_unroll)
+        out["layer_unroll"] = policy.cfg.layer_unroll
         out["policy_params"] = n_params
     out["physics"], out["policy"] = {}, {}
     # physics[caps][N], policy[replan_every][N]
@@ -333,6 +368,12 @@ def main():
                 log(f"[policy replan={k} N={n}] failed: {e}")
             out["policy"].setdefault(str(k), {})[str(n)] = r
         print(json.dumps(out), file=sys.stderr, flush=True)  # partial results survive a timeout
+    if args.episodes and policy is not None and replans:
+        n, k = max(sizes), replans[0]
+        log(f"[evaluation] {args.episodes} episodes on {n} envs, replan every {k} ...")
+        r = full_evaluation(policy, env, n, args.episodes, k, segment)
+        log(f"[evaluation] {r['episodes']} episodes in {r['wall_s']} s (timing {r['timing']})")
+        out["evaluation"] = {"num_envs": n, "replan_every": k, **r}
     print(json.dumps(out))
 
 

@@ -18,6 +18,7 @@ from mint_jax.models.paligemma import (
     prefix_attention,
     prefix_positions,
 )
+from mint_jax.models.remat import REMAT_POLICIES
 from mint_jax.models.siglip import to_unit_range
 from tests.fixtures import fixture_path
 
@@ -172,7 +173,7 @@ def test_remat_policies_agree():
     cfg = gemma.get_config("dummy")
     x = jax.random.normal(jax.random.PRNGKey(1), (2, 5, 64))
     pos, mask = jnp.broadcast_to(jnp.arange(5), (2, 5)), jnp.ones((2, 5, 5), bool)
-    mods = {r: gemma.Gemma((cfg,), remat=r, vocab_size=16, dtype=jnp.float32) for r in gemma.REMAT_POLICIES}
+    mods = {r: gemma.Gemma((cfg,), remat=r, vocab_size=16, dtype=jnp.float32) for r in REMAT_POLICIES}
     params = mods["none"].init(jax.random.PRNGKey(0), [x], pos, mask)
 
     def loss(p, m):

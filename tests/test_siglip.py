@@ -116,3 +116,26 @@ def test_damaged_metadata_is_named(fx, tmp_path):
     (dst / "params" / "_METADATA").write_text("{not json")
     with pytest.raises(OpenpiCheckpointError, match="cannot read the orbax metadata"):
         load_params(dst)
+
+
+def test_remat_changes_neither_parameters_nor_gradients():
+    """SigLIP's per-block rematerialisation (training memory, `models/remat.py`): the same parameter tree, the same
+    outputs and gradients; an unknown policy is named."""
+    from mint_jax.errors import ConfigError
+    from mint_jax.models.remat import REMAT_POLICIES
+
+    cfg = SigLIPConfig(image_size=28, patch=14, width=32, depth=2, mlp_dim=64, num_heads=2, head_dim=16)
+    x = jax.random.uniform(jax.random.PRNGKey(1), (2, 28, 28, 3), minval=-1, maxval=1)
+    params = SigLIP(cfg).init(jax.random.PRNGKey(0), x)
+
+    def loss(p, remat):
+        return jnp.sum(SigLIP(cfg, remat=remat).apply(p, x)[0] ** 2)
+
+    ref = jax.grad(loss)(params, "none")
+    for r in REMAT_POLICIES:
+        assert jax.tree.structure(SigLIP(cfg, remat=r).init(jax.random.PRNGKey(0), x)) == jax.tree.structure(params)
+        np.testing.assert_allclose(loss(params, r), loss(params, "none"), rtol=1e-6)
+        for a, b in zip(jax.tree.leaves(jax.grad(loss)(params, r)), jax.tree.leaves(ref)):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6, err_msg=r)
+    with pytest.raises(ConfigError, match="SigLIP remat must be one of"):
+        SigLIP(cfg, remat="everything").init(jax.random.PRNGKey(0), x)

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 
 from mint_jax.errors import ConfigError
+from mint_jax.models.remat import remat_layer
 from mint_jax.sharding import constrain
 
 Dtype = Any
@@ -266,13 +267,6 @@ class Block(nn.Module):
         return out, kv
 
 
-REMAT_POLICIES = {
-    "none": None,  # no rematerialisation
-    "nothing_saveable": jax.checkpoint_policies.nothing_saveable,  # openpi's choice: recompute each layer
-    "dots_saveable": jax.checkpoint_policies.dots_with_no_batch_dims_saveable,  # keep matmul outputs
-}
-
-
 class Gemma(nn.Module):
     """The mixture-of-experts Gemma. `configs[i]` is expert i; `adarms[i]` gives expert i adaRMS norms
     (π0.5's action expert) driven by `conds[i]` (B, width_i)."""
@@ -288,17 +282,13 @@ class Gemma(nn.Module):
     attention: str = "einsum"  # `ATTENTION_IMPLS`
 
     def setup(self):
-        if self.remat not in REMAT_POLICIES:
-            raise ConfigError(f"Gemma remat must be one of {sorted(REMAT_POLICIES)}, got {self.remat!r}")
         if self.attention not in ATTENTION_IMPLS:
             raise ConfigError(f"Gemma attention must be one of {ATTENTION_IMPLS}, got {self.attention!r}")
         adarms = self.adarms or (False,) * len(self.configs)
         if len(adarms) != len(self.configs):
             raise ConfigError(f"adarms has {len(adarms)} entries for {len(self.configs)} experts")
         self.embedder = Embedder(self.vocab_size, self.configs[0].width)
-        block = Block
-        if self.remat != "none":
-            block = nn.remat(Block, prevent_cse=False, policy=REMAT_POLICIES[self.remat])
+        block = remat_layer(Block, self.remat, "Gemma")
         self.layers = nn.scan(
             block,
             variable_axes={"params": 0},

@@ -81,7 +81,7 @@ class PaliGemma(nn.Module):
 
     def setup(self):
         c = self.cfg
-        self.img = SigLIP(c.siglip, self.dtype, self.unroll)
+        self.img = SigLIP(c.siglip, self.dtype, self.unroll, self.remat)
         adarms = (False,) if c.expert is None else (False, c.expert_adarms)
         self.llm = gemma.Gemma(
             c.experts, adarms, c.vocab_size, self.dtype, self.remat, unroll=self.unroll, attention=self.attention

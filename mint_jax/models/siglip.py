@@ -27,6 +27,8 @@ from typing import Any
 import jax.numpy as jnp
 from flax import linen as nn
 
+from mint_jax.models.remat import remat_layer
+
 Dtype = Any
 
 
@@ -106,11 +108,12 @@ class _Encoder(nn.Module):
     cfg: SigLIPConfig
     dtype: Dtype = jnp.float32
     unroll: int = 1
+    remat: str = "none"
 
     @nn.compact
     def __call__(self, x):
         scan = nn.scan(
-            _EncoderBlock,
+            remat_layer(_EncoderBlock, self.remat, "SigLIP"),
             variable_axes={"params": 0},
             split_rngs={"params": True},
             length=self.cfg.depth,
@@ -124,6 +127,7 @@ class SigLIP(nn.Module):
     cfg: SigLIPConfig
     dtype: Dtype = jnp.float32
     unroll: int = 1  # encoder blocks per iteration of the block loop (`depth`: no loop; same parameters)
+    remat: str = "none"  # per-block rematerialisation in training (`models/remat.py`; same parameters)
 
     @nn.compact
     def __call__(self, images_BHWC):
@@ -138,7 +142,7 @@ class SigLIP(nn.Module):
         x = x.reshape(b, h * w, d)
         pos = self.param("pos_embedding", nn.initializers.normal(stddev=1 / d**0.5), (1, h * w, d), jnp.float32)
         x = x + pos
-        x = _Encoder(c, self.dtype, self.unroll, name="Transformer")(x)
+        x = _Encoder(c, self.dtype, self.unroll, self.remat, name="Transformer")(x)
         extra = {"pre_logits_2d": x.reshape(b, h, w, d)}
         if c.head_dim:
             x = nn.Dense(c.head_dim, name="head", dtype=self.dtype, kernel_init=nn.initializers.zeros)(x)

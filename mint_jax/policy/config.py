@@ -122,7 +122,7 @@ class PolicyConfig:
     expert:       the action expert's Gemma variant ('gemma_300m'; 'dummy' with paligemma 'dummy').
     expert_adarms: the expert uses π0.5's adaRMS norms (one learned condition), so π0.5's own expert
                   weights load; default plain RMSNorm (a fresh expert, as the paper).
-    remat:        Gemma layer rematerialisation policy (`models/gemma.REMAT_POLICIES`).
+    remat:        layer rematerialisation policy of Gemma and SigLIP (`models/remat.REMAT_POLICIES`).
     layer_unroll: layers per iteration of every layer loop (the transformer's, SigLIP's, Gemma's): 1 a
                   loop (smallest program, fastest compile; training), >= depth no loop (a GPU pays a
                   host round trip per loop iteration, which batch-1 inference feels). Parameters and
