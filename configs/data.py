@@ -74,6 +74,25 @@ def sim(data_root: str | None = None) -> DataConfig:
     )
 
 
+def metaworld(data_root: str | None = None) -> DataConfig:
+    """MetaWorld expert demonstrations from `mint sim demos --env metaworld` (`$MINT_DATA/metaworld` by default):
+    the 39-D state, the task name as the instruction, no cameras, 4-D actions (layout `metaworld`), chunks of
+    H = 16 (the paper's MetaWorld horizon). Episodes end a few steps after success: short ones are padded.
+    State quantile ranges under 1 cm are widened (`state_min_range`): single-object tasks leave the second
+    object's 7 dims at a constant, whose physics noise would otherwise fill [-1, 1]."""
+    r = _root(data_root)
+    return DataConfig(
+        datasets=(DatasetSpec(f"{r}/metaworld"),),
+        horizon=16,
+        batch_size=64,
+        cameras=(),
+        short_episodes="pad",
+        state_min_range=0.01,
+        shuffle_buffer=20_000,
+        parallel_reads=4,
+    )
+
+
 def libero_actions(data_root: str | None = None) -> DataConfig:
     """LIBERO, actions only: the SDAT tokenizer's training stream (no image decoding)."""
     return libero(data_root).replace(actions_only=True, batch_size=256)
@@ -99,6 +118,7 @@ PRESETS: dict[str, Callable[..., DataConfig]] = {
     "libero": libero,
     "libero_actions": libero_actions,
     "sim": sim,
+    "metaworld": metaworld,
     "dummy": dummy,
 }
 

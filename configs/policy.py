@@ -209,9 +209,11 @@ def mint30m_zero_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     return mint30m_dummy(data_root).replace(name="mint30m_zero_dummy", policy=_dummy_policy(text="none"))
 
 
-def _sim_policy(width: int, depth: int, heads: int, mlp: int, codebook: int, code_dim: int) -> PolicyConfig:
+def _sim_policy(
+    width: int, depth: int, heads: int, mlp: int, codebook: int, code_dim: int, state_dim: int = 16
+) -> PolicyConfig:
     # the instruction conditions through FiLM only (`text_tokens=False`): the context is one state token
-    ctx = ContextConfig(vision="none", text="bytes", max_text_len=64, text_tokens=False, state_dim=16)
+    ctx = ContextConfig(vision="none", text="bytes", max_text_len=64, text_tokens=False, state_dim=state_dim)
     return PolicyConfig(
         context=ctx,
         width=width,
@@ -272,6 +274,33 @@ def mint30m_sim_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     """`mint30m_sim` at test size (width 32, 1 layer, 20 steps; tests/test_quickstart.py)."""
     return mint30m_sim(data_root, steps=20).replace(
         name="mint30m_sim_dummy", policy=_sim_policy(32, 1, 2, 64, 128, 16), eval_batch=32
+    )
+
+
+def mint30m_metaworld(data_root: str | None = None, steps: int = 5000) -> PolicyTrainConfig:
+    """`mint30m_sim`'s architecture (width 128, 4 layers, FiLM on the byte-level instruction, one state token) on
+    MetaWorld demonstrations (`configs/data.py:metaworld`): the 39-D state, no cameras, SDAT `sdat_metaworld`
+    (codebook 256 x 32, H = 16, 4-D actions), batch 64, lr 1e-3 warmup-cosine, `steps` steps.
+    Run: `mint train policy --config mint30m_metaworld --workdir runs/metaworld/policy --tokenizer
+    runs/metaworld/sdat --dataset DEMOS_DIR`, then `mint eval metaworld --checkpoint runs/metaworld/policy --out DIR`.
+    Measured: see docs/results.md's MetaWorld section (not filled in here)."""
+    base = mint30m_sim(data_root, steps=steps)
+    return base.replace(
+        name="mint30m_metaworld",
+        policy=_sim_policy(128, 4, 4, 512, 256, 32, state_dim=39),
+        data=data_presets.metaworld(data_root).replace(batch_size=64),
+    )
+
+
+def mint30m_metaworld_dummy(data_root: str | None = None) -> PolicyTrainConfig:
+    """`mint30m_metaworld` at test size (width 32, 1 layer, 10 steps, codebook 32 x 8 as `sdat_metaworld_dummy`;
+    tests/test_metaworld.py)."""
+    base = mint30m_metaworld(data_root, steps=10)
+    return base.replace(
+        name="mint30m_metaworld_dummy",
+        policy=_sim_policy(32, 1, 2, 64, 32, 8, state_dim=39),
+        data=base.data.replace(batch_size=8, shuffle_buffer=256),
+        eval_batch=16,
     )
 
 
@@ -407,6 +436,8 @@ PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
     "mint4b_dummy": mint4b_dummy,
     "mint30m_sim": mint30m_sim,
     "mint30m_sim_dummy": mint30m_sim_dummy,
+    "mint30m_metaworld": mint30m_metaworld,
+    "mint30m_metaworld_dummy": mint30m_metaworld_dummy,
     "mint30m_libero": mint30m_libero,
     "mint30m_libero_paper": mint30m_libero_paper,
     "mint30m_bridge": mint30m_bridge,

@@ -39,6 +39,7 @@ all of them together, unless `--norm-stats FILE`).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
 
@@ -151,30 +152,75 @@ def sdat_calvin(data_root: str | None = None, recipe: str = "paper") -> Tokenize
     )
 
 
-def sdat_metaworld(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
-    """Meta-World MT50 (LeRobot demonstrations, 50 per task, 2,500 in all): codebook 256 x 32, H = 16,
-    scales [1, 2, 4].
+# MetaWorld's 4-D action [dx, dy, dz, g]: its gripper dim is MetaWorld's grab effort, a finger position target
+# the experts set to -1, 0, 0.6-0.9 or 1 (canonical g = (1 - effort) / 2 in [0, 1], 1 = open), not a binary command:
+# a 2-class head would turn pick-place's "0 = half open while approaching" into "closed". So both groups are
+# continuous (no gripper branch), and the spectral term covers the xyz dims only.
+METAWORLD_LAYOUT = ActionLayout(groups=(("pos", (0, 1, 2)), ("gripper", (3,))), grippers=())
 
-    The data layer has no Meta-World layout yet: convert the demonstrations to RLDS in the
-    bridge/libero layout and pass `--dataset DIR` (default path `$MINT_DATA/metaworld_mt50` is a
-    placeholder). Warmup ~300 steps (an estimate). Expected result: not measured here."""
+
+def sdat_metaworld(data_root: str | None = None, recipe: str = "custom", steps: int = 2000) -> TokenizerTrainConfig:
+    """MetaWorld MT50 from `mint sim demos --env metaworld` (`configs/data.py:metaworld`): the paper's MetaWorld
+    table where it fits a 2-core CPU (codebook 256 x 32, H = 16, scales [1, 2, 4]), `sdat_sim`'s small encoder
+    (ch 24, one res block; ch_mult (1, 2, 4) so that 16 / 2^2 = 4 latent frames), dead-code restarts, plain
+    Xavier init, no L1 (L2 + DCT on xyz), `METAWORLD_LAYOUT` (4 continuous dims in 2 groups), batch 128,
+    `steps` steps of the 'custom' recipe (lr 2e-3 warmup-cosine). 'paper' / 'reference' switch the optimizer
+    to the paper's table / the release (batch 1024 and lr 3e-5 are far too slow for a CPU).
+    Run: `mint train tokenizer --config sdat_metaworld --workdir runs/metaworld/sdat --dataset DEMOS_DIR`.
+    Measured: see docs/results.md's MetaWorld section and the lead's README (not filled in here)."""
+    sdat = SDATConfig(
+        horizon=16,
+        layout=METAWORLD_LAYOUT,
+        ch=24,
+        ch_mult=(1, 2, 4),
+        num_res_blocks=1,
+        codebook_size=256,
+        code_dim=32,
+        scales=(1, 2, 4),
+        codebook_mode="paper",
+        dead_code_threshold=1.0,
+        branch_weights=(0.0, 0.0),
+        init_gain=1.0,
+        dct_channels=(0, 1, 2),
+    )
+    optim = (
+        OptimConfig(
+            lr=2e-3,
+            b1=0.9,
+            b2=0.95,
+            weight_decay=0.005,
+            grad_clip=10.0,
+            schedule="warmup_cosine",
+            warmup_steps=20,
+            final_lr_factor=0.1,
+        )
+        if recipe == "custom"
+        else _optim(recipe, 300)
+    )
+    data = data_presets.metaworld(data_root).replace(actions_only=True, batch_size=128)
     return TokenizerTrainConfig(
         name="sdat_metaworld",
         recipe=recipe,
-        sdat=_sdat(recipe, horizon=16, codebook_size=256, code_dim=32, scales=(1, 2, 4)),
-        data=DataConfig(
-            datasets=(DatasetSpec(f"{_root(data_root)}/metaworld_mt50"),),
-            horizon=16,
-            batch_size=BATCH,
-            actions_only=True,
-            short_episodes="pad",
-        ),
-        optim=_optim(recipe, 300),
-        steps=10_000,
+        sdat=sdat,
+        data=data,
+        optim=optim,
+        steps=steps,
         log_every=100,
-        checkpoint_every=1_000,
-        keep_checkpoints=3,
-        eval_chunks=4096,
+        checkpoint_every=steps,
+        keep_checkpoints=1,
+        eval_chunks=1024,
+    )
+
+
+def sdat_metaworld_dummy(data_root: str | None = None, recipe: str = "custom") -> TokenizerTrainConfig:
+    """`sdat_metaworld` at test size: ch 16, codebook 32 x 8, batch 16, 10 steps (tests/test_metaworld.py)."""
+    base = sdat_metaworld(data_root, recipe, steps=10)
+    sdat = dataclasses.replace(base.sdat, ch=16, codebook_size=32, code_dim=8)
+    return base.replace(
+        name="sdat_metaworld_dummy",
+        sdat=sdat,
+        data=base.data.replace(batch_size=16, shuffle_buffer=256),
+        eval_chunks=32,
     )
 
 
@@ -345,6 +391,7 @@ PRESETS: dict[str, Callable[..., TokenizerTrainConfig]] = {
     "sdat_libero": sdat_libero,
     "sdat_calvin": sdat_calvin,
     "sdat_metaworld": sdat_metaworld,
+    "sdat_metaworld_dummy": sdat_metaworld_dummy,
     "sdat_bridge": sdat_bridge,
     "sdat_dummy": sdat_dummy,
     "sdat_sim": sdat_sim,

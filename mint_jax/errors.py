@@ -14,7 +14,8 @@ which every subclass inherits):
           usage error (argparse: unknown option, missing argument)
     130   interrupted (Ctrl-C / SIGINT, 128 + 2): a training run first checkpoints its last finished step
     143   terminated (SIGTERM, 128 + 15) inside `mint quickstart`: the stage stops (a trainer checkpoints),
-          nothing downstream runs, and the next `mint quickstart` resumes it
+          nothing downstream runs, and the next `mint quickstart` resumes it; inside `mint eval libero|metaworld`:
+          the simulator client is stopped (`eval/remote.Terminated`, one line)
 
 `MINT_DEBUG=1` re-raises a `MintError` with its traceback instead (status 1).
 """

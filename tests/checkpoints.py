@@ -66,3 +66,39 @@ def policy_checkpoint(
     finally:
         mgr.close()
     return wd
+
+
+def random_policy_checkpoint(
+    workdir, policy_preset: str = "mint30m_dummy", tokenizer_preset: str = "sdat_dummy", *, state_dim: int = 8
+) -> pathlib.Path:
+    """A servable `mint train policy` workdir (step 5): the presets' configs with random weights of the right
+    shapes (no training, no compile), the statistics of `state_dim`."""
+    import jax
+
+    from mint_jax.configs.policy import get_preset as policy_cfg
+    from mint_jax.configs.tokenizer import get_preset as tokenizer_cfg
+    from mint_jax.files import checkpoint_manager as manager
+    from mint_jax.policy.weights import init_policy_params, random_params
+    from mint_jax.tokenizer.model import SDAT
+    from mint_jax.train.common import save_train_state
+    from mint_jax.train.policy import ITEMS
+
+    pcfg, scfg = policy_cfg(policy_preset).policy, tokenizer_cfg(tokenizer_preset).sdat
+    key = jax.random.PRNGKey(0)
+    params = random_params(jax.eval_shape(lambda k: init_policy_params(pcfg, k, load_pretrained=False), key), 1)
+    chunk = np.zeros((1, scfg.horizon, scfg.action_dim), np.float32)
+    tok = random_params(jax.eval_shape(SDAT(scfg).init, key, chunk)["params"], 2)
+    state = {"step": np.int32(5), "params": params, "opt_state": {}, "rng": np.zeros(2, np.uint32)}
+    assets = {
+        "policy_config": pcfg.to_dict(),
+        "sdat_config": scfg.to_dict(),
+        "norm_stats": stats_asset(state_dim),
+        "source": {"kind": "mint train policy", "preset": policy_preset, "step": 5},
+    }
+    wd = pathlib.Path(workdir)
+    mgr = manager(wd / "checkpoints", item_names=ITEMS)
+    try:
+        save_train_state(mgr, state, assets, extra={"tokenizer": tok}, wait=True)
+    finally:
+        mgr.close()
+    return wd

@@ -59,6 +59,16 @@ SLOW = {
     "test_mint4b_sharded.py::test_full_size_train_step_compiles_sharded": 83,
     "test_sim.py::test_mjx_matches_mujoco_c": 96,
     "test_train_resilience.py::test_sigterm_checkpoints_and_resume_continues": 78,
+    # the real LIBERO simulation in .venv-libero (2-core EPYC beside other work, load 3-5, 2026-12-23): one task,
+    # 2 trials of 30 steps through the server (0.8-1.3 s per rendered env step; 140-206 s + 16 s for the checkpoint);
+    # the worker's env checks (one env, 58-74 s, in the first test's setup)
+    "test_libero.py::test_cli_runs_two_trials_of_one_task_through_the_server": 206,
+    "test_libero.py::test_a_goal_state_set_by_hand_is_success_and_the_init_state_is_not": 74,  # the worker's run
+    "test_libero.py::test_conversions_match_independent_implementations": 1,
+    "test_libero.py::test_gripper_sign_agrees_with_the_simulator_and_the_server": 1,
+    # its module fixture trains sdat_metaworld_dummy + mint30m_metaworld_dummy (256 s), then one served episode
+    # (91 s, most of it the server's compile); measured 2026-12-23 beside MetaWorld demo generation (load ~4-6)
+    "test_metaworld.py::test_an_episode_through_the_server": 347,
 }
 
 _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"

@@ -20,7 +20,7 @@ import pytest
 import mint_jax
 from mint_jax import cli
 from mint_jax.cli import main
-from mint_jax.errors import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, DataError, MintError
+from mint_jax.errors import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, EXIT_TERMINATED, DataError, MintError
 from tests.fixtures import fixtures_root, rlds_path
 
 PACKAGE = pathlib.Path(mint_jax.__file__).parent
@@ -82,11 +82,13 @@ def test_the_table_covers_the_classes():
 
 @pytest.mark.parametrize("cls", ERROR_CLASSES, ids=lambda c: c.__name__)
 def test_every_mint_error_exits_2_with_one_line(cls, monkeypatch, capsys):
+    """2 for bad input; a class may declare the table's 143 instead (a SIGTERM turned into an error on the way
+    out: `eval/remote.Terminated`), never another code."""
     msg = f"/data/x.json: key 'mean': {cls.__name__} raised"
     monkeypatch.setattr(cli, "cmd_data_stats", _raise(cls(msg)))
     monkeypatch.delenv("MINT_DEBUG", raising=False)
-    assert cls.exit_code == EXIT_INPUT
-    assert main(STATS_ARGS) == EXIT_INPUT
+    assert cls.exit_code == (EXIT_TERMINATED if cls.__name__ == "Terminated" else EXIT_INPUT)
+    assert main(STATS_ARGS) == cls.exit_code
     assert capsys.readouterr().err == f"mint: error: {msg}\n"
 
 

@@ -305,10 +305,10 @@ def test_policy_presets_are_valid():
 
     for name in PRESETS:
         cfg = get_preset(name)
-        assert cfg.name == name and cfg.policy.codebook_size in (64, 128, 512)
+        assert cfg.name == name and cfg.policy.codebook_size in (32, 64, 128, 256, 512)
         if cfg.policy.context.vision != "none":
             assert tuple(cfg.data.image_size) == tuple(cfg.policy.context.image_size)
-        else:  # the sim presets: state + language, no cameras loaded
-            assert cfg.data.cameras == () and cfg.policy.context.state_dim == 16
+        else:  # the sim presets: state + language, no cameras loaded (MJX 16-D, MetaWorld 39-D)
+            assert cfg.data.cameras == () and cfg.policy.context.state_dim == (39 if "metaworld" in name else 16)
     with pytest.raises(ConfigError, match="unknown policy preset"):
         get_preset("mint30m_nope")

@@ -167,8 +167,9 @@ def test_presets_are_valid(name):
     cfg = get_preset(name, data_root="/data")
     assert cfg.data.horizon == cfg.sdat.horizon and cfg.data.actions_only
     assert cfg.sdat.scales[-1] == cfg.sdat.latent_len
-    if name.startswith("sdat_sim"):  # the quickstart's: our CPU-sized recipe, the sim dataset
-        assert cfg.recipe == "custom" and cfg.data.cameras == () and cfg.data.datasets[0].path.endswith("mint_sim")
+    if name.startswith(("sdat_sim", "sdat_metaworld")):  # CPU-sized recipes on generated demos (MJX, MetaWorld)
+        assert cfg.recipe == "custom" and cfg.data.cameras == ()
+        assert cfg.data.datasets[0].path.endswith(("mint_sim", "metaworld"))
     elif name != "sdat_dummy":
         assert cfg.data.batch_size == 1024 and cfg.recipe == "paper" and cfg.sdat.codebook_mode == "paper"
         assert (cfg.optim.lr, cfg.optim.weight_decay, cfg.optim.b2) == (3e-5, 0.01, 0.95)

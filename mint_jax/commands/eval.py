@@ -12,9 +12,25 @@ MuJoCo Warp through MJX (needs `pip install 'mint_jax[warp]'`; for NVIDIA GPUs).
 
 Writes DIR/results.json (success per task with 95% Wilson intervals, episode lengths, timing),
 DIR/success.png and DIR/rollouts.gif (`eval/mjx.py`, `eval/report.py`).
+
+    mint eval metaworld --checkpoint CKPT [--tasks mt50|mt10|NAME ...] [--episodes 50] [--replan-every 4]
+                        [--seed S] [--sampling greedy] --out DIR
+
+serves the checkpoint on localhost and runs MetaWorld in `.venv-metaworld` (`eval/metaworld.py`); writes
+DIR/results.json, DIR/report.md (by the paper's difficulty groups) and DIR/success.png.
+
+    mint eval libero --checkpoint CKPT --suite libero_spatial|libero_object|libero_goal|libero_10|libero_90
+                     [--task N ...] [--trials 50] [--replan-every 4] [--seed 7] [--video N] [--max-steps N]
+                     [--soft-reset] --out DIR
+
+serves the checkpoint on localhost and runs the real LIBERO simulation in `.venv-libero` (`eval/libero.py`,
+`eval/clients/libero_client.py`: openpi's protocol); writes DIR/results.json (success per task and for the
+suite, 95% Wilson intervals), DIR/success.png and DIR/videos/.
 """
 
 from __future__ import annotations
+
+from mint_jax.errors import MintError
 
 
 def cmd_mjx(args) -> int:
@@ -57,6 +73,65 @@ def cmd_mjx(args) -> int:
     return 0
 
 
+def cmd_metaworld(args) -> int:
+    from mint_jax.errors import ConfigError
+    from mint_jax.eval import metaworld, remote
+    from mint_jax.policy.api import Policy, PolicyCheckpointError
+    from mint_jax.policy.decode import SamplingConfig
+    from mint_jax.tokenizer.checkpoint import resolve_checkpoint_dir
+
+    tasks = metaworld.resolve_tasks(args.tasks)
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    remote.env_python("metaworld")  # the environment exists, before the checkpoint is loaded
+    try:
+        resolve_checkpoint_dir(args.checkpoint)
+    except (OSError, MintError) as e:
+        raise ConfigError(f"checkpoint {args.checkpoint}: {e}") from None
+    try:
+        policy = Policy.load(args.checkpoint, sampling=SamplingConfig(method=args.sampling), seed=args.seed)
+    except PolicyCheckpointError as e:
+        raise ConfigError(str(e)) from None
+    metaworld.check_policy(policy)
+    res = metaworld.evaluate(
+        policy,
+        tasks,
+        episodes=args.episodes,
+        replan_every=args.replan_every,
+        seed=args.seed,
+        out=args.out,
+        ensemble=args.ensemble,
+        progress=not args.no_progress,
+        max_steps=args.max_steps,
+    )
+    for g, row in res["groups"].items():
+        lo, hi = row["ci95"]
+        print(
+            f"  {metaworld.GROUP_NAMES[g]:10s} {100 * row['average_success']:5.1f}%  ({row['successes']}/"
+            f"{row['episodes']}, 95% CI {100 * lo:.0f}-{100 * hi:.0f}%)"
+        )
+    print(
+        f"mint: MetaWorld average over groups {100 * res['average_over_groups']:.1f}% (over tasks "
+        f"{100 * res['average_over_tasks']:.1f}%) -> {args.out}/results.json"
+    )
+    return 0
+
+
+def register_metaworld(sub) -> None:
+    p = sub.add_parser("metaworld", help="closed-loop MetaWorld evaluation through the policy server")
+    p.add_argument("--checkpoint", required=True, help="policy checkpoint dir or training workdir")
+    p.add_argument("--tasks", nargs="+", default=None, help="mt50 (default) | mt10 | task names")
+    p.add_argument("--episodes", type=int, default=50, help="episodes per task")
+    p.add_argument("--replan-every", type=int, default=4, help="actions executed per chunk")
+    p.add_argument("--ensemble", default="intent", choices=("intent", "temporal", "none"))
+    p.add_argument("--sampling", default="greedy", help="greedy | top_k | top_p | temperature")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=None, help="cap episodes at N steps (default: MetaWorld's 500)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_metaworld)
+
+
 def register(sub) -> None:
     p = sub.add_parser("mjx", help="batched closed-loop evaluation of a policy checkpoint in MJX")
     p.add_argument("--checkpoint", required=True, help="policy checkpoint dir or training workdir")
@@ -94,3 +169,70 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_mjx)
+    register_metaworld(sub)
+    register_libero(sub)
+
+
+def cmd_libero(args) -> int:
+    from mint_jax.eval import libero, remote
+    from mint_jax.policy.api import Policy, load_policy
+    from mint_jax.policy.decode import SamplingConfig
+
+    cfg = libero.LiberoConfig(
+        suite=args.suite,
+        tasks=tuple(args.task) if args.task else None,
+        trials=args.trials,
+        replan_every=args.replan_every,
+        seed=args.seed,
+        video=args.video,
+        max_steps=args.max_steps,
+        ensemble=args.ensemble,
+        soft_reset=args.soft_reset,
+    )
+    remote.env_python("libero")  # the environment exists, before the checkpoint is loaded
+    params, tok, pcfg, scfg, assets = load_policy(args.checkpoint)
+    sampling = SamplingConfig(method=args.sampling)
+    policy = Policy(params, tok, pcfg, scfg, norm_stats=assets.get("norm_stats"), sampling=sampling, seed=args.seed)
+    libero.check_policy(policy)
+    source = assets.get("source")
+    res = libero.evaluate(
+        policy, cfg, args.out, progress=not args.no_progress, checkpoint=args.checkpoint, source=source
+    )
+    for name, t in res["tasks"].items():
+        lo, hi = t["ci95"]
+        print(
+            f"  {t['task_id']:2d} {100 * t['success_rate']:5.1f}%  ({t['successes']}/{t['episodes']}, 95% CI "
+            f"{100 * lo:.0f}-{100 * hi:.0f}%)  {t.get('instruction', name)}"
+        )
+    row = res["groups"][cfg.suite]
+    lo, hi = row["ci95"]
+    print(
+        f"mint: {cfg.suite} success {100 * row['success_rate']:.1f}% ({row['successes']}/{row['episodes']}, "
+        f"95% CI {100 * lo:.0f}-{100 * hi:.0f}%) -> {args.out}/results.json"
+    )
+    return 0
+
+
+def register_libero(sub) -> None:
+    p = sub.add_parser("libero", help="closed-loop LIBERO evaluation through the policy server")
+    p.add_argument("--checkpoint", required=True, help="policy checkpoint dir or training workdir")
+    p.add_argument(
+        "--suite", required=True, help="libero_spatial | libero_object | libero_goal | libero_10 | libero_90"
+    )
+    p.add_argument("--task", type=int, nargs="+", default=None, help="task indices (default: the whole suite)")
+    p.add_argument("--trials", type=int, default=50, help="trials per task (its init states 0..N-1; at most 50)")
+    p.add_argument("--replan-every", type=int, default=4, help="actions executed per chunk (MINT: 4, openpi: 5)")
+    p.add_argument("--ensemble", default="intent", choices=("intent", "temporal", "none"))
+    p.add_argument("--sampling", default="greedy", help="greedy | top_k | top_p | temperature")
+    p.add_argument("--seed", type=int, default=7, help="env.seed and the server's sampling seed (openpi: 7)")
+    p.add_argument("--video", type=int, default=0, metavar="N", help="videos of the first N episodes")
+    p.add_argument("--max-steps", type=int, default=None, help="policy steps per episode (default: the suite's)")
+    p.add_argument(
+        "--soft-reset",
+        action="store_true",
+        help="env.reset() without re-loading the model (robosuite's hard reset, the default, re-loads it: "
+        "~13 s per episode on a CPU)",
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_libero)

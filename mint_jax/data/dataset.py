@@ -30,7 +30,7 @@ class OpenedDataset:
 
 
 def open_dataset(spec: DatasetSpec | str) -> OpenedDataset:
-    """Open and check one dataset: its files exist, its layout's keys exist, actions are 7-D."""
+    """Open and check one dataset: its files exist, its layout's keys exist, actions have the layout's size."""
     if isinstance(spec, (str, pathlib.Path)):
         spec = DatasetSpec(path=str(spec))
     source = rlds.open_rlds(spec.path, spec.split)

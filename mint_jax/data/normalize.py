@@ -27,7 +27,7 @@ import pathlib
 
 import numpy as np
 
-from mint_jax.data.standardize import GRIPPER_DIMS
+from mint_jax.data.standardize import GRIPPER_DIMS, gripper_dims
 from mint_jax.errors import DataError
 from mint_jax.files import atomic_write_text
 
@@ -201,7 +201,9 @@ class Normalizer:
             raise DataError(
                 "norm stats asset lacks the normalisation mode", path="tokenizer assets", key="normalization"
             )
-        return Normalizer(stats_from_asset(asset), asset["normalization"], asset.get("clip_normalized", True))
+        st = stats_from_asset(asset)
+        binary = gripper_dims(st.actions.dim) if st is not None else GRIPPER_DIMS  # the gripper: the last dim
+        return Normalizer(st, asset["normalization"], asset.get("clip_normalized", True), binary)
 
     @property
     def state_dim(self) -> int | None:

@@ -10,7 +10,8 @@ A batch (host-local, leading axis = batch_size / process_count) is a dict of num
     dataset, episode_id, language   bytes  [B]
     step, episode_length            int32  [B]
     state                           f32    [B, S]       normalised
-    actions                         f32    [B, H, 7]    canonical, normalised (gripper dim untouched)
+    actions                         f32    [B, H, A]    canonical, normalised (gripper dim untouched); A = 7,
+                                                         MetaWorld 4 (the datasets' layouts must agree)
     action_is_pad                   bool   [B, H]       True past the episode end
     images      {camera: uint8 [B, h, w, 3]}            absent in actions-only mode
     image_masks {camera: bool [B]}                      False for missing / all-zero dummy views
@@ -82,26 +83,24 @@ _F32_EXACT = 1 << 24
 def _frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConfig, state_dim: int, file_offset: int):
     """Canonical episode -> its frames `[T, ...]` (unbatched later): normalise, chunk, pack.
 
-    Every numeric per-frame field travels in one float32 tensor `packed` = [state S | actions H*7 |
+    Every numeric per-frame field travels in one float32 tensor `packed` = [state S | actions H*A |
     action_is_pad H | file, record, step, T] (ids are integers < 2**24, exact in float32); `Loader`
     unpacks it into the documented batch. unbatch, shuffle and batch pay per tensor per frame, and
     at actions-only rates that cost dominates (benchmarks/data_throughput.py); strings cost the most,
     so `dataset` / `episode_id` are rebuilt from the ids per batch.
     """
     with_images = not cfg.actions_only
-    mode, h, d = cfg.normalization, cfg.horizon, standardize.ACTION_DIM
-    a_stats = stats and stats.actions
+    mode, h, d = cfg.normalization, cfg.horizon, ds.layout.action_dim
+    a_stats, binary = stats and stats.actions, standardize.gripper_dims(d)
 
     def norm_actions(a):
-        return normalize(a, a_stats, mode, binary_dims=standardize.GRIPPER_DIMS, clip=cfg.clip_normalized, xp=tf)
+        return normalize(a, a_stats, mode, binary_dims=binary, clip=cfg.clip_normalized, xp=tf)
 
     def fn(ep):
         t = tf.shape(ep["actions"])[0]
-        # Normalise [T, 7] then chunk: elementwise, so equal to normalising [T, H, 7] (chunking.py).
+        # Normalise [T, A] then chunk: elementwise, so equal to normalising [T, H, A] (chunking.py).
         zero = norm_actions(tf.zeros([1, d]))[0]
-        chunks, is_pad = chunk_actions(
-            norm_actions(ep["actions"]), h, cfg.pad_mode, standardize.GRIPPER_DIMS, zero=zero
-        )
+        chunks, is_pad = chunk_actions(norm_actions(ep["actions"]), h, cfg.pad_mode, binary, zero=zero)
         state = normalize(ep["state"], stats and stats.state, mode, clip=cfg.clip_normalized, xp=tf)
         if state_dim > ds.state_dim:
             state = tf.pad(state, [[0, 0], [0, state_dim - ds.state_dim]])
@@ -241,13 +240,21 @@ def resolve_norm_stats(datasets: list[OpenedDataset], cfg: DataConfig) -> list[N
 
 
 def check_stats_sizes(st: NormStats | None, d: OpenedDataset, where: str) -> None:
-    """Statistics must have the dataset's state size and the 7-D canonical actions (else the graph fails)."""
-    if st is not None and (st.state.dim != d.state_dim or st.actions.dim != standardize.ACTION_DIM):
+    """Statistics must have the dataset's state and action sizes (else the graph fails)."""
+    if st is not None and (st.state.dim != d.state_dim or st.actions.dim != d.layout.action_dim):
         raise DataError(
             f"statistics have state/action sizes {st.state.dim}/{st.actions.dim}, "
-            f"but {d.name} has {d.state_dim}/{standardize.ACTION_DIM}",
+            f"but {d.name} has {d.state_dim}/{d.layout.action_dim}",
             path=where,
         )
+
+
+def common_action_dim(datasets: list[OpenedDataset]) -> int:
+    """The one action size of a mixture (its layouts' `action_dim`); a ConfigError naming them if they differ."""
+    dims = {d.name: d.layout.action_dim for d in datasets}
+    if len(set(dims.values())) > 1:
+        raise ConfigError(f"datasets have different action sizes {dims}: one mixture needs one action layout")
+    return next(iter(dims.values()))
 
 
 class Loader:
@@ -279,6 +286,7 @@ class Loader:
                 f"datasets have different state sizes {dims}: set DataConfig.state_dim "
                 f"(e.g. {max(dims.values())}) to zero-pad them to one size"
             )
+        self.action_dim = common_action_dim(self.datasets)
         if any(v > self.state_dim for v in dims.values()):
             raise ConfigError(f"DataConfig.state_dim={cfg.state_dim} is smaller than a dataset's state {dims}")
         if not cfg.actions_only:
@@ -366,7 +374,7 @@ class Loader:
 
     def _unpack(self, batch):
         """Packed tf.data fields (`_frames_fn`) -> the documented batch; ids -> strings."""
-        s, h, d = self.state_dim, self.cfg.horizon, standardize.ACTION_DIM
+        s, h, d = self.state_dim, self.cfg.horizon, self.action_dim
         packed = batch.pop("packed")
         batch["state"] = packed[:, :s]
         batch["actions"] = packed[:, s : s + h * d].reshape(-1, h, d)

@@ -2,7 +2,10 @@
 
 Canonical action convention (every dataset is converted to it; `to_dataset_actions` inverts it):
 
-    a = [dx, dy, dz, dr1, dr2, dr3, g]          float32, shape (7,)
+    a = [dx, dy, dz, dr1, dr2, dr3, g]          float32, shape (7,)   (every layout but metaworld)
+    a = [dx, dy, dz, g]                         float32, shape (4,)   (metaworld: no rotation)
+
+The gripper is always the last dim (`gripper_dims`); a layout's `action_dim` says how many there are.
 
 * `dx..dz`: commanded end-effector translation delta, in the dataset's native units.
 * `dr1..dr3`: commanded end-effector rotation delta in the dataset's native small-angle
@@ -11,7 +14,9 @@ Canonical action convention (every dataset is converted to it; `to_dataset_actio
   per dataset, so the scales need not match.
 * `g`: gripper command, **absolute, in [0, 1], 1 = open, 0 = closed** (the Octo/OpenVLA convention).
   Bridge stores this already (but continuous at transitions: it is binarised, see below); LIBERO
-  stores -1 = open / +1 = close and is mapped linearly.
+  stores -1 = open / +1 = close and is mapped linearly. MetaWorld's 4th action dim is the grab
+  effort, -1 = open / +1 = close (its scripted experts send exactly -1 or +1 in most tasks, 0 or
+  0.6-0.8 in a few): mapped linearly like LIBERO's, so g = (1 - effort) / 2.
 
 Dataset quirks handled here:
 * Bridge's last step is an all-zero null action (its gripper 0 would read as "close"): dropped.
@@ -30,7 +35,7 @@ The canonical episode (one tf.data element) is:
     step         int32  [T]
     language     string [T]
     state        float32[T, S]     S is per dataset (Bridge 7, LIBERO 8); pipelines pad to one S
-    actions      float32[T, 7]     canonical, unnormalised
+    actions      float32[T, A]     canonical, unnormalised (A = the layout's action_dim: 7, MetaWorld 4)
     images       {camera: string [T]}  JPEG bytes ('' for a camera the dataset lacks)
 """
 
@@ -44,8 +49,15 @@ import numpy as np
 
 from mint_jax.errors import ConfigError, DataError
 
-ACTION_DIM = 7
-GRIPPER_DIMS = (6,)  # binary dims of the canonical action: never normalised
+ACTION_DIM = 7  # the canonical action of every layout but metaworld
+GRIPPER_DIMS = (6,)  # binary dims of the 7-D canonical action: never normalised
+
+
+def gripper_dims(action_dim: int) -> tuple[int, ...]:
+    """The binary (never normalised) dims of a canonical action of `action_dim` dims: the last one."""
+    return (action_dim - 1,)
+
+
 ERROR_MARKER = "MINT_DATA_ERROR"
 
 
@@ -77,6 +89,8 @@ class Layout:
     binarize_gripper: bool = False
     drop_last_step: bool = False
     detect: Callable | None = None  # features -> bool, for layout='auto'
+    action_dim: int = ACTION_DIM  # the last dim is the gripper
+    action_names: str = "[dxyz(3), drot(3), gripper in [0,1] 1=open]"  # for errors and statistics files
 
     def required_keys(self) -> list[str]:
         keys = [self.action_key, self.state_key, *self.cameras.values()]
@@ -146,7 +160,36 @@ SIM_RGB = Layout(
     detect=lambda s, t: _is_sim(s, t, True),
 )
 
-LAYOUTS: dict[str, Layout] = {"bridge": BRIDGE, "libero": LIBERO, "mint_sim": SIM, "mint_sim_rgb": SIM_RGB}
+
+def _is_metaworld(step_features, top_features, with_images: bool) -> bool:
+    return (
+        tuple(_get_feature(step_features, "action").shape) == (4,)
+        and tuple(_get_feature(step_features, "observation/state").shape) == (39,)
+        and _has(step_features, "observation/image") == with_images
+    )
+
+
+# MetaWorld demonstrations (`mint sim demos --env metaworld`, mint_jax/sim/metaworld.py): the 39-D observation
+# as the state, the 4-D action [dx, dy, dz, grab effort -1 = open / +1 = close], optionally the corner camera
+_METAWORLD = dict(
+    action_dim=4, gripper=Gripper(open=-1.0, closed=1.0), action_names="[dxyz(3), gripper in [0,1] 1=open]"
+)
+METAWORLD = Layout(name="metaworld", detect=lambda s, t: _is_metaworld(s, t, False), **_METAWORLD)
+METAWORLD_RGB = Layout(
+    name="metaworld_rgb",
+    cameras={"primary": "observation/image"},
+    detect=lambda s, t: _is_metaworld(s, t, True),
+    **_METAWORLD,
+)
+
+LAYOUTS: dict[str, Layout] = {
+    "bridge": BRIDGE,
+    "libero": LIBERO,
+    "mint_sim": SIM,
+    "mint_sim_rgb": SIM_RGB,
+    "metaworld": METAWORLD,
+    "metaworld_rgb": METAWORLD_RGB,
+}
 
 
 def generic_layout(
@@ -212,7 +255,7 @@ def get_layout(name: str, source=None, *, keys: Mapping[str, str] | None = None,
 
 
 def validate_layout(layout: Layout, source) -> int:
-    """Check that the dataset has every key the layout reads, with a 7-D action. Returns state dim."""
+    """Check that the dataset has every key the layout reads, with the layout's action size. Returns state dim."""
     where = str(source.directory / "features.json")
     for key in layout.required_keys():
         if not _has(source.step_features, key):
@@ -222,10 +265,10 @@ def validate_layout(layout: Layout, source) -> int:
                 key=f"steps/{key}",
             )
     action_shape = tuple(_get_feature(source.step_features, layout.action_key).shape)
-    if action_shape != (ACTION_DIM,):
+    if action_shape != (layout.action_dim,):
         raise DataError(
-            f"action has shape {action_shape}, expected ({ACTION_DIM},) = "
-            "[3 translation deltas, 3 rotation deltas, gripper]",
+            f"action has shape {action_shape}, expected ({layout.action_dim},) = {layout.action_names} "
+            f"(layout '{layout.name}')",
             path=where,
             key=f"steps/{layout.action_key}",
         )
@@ -319,12 +362,12 @@ def make_standardize_fn(layout: Layout, dataset_name: str, *, with_images: bool 
 
 
 def to_dataset_actions(actions, layout: Layout):
-    """Canonical actions (..., 7) -> the dataset's raw convention, for evaluation and serving.
+    """Canonical actions (..., A) -> the dataset's raw convention, for evaluation and serving.
 
     Works on numpy and jax arrays. Binarisation and the dropped Bridge null step are not undone.
     """
-    if actions.shape[-1] != ACTION_DIM:
-        raise ValueError(f"actions have {actions.shape[-1]} dims, expected {ACTION_DIM}")
+    if actions.shape[-1] != layout.action_dim:
+        raise ValueError(f"actions have {actions.shape[-1]} dims, layout '{layout.name}' has {layout.action_dim}")
     g = layout.gripper.from_canonical(actions[..., -1:])
     if hasattr(actions, "at"):  # jax array
         return jnp.concatenate([actions[..., :-1], g], axis=-1)

@@ -6,7 +6,7 @@ import numpy as np
 
 from mint_jax.data.dataset import OpenedDataset, canonical_episodes, iterate_numpy
 from mint_jax.data.normalize import NormStats, Stats
-from mint_jax.data.standardize import GRIPPER_DIMS
+from mint_jax.data.standardize import gripper_dims
 from mint_jax.errors import DataError
 
 
@@ -15,6 +15,12 @@ def collect_frames(datasets: list[OpenedDataset], *, progress: bool = True):
     from tqdm.auto import tqdm
 
     dims = {d.name: d.state_dim for d in datasets}
+    adims = {d.name: d.layout.action_dim for d in datasets}
+    if len(set(adims.values())) > 1:
+        raise DataError(
+            f"action sizes differ across datasets ({adims}); one statistics file needs one action layout",
+            path=", ".join(str(d.source.directory) for d in datasets),
+        )
     if len(set(dims.values())) > 1:
         raise DataError(
             f"state sizes differ across datasets ({dims}); one statistics file needs one "
@@ -58,8 +64,8 @@ def compute_norm_stats(
             for d in datasets
         ],
         "num_frames": int(actions.shape[0]),
-        "action_convention": "[dxyz(3), drot(3), gripper in [0,1] 1=open] (mint_jax canonical)",
-        "binary_action_dims": list(GRIPPER_DIMS),
+        "action_convention": f"{datasets[0].layout.action_names} (mint_jax canonical)",
+        "binary_action_dims": list(gripper_dims(actions.shape[1])),
         "state_min_range": float(state_min_range),
     }
     return NormStats(actions=Stats.of(actions), state=Stats.of(state, state_min_range), metadata=meta)

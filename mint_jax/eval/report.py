@@ -34,15 +34,21 @@ def public(results: dict) -> dict:
     return {k: v for k, v in results.items() if not k.startswith("_")}
 
 
-def plot_success(results: dict, path) -> pathlib.Path:
+def plot_success(results: dict, path, title: str = "MJX evaluation", *, labels=None) -> pathlib.Path:
+    """Success per task (`results["tasks"]`) with 95% CIs and the average line; `labels`: the bars' names
+    (default: the task names). More than 12 tasks (LIBERO-90) get narrow bars without counts."""
     names = list(results["tasks"])
+    labels = names if labels is None else [str(x) for x in labels]
     rate = np.array([results["tasks"][n]["success_rate"] for n in names])
     ci = np.array([results["tasks"][n]["ci95"] for n in names])
     err = np.stack([rate - ci[:, 0], ci[:, 1] - rate])
-    fig = figure(1.4 * len(names) + 2, 3.2)
+    many = len(names) > 12
+    fig = figure(0.3 * len(names) + 3 if many else 1.4 * len(names) + 2, 3.2)
     ax = fig.subplots()
-    ax.bar(names, 100 * rate, color="tab:blue", yerr=100 * err, capsize=4)
-    for i, n in enumerate(names):
+    ax.bar(labels, 100 * rate, color="tab:blue", yerr=100 * err, capsize=2 if many else 4)
+    if many:
+        ax.tick_params(axis="x", labelsize=6, rotation=90)
+    for i, n in enumerate(names if not many else ()):
         t = results["tasks"][n]
         ax.text(i, 2, f"{t['successes']}/{t['episodes']}", ha="center", color="white", fontsize=8)
     ax.axhline(
@@ -55,7 +61,7 @@ def plot_success(results: dict, path) -> pathlib.Path:
     ax.set_ylim(0, 105)
     ax.set_ylabel("success (%) with 95% CI")
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title("MJX evaluation")
+    ax.set_title(title)
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
 

@@ -21,6 +21,7 @@ own ensembler, pending actions and sampling key that shares the parameters and t
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -146,6 +147,18 @@ class Policy:
         s.reset()
         return s
 
+    def with_control(self, *, n_action_steps: int, ensemble: ens.EnsembleConfig | None) -> Policy:
+        """A copy that executes `n_action_steps` per chunk and blends chunks with `ensemble`; it shares the
+        parameters and the compiled model (its ensembler is built anew when these settings differ)."""
+        if not 1 <= n_action_steps <= self.sdat_cfg.horizon:
+            raise MintError(f"n_action_steps {n_action_steps} must be in 1..{self.sdat_cfg.horizon} (the horizon)")
+        s = copy.copy(self)
+        if (n_action_steps, ensemble) != (self.n_action_steps, self.ensemble_cfg):
+            s._compiled = {k: v for k, v in self._compiled.items() if k != "ensembler"}
+        s.n_action_steps, s.ensemble_cfg = n_action_steps, ensemble
+        s.reset()
+        return s
+
     # ------------------------------------------------------------------ units (`self.normalizer`)
     def normalize_state(self, state):
         """Raw state (..., S) -> model units (numpy); a wrong size is an `ObservationError`."""
@@ -262,8 +275,10 @@ class Policy:
         proto = self._compiled.get("ensembler")
         if proto is None:
             cap = -(-self.sdat_cfg.horizon // self.n_action_steps) + 1
+            # re-binarise the dims the tokenizer decodes as grippers (none for MetaWorld's continuous grab effort)
+            cfg = dataclasses.replace(self.ensemble_cfg, gripper_dims=tuple(self.sdat_cfg.layout.grippers))
             proto = self._compiled["ensembler"] = ens.Ensembler(
-                self.ensemble_cfg,
+                cfg,
                 capacity=cap,
                 horizon=self.sdat_cfg.horizon,
                 action_dim=action_dim,

@@ -11,8 +11,9 @@ from mint_jax.policy.config import PolicyConfig
 from mint_jax.tokenizer.checkpoint import load_tokenizer
 
 
-def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where: str = "tokenizer"):
-    """The policy's token layout must be the tokenizer's: name every field that differs."""
+def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where: str = "tokenizer", assets=None):
+    """The policy's token layout must be the tokenizer's, and the tokenizer's statistics (in `assets`) its action
+    size: name every field that differs. The data's action size is checked against the statistics by the loader."""
     diffs = []
     for name, a, b in (
         ("scales", tuple(pcfg.scales), tuple(scfg.scales)),
@@ -23,8 +24,10 @@ def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where:
             diffs.append(f"{name}: policy {a} vs tokenizer {b}")
     if horizon is not None and horizon != scfg.horizon:
         diffs.append(f"horizon: data {horizon} vs tokenizer {scfg.horizon}")
-    if scfg.action_dim != 7:
-        diffs.append(f"action_dim: the data yields 7-D actions, tokenizer {scfg.action_dim}")
+    stats = (assets or {}).get("norm_stats") or {}
+    stats_dim = len(stats.get("norm_stats", {}).get("actions", {}).get("mean", ())) or None
+    if stats_dim is not None and stats_dim != scfg.action_dim:
+        diffs.append(f"action_dim: the tokenizer's statistics have {stats_dim}, its layout {scfg.action_dim}")
     if diffs:
         raise ConfigError(f"{where} does not match the policy config: " + "; ".join(diffs))
 
@@ -36,5 +39,5 @@ def load_frozen_tokenizer(path, pcfg: PolicyConfig, horizon: int):
             "tokenizer` workdir or a `mint convert sdat-torch` checkpoint)"
         )
     params, scfg, assets = load_tokenizer(path)
-    check_tokenizer(pcfg, scfg, horizon, where=f"tokenizer {path}")
+    check_tokenizer(pcfg, scfg, horizon, where=f"tokenizer {path}", assets=assets)
     return params, scfg, assets

@@ -165,11 +165,11 @@ class Adapter:
         return raw
 
     def actions_out(self, actions: np.ndarray) -> np.ndarray:
-        """Canonical actions (..., 7) -> the layout's convention (float32)."""
+        """Canonical actions (..., A) -> the layout's convention (float32)."""
         return np.asarray(actions, np.float32)
 
     def actions_in(self, actions: np.ndarray) -> np.ndarray:
-        """Actions (..., 7) in the layout's convention -> canonical."""
+        """Actions (..., A) in the layout's convention -> canonical."""
         return np.asarray(actions, np.float32)
 
 

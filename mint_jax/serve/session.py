@@ -9,7 +9,7 @@ A request is an observation in the adapter's layout plus, optionally, these cont
     reset           true: start a new episode first (forget the ensembler's chunks and pending actions);
                     a request of controls only, e.g. {"reset": true}, answers {"reset": true, "mint": {...}}
     mode            "chunk" | "step" (default: the server's): may change only at an episode's start
-    inject_actions  float (H, 7): a demonstration chunk in the layout's action convention; its SDAT tokens'
+    inject_actions  float (H, A): a demonstration chunk in the layout's action convention; its SDAT tokens'
                     first `inject_scales` scales (default 1: the intent token s1) are forced
     inject_tokens   int (n_1,): the s1 tokens themselves; or a list of arrays, one per leading scale
     inject_scales   int, with inject_actions
@@ -18,15 +18,15 @@ An injection applies to the next chunk the session plans (in chunk mode: this re
 
 Modes, K = the policy's `n_action_steps` (`mint serve --replan-every K`), H its horizon:
 
-    chunk   every request plans a chunk: "actions" (H, 7), the intent ensembler's blend of the chunks that
+    chunk   every request plans a chunk: "actions" (H, A), the intent ensembler's blend of the chunks that
             cover the next H steps; the client executes the first K (openpi's LIBERO client:
             `actions[:replan_steps]`, with replan_steps = K) and the session advances K steps
-    step    every request returns one action, "actions" (7,); a chunk is planned every K requests
+    step    every request returns one action, "actions" (A,); a chunk is planned every K requests
             (`Policy.infer`)
 
 Replies also carry "policy_timing" {"infer_ms"} and "mint" {"step", "new_chunk", "injected", "mode"}
 (plain numbers and strings, so openpi's `ActionChunkBroker` slices only "actions"). A request that fails
-changes nothing in the session.
+changes nothing in the session. A is the checkpoint's action size (`SDATConfig.action_dim`: 7, MetaWorld 4).
 """
 
 from __future__ import annotations
@@ -102,18 +102,18 @@ class Session:
         return out
 
     def _demo(self, value, scales) -> list[np.ndarray]:
-        """inject_actions (H, 7) in the layout's units -> the forced tokens of its first `scales` scales."""
-        h, k_max = self.policy.sdat_cfg.horizon, self.policy.cfg.num_scales
+        """inject_actions (H, A) in the layout's units -> the forced tokens of its first `scales` scales."""
+        h, a, k_max = self.policy.sdat_cfg.horizon, self.policy.sdat_cfg.action_dim, self.policy.cfg.num_scales
         if not isinstance(value, np.ndarray) or value.dtype.kind not in "iuf":
-            raise ObservationError(f"'inject_actions' must be a float array ({h}, 7), got {type(value).__name__}")
-        if value.shape not in ((h, 7), (1, h, 7)):
-            raise ObservationError(f"'inject_actions' has shape {value.shape}, expected ({h}, 7) (one chunk)")
+            raise ObservationError(f"'inject_actions' must be a float array ({h}, {a}), got {type(value).__name__}")
+        if value.shape not in ((h, a), (1, h, a)):
+            raise ObservationError(f"'inject_actions' has shape {value.shape}, expected ({h}, {a}) (one chunk)")
         if not np.isfinite(value).all():
             raise ObservationError("'inject_actions' has NaN/inf")
         scales = 1 if scales is None else scales
         if isinstance(scales, bool) or not isinstance(scales, (int, np.integer)) or not 1 <= scales <= k_max:
             raise ObservationError(f"'inject_scales' must be an int in 1..{k_max}, got {scales!r:.40}")
-        tokens = self.policy.demo_tokens(self.adapter.actions_in(value.reshape(h, 7)))
+        tokens = self.policy.demo_tokens(self.adapter.actions_in(value.reshape(h, a)))
         return [t.astype(np.int32) for t in tokens[: int(scales)]]
 
     def _injection(self, c: dict) -> list[np.ndarray] | None:
@@ -182,6 +182,6 @@ def warm_up(policy: Policy, adapter: Adapter) -> float:
     if spec.takes_prompt:
         raw["prompt"] = "warm up"
     p.infer_chunk(raw, n_return=p.sdat_cfg.horizon)
-    tokens = p.demo_tokens(np.zeros((p.sdat_cfg.horizon, 7), np.float32))
+    tokens = p.demo_tokens(np.zeros((p.sdat_cfg.horizon, p.sdat_cfg.action_dim), np.float32))
     p.infer_chunk(raw, forced=tokens[:1])
     return time.perf_counter() - t0

@@ -51,7 +51,7 @@ def branch_names(cfg: SDATConfig) -> list[str]:
 
 def gripper_class(a, cfg: SDATConfig):
     """(B, H, D) actions -> (B, H, G) int32 gripper classes (value > threshold -> 1)."""
-    g = np.asarray(cfg.layout.grippers)
+    g = np.asarray(cfg.layout.grippers, np.int32)  # int even when empty (a layout without grippers)
     return (a[..., g] > cfg.layout.gripper_threshold).astype(jnp.int32)
 
 

@@ -87,10 +87,6 @@ class TokenizerTrainConfig:
             raise ConfigError(f"recipe '{self.recipe}' is not one of {RECIPES}")
         if self.data.horizon != self.sdat.horizon:
             raise ConfigError(f"data horizon {self.data.horizon} != tokenizer horizon {self.sdat.horizon}")
-        if self.sdat.action_dim != 7:
-            raise ConfigError(
-                f"the data pipeline yields 7-D canonical actions; the tokenizer layout has {self.sdat.action_dim} dims"
-            )
         for name in ("steps", "log_every", "checkpoint_every", "keep_checkpoints"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")

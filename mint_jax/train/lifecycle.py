@@ -44,7 +44,6 @@ from collections.abc import Callable
 
 import jax
 
-from mint_jax.data import Loader
 from mint_jax.data.config import DataConfig
 from mint_jax.errors import ConfigError
 from mint_jax.files import atomic_write_text, checkpoint_manager
@@ -309,6 +308,8 @@ def _data_stream(trainer: Trainer, stats, wd: pathlib.Path, start: int):
     n_dev = jax.device_count()
     if dcfg.batch_size % n_dev:
         raise ConfigError(f"batch size {dcfg.batch_size} is not divisible by the {n_dev} devices")
+    from mint_jax.data.pipeline import Loader  # TensorFlow: only where batches are read
+
     loader = Loader(
         dcfg,
         process_index=jax.process_index(),

@@ -39,7 +39,6 @@ import numpy as np
 import optax
 
 from mint_jax import sharding as sh
-from mint_jax.data import Loader
 from mint_jax.data.normalize import stats_from_asset
 from mint_jax.errors import ConfigError
 from mint_jax.files import atomic_write_text, figure, save_figure
@@ -287,6 +286,8 @@ def held_batch(cfg: PolicyTrainConfig, stats, n: int) -> dict:
 
     dcfg = cfg.data.replace(shuffle=False, repeat=False, batch_size=n)
     # every process reads the same whole pass (the evaluation is the same everywhere)
+    from mint_jax.data.pipeline import Loader  # TensorFlow: only where batches are read
+
     loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
     for batch in loader:
         return batch

@@ -42,7 +42,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mint_jax.data import Loader
 from mint_jax.data.dataset import open_dataset
 from mint_jax.data.normalize import NormStats
 from mint_jax.data.stats import compute_norm_stats
@@ -239,6 +238,8 @@ def eval_chunks(cfg: TokenizerTrainConfig, stats, n: int) -> np.ndarray:
 
     dcfg = cfg.data.replace(actions_only=True, shuffle=False, repeat=False, batch_size=min(n, 256))
     # every process reads the same whole pass (the evaluation is the same everywhere)
+    from mint_jax.data.pipeline import Loader  # TensorFlow: only where batches are read
+
     loader = Loader(dcfg, process_index=0, process_count=1, norm_stats=[stats] * len(dcfg.datasets))
     out, have = [], 0
     for batch in loader:
