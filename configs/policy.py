@@ -283,7 +283,9 @@ def mint30m_metaworld(data_root: str | None = None, steps: int = 5000) -> Policy
     (codebook 256 x 32, H = 16, 4-D actions), batch 64, lr 1e-3 warmup-cosine, `steps` steps.
     Run: `mint train policy --config mint30m_metaworld --workdir runs/metaworld/policy --tokenizer
     runs/metaworld/sdat --dataset DEMOS_DIR`, then `mint eval metaworld --checkpoint runs/metaworld/policy --out DIR`.
-    Measured: see docs/results.md's MetaWorld section (not filled in here)."""
+    Measured (2-core AMD EPYC under load, 2026-12-23, MT50 x 50 expert demos): 5,000 steps in 1,968 s; held-out
+    token accuracy 87 / 61 / 36% per scale; `mint eval metaworld --tasks mt50 --episodes 10`: Easy 55.4%, Medium
+    3.6%, Hard 0%, Very Hard 0%, 14.7% over groups (the paper's image-based MINT-4B: 67.2%; docs/results.md)."""
     base = mint30m_sim(data_root, steps=steps)
     return base.replace(
         name="mint30m_metaworld",

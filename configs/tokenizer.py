@@ -167,7 +167,9 @@ def sdat_metaworld(data_root: str | None = None, recipe: str = "custom", steps: 
     `steps` steps of the 'custom' recipe (lr 2e-3 warmup-cosine). 'paper' / 'reference' switch the optimizer
     to the paper's table / the release (batch 1024 and lr 3e-5 are far too slow for a CPU).
     Run: `mint train tokenizer --config sdat_metaworld --workdir runs/metaworld/sdat --dataset DEMOS_DIR`.
-    Measured: see docs/results.md's MetaWorld section and the lead's README (not filled in here)."""
+    Measured (2-core AMD EPYC under load, 2026-12-23, MT50 x 50 expert demos, with
+    XLA_FLAGS=--xla_cpu_use_fusion_emitters=false): 2,000 steps in 1,622 s; per-scale MSE (normalised)
+    0.060 / 0.020 / 0.0079; codebook usage 17 / 64 / 98% per scale (docs/results.md)."""
     sdat = SDATConfig(
         horizon=16,
         layout=METAWORLD_LAYOUT,
