@@ -63,6 +63,11 @@ def _claim_stdout():
 
 EVENTS = _claim_stdout()
 os.environ.setdefault("MUJOCO_GL", "egl")  # read by mujoco and robosuite at import
+# robosuite 1.4's EGL context picks its device from MUJOCO_EGL_DEVICE_ID, else CUDA_VISIBLE_DEVICES, and fails
+# (int('')) on an empty CUDA_VISIBLE_DEVICES, which is how machines without a GPU are often marked (our .ci/run
+# does): an empty value means "no CUDA device", so it is dropped and EGL takes its first device (llvmpipe here).
+if os.environ.get("CUDA_VISIBLE_DEVICES", None) == "" and "MUJOCO_EGL_DEVICE_ID" not in os.environ:
+    del os.environ["CUDA_VISIBLE_DEVICES"]
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
