@@ -76,8 +76,8 @@ def mint30m_libero(data_root: str | None = None) -> PolicyTrainConfig:
     """MINT-30M on the four LIBERO suites (H = 16, SDAT `sdat_libero`: codebook 512 x 32, scales 1/2/4).
 
     Run: `mint train policy --config mint30m_libero --workdir runs/mint30m --tokenizer runs/sdat_libero`
-    (train the tokenizer first; statistics come from the tokenizer's checkpoint). 100k steps at batch
-    128 (the release trains LIBERO for 100k steps). Hardware: one accelerator; CPU is far too slow.
+    (train the tokenizer first; statistics: the tokenizer's, same data: `train/norm_stats.py`). 100k steps at
+    batch 128 (the release trains LIBERO for 100k steps). Hardware: one accelerator; CPU is far too slow.
     Expected: not measured here (the paper reports 97.4% average LIBERO success for MINT-30M with its
     frozen pretrained encoders: `mint30m_libero_paper`)."""
     data = data_presets.libero(data_root).replace(batch_size=128, image_size=(224, 224))
@@ -95,12 +95,17 @@ def mint30m_libero(data_root: str | None = None) -> PolicyTrainConfig:
     )
 
 
-def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
-    """MINT-30M pretraining on BridgeData V2 (`bridge_dataset` 1.0.0; SDAT `sdat_bridge` retrained at
-    codebook 512 x 32 to match, or pass a tokenizer whose layout the policy checks).
+# The token layout of the paper's BridgeV2 tokenizer (`configs/tokenizer.py: sdat_bridge`, the paper's SDAT table):
+# the Bridge presets and the LIBERO fine-tuning presets that start from them use it.
+BRIDGE_TOKENS = {"scales": (1, 2, 3, 4), "codebook_size": 1024, "code_dim": 64}
 
-    Run: `mint train policy --config mint30m_bridge --workdir runs/mint30m_bridge --tokenizer runs/sdat_bridge
-    --resume` (on a cluster: `launch/slurm.sh --nodes N -- ...`; the batch is global). Batch 256, 200k
+
+def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-30M pretraining on BridgeData V2 (`bridge_dataset` 1.0.0) on the tokens of SDAT `sdat_bridge`
+    (codebook 1024 x 64, scales 1/2/3/4: `BRIDGE_TOKENS`).
+
+    Run: `mint train tokenizer --config sdat_bridge --workdir runs/sdat_bridge`, then `mint train policy --config
+    mint30m_bridge --workdir runs/mint30m_bridge --tokenizer runs/sdat_bridge --resume` (on a cluster: `launch/slurm.sh --nodes N -- ...`; the batch is global). Batch 256, 200k
     steps. Hardware: one 80 GB GPU trains it; several hosts shorten it (data parallel). Runtime (an estimate,
     not a measured run): the batch-256 context pass took 94 ms on an H100 (`benchmarks/policy_latency.py`),
     so a train step is ~0.3 s and 200k steps ~17 h on one H100, if the input pipeline keeps up (~850 decoded
@@ -109,7 +114,7 @@ def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     data = data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224))
     return PolicyTrainConfig(
         name="mint30m_bridge",
-        policy=mint30m_policy(),
+        policy=mint30m_policy(**BRIDGE_TOKENS),
         data=data,
         optim=mint30m_optim(),
         tokenizer=None,
@@ -119,6 +124,19 @@ def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
         eval_every=10_000,
         eval_batch=128,
     )
+
+
+def mint30m_libero_from_bridge(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-30M fine-tuned on the four LIBERO suites from a `mint30m_bridge` checkpoint (its architecture and token
+    layout, `BRIDGE_TOKENS`; its frozen `sdat_bridge` tokenizer; LIBERO's own statistics: `train/norm_stats.py`).
+
+    Run: `mint train policy --config mint30m_libero_from_bridge --workdir runs/mint30m_libero_ft --init-from
+    runs/mint30m_bridge` (`@STEP` picks a step), then `mint eval libero --checkpoint runs/mint30m_libero_ft`.
+    30k steps at batch 128 (the paper's LIBERO iteration count), the optimizer of `mint30m_libero`, fresh.
+    Hardware: one accelerator. Dummy twin: `mint30m_dummy` with `--dataset` and `--init-from`
+    (tests/test_finetune.py). Expected: not measured here."""
+    base = mint30m_libero(data_root)
+    return base.replace(name="mint30m_libero_from_bridge", policy=mint30m_policy(**BRIDGE_TOKENS), steps=30_000)
 
 
 def _weights(name: str) -> str:
@@ -357,10 +375,10 @@ def mint4b_policy(
     )
 
 
-def _mint4b_run(name: str, data, steps: int = 100_000) -> PolicyTrainConfig:
+def _mint4b_run(name: str, data, steps: int = 100_000, **tokens) -> PolicyTrainConfig:
     """The full-size MINT-4B run on `data`: π0.5 init and PaliGemma's tokenizer from $MINT_WEIGHTS, FSDP over
-    all local devices."""
-    pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"))
+    all local devices; `tokens`: another token layout than LIBERO's (e.g. `BRIDGE_TOKENS`)."""
+    pol = mint4b_policy(tokenizer_model=_weights("paligemma_tokenizer.model"), **tokens)
     return PolicyTrainConfig(
         name=name,
         policy=pol,
@@ -379,10 +397,10 @@ def _mint4b_run(name: str, data, steps: int = 100_000) -> PolicyTrainConfig:
 
 
 def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
-    """MINT-4B pretraining on BridgeData V2 (SDAT `sdat_bridge` must match: its codebook 1024 x 64 -> set the
-    tokenizer preset to 512 x 32 or retrain; the policy checks and names any mismatch).
+    """MINT-4B pretraining on BridgeData V2 on the tokens of SDAT `sdat_bridge` (codebook 1024 x 64, scales
+    1/2/3/4: `BRIDGE_TOKENS`).
 
-    Run: `mint train policy --config mint4b_bridge --workdir runs/mint4b_bridge --tokenizer runs/sdat_bridge
+    Run: `mint train tokenizer --config sdat_bridge --workdir runs/sdat_bridge`, then `mint train policy --config mint4b_bridge --workdir runs/mint4b_bridge --tokenizer runs/sdat_bridge
     --init-from-openpi $MINT_WEIGHTS/pi05_base` (PaliGemma's tokenizer at
     `$MINT_WEIGHTS/paligemma_tokenizer.model`). Batch 256, 100k steps. Hardware: a multi-GPU host or a pod
     (FSDP over `mint_jax/sharding.py`'s mesh; 3.2B params + AdamW = 36 GiB of float32 state before activations).
@@ -391,7 +409,8 @@ def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     0.39) and 34.7 at 16 (MFU 0.35); 256 x 100k = 25.6M samples is then ~185 GPU-hours, ~23 h on 8 H200s if
     FSDP scales linearly (multi-GPU scaling not measured yet). Expected metric: not measured here (the paper
     pretrains on Bridge and reports downstream success, no loss target)."""
-    return _mint4b_run("mint4b_bridge", data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224)))
+    data = data_presets.bridge(data_root).replace(batch_size=256, image_size=(224, 224))
+    return _mint4b_run("mint4b_bridge", data, **BRIDGE_TOKENS)
 
 
 def mint4b_libero(data_root: str | None = None) -> PolicyTrainConfig:
@@ -400,6 +419,18 @@ def mint4b_libero(data_root: str | None = None) -> PolicyTrainConfig:
     --tokenizer runs/sdat_libero --init-from-openpi $MINT_WEIGHTS/pi05_base`. Hardware: >= 2 x 80 GB GPUs.
     Expected: not measured here (the paper reports 98.7% average LIBERO success for MINT-4B)."""
     return _mint4b_run("mint4b_libero", data_presets.libero(data_root).replace(batch_size=32, image_size=(224, 224)))
+
+
+def mint4b_libero_from_bridge(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-4B fine-tuned on the four LIBERO suites from a `mint4b_bridge` checkpoint (its architecture and token
+    layout, `BRIDGE_TOKENS`, its frozen `sdat_bridge` tokenizer, LIBERO's own statistics), no openpi init.
+
+    Run: `mint train policy --config mint4b_libero_from_bridge --workdir runs/mint4b_libero_ft --init-from
+    runs/mint4b_bridge`, then `mint eval libero --checkpoint runs/mint4b_libero_ft`. 30k steps at batch 32 (the
+    paper's LIBERO iteration count), `mint4b_optim`, fresh. Hardware: as `mint4b_libero` (>= 2 x 80 GB GPUs).
+    Dummy twin: `mint4b_dummy` with `--dataset` and `--init-from`. Expected: not measured here."""
+    data = data_presets.libero(data_root).replace(batch_size=32, image_size=(224, 224))
+    return _mint4b_run("mint4b_libero_from_bridge", data, steps=30_000, **BRIDGE_TOKENS).replace(init_from_openpi=None)
 
 
 def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:
@@ -435,6 +466,7 @@ def mint4b_dummy(data_root: str | None = None) -> PolicyTrainConfig:
 PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
     "mint4b_bridge": mint4b_bridge,
     "mint4b_libero": mint4b_libero,
+    "mint4b_libero_from_bridge": mint4b_libero_from_bridge,
     "mint4b_dummy": mint4b_dummy,
     "mint30m_sim": mint30m_sim,
     "mint30m_sim_dummy": mint30m_sim_dummy,
@@ -443,6 +475,7 @@ PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
     "mint30m_libero": mint30m_libero,
     "mint30m_libero_paper": mint30m_libero_paper,
     "mint30m_bridge": mint30m_bridge,
+    "mint30m_libero_from_bridge": mint30m_libero_from_bridge,
     "mint30m_zero_libero": mint30m_zero_libero,
     "mint30m_dummy": mint30m_dummy,
     "mint30m_zero_dummy": mint30m_zero_dummy,

@@ -15,7 +15,7 @@ DROP = object()  # an `assets` value: leave that entry out
 
 
 def stats_asset(state_dim: int, normalization: str = "quantile") -> dict:
-    """The `norm_stats` asset a trainer records (`train/tokenizer.py: norm_stats_asset`), for `state_dim`."""
+    """The `norm_stats` asset a trainer records (`train/norm_stats.py: norm_stats_asset`), for `state_dim`."""
 
     def stats(d):
         return {"mean": [0.0] * d, "std": [1.0] * d, "q01": [-1.0] * d, "q99": [1.0] * d}

@@ -58,12 +58,12 @@ def untrained_tokenizer(directory, data_root: str):
     from mint_jax.data.stats import compute_norm_stats
     from mint_jax.tokenizer.checkpoint import save_tokenizer
     from mint_jax.tokenizer.model import SDAT
-    from mint_jax.train.tokenizer import norm_stats_asset
+    from mint_jax.train.norm_stats import norm_stats_asset
 
     tcfg = get_preset("sdat_dummy", data_root=data_root)
     stats = compute_norm_stats([open_dataset(s) for s in tcfg.data.datasets], progress=False)
     params = jax.jit(SDAT(tcfg.sdat).init)(jax.random.PRNGKey(0), jnp.zeros((1, tcfg.sdat.horizon, 7)))["params"]
-    save_tokenizer(directory, params, tcfg.sdat, norm_stats=norm_stats_asset(tcfg, stats), source={"kind": "test"})
+    save_tokenizer(directory, params, tcfg.sdat, norm_stats=norm_stats_asset(tcfg.data, stats), source={"kind": "test"})
     return directory
 
 

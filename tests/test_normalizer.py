@@ -22,7 +22,7 @@ STATE_DIM = 9
 
 
 def _asset(mode="quantile", clip=True, seed=0) -> dict:
-    """A checkpoint's `norm_stats` asset (`train/tokenizer.py: norm_stats_asset`) with random statistics."""
+    """A checkpoint's `norm_stats` asset (`train/norm_stats.py: norm_stats_asset`) with random statistics."""
     rng = np.random.default_rng(seed)
 
     def stats(d):

@@ -8,6 +8,7 @@
                          [--set KEY=VALUE ...] [--print-config]
 
     mint train policy --config NAME --workdir DIR [--tokenizer CKPT] [--steps N] [--resume | --overwrite]
+                      [--init-from CKPT[@STEP]] [--norm-stats FILE]
                       [--dataset DIR ...] [--data-root DIR] [--batch-size B] [--seed S]
                       [--checkpoint-every K] [--log-every K] [--eval-every K] [--no-progress]
                       [--wandb {off,offline,online}] [--fsdp N] [--init-from-openpi DIR] [--freeze WHAT]
@@ -50,6 +51,7 @@ ALIASES = {
         "eval_every": "eval_every",
         "tokenizer": "tokenizer",
         "init_from_openpi": "init_from_openpi",
+        "init_from": "init_from",
         "fsdp": "fsdp",
         "freeze": "policy.freeze",
     },
@@ -240,6 +242,19 @@ def register(sub) -> None:
         "--tokenizer", metavar="CKPT", help="frozen SDAT checkpoint or tokenizer workdir (default: the preset's)"
     )
     _common(p)
+    p.add_argument(
+        "--init-from",
+        metavar="CKPT[@STEP]",
+        help="fine-tune: start from this MINT policy checkpoint's EMA parameters (a `mint train policy` workdir "
+        "or checkpoint folder; latest step unless @STEP; same architecture; fresh optimizer state); its frozen "
+        "tokenizer too unless --tokenizer is given",
+    )
+    p.add_argument(
+        "--norm-stats",
+        metavar="FILE",
+        help="norm_stats.json for all datasets (default: the preset's, the tokenizer's when it was trained on "
+        "the same datasets, else computed at start over this run's data)",
+    )
     p.add_argument("--eval-every", type=int, metavar="K", help="held-batch greedy evaluation every K steps")
     g = p.add_argument_group("MINT-4B (presets mint4b_*)")
     g.add_argument(

@@ -194,7 +194,7 @@ class Normalizer:
 
     @staticmethod
     def from_asset(asset: dict | None) -> Normalizer:
-        """From a checkpoint's `norm_stats` asset (`train/tokenizer.py: norm_stats_asset`); None or {}: identity."""
+        """From a checkpoint's `norm_stats` asset (`train/norm_stats.py: norm_stats_asset`); None or {}: identity."""
         if not asset:
             return Normalizer()
         if "normalization" not in asset:

@@ -59,9 +59,10 @@ class PolicyCheckpointError(MintError):
     pass
 
 
-def load_policy(path, step: int | None = None):
+def load_policy(path, step: int | None = None, *, params: bool = True):
     """(policy params, tokenizer params, PolicyConfig, SDATConfig, assets) from a checkpoint dir or a
-    training workdir (latest step by default)."""
+    training workdir (latest step by default). `params=False`: the policy params are not read (None), e.g. to
+    take only a checkpoint's tokenizer and statistics."""
 
     d = resolve_checkpoint_dir(path)
     mgr = checkpoint_manager(d, create=False, item_names=ITEMS + ("train_state",))
@@ -76,7 +77,7 @@ def load_policy(path, step: int | None = None):
             r = mgr.restore(
                 step,
                 args=ocp.args.Composite(
-                    params=ocp.args.StandardRestore(),
+                    **({"params": ocp.args.StandardRestore()} if params else {}),
                     tokenizer=ocp.args.StandardRestore(),
                     assets=ocp.args.JsonRestore(),
                 ),
@@ -98,7 +99,7 @@ def load_policy(path, step: int | None = None):
         raise PolicyCheckpointError(
             f"{d}/{step}/assets: unreadable policy/SDAT config ({type(e).__name__}: {e})"
         ) from None
-    return r["params"], r["tokenizer"], pcfg, scfg, assets
+    return (r["params"] if params else None), r["tokenizer"], pcfg, scfg, assets
 
 
 class Policy:

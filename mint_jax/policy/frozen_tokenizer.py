@@ -36,7 +36,8 @@ def load_frozen_tokenizer(path, pcfg: PolicyConfig, horizon: int):
     if not path:
         raise ConfigError(
             "policy training needs a tokenizer: pass --tokenizer CKPT_DIR (a `mint train "
-            "tokenizer` workdir or a `mint convert sdat-torch` checkpoint)"
+            "tokenizer` workdir or a `mint convert sdat-torch` checkpoint), or fine-tune with --init-from "
+            "POLICY_CKPT (its tokenizer)"
         )
     params, scfg, assets = load_tokenizer(path)
     check_tokenizer(pcfg, scfg, horizon, where=f"tokenizer {path}", assets=assets)

@@ -96,6 +96,13 @@ class MintCheckpoint:
         where = f"{self.path}" + (f"@{self.step}" if self.step is not None else "")
         if ckpt_cfg.backbone != pcfg.backbone:
             raise ConfigError(f"{where}: a '{ckpt_cfg.backbone}' policy, this run builds '{pcfg.backbone}'")
+        diffs = tree_differences(params, like)
+        if diffs:
+            shown = "; ".join(diffs[:12]) + (f"; ... ({len(diffs) - 12} more)" if len(diffs) > 12 else "")
+            raise ConfigError(
+                f"--init-from {where}: its parameters are not this run's architecture ({len(diffs)} leaves differ: "
+                f"{shown}); fine-tune with the architecture it was trained with (its config.json)"
+            )
         return _matching(params, like, where, dtype=None)
 
     def describe(self) -> str:
@@ -163,6 +170,26 @@ def init_policy_params(pcfg: PolicyConfig, key, *, load_pretrained: bool = True)
         )
     params["context"] = ctx
     return params
+
+
+def tree_differences(loaded, like, prefix: str = "") -> list[str]:
+    """Every leaf where `loaded` (a checkpoint's tree) and `like` (the model's shapes) differ, as
+    'path: checkpoint (shape) vs model (shape)', 'path: only in the checkpoint' or 'path: not in the checkpoint'."""
+    if isinstance(like, dict) or isinstance(loaded, dict):
+        if not (isinstance(like, dict) and isinstance(loaded, dict)):
+            return [f"{prefix or '/'}: a {'subtree' if isinstance(loaded, dict) else 'leaf'} in the checkpoint"]
+        out = []
+        for k in sorted(set(like) | set(loaded), key=str):
+            p = f"{prefix}/{k}"
+            if k not in loaded:
+                out.append(f"{p}: not in the checkpoint")
+            elif k not in like:
+                out.append(f"{p}: only in the checkpoint")
+            else:
+                out += tree_differences(loaded[k], like[k], p)
+        return out
+    a, b = tuple(np.shape(loaded)), tuple(like.shape)
+    return [] if a == b else [f"{prefix}: checkpoint {a} vs model {b}"]
 
 
 def _matching(loaded, like, where: str, dtype=np.float32):

@@ -126,6 +126,10 @@ class PolicyTrainConfig:
     init_from_openpi: MINT-4B: a π0.5 / π0 openpi checkpoint whose SigLIP + PaliGemma LLM initialise the
                   backbone (`interop/openpi.init_from_openpi`; CLI `--init-from-openpi`, `--no-openpi-init`).
     expert_from_openpi: also take the action expert from it (needs `expert_adarms`, π0.5's expert shapes).
+    init_from:    fine-tuning: a MINT policy checkpoint `DIR[@STEP]` (a `mint train policy` workdir or checkpoint
+                  folder, latest step by default) whose EMA parameters initialise every leaf (the architecture
+                  must be this run's; the optimizer state starts fresh). Its frozen tokenizer is the run's unless
+                  `tokenizer` is given. Statistics: `train/norm_stats.py` (this run's data, not the checkpoint's).
     fsdp:         1: data parallel (state replicated on every local device, batch split); N > 1 or -1 (all local
                   devices): a (data, fsdp) mesh (`mint_jax/sharding.py`), parameters and optimizer state sharded over
                   `fsdp`, created sharded (never whole on one device), the step jitted with explicit shardings.
@@ -151,6 +155,7 @@ class PolicyTrainConfig:
     seed: int = 0
     init_from_openpi: str | None = None
     expert_from_openpi: bool = False
+    init_from: str | None = None
     fsdp: int = 1
     fsdp_min_size_mb: float = 4.0
 
@@ -159,6 +164,11 @@ class PolicyTrainConfig:
             raise ConfigError(f"fsdp must be -1 (all local devices) or >= 1, got {self.fsdp}")
         if not self.fsdp_min_size_mb >= 0:  # also rejects NaN
             raise ConfigError(f"fsdp_min_size_mb must be >= 0 (MiB), got {self.fsdp_min_size_mb}")
+        if self.init_from and self.init_from_openpi:
+            raise ConfigError(
+                f"init_from {self.init_from!r} and init_from_openpi {self.init_from_openpi!r}: a run starts from "
+                "one checkpoint (a fine-tuning run from a MINT checkpoint: --init-from with --no-openpi-init)"
+            )
         if (self.init_from_openpi or self.expert_from_openpi) and self.policy.backbone != "paligemma":
             raise ConfigError("init_from_openpi / expert_from_openpi initialise MINT-4B (backbone 'paligemma')")
         if self.expert_from_openpi and not self.init_from_openpi:

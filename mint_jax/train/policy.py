@@ -21,7 +21,7 @@ Frozen parts (a BERT text encoder) are in the parameter tree but get no update a
 Workdir layout:
 
     WORKDIR/config.json           the full PolicyTrainConfig
-    WORKDIR/norm_stats.json       the statistics actions/state were normalised with (the tokenizer's)
+    WORKDIR/norm_stats.json       the run's statistics actions/state were normalised with (`train/norm_stats.py`)
     WORKDIR/checkpoints/<step>/   orbax items: `params` (EMA policy params: what inference loads),
                                   `tokenizer` (the frozen SDAT params), `train_state` (for --resume),
                                   `assets` (policy_config, sdat_config, norm_stats, source)
@@ -42,12 +42,13 @@ from mint_jax import sharding as sh
 from mint_jax.data.normalize import stats_from_asset
 from mint_jax.errors import ConfigError
 from mint_jax.files import atomic_write_text, figure, save_figure
+from mint_jax.policy.api import load_policy
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.decode import GREEDY, generate
-from mint_jax.policy.frozen_tokenizer import load_frozen_tokenizer
+from mint_jax.policy.frozen_tokenizer import check_tokenizer, load_frozen_tokenizer
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import observation_from_batch
-from mint_jax.policy.weights import FreshInit, init_policy_params, weight_loader
+from mint_jax.policy.weights import FreshInit, MintCheckpoint, init_policy_params, weight_loader
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
 from mint_jax.train import flops as fl
@@ -63,6 +64,7 @@ from mint_jax.train.common import (
     struct_of,
 )
 from mint_jax.train.config import OptimConfig, PolicyTrainConfig
+from mint_jax.train.norm_stats import norm_stats_asset, run_norm_stats
 from mint_jax.train.optim import (
     apply_updates,
     ema_update,
@@ -104,7 +106,7 @@ def _optimizer(optim: OptimConfig, params_struct: Struct, freeze: str = "none"):
 
 
 def _weight_loader(cfg: PolicyTrainConfig):
-    return weight_loader(openpi=cfg.init_from_openpi, expert=cfg.expert_from_openpi)
+    return weight_loader(openpi=cfg.init_from_openpi, expert=cfg.expert_from_openpi, mint=cfg.init_from)
 
 
 def init_train_state(cfg: PolicyTrainConfig, *, abstract: bool = False):
@@ -389,6 +391,17 @@ class FsdpPlacement:
         return lambda state, tok, obs, actions, _total: fn(state, {"tok": tok, "obs": obs, "actions": actions})
 
 
+# ------------------------------------------------------------------------------ fine-tuning
+def init_checkpoint_tokenizer(cfg: PolicyTrainConfig):
+    """(tokenizer params, SDATConfig, assets, where) of the `--init-from` policy checkpoint: the tokenizer a
+    fine-tuning run keeps frozen when none is given (its codes are the ones the policy learnt)."""
+    init = MintCheckpoint.parse(cfg.init_from)
+    _, tok_params, _, scfg, assets = load_policy(init.path, init.step, params=False)
+    where = f"the tokenizer of --init-from {cfg.init_from}"
+    check_tokenizer(cfg.policy, scfg, cfg.data.horizon, where=where)
+    return tok_params, scfg, {**assets, "_where": f"--init-from {cfg.init_from}"}, where
+
+
 # ------------------------------------------------------------------------------ the run
 class _Run(lifecycle.Trainer):
     """The policy's parts of the shared life cycle (`train/lifecycle.py`): a frozen tokenizer, replicated
@@ -396,9 +409,8 @@ class _Run(lifecycle.Trainer):
 
     kind, section, items, unit = "policy", "policy", ITEMS, "frames"
 
-    def __init__(self, cfg: PolicyTrainConfig, tok_path, tok_params, scfg, stats_asset):
-        self.cfg, self.tok_path, self.scfg, self.stats_asset = cfg, tok_path, scfg, stats_asset
-        self.stats = stats_from_asset(stats_asset)
+    def __init__(self, cfg: PolicyTrainConfig, tok_path, tok_params, scfg, upstream: dict, progress: bool):
+        self.cfg, self.tok_path, self.scfg, self.upstream, self.progress = cfg, tok_path, scfg, upstream, progress
         self.fsdp = FsdpPlacement(cfg) if cfg.fsdp != 1 else None
         if self.fsdp:
             self.put_state, self.put_batch = self.fsdp.put_state, self.fsdp.put_batch
@@ -411,6 +423,17 @@ class _Run(lifecycle.Trainer):
         return self.cfg.policy.to_dict()
 
     def norm_stats(self, resumed):
+        """The run's own statistics (`train/norm_stats.py`): saved with every checkpoint, read by inference."""
+        self.stats, why = run_norm_stats(self.cfg.data, resumed, upstream=self.upstream, progress=self.progress)
+        self.stats_asset = norm_stats_asset(self.cfg.data, self.stats)
+        if self.stats is not None:
+            if self.stats.actions.dim != self.scfg.action_dim:
+                paths = ", ".join(s.path for s in self.cfg.data.datasets)
+                raise ConfigError(
+                    f"the data's actions have {self.stats.actions.dim} dims ({paths}); "
+                    f"tokenizer {self.tok_path} encodes {self.scfg.action_dim}"
+                )
+            print(f"mint: normalisation statistics: {why}")
         return self.stats
 
     def abstract_state(self):
@@ -519,24 +542,31 @@ def train(
     progress: bool = True,
     wandb: str | None = None,
 ) -> dict:
-    """Train (or continue) `cfg` in `workdir`; returns a summary dict."""
+    """Train (or continue) `cfg` in `workdir`; returns a summary dict. The frozen tokenizer: `tokenizer`, else the
+    config's, else (fine-tuning, `cfg.init_from`) the one the init checkpoint was trained with."""
     tok_path = tokenizer or cfg.tokenizer
-    tok_params, scfg, tok_assets = load_frozen_tokenizer(tok_path, cfg.policy, cfg.data.horizon)
-    stats_asset = tok_assets.get("norm_stats")
+    if tok_path:
+        tok_params, scfg, tok_assets = load_frozen_tokenizer(tok_path, cfg.policy, cfg.data.horizon)
+        upstream = {**tok_assets, "_where": f"tokenizer {tok_path}"}
+    elif cfg.init_from:
+        tok_params, scfg, upstream, tok_path = init_checkpoint_tokenizer(cfg)
+    else:
+        load_frozen_tokenizer(None, cfg.policy, cfg.data.horizon)  # raises: names the flag
+    stats_asset = upstream.get("norm_stats")
     if stats_from_asset(stats_asset) is None and cfg.data.normalization != "none":
         raise ConfigError(
             f"tokenizer {tok_path} was trained without normalisation statistics but the data "
             f"config normalises ({cfg.data.normalization}); train both the same way"
         )
     data = cfg.data
-    if stats_asset:
+    if stats_asset:  # the tokenizer's codes were learnt on data normalised this way
         data = data.replace(
             normalization=stats_asset["normalization"],
             clip_normalized=stats_asset.get("clip_normalized", data.clip_normalized),
         )
-    cfg = cfg.replace(data=data, tokenizer=str(tok_path))
+    cfg = cfg.replace(data=data, tokenizer=str(tokenizer or cfg.tokenizer) if (tokenizer or cfg.tokenizer) else None)
     return lifecycle.run(
-        _Run(cfg, tok_path, tok_params, scfg, stats_asset),
+        _Run(cfg, tok_path, tok_params, scfg, upstream, progress),
         workdir,
         resume=resume,
         overwrite=overwrite,

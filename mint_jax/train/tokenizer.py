@@ -42,10 +42,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mint_jax.data.dataset import open_dataset
-from mint_jax.data.normalize import NormStats
-from mint_jax.data.stats import compute_norm_stats
-from mint_jax.errors import ConfigError
 from mint_jax.files import atomic_write_text
 from mint_jax.tokenizer import ema
 from mint_jax.tokenizer import metrics as tm
@@ -58,51 +54,10 @@ from mint_jax.train.common import Struct as _Struct
 from mint_jax.train.common import TrainError, is_primary, keep_if_finite, mesh_put
 from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.config import OptimConfig, TokenizerTrainConfig
+from mint_jax.train.norm_stats import norm_stats_asset, run_norm_stats
 from mint_jax.train.optim import apply_updates, ema_update, learning_rate, make_optimizer, model_ema_decay
 
 ITEMS = ("params", "train_state", "assets")
-
-
-# ------------------------------------------------------------------------------ normalisation
-def resolve_norm_stats(cfg: TokenizerTrainConfig, workdir: pathlib.Path | None = None, *, progress=True):
-    """One NormStats for every dataset of the mixture (or None with normalization 'none').
-
-    Order: `WORKDIR/norm_stats.json` when resuming, else the specs' `norm_stats` file (all specs must
-    name the same one, or none), else statistics computed now over all the datasets together."""
-
-    if cfg.data.normalization == "none":
-        return None
-    if workdir is not None and (workdir / "norm_stats.json").exists():
-        return NormStats.load(workdir / "norm_stats.json")
-    files = {s.norm_stats for s in cfg.data.datasets}
-    if len(files) > 1:
-        raise ConfigError(
-            f"the datasets name different norm_stats files {sorted(map(str, files))}: a tokenizer "
-            "is trained on one normalisation; compute joint statistics with `mint data stats "
-            "--dataset A --dataset B --out FILE` and pass --norm-stats FILE"
-        )
-    (path,) = files
-    if path:
-        return NormStats.load(path)
-    print(
-        "mint: computing normalisation statistics over "
-        f"{', '.join(s.path for s in cfg.data.datasets)} (precompute with `mint data stats`)"
-    )
-    return compute_norm_stats(
-        [open_dataset(s) for s in cfg.data.datasets], state_min_range=cfg.data.state_min_range, progress=progress
-    )
-
-
-def norm_stats_asset(cfg: TokenizerTrainConfig, stats) -> dict | None:
-    """What the checkpoint's assets record: the mode and the openpi-layout statistics."""
-    if stats is None:
-        return None
-    return {
-        "normalization": cfg.data.normalization,
-        "clip_normalized": cfg.data.clip_normalized,
-        "norm_stats": {"actions": stats.actions.to_json(), "state": stats.state.to_json()},
-        "metadata": stats.metadata,
-    }
 
 
 # ------------------------------------------------------------------------------ state and step
@@ -306,8 +261,8 @@ class _Run(lifecycle.Trainer):
         return self.cfg.sdat.to_dict()
 
     def norm_stats(self, resumed):
-        self.stats = resolve_norm_stats(self.cfg, resumed, progress=self.progress)
-        self.stats_asset = norm_stats_asset(self.cfg, self.stats)
+        self.stats, _ = run_norm_stats(self.cfg.data, resumed, progress=self.progress)
+        self.stats_asset = norm_stats_asset(self.cfg.data, self.stats)
         return self.stats
 
     def abstract_state(self):
