@@ -63,12 +63,9 @@ def mint30m_policy(**kw) -> PolicyConfig:
         head_dim=32,
         mlp_dim=1024,
         conditioning="film",
-        scales=(1, 2, 4),
-        codebook_size=512,
-        code_dim=32,
+        **{"scales": (1, 2, 4), "codebook_size": 512, "code_dim": 32, **kw},  # LIBERO's tokens unless given
         start_token="cond",
         intent="hidden",
-        **kw,
     )
 
 
@@ -105,8 +102,9 @@ def mint30m_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     (codebook 1024 x 64, scales 1/2/3/4: `BRIDGE_TOKENS`).
 
     Run: `mint train tokenizer --config sdat_bridge --workdir runs/sdat_bridge`, then `mint train policy --config
-    mint30m_bridge --workdir runs/mint30m_bridge --tokenizer runs/sdat_bridge --resume` (on a cluster: `launch/slurm.sh --nodes N -- ...`; the batch is global). Batch 256, 200k
-    steps. Hardware: one 80 GB GPU trains it; several hosts shorten it (data parallel). Runtime (an estimate,
+    mint30m_bridge --workdir runs/mint30m_bridge --tokenizer runs/sdat_bridge --resume` (on a cluster:
+    `launch/slurm.sh --nodes N -- ...`; the batch is global). Batch 256, 200k steps. Hardware: one 80 GB GPU trains
+    it; several hosts shorten it (data parallel). Runtime (an estimate,
     not a measured run): the batch-256 context pass took 94 ms on an H100 (`benchmarks/policy_latency.py`),
     so a train step is ~0.3 s and 200k steps ~17 h on one H100, if the input pipeline keeps up (~850 decoded
     frames/s: a host with 16+ cores). Expected metric: not measured here (the paper reports downstream
@@ -148,7 +146,8 @@ def mint30m_libero_paper(data_root: str | None = None) -> PolicyTrainConfig:
     checkpoint, `$MINT_WEIGHTS/pi05_base`) + DINOv2 ViT-L/14 (HF folder `$MINT_WEIGHTS/dinov2-large`)
     patch features concatenated (OpenVLA's fused backbone), and a frozen BERT (HF folder
     `$MINT_WEIGHTS/bert-base-uncased`; any BERT-family folder with tokenizer.json works, e.g. MiniLM).
-    Weights are not downloadable from here: put them there yourself. Expected: not measured here."""
+    Weights are not downloadable from here: put them there yourself. Run: `mint train policy --config
+    mint30m_libero_paper --workdir runs/mint30m_paper --tokenizer runs/sdat_libero`. Expected: not measured here."""
     base = mint30m_libero(data_root)
     ctx = dataclasses.replace(
         base.policy.context,
@@ -164,7 +163,10 @@ def mint30m_libero_paper(data_root: str | None = None) -> PolicyTrainConfig:
 
 
 def mint30m_zero_libero(data_root: str | None = None) -> PolicyTrainConfig:
-    """MINT-Zero-30M: `mint30m_libero` without language (for one-shot intent injection)."""
+    """MINT-Zero-30M: `mint30m_libero` without language (for one-shot intent injection).
+
+    Run: `mint train policy --config mint30m_zero_libero --workdir runs/mint30m_zero --tokenizer runs/sdat_libero`.
+    Expected: not measured here."""
     base = mint30m_libero(data_root)
     ctx = dataclasses.replace(base.policy.context, text="none")
     return base.replace(name="mint30m_zero_libero", policy=base.policy.replace(context=ctx))
@@ -223,7 +225,8 @@ def mint30m_dummy(data_root: str | None = None) -> PolicyTrainConfig:
 
 
 def mint30m_zero_dummy(data_root: str | None = None) -> PolicyTrainConfig:
-    """`mint30m_dummy` without language (MINT-Zero)."""
+    """`mint30m_dummy` without language (MINT-Zero). Run: `mint train policy --config mint30m_zero_dummy --workdir
+    /tmp/mint30m_zero_dummy --tokenizer /tmp/sdat_dummy`."""
     return mint30m_dummy(data_root).replace(name="mint30m_zero_dummy", policy=_dummy_policy(text="none"))
 
 
@@ -289,7 +292,10 @@ def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainC
 
 
 def mint30m_sim_dummy(data_root: str | None = None) -> PolicyTrainConfig:
-    """`mint30m_sim` at test size (width 32, 1 layer, 20 steps; tests/test_quickstart.py)."""
+    """`mint30m_sim` at test size (width 32, 1 layer, 20 steps; tests/test_quickstart.py). Run: `mint train policy
+    --config mint30m_sim_dummy --workdir /tmp/sim_policy --tokenizer /tmp/sdat_sim_dummy --dataset demos/mint_sim`
+    (tokenizer: `mint train tokenizer --config sdat_sim_dummy --workdir /tmp/sdat_sim_dummy --dataset
+    demos/mint_sim`)."""
     return mint30m_sim(data_root, steps=20).replace(
         name="mint30m_sim_dummy", policy=_sim_policy(32, 1, 2, 64, 128, 16), eval_batch=32
     )
@@ -314,7 +320,9 @@ def mint30m_metaworld(data_root: str | None = None, steps: int = 5000) -> Policy
 
 def mint30m_metaworld_dummy(data_root: str | None = None) -> PolicyTrainConfig:
     """`mint30m_metaworld` at test size (width 32, 1 layer, 10 steps, codebook 32 x 8 as `sdat_metaworld_dummy`;
-    tests/test_metaworld.py)."""
+    tests/test_metaworld.py). Run: `mint train policy --config mint30m_metaworld_dummy --workdir /tmp/mw_policy
+    --tokenizer /tmp/sdat_metaworld_dummy --dataset runs/metaworld/demos` (tokenizer: `mint train tokenizer --config
+    sdat_metaworld_dummy --workdir /tmp/sdat_metaworld_dummy --dataset runs/metaworld/demos`)."""
     base = mint30m_metaworld(data_root, steps=10)
     return base.replace(
         name="mint30m_metaworld_dummy",
@@ -365,13 +373,10 @@ def mint4b_policy(
         backbone="paligemma",
         paligemma=paligemma,
         expert="gemma_300m" if paligemma == "pi05" else "dummy",
-        scales=(1, 2, 4),
-        codebook_size=512,
-        code_dim=32,
+        **{"scales": (1, 2, 4), "codebook_size": 512, "code_dim": 32, **kw},  # LIBERO's tokens unless given
         intent="codebook",
         start_token="learned",
         dtype="bfloat16",
-        **kw,
     )
 
 
@@ -400,8 +405,9 @@ def mint4b_bridge(data_root: str | None = None) -> PolicyTrainConfig:
     """MINT-4B pretraining on BridgeData V2 on the tokens of SDAT `sdat_bridge` (codebook 1024 x 64, scales
     1/2/3/4: `BRIDGE_TOKENS`).
 
-    Run: `mint train tokenizer --config sdat_bridge --workdir runs/sdat_bridge`, then `mint train policy --config mint4b_bridge --workdir runs/mint4b_bridge --tokenizer runs/sdat_bridge
-    --init-from-openpi $MINT_WEIGHTS/pi05_base` (PaliGemma's tokenizer at
+    Run: `mint train tokenizer --config sdat_bridge --workdir runs/sdat_bridge`, then `mint train policy --config
+    mint4b_bridge --workdir runs/mint4b_bridge --tokenizer runs/sdat_bridge --init-from-openpi
+    $MINT_WEIGHTS/pi05_base` (PaliGemma's tokenizer at
     `$MINT_WEIGHTS/paligemma_tokenizer.model`). Batch 256, 100k steps. Hardware: a multi-GPU host or a pod
     (FSDP over `mint_jax/sharding.py`'s mesh; 3.2B params + AdamW = 36 GiB of float32 state before activations).
     Runtime (extrapolated from measured steps, not a measured run): this preset's train step on one H200
@@ -480,6 +486,21 @@ PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
     "mint30m_dummy": mint30m_dummy,
     "mint30m_zero_dummy": mint30m_zero_dummy,
 }
+
+
+def token_layout(pcfg: PolicyConfig) -> dict:
+    """What the policy shares with its tokenizer (`configs/tokenizer.py: token_layout`)."""
+    return {"scales": tuple(pcfg.scales), "codebook_size": pcfg.codebook_size, "code_dim": pcfg.code_dim}
+
+
+def presets_fitting(layout: dict, horizon: int | None = None) -> list[str]:
+    """The policy presets whose tokens have this layout (and whose data this horizon, when given)."""
+    out = []
+    for name in PRESETS:
+        cfg = get_preset(name)
+        if token_layout(cfg.policy) == layout and horizon in (None, cfg.data.horizon):
+            out.append(name)
+    return out
 
 
 def get_preset(name: str, *, data_root: str | None = None) -> PolicyTrainConfig:

@@ -401,6 +401,21 @@ PRESETS: dict[str, Callable[..., TokenizerTrainConfig]] = {
 }
 
 
+def token_layout(sdat: SDATConfig) -> dict:
+    """What a policy must share with its tokenizer (`policy/frozen_tokenizer.check_tokenizer`)."""
+    return {"scales": tuple(sdat.scales), "codebook_size": sdat.codebook_size, "code_dim": sdat.code_dim}
+
+
+def presets_fitting(layout: dict, horizon: int | None = None) -> list[str]:
+    """The tokenizer presets with this token layout (and horizon, when given)."""
+    out = []
+    for name in PRESETS:
+        sdat = get_preset(name).sdat
+        if token_layout(sdat) == layout and horizon in (None, sdat.horizon):
+            out.append(name)
+    return out
+
+
 def get_preset(name: str, *, data_root: str | None = None, recipe: str | None = None) -> TokenizerTrainConfig:
     """A preset by name; `recipe` ('paper' | 'reference', 'custom' for sdat_dummy) overrides its default."""
     if name not in PRESETS:

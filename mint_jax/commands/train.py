@@ -34,6 +34,7 @@ import pathlib
 
 from mint_jax.errors import ConfigError
 from mint_jax.overrides import Override, apply, describe
+from mint_jax.policy.frozen_tokenizer import TokenizerMismatch
 
 # flag (argparse dest) -> the config field it sets
 _COMMON = {
@@ -129,9 +130,17 @@ def _run(args, kind: str, metrics, unit: str) -> int:
 
     train = {"tokenizer": tokenizer.train, "policy": policy.train}[kind]
     initialize_from_args(args)
-    s = train(
-        cfg, args.workdir, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress, wandb=args.wandb
-    )
+    try:
+        s = train(
+            cfg,
+            args.workdir,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            progress=not args.no_progress,
+            wandb=args.wandb,
+        )
+    except TokenizerMismatch as e:
+        raise ConfigError(f"{e}; {fitting_presets(e)}") from None
     if s["trained_steps"]:
         last = s.get("last") or {}
         tput = s.get(f"{unit}_per_s")
@@ -142,6 +151,19 @@ def _run(args, kind: str, metrics, unit: str) -> int:
             + f"; checkpoint {s['checkpoint']}"
         )
     return 0
+
+
+def fitting_presets(e: TokenizerMismatch) -> str:
+    """The presets that would fit: tokenizer presets for this policy, policy presets for this tokenizer."""
+    from mint_jax.configs import policy as policy_presets
+    from mint_jax.configs import tokenizer as tokenizer_presets
+
+    toks = tokenizer_presets.presets_fitting(policy_presets.token_layout(e.pcfg), e.horizon)
+    pols = policy_presets.presets_fitting(tokenizer_presets.token_layout(e.scfg), e.scfg.horizon)
+    return (
+        f"tokenizer presets that fit this policy: {', '.join(toks) or 'none'}; "
+        f"policy presets that fit this tokenizer: {', '.join(pols) or 'none'}"
+    )
 
 
 def cmd_train_tokenizer(args) -> int:

@@ -11,6 +11,14 @@ from mint_jax.policy.config import PolicyConfig
 from mint_jax.tokenizer.checkpoint import load_tokenizer
 
 
+class TokenizerMismatch(ConfigError):
+    """The tokenizer's token layout is not the policy's; carries both (the CLI adds the presets that fit)."""
+
+    def __init__(self, message: str, pcfg: PolicyConfig, scfg, horizon: int | None):
+        super().__init__(message)
+        self.pcfg, self.scfg, self.horizon = pcfg, scfg, horizon
+
+
 def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where: str = "tokenizer", assets=None):
     """The policy's token layout must be the tokenizer's, and the tokenizer's statistics (in `assets`) its action
     size: name every field that differs. The data's action size is checked against the statistics by the loader."""
@@ -29,7 +37,7 @@ def check_tokenizer(pcfg: PolicyConfig, scfg, horizon: int | None = None, where:
     if stats_dim is not None and stats_dim != scfg.action_dim:
         diffs.append(f"action_dim: the tokenizer's statistics have {stats_dim}, its layout {scfg.action_dim}")
     if diffs:
-        raise ConfigError(f"{where} does not match the policy config: " + "; ".join(diffs))
+        raise TokenizerMismatch(f"{where} does not match the policy config: " + "; ".join(diffs), pcfg, scfg, horizon)
 
 
 def load_frozen_tokenizer(path, pcfg: PolicyConfig, horizon: int):
