@@ -16,6 +16,7 @@ Before training, compute statistics once per dataset and point `norm_stats` at t
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable
 
@@ -23,6 +24,7 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 
 LIBERO_SUITES = ("libero_10_no_noops", "libero_spatial_no_noops", "libero_object_no_noops", "libero_goal_no_noops")
+LIBERO_SUITE_NAMES = ("spatial", "object", "goal", "10", "90")
 
 
 def _root(data_root: str | None) -> str:
@@ -93,6 +95,40 @@ def metaworld(data_root: str | None = None) -> DataConfig:
     )
 
 
+# LIBERO-90 in the OpenVLA layout (`libero_90_no_noops`: the same RLDS builder, moojink/rlds_dataset_builder, run on
+# LIBERO's libero_90 demos; OpenVLA's release has the four suites only). Each episode keeps its source demo file in
+# `episode_metadata/file_path`, e.g. `.../KITCHEN_SCENE3_turn_on_the_stove_demo.hdf5`: scene and task.
+LIBERO_90 = "libero_90_no_noops"
+# The paper's one-shot transfer split: LIBERO-90 without the LIVING ROOM SCENE 1-3 tasks, held out for evaluation.
+ONE_SHOT_HELD_OUT = r"LIVING_ROOM_SCENE[123]_"
+
+
+def _libero_specs(r: str, suites, **kw) -> tuple[DatasetSpec, ...]:
+    return tuple(DatasetSpec(f"{r}/{s}", **kw) for s in suites)
+
+
+def libero_suite(suite: str, data_root: str | None = None) -> DataConfig:
+    """One LIBERO suite (`spatial`, `object`, `goal`, `10` or `90`), primary + wrist at 224^2, H = 16; statistics
+    computed at the start of a run over the suite (or `--norm-stats FILE`)."""
+    name = LIBERO_90 if suite == "90" else f"libero_{suite}_no_noops"
+    return libero(data_root).replace(datasets=_libero_specs(_root(data_root), (name,)))
+
+
+def libero_130(data_root: str | None = None) -> DataConfig:
+    """LIBERO-130: the four suites and LIBERO-90 (130 tasks), the mixture the authors' released MINT models
+    (`*-libero-130`) were trained on; statistics computed at the start over all five (or `--norm-stats FILE`)."""
+    r = _root(data_root)
+    return libero(data_root).replace(datasets=_libero_specs(r, (*LIBERO_SUITES, LIBERO_90)))
+
+
+def libero_oneshot_base(data_root: str | None = None) -> DataConfig:
+    """The paper's one-shot base set (Sec. "One-Shot Transfer"): LIBERO-90 without LIVING ROOM SCENE 1-3 (an episode
+    filter on the demo file name, `data/episode_filter.py`); MINT-30M and MINT-Zero-30M train on it, the held-out
+    scenes' tasks are the transfer tasks. Statistics: computed at the start over the kept episodes."""
+    specs = _libero_specs(_root(data_root), (LIBERO_90,), exclude=(ONE_SHOT_HELD_OUT,))
+    return libero(data_root).replace(datasets=specs)
+
+
 def libero_actions(data_root: str | None = None) -> DataConfig:
     """LIBERO, actions only: the SDAT tokenizer's training stream (no image decoding)."""
     return libero(data_root).replace(actions_only=True, batch_size=256)
@@ -117,6 +153,9 @@ PRESETS: dict[str, Callable[..., DataConfig]] = {
     "bridge": bridge,
     "libero": libero,
     "libero_actions": libero_actions,
+    **{f"libero_{x}": functools.partial(libero_suite, x) for x in LIBERO_SUITE_NAMES},
+    "libero_130": libero_130,
+    "libero_oneshot_base": libero_oneshot_base,
     "sim": sim,
     "metaworld": metaworld,
     "dummy": dummy,

@@ -162,6 +162,42 @@ def mint30m_libero_paper(data_root: str | None = None) -> PolicyTrainConfig:
     return base.replace(name="mint30m_libero_paper", policy=base.policy.replace(context=ctx))
 
 
+def mint30m_libero130(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-30M on LIBERO-130 (the four suites + LIBERO-90), as the authors' `MINT-light-libero-130` was trained.
+
+    Run: `mint train policy --config mint30m_libero130 --workdir runs/mint30m_130 --tokenizer runs/sdat_libero130`,
+    then `mint eval libero --checkpoint runs/mint30m_130 --suite libero_90` (or any suite). Expected: not measured
+    here."""
+    base = mint30m_libero(data_root)
+    data = data_presets.libero_130(data_root).replace(batch_size=128, image_size=(224, 224))
+    return base.replace(name="mint30m_libero130", data=data)
+
+
+def mint30m_oneshot(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-30M (language) on the paper's one-shot base set (`configs/data.py: libero_oneshot_base`): the baseline
+    that the paper one-shot fine-tunes on one demonstration per transfer task.
+
+    Run: `mint train policy --config mint30m_oneshot --workdir runs/mint30m_oneshot --tokenizer runs/sdat_oneshot`;
+    one-shot fine-tuning on a transfer task (LIVING ROOM SCENE 1-3): `mint train policy --config mint30m_oneshot
+    --workdir runs/oneshot_ft --init-from runs/mint30m_oneshot --dataset $MINT_DATA/libero_90_no_noops --set
+    data.datasets.0.include=LIVING_ROOM_SCENE1_TASK --steps 500` (every demo of that task: picking a single one
+    is not built yet). Expected: not measured here (the paper: limited transfer, Table "one-shot")."""
+    base = mint30m_libero(data_root)
+    data = data_presets.libero_oneshot_base(data_root).replace(batch_size=128, image_size=(224, 224))
+    return base.replace(name="mint30m_oneshot", data=data, steps=30_000)
+
+
+def mint30m_zero_oneshot(data_root: str | None = None) -> PolicyTrainConfig:
+    """MINT-Zero-30M (no language) on the one-shot base set: at evaluation the intent token of one demonstration of
+    the transfer task is injected (`--inject` in `mint eval mjx`; the LIBERO client does not inject yet).
+
+    Run: `mint train policy --config mint30m_zero_oneshot --workdir runs/mint30m_zero_oneshot --tokenizer
+    runs/sdat_oneshot`. Expected: not measured here (the paper: high one-shot transfer success)."""
+    base = mint30m_oneshot(data_root)
+    ctx = dataclasses.replace(base.policy.context, text="none")
+    return base.replace(name="mint30m_zero_oneshot", policy=base.policy.replace(context=ctx))
+
+
 def mint30m_zero_libero(data_root: str | None = None) -> PolicyTrainConfig:
     """MINT-Zero-30M: `mint30m_libero` without language (for one-shot intent injection).
 
@@ -483,6 +519,9 @@ PRESETS: dict[str, Callable[..., PolicyTrainConfig]] = {
     "mint30m_bridge": mint30m_bridge,
     "mint30m_libero_from_bridge": mint30m_libero_from_bridge,
     "mint30m_zero_libero": mint30m_zero_libero,
+    "mint30m_libero130": mint30m_libero130,
+    "mint30m_oneshot": mint30m_oneshot,
+    "mint30m_zero_oneshot": mint30m_zero_oneshot,
     "mint30m_dummy": mint30m_dummy,
     "mint30m_zero_dummy": mint30m_zero_dummy,
 }

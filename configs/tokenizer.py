@@ -125,6 +125,22 @@ def sdat_libero(data_root: str | None = None, recipe: str = "paper") -> Tokenize
     )
 
 
+def sdat_libero130(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
+    """`sdat_libero` on LIBERO-130 (the four suites + LIBERO-90, `configs/data.py: libero_130`), the tokenizer of the
+    authors' `*-libero-130` releases. Run: `mint train tokenizer --config sdat_libero130 --workdir
+    runs/sdat_libero130`. Expected: not measured here."""
+    base = sdat_libero(data_root, recipe)
+    return base.replace(name="sdat_libero130", data=_actions(data_presets.libero_130(data_root), 16))
+
+
+def sdat_libero_oneshot(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
+    """`sdat_libero` on the one-shot base set (LIBERO-90 without LIVING ROOM SCENE 1-3: the transfer tasks stay
+    unseen by the tokenizer too). Run: `mint train tokenizer --config sdat_libero_oneshot --workdir
+    runs/sdat_oneshot`. Expected: not measured here."""
+    base = sdat_libero(data_root, recipe)
+    return base.replace(name="sdat_libero_oneshot", data=_actions(data_presets.libero_oneshot_base(data_root), 16))
+
+
 def sdat_calvin(data_root: str | None = None, recipe: str = "paper") -> TokenizerTrainConfig:
     """CALVIN ABC (splits A-C, ~24k demonstrations of <= 64 steps): codebook 512 x 32, H = 32,
     scales [1, 2, 3, 4], encoder levels ch_mult (1, 2, 4, 8) so that 32 / 2^3 = 4 latent frames.
@@ -391,6 +407,8 @@ def sdat_sim_dummy(data_root: str | None = None, recipe: str = "custom") -> Toke
 
 PRESETS: dict[str, Callable[..., TokenizerTrainConfig]] = {
     "sdat_libero": sdat_libero,
+    "sdat_libero130": sdat_libero130,
+    "sdat_libero_oneshot": sdat_libero_oneshot,
     "sdat_calvin": sdat_calvin,
     "sdat_metaworld": sdat_metaworld,
     "sdat_metaworld_dummy": sdat_metaworld_dummy,

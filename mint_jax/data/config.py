@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 
+from mint_jax.data.episode_filter import check_patterns
 from mint_jax.errors import ConfigError
 
 NORM_MODES = ("none", "mean_std", "quantile")
@@ -22,6 +23,9 @@ class DatasetSpec:
     keys:       generic layout key mapping, e.g. {'action': 'action', 'state': 'observation/state',
                 'image.primary': 'observation/image', 'language': 'language_instruction'}.
     norm_stats: path of a `norm_stats.json` (from `mint data stats`); computed on the fly if None.
+    include / exclude: episode filters, regular expressions searched in each episode's
+                `episode_metadata/file_path` + its first instruction (`episode_filter.py`): an episode is read
+                when it matches some `include` pattern (or there is none) and no `exclude` pattern.
     """
 
     path: str
@@ -32,6 +36,12 @@ class DatasetSpec:
     gripper_open: float = 1.0  # generic layout only: raw value meaning "open"
     gripper_closed: float = 0.0  # generic layout only: raw value meaning "closed"
     norm_stats: str | None = None
+    include: tuple[str, ...] = ()
+    exclude: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        for field in ("include", "exclude"):
+            object.__setattr__(self, field, check_patterns(getattr(self, field), field))
 
 
 @dataclasses.dataclass(frozen=True)

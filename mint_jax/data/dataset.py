@@ -11,7 +11,7 @@ import dataclasses
 import pathlib
 import re
 
-from mint_jax.data import rlds, standardize
+from mint_jax.data import episode_filter, rlds, standardize
 from mint_jax.data._tf import tf
 from mint_jax.data.config import DatasetSpec
 from mint_jax.errors import DataError
@@ -58,6 +58,7 @@ def canonical_episodes(
     raw = rlds.read_episodes(
         ds.source,
         standardize.read_keys(ds.layout, with_images, cameras),
+        episode_filter.parse_keys(ds.spec),
         shuffle=shuffle,
         seed=seed,
         process_index=process_index,
@@ -65,7 +66,10 @@ def canonical_episodes(
         parallel_reads=parallel_reads,
     )
     fn = standardize.make_standardize_fn(ds.layout, ds.name, with_images=with_images, cameras=cameras)
-    return raw.map(fn, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+    eps = raw.map(fn, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+    if episode_filter.active(ds.spec):
+        eps = eps.filter(lambda ep: episode_filter.keep_episode_tf(ds.spec, ep))
+    return eps
 
 
 _BRACKETS = re.compile(r"\[([^\[\]]*)\]")

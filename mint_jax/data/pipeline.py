@@ -28,7 +28,7 @@ import shutil
 import jax
 import numpy as np
 
-from mint_jax.data import rlds, standardize
+from mint_jax.data import episode_filter, rlds, standardize
 from mint_jax.data._tf import tf
 from mint_jax.data.chunking import chunk_actions
 from mint_jax.data.config import DataConfig
@@ -49,11 +49,12 @@ log = logging.getLogger(__name__)
 _PER_STEP = ("step", "language", "state", "actions", "images")
 
 
-def _short_episode_policy(ep, cfg: DataConfig):
+def _short_episode_policy(ep, cfg: DataConfig, keep=None):
     """Apply `cfg.short_episodes` to one canonical episode (inside the per-episode map).
 
     'drop' keeps no frames of an episode shorter than H; 'pad' keeps every non-empty one (an empty
-    episode has no frames anyway); 'error' stops with the episode's id.
+    episode has no frames anyway); 'error' stops with the episode's id, unless `keep` (tf.bool: the
+    episode filter's verdict) is False.
     """
     h = cfg.horizon
     t = tf.shape(ep["actions"])[0]
@@ -63,7 +64,7 @@ def _short_episode_policy(ep, cfg: DataConfig):
         n = tf.where(t >= h, t, 0)
         return {k: (tf.nest.map_structure(lambda x: x[:n], v) if k in _PER_STEP else v) for k, v in ep.items()}
     ok = tf.debugging.Assert(
-        t >= h,
+        t >= h if keep is None else tf.logical_or(t >= h, tf.logical_not(keep)),
         [
             standardize.ERROR_MARKER,
             ep["episode_id"],
@@ -143,12 +144,21 @@ def _episode_frames_fn(ds: OpenedDataset, stats: NormStats | None, cfg: DataConf
     Written as one function (not a chain of maps) because every tf.data stage hands each element
     over between threads; per episode that is cheap, but it is measurable at actions-only rates.
     """
-    parse = rlds.make_parse_fn(ds.source, standardize.read_keys(ds.layout, not cfg.actions_only, cfg.cameras))
+    keys = standardize.read_keys(ds.layout, not cfg.actions_only, cfg.cameras)
+    parse = rlds.make_parse_fn(ds.source, keys, episode_filter.parse_keys(ds.spec))
     canon = standardize.make_standardize_fn(ds.layout, ds.name, with_images=not cfg.actions_only, cameras=cfg.cameras)
     frames = _frames_fn(ds, stats, cfg, state_dim, file_offset)
+    filtered = episode_filter.active(ds.spec)
 
     def fn(file_index, record_index, record):
-        return frames(_short_episode_policy(canon(parse(file_index, record_index, record)), cfg))
+        ep = canon(parse(file_index, record_index, record))
+        if not filtered:
+            return frames(_short_episode_policy(ep, cfg))
+        # a filtered-out episode yields no frames (its rows sliced away: one map, no tf.data filter stage)
+        keep = episode_filter.keep_episode_tf(ds.spec, ep)
+        ep = _short_episode_policy({k: v for k, v in ep.items() if k != "metadata"}, cfg, keep)
+        n = tf.where(keep, tf.shape(ep["actions"])[0], 0)
+        return frames({k: (tf.nest.map_structure(lambda x: x[:n], v) if k in _PER_STEP else v) for k, v in ep.items()})
 
     return fn
 

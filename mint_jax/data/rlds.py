@@ -230,14 +230,21 @@ def read_records(
     )
 
 
-def make_parse_fn(source: RldsSource, keys):
+def make_parse_fn(source: RldsSource, keys, episode_keys=()):
     """`(file_index, record_index, record)` -> `{'steps': {key: [T, ...]}, 'episode_id', ...}`.
+
+    `episode_keys`: episode-level string features (e.g. 'episode_metadata/file_path') also parsed, into
+    `'metadata': {key: tf.string scalar}` ('' where the dataset does not have the key).
 
     Only `keys` ('/'-paths inside `steps`) are parsed; images stay JPEG bytes. `episode_id` is
     `<file name>__<record index>` (TFDS's `tfds_id` format); `file_index` / `record_index` are kept
     as integers for pipelines that carry ids per frame (cheaper than strings).
     """
     spec, shapes = _serialized_spec(source, keys)
+    top = source.features.get_serialized_info()
+    present = [k for k in episode_keys if _has_path(top, k)]
+    for k in present:
+        spec[k] = tf.io.FixedLenFeature([], tf.string, default_value="")
     names = tf.constant([pathlib.Path(f).name for f in source.files])
 
     def parse(file_index, index, record):
@@ -249,16 +256,29 @@ def make_parse_fn(source: RldsSource, keys):
                 x = tf.cast(x, dtype)
             steps[key] = tf.reshape(x, (-1, *shape)) if shape else x
         eid = tf.strings.join([tf.gather(names, file_index), "__", tf.strings.as_string(index)])
-        return {"steps": steps, "episode_id": eid, "file_index": file_index, "record_index": index}
+        out = {"steps": steps, "episode_id": eid, "file_index": file_index, "record_index": index}
+        if episode_keys:
+            out["metadata"] = {k: flat[k] if k in present else tf.constant("") for k in episode_keys}
+        return out
 
     return parse
 
 
-def read_episodes(source: RldsSource, keys, **kwargs) -> tf.data.Dataset:
+def _has_path(info, path: str) -> bool:
+    node = info
+    for part in path.split("/"):
+        try:
+            node = node[part]
+        except (KeyError, TypeError):
+            return False
+    return True
+
+
+def read_episodes(source: RldsSource, keys, episode_keys=(), **kwargs) -> tf.data.Dataset:
     """Episodes as `{'steps': {key: [T, ...]}, 'episode_id': str, ...}` with only `keys` parsed
     (`read_records` + `make_parse_fn`; keyword arguments go to `read_records`)."""
     return read_records(source, **kwargs).map(
-        make_parse_fn(source, keys), num_parallel_calls=tf.data.AUTOTUNE, deterministic=True
+        make_parse_fn(source, keys, episode_keys), num_parallel_calls=tf.data.AUTOTUNE, deterministic=True
     )
 
 

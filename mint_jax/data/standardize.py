@@ -353,6 +353,8 @@ def make_standardize_fn(layout: Layout, dataset_name: str, *, with_images: bool 
         for k in ("file_index", "record_index"):  # integer ids, for pipelines that carry ids per frame
             if k in episode:
                 out[k] = episode[k]
+        if "metadata" in episode:  # episode-level strings (e.g. the file path an episode filter reads)
+            out["metadata"] = episode["metadata"]
         return out
 
     return fn
