@@ -66,12 +66,30 @@ def worker() -> dict:
     return out
 
 
+@pytest.mark.parametrize(
+    "tasks, trials, workers, pieces",
+    [
+        ((0, 1, 2), 50, 2, [[((0, 2), 0, 50)], [((1,), 0, 50)]]),  # tasks dealt out whole
+        ((4,), 50, 3, [[((4,), 0, 17)], [((4,), 17, 16)], [((4,), 33, 17)]]),  # one task's trials cut in three
+        ((0, 1), 10, 3, [[((0,), 0, 5), ((1,), 5, 5)], [((0,), 5, 5)], [((1,), 0, 5)]]),
+        ((0,), 2, 8, [[((0,), 0, 1)], [((0,), 1, 1)]]),  # never more workers than episodes
+    ],
+)
+def test_the_work_plan_covers_every_episode_once(tasks, trials, workers, pieces):
+    plan = libero.work_plan(libero.LiberoConfig(suite="libero_spatial", tasks=tasks, trials=trials, workers=workers))
+    assert plan == pieces
+    covered = sorted((t, k) for w in plan for ts, first, n in w for t in ts for k in range(first, first + n))
+    assert covered == sorted((t, k) for t in tasks for k in range(trials))
+
+
 # ------------------------------------------------------------------ the protocol, end to end
 def test_cli_runs_two_trials_of_one_task_through_the_server(checkpoint, tmp_path, capsys):
+    """Two clients at once (`--workers 2`: trial 0 and trial 1 of the task, one env each) against one server."""
     libero_python()
     out = tmp_path / "eval"
     argv = ["eval", "libero", "--checkpoint", str(checkpoint), "--suite", "libero_spatial", "--task", "0"]
     argv += ["--trials", str(TRIALS), "--max-steps", str(STEPS), "--replan-every", str(K), "--video", "1"]
+    argv += ["--workers", "2"]
     assert main([*argv, "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "libero_spatial success" in printed and f"{out}/results.json" in printed

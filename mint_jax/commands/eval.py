@@ -21,7 +21,7 @@ DIR/results.json, DIR/report.md (by the paper's difficulty groups) and DIR/succe
 
     mint eval libero --checkpoint CKPT --suite libero_spatial|libero_object|libero_goal|libero_10|libero_90
                      [--task N ...] [--trials 50] [--replan-every 4] [--seed 7] [--video N] [--max-steps N]
-                     [--soft-reset] --out DIR
+                     [--soft-reset] [--workers W] --out DIR
 
 serves the checkpoint on localhost and runs the real LIBERO simulation in `.venv-libero` (`eval/libero.py`,
 `eval/clients/libero_client.py`: openpi's protocol); writes DIR/results.json (success per task and for the
@@ -188,6 +188,7 @@ def cmd_libero(args) -> int:
         max_steps=args.max_steps,
         ensemble=args.ensemble,
         soft_reset=args.soft_reset,
+        workers=args.workers,
     )
     remote.env_python("libero")  # the environment exists, before the checkpoint is loaded
     params, tok, pcfg, scfg, assets = load_policy(args.checkpoint)
@@ -232,6 +233,13 @@ def register_libero(sub) -> None:
         action="store_true",
         help="env.reset() without re-loading the model (robosuite's hard reset, the default, re-loads it: "
         "~13 s per episode on a CPU)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="simulator clients at once against the one server (tasks, or a task's trials, split between them; "
+        "each renders on its own: use about one per core or GPU share)",
     )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true")

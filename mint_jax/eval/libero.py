@@ -68,7 +68,8 @@ class LiberoConfig:
     wait_steps: int = 10
     resolution: int = 256  # render size (LIBERO's training data: 256)
     soft_reset: bool = False  # True: env.reset() without re-loading the model (13 s less per episode on CPU)
-    timeout_s: float | None = None  # the whole client run
+    timeout_s: float | None = None  # each client run
+    workers: int = 1  # simulator clients at once against the one server (`work_plan`)
 
     def __post_init__(self):
         if self.suite not in SUITES:
@@ -83,6 +84,8 @@ class LiberoConfig:
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise ConfigError(f"{name} must be >= 1, got {v}")
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.video < 0 or self.wait_steps < 0:
             raise ConfigError(f"video and wait_steps must be >= 0, got {self.video}, {self.wait_steps}")
 
@@ -111,11 +114,25 @@ def check_policy(policy: Policy) -> None:
         )
 
 
-def client_args(cfg: LiberoConfig, url: str, video_dir: pathlib.Path) -> list[str]:
-    args = ["--server", url, "--suite", cfg.suite, "--tasks", *map(str, cfg.task_ids)]
-    args += ["--trials", cfg.trials, "--replan-every", cfg.replan_every, "--max-steps", cfg.steps]
+def work_plan(cfg: LiberoConfig) -> list[list[tuple[tuple[int, ...], int, int]]]:
+    """The clients' shares: per worker, its pieces (tasks, first trial, trials), each one client run (one env per
+    task). With at least as many tasks as workers, worker i takes tasks i, i + W, ... whole; with fewer, each
+    task's trials are cut into ceil(W / tasks) contiguous ranges, dealt out in turn. Every (task, trial) once."""
+    tasks, w = cfg.task_ids, min(cfg.workers, len(cfg.task_ids) * cfg.trials)
+    if len(tasks) >= w:
+        return [[(tasks[i::w], 0, cfg.trials)] for i in range(w)]
+    cuts = -(-w // len(tasks))
+    bounds = np.linspace(0, cfg.trials, min(cuts, cfg.trials) + 1).round().astype(int)
+    pieces = [((t,), int(a), int(b - a)) for t in tasks for a, b in zip(bounds[:-1], bounds[1:])]
+    return [pieces[i::w] for i in range(w)]
+
+
+def client_args(cfg: LiberoConfig, url: str, video_dir: pathlib.Path, piece=None, video=None) -> list[str]:
+    tasks, first, trials = piece or (cfg.task_ids, 0, cfg.trials)
+    args = ["--server", url, "--suite", cfg.suite, "--tasks", *map(str, tasks), "--first-trial", first]
+    args += ["--trials", trials, "--replan-every", cfg.replan_every, "--max-steps", cfg.steps]
     args += ["--wait-steps", cfg.wait_steps, "--seed", cfg.seed, "--resolution", cfg.resolution]
-    args += ["--video", cfg.video, "--video-dir", video_dir]
+    args += ["--video", cfg.video if video is None else video, "--video-dir", video_dir]
     return [str(a) for a in args] + (["--soft-reset"] if cfg.soft_reset else [])
 
 
@@ -176,6 +193,7 @@ def assemble(events: list[dict], cfg: LiberoConfig, *, wall_s: float, serve_s: f
     for e in events:
         by_type.setdefault(e["type"], []).append(e)
     episodes, tasks = by_type.get("episode", []), by_type.get("task", [])
+    episodes = sorted(episodes, key=lambda e: (e["task_id"], e["trial"]))  # parallel clients finish in any order
     meta = (by_type.get("metadata") or [{}])[0]
     res = {"suite": cfg.suite, **remote.summarize(episodes, group_key="suite")}
     for e in episodes:
@@ -246,12 +264,14 @@ def evaluate(
         source=source,
     ) as url:
         serve_s = time.perf_counter() - t0
-        events = remote.run_client(
-            python,
-            CLIENT,
-            client_args(cfg, url, out / "videos"),
-            on_event=Progress(cfg, enabled=progress),
-            timeout=cfg.timeout_s,
+        plan = work_plan(cfg)  # videos: the first `video` episodes of the first worker's first piece
+        vid = out / "videos"
+        arg_lists = [
+            [client_args(cfg, url, vid, piece, cfg.video if (i, j) == (0, 0) else 0) for j, piece in enumerate(w)]
+            for i, w in enumerate(plan)
+        ]
+        events = remote.run_clients(
+            python, CLIENT, arg_lists, on_event=Progress(cfg, enabled=progress), timeout=cfg.timeout_s
         )
     results = assemble(events, cfg, wall_s=time.perf_counter() - t0, serve_s=serve_s, checkpoint=checkpoint)
     write_outputs(results, out)

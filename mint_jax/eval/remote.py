@@ -179,10 +179,12 @@ def run_client(
     on_event: Callable[[dict], None] | None = None,
     timeout: float | None = None,
     env: Mapping[str, str] | None = None,
+    stop: threading.Event | None = None,
 ) -> list[dict]:
     """Run `python script args...` (the module docstring's protocol); returns every event it printed, in order.
     `on_event` sees each as it arrives; `env` adds to this process's environment. A non-zero exit or the
-    `timeout` (seconds, whole run) raises `ClientError`; Ctrl-C / SIGTERM here stop the client first."""
+    `timeout` (seconds, whole run) raises `ClientError`; Ctrl-C / SIGTERM here stop the client first, as does
+    `stop` being set (from another thread: several clients run in threads, `run_clients`)."""
     script = pathlib.Path(script)
     if not script.exists():
         raise ClientError(f"client script {script} not found")
@@ -214,8 +216,10 @@ def run_client(
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
                     raise ClientError(f"{script.name} ran past its timeout of {timeout:.0f} s (stopped)")
+                if stop is not None and stop.is_set():
+                    raise ClientError(f"{script.name} stopped (another client failed or the run was interrupted)")
                 try:
-                    which, line = lines.get(timeout=left)
+                    which, line = lines.get(timeout=left if stop is None else min(left or 0.5, 0.5))
                 except queue.Empty:
                     continue
                 if line is None:
@@ -235,6 +239,52 @@ def run_client(
     if rc != 0:
         raise _failure(script, rc, events, tail)
     return events
+
+
+def run_clients(
+    python, script: pathlib.Path, arg_lists: list[list[list[str]]], *, on_event=None, timeout=None
+) -> list[dict]:
+    """Several clients at once against one server: worker i runs `python script args` for each `args` of
+    `arg_lists[i]` in turn, in a thread of its own. Returns every event (worker by worker, each in its order);
+    `on_event` is called under a lock. The first failure (or Ctrl-C / SIGTERM here) stops every client and is
+    raised; `timeout` applies to each client run."""
+    if len(arg_lists) == 1:
+        return [e for a in arg_lists[0] for e in run_client(python, script, a, on_event=on_event, timeout=timeout)]
+    lock, stop = threading.Lock(), threading.Event()
+    results: list[list[dict]] = [[] for _ in arg_lists]
+    errors: list[BaseException] = []
+
+    def locked(event):
+        with lock:
+            if on_event is not None:
+                on_event(event)
+
+    def work(i):
+        try:
+            for args in arg_lists[i]:
+                results[i] += run_client(python, script, args, on_event=locked, timeout=timeout, stop=stop)
+        except BaseException as e:  # noqa: BLE001 - handed to the main thread
+            with lock:
+                errors.append(e)
+            stop.set()
+
+    threads = [threading.Thread(target=work, args=(i,), daemon=True) for i in range(len(arg_lists))]
+    for t in threads:
+        t.start()
+    try:
+        with _terminate_on_sigterm():
+            while any(t.is_alive() for t in threads):
+                for t in threads:
+                    t.join(0.2)
+    except BaseException:
+        stop.set()
+        for t in threads:
+            t.join()
+        raise
+    if errors:  # the first real failure, not the "stopped" of the clients it stopped
+        first = next((e for e in errors if "stopped (another client" not in str(e)), errors[0])
+        raise first
+    return [e for r in results for e in r]
 
 
 # ------------------------------------------------------------------ results
