@@ -2,7 +2,7 @@
 
 Layers, bottom to top (a module may import its own layer and the ones below, never one above):
 
-    0  errors, spectral, sharding, files, overrides, models/, data/   numerics, files, models, data
+    0  errors, spectral, sharding, files, hub, overrides, models/, data/   numerics, files, models, data
     1  tokenizer/, interop/                          the tokenizer; readers of foreign formats (openpi, the
                                                      authors' PyTorch SDAT) into our trees
     2  policy/
@@ -30,6 +30,7 @@ LAYERS = {
     "sharding": 0,
     "files": 0,
     "overrides": 0,
+    "hub": 0,
     "models": 0,
     "data": 0,
     "interop": 1,
@@ -58,6 +59,7 @@ LAZY_OK = (
     "tokenizers",
     "sentencepiece",
     "tqdm",
+    "huggingface_hub",
     "scipy",
     "brax",
     "tensorboardX",

@@ -21,6 +21,7 @@ import json
 import pathlib
 import re
 
+from mint_jax import hub
 from mint_jax.data._tf import tf, tfds
 from mint_jax.errors import DataError
 
@@ -30,9 +31,10 @@ _VERSION_RE = re.compile(r"^\d+\.\d+\.\d+$")
 def resolve_dataset_dir(path: str | pathlib.Path) -> pathlib.Path:
     """The folder holding `dataset_info.json`: `path` itself, or its newest `X.Y.Z` version folder.
 
-    Accepts `.../bridge_dataset`, `.../bridge_orig`, `.../libero_10_no_noops` or the version folder.
+    Accepts `.../bridge_dataset`, `.../bridge_orig`, `.../libero_10_no_noops` or the version folder, or an
+    `hf://datasets/OWNER/NAME[@REV][/FOLDER]` path (its folder in the Hub cache: `mint_jax/hub.py`).
     """
-    p = pathlib.Path(path).expanduser()
+    p = pathlib.Path(hub.resolve(str(path))).expanduser()
     if not p.exists():
         raise DataError("no such dataset directory", path=str(p))
     if not p.is_dir():

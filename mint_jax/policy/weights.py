@@ -83,11 +83,14 @@ class MintCheckpoint:
 
     @staticmethod
     def parse(spec: str) -> MintCheckpoint:
-        """'DIR' or 'DIR@STEP'."""
-        path, _, step = str(spec).partition("@")
-        if step and not step.isdigit():
+        """'DIR', 'DIR@STEP', 'hf://OWNER/NAME[@REVISION][@STEP]' (a last '@' part of digits is the step)."""
+        spec = str(spec)
+        path, at, step = spec.rpartition("@")
+        if not at or (spec.startswith("hf://") and not step.isdigit()):
+            return MintCheckpoint(spec, None)
+        if not step.isdigit():
             raise ConfigError(f"--init-from {spec!r}: the step after '@' must be an integer")
-        return MintCheckpoint(path, int(step) if step else None)
+        return MintCheckpoint(path, int(step))
 
     def load(self, pcfg: PolicyConfig, key) -> dict:
 

@@ -19,6 +19,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from mint_jax import hub
 from mint_jax.errors import MintError
 from mint_jax.files import checkpoint_manager
 from mint_jax.tokenizer.config import SDATConfig
@@ -34,8 +35,9 @@ def _ocp():
 
 
 def resolve_checkpoint_dir(path) -> pathlib.Path:
-    """A manager directory: `path` itself, or `path/checkpoints` for a training workdir."""
-    p = pathlib.Path(path).expanduser().resolve()
+    """A manager directory: `path` itself, or `path/checkpoints` for a training workdir (`hf://` paths: the
+    repository's folder in the Hub cache, `mint_jax/hub.py`)."""
+    p = pathlib.Path(hub.resolve(str(path))).expanduser().resolve()
     if (p / "checkpoints").is_dir() and not any(c.name.isdigit() for c in p.iterdir()):
         p = p / "checkpoints"
     if not p.is_dir():

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import pathlib
 
+from mint_jax import hub
 from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.policy.config import PolicyConfig
@@ -102,7 +103,7 @@ class TokenizerTrainConfig:
         paths = list(paths)
         if not paths:
             return self
-        specs = tuple(DatasetSpec(path=str(pathlib.Path(p).expanduser())) for p in paths)
+        specs = tuple(DatasetSpec(path=_local_or_hub(p)) for p in paths)
         return self.replace(data=self.data.replace(datasets=specs))
 
     def with_norm_stats(self, path) -> TokenizerTrainConfig:
@@ -197,9 +198,14 @@ class PolicyTrainConfig:
         paths = list(paths)
         if not paths:
             return self
-        specs = tuple(DatasetSpec(path=str(pathlib.Path(p).expanduser())) for p in paths)
+        specs = tuple(DatasetSpec(path=_local_or_hub(p)) for p in paths)
         return self.replace(data=self.data.replace(datasets=specs))
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         return json.loads(json.dumps(d, default=lambda o: dict(o) if hasattr(o, "items") else list(o)))
+
+
+def _local_or_hub(path) -> str:
+    """A `--dataset` path as given: `~` expanded, `hf://` paths kept as they are (`mint_jax/hub.py`)."""
+    return str(path) if hub.is_hub(str(path)) else str(pathlib.Path(path).expanduser())

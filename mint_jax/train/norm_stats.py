@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import pathlib
 
+from mint_jax import hub
 from mint_jax.data.config import DataConfig
 from mint_jax.data.dataset import open_dataset
 from mint_jax.data.normalize import NormStats, stats_from_asset
@@ -67,8 +68,12 @@ def norm_stats_asset(dcfg: DataConfig, stats: NormStats | None) -> dict | None:
     }
 
 
+def _key(path: str) -> str:
+    return path if hub.is_hub(path) else str(pathlib.Path(path).expanduser().resolve())
+
+
 def _dataset_keys(dcfg: DataConfig) -> tuple:
-    specs = sorted((str(pathlib.Path(s.path).expanduser().resolve()), s.split) for s in dcfg.datasets)
+    specs = sorted((_key(s.path), s.split, s.include, s.exclude) for s in dcfg.datasets)
     return tuple(specs), dcfg.state_min_range
 
 
@@ -77,7 +82,10 @@ def _trained_on(assets: dict):
     converted checkpoint)."""
     data = ((assets.get("source") or {}).get("config") or {}).get("data") or {}
     try:
-        specs = sorted((str(pathlib.Path(s["path"]).expanduser().resolve()), s.get("split")) for s in data["datasets"])
+        specs = sorted(
+            (_key(s["path"]), s.get("split"), tuple(s.get("include") or ()), tuple(s.get("exclude") or ()))
+            for s in data["datasets"]
+        )
         return tuple(specs), data.get("state_min_range")
     except (KeyError, TypeError):
         return None
