@@ -164,3 +164,37 @@ def test_summarize_per_task_and_per_group_with_wilson_intervals():
     assert "groups" not in remote.summarize(episodes)
     with pytest.raises(remote.ClientError, match="no episodes"):
         remote.summarize([])
+
+
+def test_several_clients_run_at_once_and_one_failure_stops_the_others(tmp_path):
+    """`run_clients`: workers in threads, their events all returned (worker 0's "a" only finishes once worker 1's
+    "c" has started: they run at once); a failing client stops the one still running (its process gone) and is the
+    error raised."""
+    client = script(
+        tmp_path,
+        """
+        import json, os, pathlib, sys, time
+        name, wait_for, fail = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
+        print(json.dumps({"type": "start", "name": name, "pid": os.getpid()}), flush=True)
+        pathlib.Path(sys.argv[4], name).touch()
+        end = time.monotonic() + 60
+        while wait_for != "-" and not pathlib.Path(sys.argv[4], wait_for).exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        if fail:
+            print("the simulator broke", file=sys.stderr)
+            sys.exit(3)
+        print(json.dumps({"type": "episode", "task": name, "success": wait_for == "-" or time.monotonic() < end}))
+        """,
+    )
+    d = str(tmp_path)
+    plan = [[["a", "c", 0, d], ["b", "-", 0, d]], [["c", "a", 0, d]]]
+    events = remote.run_clients(sys.executable, client, plan)
+    done = {e["task"]: e["success"] for e in events if e["type"] == "episode"}
+    assert done == {"a": True, "b": True, "c": True}
+    seen = []
+    with pytest.raises(remote.ClientError, match="exited with status 3") as e:
+        plan = [[["slow", "never", 0, d]], [["bad", "slow", 1, d]]]
+        remote.run_clients(sys.executable, client, plan, on_event=seen.append)
+    assert "the simulator broke" in str(e.value)
+    (slow,) = [x["pid"] for x in seen if x["type"] == "start" and x["name"] == "slow"]
+    assert wait_gone(slow)

@@ -544,7 +544,7 @@ def train(
 ) -> dict:
     """Train (or continue) `cfg` in `workdir`; returns a summary dict. The frozen tokenizer: `tokenizer`, else the
     config's, else (fine-tuning, `cfg.init_from`) the one the init checkpoint was trained with."""
-    tok_path = tokenizer or cfg.tokenizer
+    given = tok_path = tokenizer or cfg.tokenizer
     if tok_path:
         tok_params, scfg, tok_assets = load_frozen_tokenizer(tok_path, cfg.policy, cfg.data.horizon)
         upstream = {**tok_assets, "_where": f"tokenizer {tok_path}"}
@@ -564,7 +564,7 @@ def train(
             normalization=stats_asset["normalization"],
             clip_normalized=stats_asset.get("clip_normalized", data.clip_normalized),
         )
-    cfg = cfg.replace(data=data, tokenizer=str(tokenizer or cfg.tokenizer) if (tokenizer or cfg.tokenizer) else None)
+    cfg = cfg.replace(data=data, tokenizer=str(given) if given else None)
     return lifecycle.run(
         _Run(cfg, tok_path, tok_params, scfg, upstream, progress),
         workdir,
