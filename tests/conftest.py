@@ -2,8 +2,8 @@
 
 Two tiers: `make test` runs `-m "not slow"` (the fast tier, every module, <= 10 min on 2 cores); `make test-all`
 (CI) runs everything. `SLOW` below is the slow tier, with each test's measured time; every test has a time
-limit (pyproject's pytest-timeout `timeout`, the slow ones 3x their time). Under `MINT_REQUIRE_FIXTURES=1`
-(CI) any skip is a failure (the hooks at the end).
+limit (pyproject's pytest-timeout `timeout`, the slow ones 6x their time, at least 15 min). Under
+`MINT_REQUIRE_FIXTURES=1` (CI) any skip is a failure (the hooks at the end).
 
 Both run on two pytest-xdist workers, one file per unit (`--dist loadfile`); with `--no-loadscope-reorder`
 files are handed out in collection order (xdist otherwise puts the files with the most tests first), so the
@@ -28,7 +28,8 @@ import pytest
 # MJX or full-size compilation. Seconds: the first two measured in `make test-all` on a fresh clone (2-core AMD
 # EPYC, beside the other xdist worker, 2026-12-22), the next eight on the CI machine (2026-12-21, before the
 # fast-compile flag below), the rest in `make test` on 2026-12-22 beside other work (load ~6, so high). Each gets a
-# time limit of 3x that (at least 10 min), and the files holding them run first so the short ones fill in.
+# time limit of 6x that (at least 15 min: in a fresh-clone test-all on 2026-12-24, beside the other worker, they
+# ran 1.7-5.7x slower than these), and the files holding them run first so the short ones fill in.
 # What stays in the fast tier of the same modules: the trainers' steps, optimizers, presets and resume checks
 # in process (test_mint4b, test_tokenizer_train, test_load_errors), the step loop and its signal hook
 # (test_train_resilience), the layouts and rules of sharding (test_sharding, test_fsdp_layout), MJX's tasks,
@@ -126,7 +127,7 @@ def pytest_collection_modifyitems(config, items):
         if secs is not None:
             item.add_marker(pytest.mark.slow)
             if not item.get_closest_marker("timeout"):
-                item.add_marker(pytest.mark.timeout(max(600, 3 * secs)))
+                item.add_marker(pytest.mark.timeout(max(900, 6 * secs)))
             file_seconds[item.path.name] = file_seconds.get(item.path.name, 0) + secs
     # the files with the most slow seconds first (`--dist loadfile --no-loadscope-reorder` keeps this order)
     rank = {name: i for i, name in enumerate(sorted(file_seconds, key=lambda f: -file_seconds[f]))}

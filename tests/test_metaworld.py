@@ -50,10 +50,10 @@ def checkpoint(demos, tmp_path_factory):
     wd = tmp_path_factory.mktemp("mw_ckpt")
     spec = (DatasetSpec(str(demos)),)
     tcfg = tokenizer_presets.get_preset("sdat_metaworld_dummy")
-    tcfg = tcfg.replace(data=tcfg.data.replace(datasets=spec))
+    tcfg = tcfg.replace(data=tcfg.data.replace(datasets=spec), eval_chunks=0)  # no final evaluations: not tested here
     tokenizer_train.train(tcfg, wd / "sdat", progress=False)
     pcfg = policy_presets.get_preset("mint30m_metaworld_dummy")
-    pcfg = pcfg.replace(data=pcfg.data.replace(datasets=spec))
+    pcfg = pcfg.replace(data=pcfg.data.replace(datasets=spec), eval_batch=0)
     policy_train.train(pcfg, wd / "policy", tokenizer=wd / "sdat", progress=False)
     return wd / "policy"
 
