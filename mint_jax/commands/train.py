@@ -140,6 +140,8 @@ def _run(args, kind: str, metrics, unit: str) -> int:
             wandb=args.wandb,
         )
     except TokenizerMismatch as e:
+        if e.pcfg is None or e.scfg is None:
+            raise
         raise ConfigError(f"{e}; {fitting_presets(e)}") from None
     if s["trained_steps"]:
         last = s.get("last") or {}

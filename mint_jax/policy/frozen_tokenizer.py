@@ -14,7 +14,7 @@ from mint_jax.tokenizer.checkpoint import load_tokenizer
 class TokenizerMismatch(ConfigError):
     """The tokenizer's token layout is not the policy's; carries both (the CLI adds the presets that fit)."""
 
-    def __init__(self, message: str, pcfg: PolicyConfig, scfg, horizon: int | None):
+    def __init__(self, message: str, pcfg: PolicyConfig | None = None, scfg=None, horizon: int | None = None):
         super().__init__(message)
         self.pcfg, self.scfg, self.horizon = pcfg, scfg, horizon
 
