@@ -305,7 +305,7 @@ def test_policy_presets_are_valid():
 
     for name in PRESETS:
         cfg = get_preset(name)
-        assert cfg.name == name and cfg.policy.codebook_size in (32, 64, 128, 256, 512)
+        assert cfg.name == name and cfg.policy.codebook_size in (32, 64, 128, 256, 512, 1024)
         if cfg.policy.context.vision != "none":
             assert tuple(cfg.data.image_size) == tuple(cfg.policy.context.image_size)
         else:  # the sim presets: state + language, no cameras loaded (MJX 16-D, MetaWorld 39-D)
