@@ -66,19 +66,20 @@ def documented():
                     tok_uses.append((tok, config, where))
                 if init := _flag(cmd, "--init-from"):
                     init_uses.append((init.split("@")[0], config, where))
-    tokenizers, inits, unknown = {}, {}, []
-    for w, p, where in tok_uses:
-        t = tok_workdirs.get(w) or pathlib.PurePath(w).name
-        if t not in tokenizer_presets.PRESETS:
-            unknown.append(f"{where}: --tokenizer {w} (no `mint train tokenizer --config T --workdir {w}` anywhere)")
-            continue
-        tokenizers.setdefault((t, p), []).append(where)
-    for w, p, where in init_uses:
-        p1 = pol_workdirs.get(w) or pathlib.PurePath(w).name
-        if p1 not in policy_presets.PRESETS:
-            unknown.append(f"{where}: --init-from {w} (no `mint train policy --config P --workdir {w}` anywhere)")
-            continue
-        inits.setdefault((p1, p), []).append(where)
+    unknown: list[str] = []
+
+    def pairs(uses, workdirs, presets, flag, kind):
+        out = {}
+        for w, p, where in uses:
+            made = workdirs.get(w) or pathlib.PurePath(w).name
+            if made not in presets:
+                unknown.append(f"{where}: {flag} {w} (no `mint train {kind} --config X --workdir {w}` anywhere)")
+                continue
+            out.setdefault((made, p), []).append(where)
+        return out
+
+    tokenizers = pairs(tok_uses, tok_workdirs, tokenizer_presets.PRESETS, "--tokenizer", "tokenizer")
+    inits = pairs(init_uses, pol_workdirs, policy_presets.PRESETS, "--init-from", "policy")
     return tokenizers, inits, unknown
 
 
