@@ -14,7 +14,7 @@ STAND_IN_PARAMS = {"stand_in": np.zeros(2, np.float32)}
 DROP = object()  # an `assets` value: leave that entry out
 
 
-def stats_asset(state_dim: int, normalization: str = "quantile") -> dict:
+def stats_asset(state_dim: int, normalization: str = "quantile", action_dim: int = 7) -> dict:
     """The `norm_stats` asset a trainer records (`train/norm_stats.py: norm_stats_asset`), for `state_dim`."""
 
     def stats(d):
@@ -23,7 +23,7 @@ def stats_asset(state_dim: int, normalization: str = "quantile") -> dict:
     return {
         "normalization": normalization,
         "clip_normalized": True,
-        "norm_stats": {"actions": stats(7), "state": stats(state_dim)},
+        "norm_stats": {"actions": stats(action_dim), "state": stats(state_dim)},
         "metadata": {},
     }
 
@@ -69,10 +69,16 @@ def policy_checkpoint(
 
 
 def random_policy_checkpoint(
-    workdir, policy_preset: str = "mint30m_dummy", tokenizer_preset: str = "sdat_dummy", *, state_dim: int = 8
+    workdir,
+    policy_preset: str = "mint30m_dummy",
+    tokenizer_preset: str = "sdat_dummy",
+    *,
+    state_dim: int = 8,
+    norm_stats: dict | None = None,
 ) -> pathlib.Path:
     """A servable `mint train policy` workdir (step 5): the presets' configs with random weights of the right
-    shapes (no training, no compile), the statistics of `state_dim`."""
+    shapes (no training, no compile); `norm_stats` (a `norm_stats` asset, e.g. computed on a dataset) or the
+    unit statistics of `state_dim` and the tokenizer's action dims."""
     import jax
 
     from mint_jax.configs.policy import get_preset as policy_cfg
@@ -92,7 +98,7 @@ def random_policy_checkpoint(
     assets = {
         "policy_config": pcfg.to_dict(),
         "sdat_config": scfg.to_dict(),
-        "norm_stats": stats_asset(state_dim),
+        "norm_stats": norm_stats or stats_asset(state_dim, action_dim=scfg.action_dim),
         "source": {"kind": "mint train policy", "preset": policy_preset, "step": 5},
     }
     wd = pathlib.Path(workdir)

@@ -1,6 +1,6 @@
 """MetaWorld end to end on the CPU (`eval/metaworld.py`, `clients/metaworld_client.py`): a real expert episode ->
-RLDS read back with 4-D actions; SDAT + MINT trained a few steps on it; a real episode through the policy server
-with that checkpoint; the difficulty groups; the bad-input errors. The simulator runs in `.venv-metaworld`
+RLDS read back with 4-D actions; a real episode through the policy server with a MINT checkpoint of those demos'
+statistics; the difficulty groups; the bad-input errors. The simulator runs in `.venv-metaworld`
 (`make metaworld-env`): these tests skip without it, except under CI (MINT_REQUIRE_FIXTURES=1: a failure)."""
 
 import json
@@ -13,11 +13,11 @@ import pytest
 from mint_jax.cli import main
 from mint_jax.configs import policy as policy_presets
 from mint_jax.configs import tokenizer as tokenizer_presets
-from mint_jax.data import Loader
+from mint_jax.data import Loader, open_dataset
 from mint_jax.data.config import DatasetSpec
 from mint_jax.errors import ConfigError
 from mint_jax.eval import metaworld, remote
-from tests.checkpoints import policy_checkpoint
+from tests.checkpoints import policy_checkpoint, random_policy_checkpoint
 
 TASK = "reach-v3"  # the shortest expert episodes (~35-50 steps)
 
@@ -43,19 +43,17 @@ def demos(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def checkpoint(demos, tmp_path_factory):
-    """`sdat_metaworld_dummy` then `mint30m_metaworld_dummy`, 10 steps each, on the demos above."""
-    from mint_jax.train import policy as policy_train
-    from mint_jax.train import tokenizer as tokenizer_train
+    """`mint30m_metaworld_dummy` + `sdat_metaworld_dummy` with random weights and the demos' statistics, as a
+    trained run records them (training is tested elsewhere; here: what the server and the client make of it)."""
+    from mint_jax.data.stats import compute_norm_stats
+    from mint_jax.train.norm_stats import norm_stats_asset
 
-    wd = tmp_path_factory.mktemp("mw_ckpt")
-    spec = (DatasetSpec(str(demos)),)
-    tcfg = tokenizer_presets.get_preset("sdat_metaworld_dummy")
-    tcfg = tcfg.replace(data=tcfg.data.replace(datasets=spec), eval_chunks=0)  # no final evaluations: not tested here
-    tokenizer_train.train(tcfg, wd / "sdat", progress=False)
-    pcfg = policy_presets.get_preset("mint30m_metaworld_dummy")
-    pcfg = pcfg.replace(data=pcfg.data.replace(datasets=spec), eval_batch=0)
-    policy_train.train(pcfg, wd / "policy", tokenizer=wd / "sdat", progress=False)
-    return wd / "policy"
+    dcfg = policy_presets.get_preset("mint30m_metaworld_dummy").data.replace(datasets=(DatasetSpec(str(demos)),))
+    stats = compute_norm_stats([open_dataset(s) for s in dcfg.datasets], progress=False)
+    wd = tmp_path_factory.mktemp("mw_ckpt") / "policy"
+    return random_policy_checkpoint(
+        wd, "mint30m_metaworld_dummy", "sdat_metaworld_dummy", norm_stats=norm_stats_asset(dcfg, stats)
+    )
 
 
 def test_groups_cover_mt50_exactly_once():

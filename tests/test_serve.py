@@ -19,26 +19,18 @@ import subprocess
 import sys
 import urllib.request
 
-import jax
 import msgpack
 import numpy as np
 import pytest
 import websockets.sync.client
 
 from mint_jax.cli import main
-from mint_jax.configs.policy import get_preset as policy_preset
-from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
 from mint_jax.data.standardize import LIBERO, to_dataset_actions
-from mint_jax.files import checkpoint_manager
-from mint_jax.policy import api
 from mint_jax.policy.api import Policy
-from mint_jax.policy.weights import init_policy_params, random_params
 from mint_jax.serve import wire
 from mint_jax.serve.adapters import LiberoAdapter, ObservationSpec, make_adapter
 from mint_jax.serve.server import HARD_LIMIT_FACTOR, PolicyServer, ServeConfig, build_server
-from mint_jax.tokenizer.model import SDAT
-from mint_jax.train.common import save_train_state
-from tests.checkpoints import stats_asset
+from tests.checkpoints import random_policy_checkpoint
 from tests.fixtures import REPO_ROOT, require_module, xla_flags
 
 K, H, SIZE, STATE = 3, 8, 64, 8  # --replan-every, the dummy horizon, image side, LIBERO state
@@ -50,24 +42,7 @@ PROMPT = "put the bowl on the plate"
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> pathlib.Path:
     """A `mint train policy` workdir of `mint30m_dummy` (random weights, the LIBERO state's 8 dims)."""
-    pcfg, scfg = policy_preset("mint30m_dummy").policy, tokenizer_preset("sdat_dummy").sdat
-    key = jax.random.PRNGKey(0)
-    params = random_params(jax.eval_shape(lambda k: init_policy_params(pcfg, k, load_pretrained=False), key), 1)
-    tok = random_params(jax.eval_shape(SDAT(scfg).init, key, np.zeros((1, scfg.horizon, 7), np.float32))["params"], 2)
-    wd = tmp_path_factory.mktemp("serve") / "run"
-    state = {"step": np.int32(5), "params": params, "opt_state": {}, "rng": np.zeros(2, np.uint32)}
-    assets = {
-        "policy_config": pcfg.to_dict(),
-        "sdat_config": scfg.to_dict(),
-        "norm_stats": stats_asset(STATE),
-        "source": {"kind": "mint train policy", "preset": "mint30m_dummy", "step": 5},
-    }
-    mgr = checkpoint_manager(wd / "checkpoints", item_names=api.ITEMS + ("train_state",))
-    try:
-        save_train_state(mgr, state, assets, extra={"tokenizer": tok}, wait=True)
-    finally:
-        mgr.close()
-    return wd
+    return random_policy_checkpoint(tmp_path_factory.mktemp("serve") / "run", state_dim=STATE)
 
 
 @pytest.fixture(scope="module")
