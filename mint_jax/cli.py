@@ -1,6 +1,6 @@
 """The `mint` command.
 
-    mint data inspect --dataset DIR [--json] [--plot PNG]
+    mint data inspect --dataset DIR [--json] [--plot PNG]          DIR: RLDS, LeRobot v2.1/v3.0, hf://datasets/...
     mint data stats   --dataset DIR [--dataset DIR ...] --out norm_stats.json
     mint convert sdat-torch --state-dict PATH --config PATH.json --out CKPT_DIR
     mint convert openpi --checkpoint DIR --out CKPT_DIR [--config mint4b_libero] [--expert-from-checkpoint]
@@ -98,16 +98,23 @@ def _add_dataset_args(p, multiple: bool):
         "--dataset",
         required=True,
         action="append" if multiple else None,
-        help="RLDS dataset folder (e.g. .../bridge_dataset or .../libero_10_no_noops)"
-        + (" (repeat for several)" if multiple else ""),
+        help="RLDS dataset folder (e.g. .../bridge_dataset or .../libero_10_no_noops), a LeRobot v2.1/v3.0 dataset "
+        "folder (read through an RLDS copy converted once into ~/.cache/mint_jax or $MINT_CACHE_DIR), or "
+        "hf://datasets/OWNER/NAME[@REV][/FOLDER] of either" + (" (repeat for several)" if multiple else ""),
     )
     p.add_argument("--split", default="train", help="TFDS split, slices allowed (default: train)")
-    p.add_argument("--layout", default="auto", help="auto | bridge | libero | generic")
+    p.add_argument(
+        "--layout",
+        default="auto",
+        help="auto (detected) | generic (needs --keys) | bridge | libero | lerobot_libero | lerobot_libero_openpi | "
+        "metaworld[_rgb] | mint_sim[_rgb]",
+    )
     p.add_argument(
         "--keys",
         nargs="*",
         metavar="NAME=PATH",
-        help="generic layout: action=... state=... [language=...] [image.CAM=...] (paths inside steps, '/'-separated)",
+        help="generic layout: action=... state=... [language=...] [image.CAM=...] (paths inside steps, '/'-separated; "
+        "LeRobot names with '.' -> '/', e.g. observation/images/cam)",
     )
     p.add_argument("--gripper-open", type=float, default=1.0, help="generic: raw gripper value for open")
     p.add_argument("--gripper-closed", type=float, default=0.0, help="generic: raw gripper value for closed")
@@ -116,7 +123,7 @@ def _add_dataset_args(p, multiple: bool):
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mint", description="MINT in JAX: data, training, evaluation.")
     sub = parser.add_subparsers(dest="command", required=True)
-    data = sub.add_parser("data", help="inspect RLDS datasets, compute normalisation statistics")
+    data = sub.add_parser("data", help="inspect RLDS or LeRobot datasets, compute normalisation statistics")
     dsub = data.add_subparsers(dest="data_command", required=True)
 
     p = dsub.add_parser("inspect", help="schema, sizes, sample instructions (+ a PNG of frames/actions)")

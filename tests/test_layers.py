@@ -60,6 +60,8 @@ LAZY_OK = (
     "sentencepiece",
     "tqdm",
     "huggingface_hub",
+    "av",
+    "pyarrow",
     "scipy",
     "brax",
     "tensorboardX",

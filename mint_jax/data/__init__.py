@@ -1,4 +1,5 @@
-"""RLDS data layer: readers, dataset layouts, normalisation, chunking, the tf.data pipeline.
+"""RLDS data layer: readers (LeRobot datasets through an RLDS copy), dataset layouts, normalisation, chunking, the
+tf.data pipeline.
 
 The pipeline modules import TensorFlow (CPU only: GPUs are hidden from it); they are loaded on first
 use, so `mint_jax.data.normalize` / `config` (numpy only) can be used at inference without TF.
@@ -12,6 +13,7 @@ _EXPORTS = {
     "OpenedDataset": "dataset",
     "open_dataset": "dataset",
     "canonical_episodes": "dataset",
+    "open_lerobot": "lerobot",
     "NormStats": "normalize",
     "Stats": "normalize",
     "normalize": "normalize",

@@ -1,5 +1,8 @@
 """An opened dataset (source + layout + checked shapes) and its canonical episode stream.
 
+A LeRobot dataset (v2.x / v3.0 folder, or `hf://datasets/...`) opens as its RLDS copy (`lerobot.rlds_copy`: converted
+once into the cache, then reused), so everything downstream reads RLDS.
+
 Also owns the translation of TensorFlow runtime errors into `DataError`s that name the file and
 episode: in-graph checks raise `tf.debugging.Assert` errors tagged with `ERROR_MARKER`, and a
 truncated/corrupt TFRecord (TF reports only a byte offset) is located by scanning the files.
@@ -11,7 +14,7 @@ import dataclasses
 import pathlib
 import re
 
-from mint_jax.data import episode_filter, rlds, standardize
+from mint_jax.data import episode_filter, lerobot, rlds, standardize
 from mint_jax.data._tf import tf
 from mint_jax.data.config import DatasetSpec
 from mint_jax.errors import DataError
@@ -30,10 +33,12 @@ class OpenedDataset:
 
 
 def open_dataset(spec: DatasetSpec | str) -> OpenedDataset:
-    """Open and check one dataset: its files exist, its layout's keys exist, actions have the layout's size."""
+    """Open and check one dataset: its files exist, its layout's keys exist, actions have the layout's size.
+
+    `spec.path`: an RLDS folder, or a LeRobot one (read through its RLDS copy, converted on first use)."""
     if isinstance(spec, (str, pathlib.Path)):
         spec = DatasetSpec(path=str(spec))
-    source = rlds.open_rlds(spec.path, spec.split)
+    source = rlds.open_rlds(lerobot.rlds_copy(spec.path), spec.split)
     layout = standardize.get_layout(
         spec.layout, source, keys=spec.keys, gripper_open=spec.gripper_open, gripper_closed=spec.gripper_closed
     )

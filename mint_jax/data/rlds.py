@@ -46,8 +46,9 @@ def resolve_dataset_dir(path: str | pathlib.Path) -> pathlib.Path:
     ]
     if not versions:
         raise DataError(
-            "unknown layout: no dataset_info.json here or in a version folder (X.Y.Z); expected a "
-            "TFDS/RLDS dataset such as bridge_dataset/1.0.0 or libero_10_no_noops/1.0.0",
+            "unknown layout: no dataset_info.json here or in a version folder (X.Y.Z), and no meta/info.json; "
+            "expected a TFDS/RLDS dataset such as bridge_dataset/1.0.0 or libero_10_no_noops/1.0.0, or a LeRobot "
+            "dataset (meta/info.json with codebase_version v2.x or v3.0)",
             path=str(p),
         )
     return max(versions, key=lambda d: tuple(int(x) for x in d.name.split(".")))

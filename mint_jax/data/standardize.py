@@ -1,4 +1,4 @@
-"""Per-dataset standardisers: RLDS episodes -> one canonical schema.
+"""Per-dataset standardisers: RLDS episodes (LeRobot datasets: their RLDS copy, `lerobot.py`) -> one canonical schema.
 
 Canonical action convention (every dataset is converted to it; `to_dataset_actions` inverts it):
 
@@ -147,6 +147,49 @@ LIBERO = Layout(
 )
 
 
+def _is_lerobot_libero_openpi(step_features, top_features) -> bool:
+    return (
+        _has(step_features, "image")
+        and _has(step_features, "wrist_image")
+        and tuple(_get_feature(step_features, "state").shape) == (8,)
+        and tuple(_get_feature(step_features, "actions").shape) == (7,)
+    )
+
+
+def _is_lerobot_libero(step_features, top_features) -> bool:
+    return (
+        _has(step_features, "observation/images/image")
+        and _has(step_features, "observation/images/image2")
+        and tuple(_get_feature(step_features, "observation/state").shape) == (8,)
+        and tuple(_get_feature(step_features, "action").shape) == (7,)
+    )
+
+
+# LIBERO as LeRobot datasets, read through their RLDS copy (`lerobot.py`: feature names with '.' -> '/'). Both hold
+# the same demonstrations as the `libero_*_no_noops` RLDS (LIBERO-Spatial/Object/Goal/10: 1693 episodes, 40 tasks),
+# so LIBERO's conventions hold: gripper -1 open / +1 close, views kept as stored (rotated 180 degrees), state 8-D
+# [EEF pos (3), axis-angle (3), gripper qpos (2)].
+# * openpi's `physical-intelligence/libero` (openpi examples/libero/convert_libero_data_to_lerobot.py): features
+#   `image`, `wrist_image` (dtype image, 256x256x3), `state` (8), `actions` (7), copied from the RLDS steps; fps 10.
+# * LeRobot's `HuggingFaceVLA/libero` (PNG frames in the parquet) and `lerobot/libero` (mp4), v3.0 (LeRobot
+#   docs/source/libero.mdx; its LiberoEnv maps agentview_image -> image, robot0_eye_in_hand_image -> image2):
+#   `observation.images.image` (main view), `observation.images.image2` (wrist), `observation.state` (8), `action` (7).
+LEROBOT_LIBERO_OPENPI = Layout(
+    name="lerobot_libero_openpi",
+    action_key="actions",
+    state_key="state",
+    cameras={"primary": "image", "wrist": "wrist_image"},
+    gripper=Gripper(open=-1.0, closed=1.0),
+    detect=_is_lerobot_libero_openpi,
+)
+LEROBOT_LIBERO = Layout(
+    name="lerobot_libero",
+    cameras={"primary": "observation/images/image", "wrist": "observation/images/image2"},
+    gripper=Gripper(open=-1.0, closed=1.0),
+    detect=_is_lerobot_libero,
+)
+
+
 def _is_sim(step_features, top_features, with_images: bool) -> bool:
     return "phase" in step_features and _has(step_features, "observation/image") == with_images
 
@@ -189,6 +232,8 @@ LAYOUTS: dict[str, Layout] = {
     "mint_sim_rgb": SIM_RGB,
     "metaworld": METAWORLD,
     "metaworld_rgb": METAWORLD_RGB,
+    "lerobot_libero": LEROBOT_LIBERO,
+    "lerobot_libero_openpi": LEROBOT_LIBERO_OPENPI,
 }
 
 
@@ -227,7 +272,8 @@ def generic_layout(
 
 
 def get_layout(name: str, source=None, *, keys: Mapping[str, str] | None = None, **generic_kw) -> Layout:
-    """Look up a layout by name; 'auto' detects bridge/libero from the dataset's features."""
+    """Look up a layout by name; 'auto' detects one of `LAYOUTS` (bridge, libero, LeRobot's LIBERO, ...) from the
+    dataset's features."""
     if name == "generic":
         if not keys:
             raise ConfigError(
