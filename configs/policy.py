@@ -189,10 +189,12 @@ def mint30m_oneshot(data_root: str | None = None) -> PolicyTrainConfig:
 
 def mint30m_zero_oneshot(data_root: str | None = None) -> PolicyTrainConfig:
     """MINT-Zero-30M (no language) on the one-shot base set: at evaluation the intent token of one demonstration of
-    the transfer task is injected (`--inject` in `mint eval mjx`; the LIBERO client does not inject yet).
+    the transfer task is injected (`--inject` in `mint eval mjx`, `--inject-demos` in `mint eval libero`).
 
     Run: `mint train policy --config mint30m_zero_oneshot --workdir runs/mint30m_zero_oneshot --tokenizer
-    runs/sdat_oneshot`. Expected: not measured here (the paper: high one-shot transfer success)."""
+    runs/sdat_oneshot`; then `mint eval libero --checkpoint runs/mint30m_zero_oneshot --suite libero_90 --task ...
+    --inject-demos $MINT_DATA/libero_90_no_noops --out runs/oneshot_inject` (docs/design.md, one-shot transfer).
+    Expected: not measured here (the paper: high one-shot transfer success)."""
     base = mint30m_oneshot(data_root)
     ctx = dataclasses.replace(base.policy.context, text="none")
     return base.replace(name="mint30m_zero_oneshot", policy=base.policy.replace(context=ctx))

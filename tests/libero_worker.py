@@ -1,4 +1,5 @@
-"""Run in .venv-libero by tests/test_libero.py: `python tests/libero_worker.py CLIENT_PY`; prints one JSON object.
+"""Run in .venv-libero by tests/test_libero.py: `python tests/libero_worker.py CLIENT_PY INTENTS_NPZ`; prints one
+JSON object.
 
 Imports our LIBERO client (mint_jax/eval/clients/libero_client.py) by path and checks, against independent
 implementations, what it computes:
@@ -8,7 +9,9 @@ implementations, what it computes:
   eef body's quaternion through scipy, the finger joints' qpos); the gripper command's sign (closing shrinks the
   finger gap, opening widens it);
 - its episode loop with the benchmark's goal check: from the init state a no-op policy does not succeed; after
-  the goal's object is moved by hand (its free joint's qpos) onto the goal's target, the same loop reports success.
+  the goal's object is moved by hand (its free joint's qpos) onto the goal's target, the same loop reports success;
+- intent injection: the intent file `mint eval libero` wrote (INTENTS_NPZ) as the client reads it, the task's
+  instruction found in it, and what its episode loop sends: step t's tokens, held at the demo's last step.
 Also the seconds the env takes to create, reset and step (no policy).
 """
 
@@ -113,6 +116,33 @@ def goal_checks(client, env, task, init_state, spec) -> dict:
     return {"goal": goal, "before": before, "after": after, "check_success_after": bool(env.check_success())}
 
 
+class Recorder:
+    """Records each request's injected tokens; replies with the no-op and the server's "injected" flag."""
+
+    def __init__(self):
+        self.sent = []
+
+    def infer(self, request):
+        tokens = request.get("inject_tokens")
+        self.sent.append(None if tokens is None else np.asarray(tokens).tolist())
+        return {"actions": np.asarray(NOOP), "mint": {"injected": tokens is not None}}
+
+
+def injection_checks(client, env, task, init_state, spec, path) -> dict:
+    intents = client.load_intents(path)
+    out = {"file": {k: v.tolist() for k, v in intents.items()}}
+    mine = client.task_intents(intents, task.language.upper() + ".", path)  # matched whatever the case / period
+    obs = client.settle(env, client.start(env, init_state), steps=1)
+    rec = Recorder()
+    out["episode"] = client.run_episode(env, rec, obs, task.language, spec, max_steps=5, intents=mine)
+    out["sent"] = rec.sent
+    try:
+        client.task_intents(intents, "stack the towers of hanoi", path)
+    except ValueError as e:
+        out["missing"] = str(e)
+    return out
+
+
 def main() -> None:
     global NOOP
     client = load_client(sys.argv[1])
@@ -134,6 +164,7 @@ def main() -> None:
     out["gripper"] = gripper_checks(client, env, obs)
     spec = {"keys": [client.PRIMARY, client.WRIST, client.STATE, client.PROMPT], "image_size": (64, 64)}
     out["goal"] = goal_checks(client, env, task, init_states[0], {**spec, "replan_every": 1})
+    out["injection"] = injection_checks(client, env, task, init_states[0], {**spec, "replan_every": 1}, sys.argv[2])
     out["init_states"] = [int(x) for x in init_states.shape]
     env.close()
     client.EVENTS.write(json.dumps(out) + "\n")

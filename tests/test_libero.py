@@ -7,6 +7,9 @@
   the goal's object moved by hand onto its target (qpos) the same loop reports success (`libero_worker.py`);
 - the client's conversions against independent implementations (robosuite's quat2axisangle, scipy, closed
   forms, the simulator's own data) and the gripper's sign (in the simulator, and against the server's adapter);
+- one-shot intent injection: the demos' s1 tokens (`demo_intents`, on the LIBERO fixture) are the injector's of
+  each instruction's demo read independently; the client reads the intent file, finds the task's instruction and
+  sends step t's tokens with each request (`libero_worker.py`); the protocol test above runs injected;
 - the bad requests of the issue, each one line before any simulation starts.
 
 Without .venv-libero the LIBERO tests skip (a failure under MINT_REQUIRE_FIXTURES=1, as in CI).
@@ -34,9 +37,12 @@ from mint_jax.errors import ConfigError
 from mint_jax.eval import libero, remote
 from mint_jax.serve.adapters import LiberoAdapter, ObservationSpec
 from tests.checkpoints import random_policy_checkpoint
+from tests.fixtures import rlds_path
 
 WORKER = pathlib.Path(__file__).with_name("libero_worker.py")
 TRIALS, STEPS, K = 2, 30, 4
+TASK0 = "pick up the black bowl between the plate and the ramekin and place it on the plate"  # libero_spatial 0
+INTENTS = {TASK0: np.array([[3, 1], [4, 1], [5, 9]], np.int32), "open the drawer": np.array([[2, 6]], np.int32)}
 
 
 def libero_python() -> pathlib.Path:
@@ -53,11 +59,16 @@ def checkpoint(tmp_path_factory) -> pathlib.Path:
 
 
 @pytest.fixture(scope="module")
-def worker() -> dict:
-    """libero_worker.py's checks, run once in .venv-libero."""
+def worker(tmp_path_factory) -> dict:
+    """libero_worker.py's checks, run once in .venv-libero (with an intent file written by the main side)."""
     python = libero_python()
+    intents = libero.write_intents(INTENTS, tmp_path_factory.mktemp("intents") / "inject_tokens.npz")
     r = subprocess.run(
-        [str(python), str(WORKER), str(libero.CLIENT)], capture_output=True, text=True, timeout=900, check=False
+        [str(python), str(WORKER), str(libero.CLIENT), str(intents)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
@@ -89,7 +100,7 @@ def test_cli_runs_two_trials_of_one_task_through_the_server(checkpoint, tmp_path
     out = tmp_path / "eval"
     argv = ["eval", "libero", "--checkpoint", str(checkpoint), "--suite", "libero_spatial", "--task", "0"]
     argv += ["--trials", str(TRIALS), "--max-steps", str(STEPS), "--replan-every", str(K), "--video", "1"]
-    argv += ["--workers", "2"]
+    argv += ["--workers", "2", "--inject-demos", str(rlds_path("libero_spatial_no_noops"))]
     assert main([*argv, "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "libero_spatial success" in printed and f"{out}/results.json" in printed
@@ -107,9 +118,11 @@ def test_cli_runs_two_trials_of_one_task_through_the_server(checkpoint, tmp_path
         assert ep["task_id"] == 0 and ep["trial"] in (0, 1)
         assert ep["steps"] == STEPS or (ep["success"] and ep["steps"] < STEPS), ep
         assert ep["requests"] == math.ceil(ep["steps"] / K), ep
+        assert ep["injected"] == ep["requests"], ep  # every planned chunk kept the demo's intent
     assert sorted(ep["trial"] for ep in res["episode_log"]) == [0, 1]
     assert res["checkpoint"]["step"] == 5 and res["checkpoint"]["path"] == str(checkpoint)
     assert res["config"] | {"tasks": [0], "trials": TRIALS, "max_steps": STEPS, "replan_every": K} == res["config"]
+    assert res["config"]["inject"] and (out / "inject_tokens.npz").exists()
     assert res["server"]["layout"] == "libero" and res["server"]["n_action_steps"] == K
     assert res["environment"]["mujoco"] == "2.3.7" and res["environment"]["robosuite"] == "1.4.0"
     t = res["timing"]
@@ -134,6 +147,45 @@ def test_a_goal_state_set_by_hand_is_success_and_the_init_state_is_not(worker):
     assert g["after"]["success"] is True and g["after"]["steps"] == 1
     assert g["check_success_after"] is True
     assert worker["init_states"] == [libero.INIT_STATES, 92]  # 50 fixed init states of the flattened sim state
+
+
+# ------------------------------------------------------------------ intent injection
+def test_the_client_sends_the_demos_intent_at_every_step(worker):
+    inj = worker["injection"]
+    assert inj["file"] == {k: v.tolist() for k, v in INTENTS.items()}  # the main side's file, read by the client
+    assert inj["sent"] == [INTENTS[TASK0][min(t, 2)].tolist() for t in range(5)]  # step t's, held at the last
+    assert inj["episode"]["requests"] == inj["episode"]["injected"] == 5
+    assert "no demonstration of 'stack the towers of hanoi' in" in inj["missing"] and "2 instructions" in inj["missing"]
+
+
+def test_demo_intents_are_the_injectors_tokens_of_each_instructions_demo(checkpoint):
+    """On the LIBERO fixture (6 demos, one per instruction): the s1 tokens of each demo per start step, from its raw
+    actions read by TFDS itself."""
+    import tensorflow_datasets as tfds
+
+    from mint_jax.policy.api import Policy
+    from mint_jax.policy.injection import IntentInjector
+
+    policy = Policy.load(checkpoint)
+    path = rlds_path("libero_spatial_no_noops")
+    got = libero.demo_intents(policy, str(path))
+    want = {}
+    for ep in tfds.as_numpy(tfds.builder_from_directory(str(path / "1.0.0")).as_dataset(split="train")):
+        steps = list(ep["steps"])
+        key = libero.instruction_key(steps[0]["language_instruction"].decode())
+        actions = np.stack([s["action"] for s in steps]).astype(np.float32)  # LIBERO's raw: gripper -1 open
+        want[key] = np.asarray(IntentInjector.from_demo(policy, actions).tokens[0])
+    assert sorted(got) == sorted(want) and len(got) == 6 and TASK0 in got
+    for k in want:
+        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+        assert got[k].shape == (len(want[k]), policy.cfg.scales[0]) and got[k].dtype == np.int32
+    with pytest.raises(ConfigError, match="no instruction has a demonstration number 1 .* of one instruction: 1"):
+        libero.demo_intents(policy, str(path), episode=1)
+
+
+def test_inject_episode_needs_inject_demos():
+    with pytest.raises(ConfigError, match="--inject-episode needs --inject-demos"):
+        libero.LiberoConfig(suite="libero_10", inject_episode=2)
 
 
 # ------------------------------------------------------------------ conversions

@@ -21,11 +21,12 @@ DIR/results.json, DIR/report.md (by the paper's difficulty groups) and DIR/succe
 
     mint eval libero --checkpoint CKPT --suite libero_spatial|libero_object|libero_goal|libero_10|libero_90
                      [--task N ...] [--trials 50] [--replan-every 4] [--seed 7] [--video N] [--max-steps N]
-                     [--soft-reset] [--workers W] --out DIR
+                     [--soft-reset] [--workers W] [--inject-demos DATASET [--inject-episode N]] --out DIR
 
 serves the checkpoint on localhost and runs the real LIBERO simulation in `.venv-libero` (`eval/libero.py`,
 `eval/clients/libero_client.py`: openpi's protocol); writes DIR/results.json (success per task and for the
-suite, 95% Wilson intervals), DIR/success.png and DIR/videos/.
+suite, 95% Wilson intervals), DIR/success.png and DIR/videos/. `--inject-demos` (one-shot intent injection):
+each task's planned chunks keep the intent token of one demonstration of its instruction from DATASET.
 """
 
 from __future__ import annotations
@@ -189,6 +190,8 @@ def cmd_libero(args) -> int:
         ensemble=args.ensemble,
         soft_reset=args.soft_reset,
         workers=args.workers,
+        inject_demos=args.inject_demos,
+        inject_episode=args.inject_episode,
     )
     remote.env_python("libero")  # the environment exists, before the checkpoint is loaded
     params, tok, pcfg, scfg, assets = load_policy(args.checkpoint)
@@ -240,6 +243,16 @@ def register_libero(sub) -> None:
         default=1,
         help="simulator clients at once against the one server (tasks, or a task's trials, split between them; "
         "each renders on its own: use about one per core or GPU share)",
+    )
+    p.add_argument(
+        "--inject-demos",
+        default=None,
+        metavar="DATASET",
+        help="one-shot intent injection: a LIBERO dataset (RLDS folder or hf://datasets/...) holding a demonstration "
+        "of each evaluated task; its s1 tokens are forced at every plan (the paper's MINT-Zero transfer)",
+    )
+    p.add_argument(
+        "--inject-episode", type=int, default=0, metavar="N", help="which demonstration of each instruction (from 0)"
     )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true")

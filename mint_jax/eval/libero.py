@@ -8,6 +8,13 @@ settling steps, images rotated 180 degrees and padded to the policy's size, stat
     check_policy(policy)                                   # before any simulation: 7-D actions, LIBERO's cameras/state
     results = evaluate(policy, cfg, out="runs/libero")     # results.json, success.png, videos/
 
+One-shot intent injection (`inject_demos`: a LIBERO dataset, RLDS or LeRobot, e.g. libero_90_no_noops for the
+paper's held-out LIVING ROOM scenes): per task, the `inject_episode`-th demonstration of its instruction is
+tokenised here with the checkpoint's SDAT (`policy/injection.py`, strategy 'time': the chunk from the demo's
+step t, held at its last step), and the client sends the s1 tokens of step t with every request
+(`inject_tokens`), so each planned chunk keeps the demo's intent and generates the finer scales (the MJX
+evaluator's `--inject`).
+
 Writes under `out`: results.json (success per task and for the suite with 95% Wilson intervals, the settings,
 timing, the checkpoint's step, the simulator's versions), success.png, videos/ (mp4 of the first `video`
 episodes: agent view | wrist view, upright; GIFs where the client had no imageio).
@@ -30,11 +37,13 @@ import time
 
 import numpy as np
 
+from mint_jax.data.standardize import to_dataset_actions
 from mint_jax.errors import ConfigError
 from mint_jax.eval import remote
 from mint_jax.eval.report import plot_success
 from mint_jax.files import atomic_write_bytes
 from mint_jax.policy.api import Policy
+from mint_jax.policy.injection import IntentInjector
 from mint_jax.serve.adapters import LiberoAdapter, ObservationSpec
 from mint_jax.sim import render
 
@@ -51,7 +60,7 @@ INIT_STATES = 50  # fixed init states per task in every standard suite (the tria
 STATE_DIM, ACTION_DIM = 8, 7  # eef pos 3 + axis-angle 3 + gripper qpos 2; OSC delta 6 + gripper
 EPISODE_FIELDS = (
     *("task_id", "trial", "success", "steps", "requests", "wall_s", "reset_s"),
-    *("step_ms", "env_step_ms", "request_ms"),
+    *("step_ms", "env_step_ms", "request_ms", "injected"),
 )
 
 
@@ -70,6 +79,8 @@ class LiberoConfig:
     soft_reset: bool = False  # True: env.reset() without re-loading the model (13 s less per episode on CPU)
     timeout_s: float | None = None  # each client run
     workers: int = 1  # simulator clients at once against the one server (`work_plan`)
+    inject_demos: str | None = None  # a LIBERO dataset whose demonstrations' intent tokens are injected
+    inject_episode: int = 0  # which demonstration of each instruction (in the dataset's reading order)
 
     def __post_init__(self):
         if self.suite not in SUITES:
@@ -88,6 +99,10 @@ class LiberoConfig:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.video < 0 or self.wait_steps < 0:
             raise ConfigError(f"video and wait_steps must be >= 0, got {self.video}, {self.wait_steps}")
+        if self.inject_episode < 0:
+            raise ConfigError(f"--inject-episode must be >= 0, got {self.inject_episode}")
+        if self.inject_episode and self.inject_demos is None:
+            raise ConfigError("--inject-episode needs --inject-demos")
 
     @property
     def task_ids(self) -> tuple[int, ...]:
@@ -127,13 +142,62 @@ def work_plan(cfg: LiberoConfig) -> list[list[tuple[tuple[int, ...], int, int]]]
     return [pieces[i::w] for i in range(w)]
 
 
-def client_args(cfg: LiberoConfig, url: str, video_dir: pathlib.Path, piece=None, video=None) -> list[str]:
+def client_args(
+    cfg: LiberoConfig, url: str, video_dir: pathlib.Path, piece=None, video=None, inject_file=None
+) -> list[str]:
     tasks, first, trials = piece or (cfg.task_ids, 0, cfg.trials)
     args = ["--server", url, "--suite", cfg.suite, "--tasks", *map(str, tasks), "--first-trial", first]
     args += ["--trials", trials, "--replan-every", cfg.replan_every, "--max-steps", cfg.steps]
     args += ["--wait-steps", cfg.wait_steps, "--seed", cfg.seed, "--resolution", cfg.resolution]
     args += ["--video", cfg.video if video is None else video, "--video-dir", video_dir]
+    args += ["--inject-tokens", inject_file] if inject_file else []
     return [str(a) for a in args] + (["--soft-reset"] if cfg.soft_reset else [])
+
+
+def instruction_key(text: str) -> str:
+    """How an instruction is matched between a dataset and LIBERO's tasks (the client's own copy: `norm_instruction`):
+    lower case, single spaces, no trailing period."""
+    return " ".join(str(text).lower().split()).rstrip(".")
+
+
+def demo_intents(policy: Policy, dataset, *, episode: int = 0, progress: bool = False) -> dict[str, np.ndarray]:
+    """{instruction key: (T, n_1) int32}: for every instruction of `dataset` (a path or `DatasetSpec`), the s1 tokens
+    per start step of its `episode`-th demonstration (reading order), through the policy's SDAT. Instructions with
+    fewer demonstrations are left out."""
+    from mint_jax.data.dataset import canonical_episodes, iterate_numpy, open_dataset  # TensorFlow: only here
+
+    ds = open_dataset(dataset)
+    seen: dict[str, int] = {}
+    out: dict[str, np.ndarray] = {}
+    for ep in iterate_numpy(canonical_episodes(ds, with_images=False), ds.source.files, ds.source.directory):
+        if not len(ep["actions"]):
+            continue
+        key = instruction_key(ep["language"][0].decode())
+        n = seen[key] = seen.get(key, -1) + 1
+        if n == episode:
+            actions = to_dataset_actions(np.asarray(ep["actions"], np.float32), ds.layout)
+            out[key] = np.asarray(IntentInjector.from_demo(policy, actions).tokens[0], np.int32)
+            if progress:
+                print(f"mint: intent tokens of {key!r} ({len(actions)} steps)", file=sys.stderr)
+    if not out:
+        raise ConfigError(
+            f"{ds.source.directory}: no instruction has a demonstration number {episode} (--inject-episode counts "
+            f"from 0; the most demonstrations of one instruction: {max(seen.values(), default=-1) + 1})"
+        )
+    return out
+
+
+def write_intents(intents: dict[str, np.ndarray], path: pathlib.Path) -> pathlib.Path:
+    """The client's file (no pickle): instructions (N,) str, lengths (N,), tokens (sum T, n_1) int32 in order."""
+    keys = sorted(intents)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(
+        path,
+        instructions=np.array(keys, dtype=str),
+        lengths=np.array([len(intents[k]) for k in keys], np.int64),
+        tokens=np.concatenate([intents[k] for k in keys]).astype(np.int32),
+    )
+    return path
 
 
 class Progress:
@@ -206,6 +270,7 @@ def assemble(events: list[dict], cfg: LiberoConfig, *, wall_s: float, serve_s: f
         "policy": server.get("policy"),
     }
     res["config"] = {**dataclasses.asdict(cfg), "tasks": list(cfg.task_ids), "max_steps": cfg.steps}
+    res["config"]["inject"] = cfg.inject_demos is not None
     res["server"] = server
     res["environment"] = meta.get("libero", {})
     res["timing"] = {
@@ -253,6 +318,10 @@ def evaluate(
     check_policy(policy)
     python = remote.env_python("libero")
     out = pathlib.Path(out)
+    inject_file = None
+    if cfg.inject_demos is not None:
+        intents = demo_intents(policy, cfg.inject_demos, episode=cfg.inject_episode, progress=progress)
+        inject_file = write_intents(intents, out / "inject_tokens.npz")
     t0 = time.perf_counter()
     with remote.served(
         policy,
@@ -267,7 +336,10 @@ def evaluate(
         plan = work_plan(cfg)  # videos: the first `video` episodes of the first worker's first piece
         vid = out / "videos"
         arg_lists = [
-            [client_args(cfg, url, vid, piece, cfg.video if (i, j) == (0, 0) else 0) for j, piece in enumerate(w)]
+            [
+                client_args(cfg, url, vid, piece, cfg.video if (i, j) == (0, 0) else 0, inject_file)
+                for j, piece in enumerate(w)
+            ]
             for i, w in enumerate(plan)
         ]
         events = remote.run_clients(
