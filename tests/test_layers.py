@@ -206,10 +206,12 @@ def test_function_level_imports_are_optional_or_slow_dependencies():
 
 
 def test_models_tokenizer_policy_sim_eval_import_without_tensorflow():
-    """TensorFlow is the data pipeline's: inference, evaluation and a policy server (machines without TF, the
-    GPU image) import it only where they read or write RLDS, inside the function that does."""
+    """TensorFlow is the data pipeline's: inference, evaluation, a policy server and the trainers' steps (machines
+    without TF: the GPU image, whose benchmarks import `train/policy.py`) import it only where they read or write
+    RLDS, inside the function that does."""
     assert "mint_jax.data._tf" in TF_MODULES  # the check sees TensorFlow at all
     layers = ("models", "tokenizer", "policy", "sim", "eval", "serve", "interop", "sharding", "spectral", "files")
+    layers += ("train",)
     bad = sorted(m for m in TF_MODULES if m.split(".")[1] in layers)
     assert not bad, f"these modules load TensorFlow when imported: {bad}"
 

@@ -18,9 +18,7 @@ import pathlib
 
 from mint_jax import hub
 from mint_jax.data.config import DataConfig
-from mint_jax.data.dataset import open_dataset
 from mint_jax.data.normalize import NormStats, stats_from_asset
-from mint_jax.data.stats import compute_norm_stats
 from mint_jax.errors import ConfigError
 
 
@@ -46,6 +44,9 @@ def run_norm_stats(
         st = stats_from_asset(upstream.get("norm_stats"))
         if st is not None and _trained_on(upstream) == _dataset_keys(dcfg):
             return st, f"{upstream.get('_where', 'the upstream checkpoint')}'s (trained on the same datasets)"
+    from mint_jax.data.dataset import open_dataset  # TensorFlow: only where the data is read
+    from mint_jax.data.stats import compute_norm_stats
+
     print(
         "mint: computing normalisation statistics over "
         f"{', '.join(s.path for s in dcfg.datasets)} (precompute with `mint data stats`)"
