@@ -178,10 +178,11 @@ def mint30m_oneshot(data_root: str | None = None) -> PolicyTrainConfig:
     that the paper one-shot fine-tunes on one demonstration per transfer task.
 
     Run: `mint train policy --config mint30m_oneshot --workdir runs/mint30m_oneshot --tokenizer runs/sdat_oneshot`;
-    one-shot fine-tuning on a transfer task (LIVING ROOM SCENE 1-3): `mint train policy --config mint30m_oneshot
-    --workdir runs/oneshot_ft --init-from runs/mint30m_oneshot --dataset $MINT_DATA/libero_90_no_noops --set
-    data.datasets.0.include=LIVING_ROOM_SCENE1_TASK --steps 500` (every demo of that task: picking a single one
-    is not built yet). Expected: not measured here (the paper: limited transfer, Table "one-shot")."""
+    one-shot fine-tuning on one demonstration of a transfer task (LIVING ROOM SCENE 1-3): list its demos' ids with
+    `mint data inspect --dataset $MINT_DATA/libero_90_no_noops --episodes LIVING_ROOM_SCENE1_TASK`, then `mint train
+    policy --config mint30m_oneshot --workdir runs/oneshot_ft --init-from runs/mint30m_oneshot --dataset
+    $MINT_DATA/libero_90_no_noops --set 'data.datasets.0.include=^ID$' --steps 500` (that one episode alone).
+    Expected: not measured here (the paper: limited transfer, Table "one-shot")."""
     base = mint30m_libero(data_root)
     data = data_presets.libero_oneshot_base(data_root).replace(batch_size=128, image_size=(224, 224))
     return base.replace(name="mint30m_oneshot", data=data, steps=30_000)

@@ -59,6 +59,17 @@ def cmd_data_inspect(args) -> int:
     from mint_jax.data.summary import plot_dataset, summarize
 
     ds = open_dataset(_specs(args)[0])
+    if args.episodes is not None:
+        from mint_jax.data.summary import list_episodes
+
+        eps = list_episodes(ds, args.episodes or None)
+        if args.json:
+            print(json.dumps(eps))
+            return 0
+        for e in eps:
+            print(f"{e['episode_id']}  {e['steps']:4d} steps  {e['language']!r}  {e['file_path']}")
+        print(f"{len(eps)} episodes; one alone: --set 'data.datasets.0.include=^ID$' (DatasetSpec(include=('^ID$',)))")
+        return 0
     info = summarize(ds, progress=not args.json)
     if args.json:
         print(json.dumps(info))
@@ -130,6 +141,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_dataset_args(p, multiple=False)
     p.add_argument("--json", action="store_true", help="print one JSON object instead (no plot)")
     p.add_argument("--plot", help="PNG path (default: ./<dataset>_<split>_inspect.png)")
+    p.add_argument(
+        "--episodes",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="REGEX",
+        help="list the episodes (id, steps, instruction, file), optionally those matching REGEX as an include filter",
+    )
     p.set_defaults(func=cmd_data_inspect)
 
     p = dsub.add_parser("stats", help="mean/std/q01/q99 of state and actions -> norm_stats.json")

@@ -2,6 +2,8 @@
 episodes keep LIBERO's source demo file in `episode_metadata/file_path` (KITCHEN_SCENE3/4/6/8, LIVING_ROOM_SCENE2,
 STUDY_SCENE1): the paper's one-shot base split (LIBERO-90 without LIVING_ROOM_SCENE 1-3) is such a filter."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -90,3 +92,28 @@ def test_a_bad_pattern_is_named():
     with pytest.raises(ConfigError, match=r"DatasetSpec.exclude: 'SCENE\[1' is not a regular expression"):
         _spec(exclude=("SCENE[1",))
     assert _spec(include="moka").include == ("moka",)  # one pattern as a string
+
+
+def test_one_demonstration_by_its_id_listed_by_inspect(capsys):
+    """`mint data inspect --episodes [REGEX]` lists ids; `include=("^ID$",)` (also through `--set`) keeps that one
+    episode alone, in the canonical episodes and a Loader pass, and the Python filter agrees."""
+    from mint_jax import overrides
+    from mint_jax.cli import main
+    from mint_jax.configs.policy import get_preset
+
+    path = str(rlds_path("libero_10_no_noops"))
+    assert main(["data", "inspect", "--dataset", path, "--episodes", "moka", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert [e["steps"] for e in listed] == [33, 33] and all("moka" in e["language"] for e in listed)
+    one = listed[1]["episode_id"]
+    assert one.endswith("__1") and "tfrecord" in one
+    cfg = overrides.apply_strings(get_preset("mint30m_dummy"), [f"data.datasets.0.include=^{one}$"])
+    spec = cfg.data.datasets[0]
+    assert spec.include == (f"^{one}$",)
+    assert [e for e, _, _ in _episodes(spec)] == [one]
+    assert _loader_pass(spec) == (33, {one.encode()})
+    assert keep_np(spec, listed[1]["file_path"], listed[1]["language"], one)
+    assert not keep_np(spec, listed[0]["file_path"], listed[0]["language"], listed[0]["episode_id"])
+    assert main(["data", "inspect", "--dataset", path, "--episodes"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("tfrecord") == 6 and "6 episodes; one alone: --set 'data.datasets.0.include=^ID$'" in out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from mint_jax.data import rlds
@@ -28,6 +30,26 @@ def feature_table(features, prefix: str = "") -> dict:
         if isinstance(features, tfds.features.Image):
             entry["encoding"] = getattr(features, "_encoding_format", None) or "png"
         out[prefix.rstrip("/")] = entry
+    return out
+
+
+def list_episodes(ds: OpenedDataset, pattern: str | None = None) -> list[dict]:
+    """Every episode's id, length, file path and first instruction, in reading order; `pattern`: only those whose
+    filter key (`data/episode_filter.py`: file path, instruction, id, one per line) matches it, as `include` does.
+    An id picks one episode with `DatasetSpec(include=("^ID$",))`."""
+    from mint_jax.data.episode_filter import FILE_PATH, check_patterns, keep_np
+
+    spec = dataclasses.replace(ds.spec, include=check_patterns(pattern, "include") if pattern else (), exclude=())
+    lay = ds.layout
+    keys = [lay.action_key] + ([lay.language_key] if lay.language_key else [])
+    out = []
+    for ep in iterate_numpy(rlds.read_episodes(ds.source, keys, (FILE_PATH,)), ds.source.files, ds.source.directory):
+        eid, path = ep["episode_id"].decode(), ep["metadata"][FILE_PATH].decode()
+        steps = ep["steps"]
+        text = steps[lay.language_key][0].decode() if lay.language_key and len(steps[lay.action_key]) else ""
+        if keep_np(spec, path, text, eid):
+            n = int(len(steps[lay.action_key]))
+            out.append({"episode_id": eid, "steps": n, "file_path": path, "language": text})
     return out
 
 
