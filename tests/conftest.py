@@ -7,7 +7,10 @@ limit (pyproject's pytest-timeout `timeout`, the slow ones 6x their time, at lea
 
 Both run on two pytest-xdist workers, one file per unit (`--dist loadfile`); with `--no-loadscope-reorder`
 files are handed out in collection order (xdist otherwise puts the files with the most tests first), so the
-files with slow tests go first and the short ones fill in around them.
+files with slow tests go first and the short ones fill in around them. `SOLO` tests (marked `solo`: several
+compiling processes at once, or one after another for minutes) run after the rest in `make test-all`, one at a time
+with the machine to themselves: beside the other worker, on two cores, they took 1.7-5.7x their own time and more
+CPU time too (2026-12-24), where the rest of the suite is a pair of single processes.
 
 Much of the suite's time is XLA compiling the same programs again in separate processes: a run killed
 and resumed, 1 process against 2, a second quickstart. One JAX persistent compilation cache per pytest
@@ -38,7 +41,6 @@ SLOW = {
     "test_quickstart.py::test_quickstart_dummy_end_to_end": 502,  # 4 quickstart runs (2 interrupted) + 3 evals
     "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 492,
     "test_multihost_train.py::test_sdat_dummy_two_processes_match_one": 300,
-    "test_mint4b_sharded.py::test_mint_train_policy_fsdp_equals_data_parallel": 180,
     "test_exact_resume.py::test_sdat_dummy_killed_and_resumed_is_bit_exact": 135,
     "test_exact_resume.py::test_mint30m_dummy_killed_and_resumed_is_bit_exact": 120,
     "test_sim.py::test_warp_backend_matches_mujoco_c_and_runs_the_evaluator": 105,
@@ -67,9 +69,16 @@ SLOW = {
     "test_libero.py::test_a_goal_state_set_by_hand_is_success_and_the_init_state_is_not": 74,  # the worker's run
     "test_libero.py::test_conversions_match_independent_implementations": 1,
     "test_libero.py::test_gripper_sign_agrees_with_the_simulator_and_the_server": 1,
-    # its module fixture trains sdat_metaworld_dummy + mint30m_metaworld_dummy (256 s), then one served episode
-    # (91 s, most of it the server's compile); measured 2026-12-23 beside MetaWorld demo generation (load ~4-6)
-    "test_metaworld.py::test_an_episode_through_the_server": 347,
+    # one served episode of a random-weight checkpoint with the demos' statistics (most of it the server's compile;
+    # the whole file 74 s beside a test-all run, 2026-12-24)
+    "test_metaworld.py::test_an_episode_through_the_server": 60,
+}
+
+# Run alone, after the rest (`make test-all`: `-m "not solo"` on two workers, then `-m solo` on one).
+SOLO = {
+    "test_quickstart.py::test_quickstart_dummy_end_to_end",
+    "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption",
+    "test_multihost_train.py::test_sdat_dummy_two_processes_match_one",
 }
 
 _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
@@ -123,6 +132,8 @@ def _slow_seconds(item) -> int | None:
 def pytest_collection_modifyitems(config, items):
     file_seconds: dict[str, int] = {}
     for item in items:
+        if f"{item.path.name}::{item.originalname}" in SOLO:
+            item.add_marker(pytest.mark.solo)
         secs = _slow_seconds(item)
         if secs is not None:
             item.add_marker(pytest.mark.slow)

@@ -1,6 +1,7 @@
 """MINT-4B on a (data, fsdp) mesh of 8 fake CPU devices (`benchmarks/mint4b_sharded.py` in a subprocess, so
 the device count is set before jax starts): the full-size 3.2B train step compiles with per-device state
-≈ total / 8 and nothing allocated; a dummy config trains to the same losses on 2 x 4 as on one device."""
+≈ total / 8 and nothing allocated; a dummy config trains to the same losses on 2 x 4 as on one device. The
+trainer's CLI with `--fsdp` against data parallel, and over two processes: tests/test_multihost_train.py."""
 
 import json
 import os
@@ -33,55 +34,3 @@ def test_dummy_losses_on_2x4_mesh_equal_one_device():
     r = _run("--check-losses", "--mesh", "2x4", "--steps", "3")
     assert r["2x4"]["sharded_param_leaves"] > 20 and r["one_device"]["sharded_param_leaves"] == 0
     assert r["max_rel_diff"] < 1e-5, r
-
-
-def test_mint_train_policy_fsdp_equals_data_parallel(tmp_path):
-    """`mint train policy --config mint4b_dummy --fsdp 4` on 4 fake devices: the state is sharded (read off its
-    checkpoint: the 39 leaves of tests/fsdp_layout.py split over `fsdp`, each along its table axis, the other 102
-    replicated) and the per-step losses equal the data-parallel run's (`--fsdp 1`, every leaf replicated)."""
-    import numpy as np
-
-    from tests import fsdp_layout as fl
-    from tests.fixtures import fixtures_root, rlds_path, untrained_tokenizer
-
-    rlds_path("libero_10_no_noops")
-    root = str(fixtures_root() / "rlds")
-    tok = untrained_tokenizer(tmp_path / "sdat", root)
-    env = {**os.environ, "XLA_FLAGS": xla_flags("--xla_force_host_platform_device_count=4"), "CUDA_VISIBLE_DEVICES": ""}
-    losses = {}
-    for n in (1, 4):
-        wd = tmp_path / f"fsdp{n}"
-        cmd = [
-            sys.executable,
-            "-c",
-            "import sys; from mint_jax.cli import main; sys.exit(main(sys.argv[1:]))",
-            "train",
-            "policy",
-            "--config",
-            "mint4b_dummy",
-            "--workdir",
-            str(wd),
-            "--tokenizer",
-            str(tok),
-            "--data-root",
-            root,
-            "--steps",
-            "2",
-            "--log-every",
-            "1",
-            "--no-progress",
-            "--fsdp",
-            str(n),
-        ]
-        p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, cwd=REPO_ROOT)
-        assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
-        assert ("FSDP mesh {'data': 1, 'fsdp': 4}" in p.stdout) == (n == 4)
-        losses[n] = [json.loads(x)["total"] for x in (wd / "metrics.jsonl").read_text().splitlines()]
-        state, params = (fl.saved_layout(wd / "checkpoints" / "2" / item) for item in ("train_state", "params"))
-        if n == 1:  # data parallel: a 1-D mesh, nothing split
-            assert len(state) == fl.STATE_LEAVES and fl.sharded(state) == fl.sharded(params) == {}
-            assert {tuple(leaf.mesh.items()) for leaf in state.values()} == {(("data", 4),)}
-        else:
-            assert len(fl.check_dummy_layout(state, {"data": 1, "fsdp": 4})) == 39
-            assert len(fl.check_dummy_layout(params, {"data": 1, "fsdp": 4}, state=False)) == 13
-    np.testing.assert_allclose(losses[4], losses[1], rtol=1e-5)

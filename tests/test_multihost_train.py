@@ -1,7 +1,8 @@
 """Multi-process training: 2 jax.distributed processes x 4 fake CPU devices (started by `launch/local.sh`)
 train `sdat_dummy` (data parallel) and `mint4b_dummy` (FSDP, mesh data 2 x fsdp 4: one fsdp group per
 process) with the same per-step losses as 1 process x 8 devices on the same mesh (fixed data streams: the
-same global batches), and only process 0 writes the workdir's logs. The FSDP run is also preempted: SIGTERM
+same global batches), and only process 0 writes the workdir's logs. On 1 process the FSDP run's losses also equal
+the data-parallel run's (`--fsdp 1`: mesh data 8, every leaf replicated). The FSDP run is also preempted: SIGTERM
 to process 1 alone stops *both* processes at one common step with a checkpoint (JAX's preemption service),
 and `--resume` on 2 processes continues to the same losses as the uninterrupted run. Its state is sharded:
 every FSDP checkpoint (1 process; 2 processes before the preemption, from the fresh init, and at the end, from
@@ -123,7 +124,7 @@ def test_sdat_dummy_two_processes_match_one(tmp_path, root):
 def test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption(tmp_path, root):
     from tests.fixtures import untrained_tokenizer
 
-    steps = 16
+    steps = 8  # each 2-process step exchanges the FSDP shards over gloo: ~15 s on 2 cores
     tok = untrained_tokenizer(tmp_path / "sdat", root)
     args = [
         "train",
@@ -148,8 +149,14 @@ def test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption(tmp_path, 
         "4",
         "--no-progress",
     ]
-    one, two, logs = tmp_path / "one", tmp_path / "two", tmp_path / "logs"
+    one, two, logs, dp = tmp_path / "one", tmp_path / "two", tmp_path / "logs", tmp_path / "dp"
     one_out = _one(args, one)
+    dp_out = _one([*args[:-3], "--fsdp", "1", "--no-progress"], dp)  # data parallel: nothing split
+    assert args[-3:] == ["--fsdp", "4", "--no-progress"] and "FSDP mesh" not in dp_out
+    np.testing.assert_allclose(_losses(dp), _losses(one), rtol=1e-5)
+    state, params = (fl.saved_layout(dp / "checkpoints" / str(steps) / item) for item in ("train_state", "params"))
+    assert len(state) == fl.STATE_LEAVES and fl.sharded(state) == fl.sharded(params) == {}
+    assert {tuple(leaf.mesh.items()) for leaf in state.values()} == {(("data", 8),)}
     # process 1 alone sends itself SIGTERM after step 2 (the test hook): the notice must reach process 0 too
     _wait(_two(args, two, logs, signal_at="2:SIGTERM:1"), logs, "preempted run")
     first = _logs(logs)
