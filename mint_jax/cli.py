@@ -2,7 +2,7 @@
 
     mint data inspect --dataset DIR [--json] [--plot PNG]          DIR: RLDS, LeRobot v2.1/v3.0, hf://datasets/...
     mint data stats   --dataset DIR [--dataset DIR ...] --out norm_stats.json
-    mint convert sdat-torch --state-dict PATH --config PATH.json --out CKPT_DIR
+    mint convert sdat-torch --checkpoint DIR|hf://OWNER/NAME --out CKPT_DIR   (or --state-dict PATH --config PATH)
     mint convert openpi --checkpoint DIR --out CKPT_DIR [--config mint4b_libero] [--expert-from-checkpoint]
     mint tokenizer encode --checkpoint CKPT_DIR --actions IN.npy --out OUT.npz
     mint tokenizer decode --checkpoint CKPT_DIR --tokens IN.npz --out OUT.npz

@@ -54,6 +54,7 @@ LAZY_OK = (
     "wandb",
     "matplotlib",
     "PIL",
+    "yaml",
     "torch",
     "safetensors",
     "tokenizers",

@@ -17,7 +17,8 @@ def ref_files():
 def ckpt(ref_files, tmp_path_factory):
     sd, cfg, _ = ref_files
     out = tmp_path_factory.mktemp("ck") / "sdat"
-    assert main(["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--out", str(out)]) == 0
+    argv = ["convert", "sdat-torch", "--state-dict", str(sd), "--config", str(cfg), "--gripper", "release"]
+    assert main([*argv, "--out", str(out)]) == 0
     return out
 
 
@@ -237,6 +238,8 @@ def test_safetensors_state_dict(ref_files, tmp_path):
                 str(tmp_path / "sd.safetensors"),
                 "--config",
                 str(cfg),
+                "--gripper",
+                "release",  # the inputs below are the release's (-1 / +1 gripper)
                 "--out",
                 str(out),
             ]
@@ -247,3 +250,93 @@ def test_safetensors_state_dict(ref_files, tmp_path):
 
     idx = Tokenizer.load(out).encode(io["inputs"][:4])
     np.testing.assert_array_equal(np.asarray(idx[2]), io["idx_s3"][:4])
+
+
+# ------------------------------------------------------------------ the release's folder, as published
+def _release_folder(ref_files, root, *, weights="model.safetensors"):
+    """A tokenizer folder laid out as the release's loader reads it: its flat hydra `config.yaml` (the model's
+    arguments beside training settings) and the weights as `model.safetensors`, keys under the trainer's
+    `model.multi_scale_vqvae.` prefix."""
+    import json
+
+    import yaml
+    from safetensors.numpy import save_file
+
+    sd_path, cfg_path, _ = ref_files
+    kwargs = json.loads(cfg_path.read_text())["build_vqvae_model_kwargs"]
+    root.mkdir(parents=True)
+    config = {"exp_name": "SDAT_training", "horizon": 16, "batch_size": 256, "action_norm_mode": "none", "lr": 3e-4}
+    config |= {k: v for k, v in kwargs.items() if k != "codebook_reset"}
+    (root / "config.yaml").write_text(yaml.safe_dump(config))
+    sd = {f"model.multi_scale_vqvae.{k}": v for k, v in np.load(sd_path).items()}
+    if weights:
+        save_file(sd, str(root / weights))
+    return root
+
+
+def _encode_decode(ckpt, actions, tmp_path):
+    from mint_jax.tokenizer.api import Tokenizer
+
+    tok = Tokenizer.load(ckpt)
+    idx = [np.asarray(i) for i in tok.encode(actions)]
+    return tok, idx, np.asarray(tok.decode(idx))
+
+
+def test_the_released_folder_converts_as_it_is_with_the_gripper_mapped(ref_files, tmp_path, capsys, monkeypatch):
+    """`--checkpoint FOLDER` (and `hf://` of it): the release's tokens exactly; `--gripper canonical` (the default)
+    reads mint's gripper (1 = open) and gives the release's tokens for the same motion, and decodes to mint's
+    gripper; `--gripper release` keeps -1 / +1."""
+    _, _, io = ref_files
+    folder = _release_folder(ref_files, tmp_path / "MINT-tokenizer-libero")
+    out = {}
+    for mode in ("canonical", "release"):
+        out[mode] = tmp_path / mode
+        assert (
+            main(["convert", "sdat-torch", "--checkpoint", str(folder), "--gripper", mode, "--out", str(out[mode])])
+            == 0
+        )
+    printed = capsys.readouterr().out
+    assert "canonical gripper (1 = open, 0 = closed" in printed and "saw raw (unnormalised) actions" in printed
+    raw = io["inputs"]  # the release's convention: gripper -1 = open, +1 = close
+    canonical = raw.copy()
+    canonical[..., 6] = (1.0 - raw[..., 6]) / 2.0  # mint's: 1 = open, 0 = closed
+    tok, idx, dec = _encode_decode(out["release"], raw, tmp_path)
+    for k in range(3):
+        np.testing.assert_array_equal(idx[k], io[f"idx_s{k + 1}"])
+    np.testing.assert_array_equal(dec[..., 6], io["action_from_idx"][..., 6])
+    assert tok.assets["source"]["gripper"] == "release" and tok.assets["source"]["action_norm_mode"] == "none"
+    tok, idx, dec = _encode_decode(out["canonical"], canonical, tmp_path)
+    for k in range(3):
+        np.testing.assert_array_equal(idx[k], io[f"idx_s{k + 1}"])  # the same tokens for the same motion
+    np.testing.assert_array_equal(dec[..., 6], (1.0 - io["action_from_idx"][..., 6]) / 2.0)
+    np.testing.assert_allclose(dec[..., :6], io["action_from_idx"][..., :6], rtol=1e-4, atol=1e-5)
+    assert tok.cfg.layout.gripper_values == (0.0, 1.0) and tok.cfg.layout.gripper_threshold == 0.5
+
+    # the same folder from a Hugging Face cache built by hand (huggingface_hub's layout), offline
+    snap = tmp_path / "hf" / "hub" / "models--huangrm--MINT-tokenizer-libero"
+    (snap / "refs").mkdir(parents=True)
+    (snap / "refs" / "main").write_text("0" * 40)
+    import shutil
+
+    shutil.copytree(folder, snap / "snapshots" / ("0" * 40))
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    monkeypatch.delenv("HF_HUB_CACHE", raising=False)
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    argv = ["convert", "sdat-torch", "--checkpoint", "hf://huangrm/MINT-tokenizer-libero", "--out", str(tmp_path / "h")]
+    assert main(argv) == 0
+    _, idx, _ = _encode_decode(tmp_path / "h", canonical, tmp_path)
+    np.testing.assert_array_equal(idx[0], io["idx_s1"])
+
+
+def test_a_released_folder_without_weights_or_with_a_pickle(ref_files, tmp_path, capsys):
+    folder = _release_folder(ref_files, tmp_path / "rel", weights=None)
+    assert main(["convert", "sdat-torch", "--checkpoint", str(folder), "--out", str(tmp_path / "o")]) == 2
+    assert "no weights (model.safetensors, *.safetensors or *.pth) in the folder" in _err(capsys)
+    (folder / "ar_ckpt_best.pth").write_bytes(b"not read")
+    assert main(["convert", "sdat-torch", "--checkpoint", str(folder), "--out", str(tmp_path / "o")]) == 2
+    err = _err(capsys)
+    assert "ar_ckpt_best.pth: torch pickle files can run arbitrary code" in err and "--allow-pickle" in err
+    assert not (tmp_path / "o").exists()
+    (folder / "config.yaml").write_text("horizon: 16\nlr: 0.1\n")
+    assert main(["convert", "sdat-torch", "--checkpoint", str(folder), "--out", str(tmp_path / "o")]) == 2
+    assert "no 'codebook_size': not an SDAT config" in _err(capsys)

@@ -1,6 +1,8 @@
 """`mint convert sdat-torch` and `mint tokenizer encode|decode`.
 
-    mint convert sdat-torch --state-dict SD.npz --config CFG.json --out CKPT_DIR [--allow-pickle]
+    mint convert sdat-torch --checkpoint DIR|hf://huangrm/MINT-tokenizer-libero --out CKPT_DIR [--allow-pickle]
+    mint convert sdat-torch --state-dict SD.npz|.safetensors --config CFG.yaml|.json --out CKPT_DIR
+        [--gripper canonical|release]  (interop/sdat_release.py: the release's -1/+1 gripper, mapped or kept)
     mint tokenizer encode --checkpoint CKPT_DIR --actions IN.npy --out OUT.npz
         -> idx_s1 ... idx_sK  int32 (B, n_k)
     mint tokenizer decode --checkpoint CKPT_DIR --tokens IN.npz --out OUT.npz
@@ -42,12 +44,26 @@ def _batches(n: int, size: int):
 
 
 def cmd_convert_sdat_torch(args) -> int:
-    from mint_jax.interop import sdat_torch
+    import jax
+
+    from mint_jax.interop import sdat_release, sdat_torch
     from mint_jax.tokenizer.checkpoint import save_tokenizer
 
-    cfg = sdat_torch.load_reference_config(args.config)
-    sd = sdat_torch.load_state_dict(args.state_dict, allow_pickle=args.allow_pickle)
+    if args.checkpoint and (args.state_dict or args.config):
+        raise CommandError("pass --checkpoint (a released folder) or --state-dict with --config, not both")
+    if args.checkpoint:
+        cfg, info, sd = sdat_release.read_release(args.checkpoint, allow_pickle=args.allow_pickle)
+    elif args.state_dict and args.config:
+        cfg, info = sdat_torch.read_config(args.config)
+        sd = sdat_release.strip_prefixes(
+            sdat_torch.load_state_dict(args.state_dict, allow_pickle=args.allow_pickle), args.state_dict
+        )
+        info = {**info, "config": str(pathlib.Path(args.config).resolve()), "weights": str(args.state_dict)}
+    else:
+        raise CommandError("pass --checkpoint DIR|hf://OWNER/NAME, or --state-dict and --config")
     params = sdat_torch.convert_state_dict(sd, cfg)  # all checks happen before anything is written
+    if args.gripper == "canonical":
+        params, cfg = sdat_release.canonical_gripper(params, cfg)
     out = save_tokenizer(
         args.out,
         params,
@@ -55,15 +71,29 @@ def cmd_convert_sdat_torch(args) -> int:
         overwrite=args.overwrite,
         source={
             "kind": "sdat-torch",
-            "state_dict": str(pathlib.Path(args.state_dict).resolve()),
-            "config": str(pathlib.Path(args.config).resolve()),
+            "state_dict": str(pathlib.Path(info["weights"]).resolve()),
+            "config": info["config"],
+            "gripper": args.gripper,
+            "action_norm_mode": info.get("action_norm_mode"),
         },
     )
-    n = sum(int(np.prod(x.shape)) for x in sdat_torch.params_to_torch(params, cfg).values())
+    n = sum(int(np.prod(np.shape(x))) for x in jax.tree_util.tree_leaves(params))
+    grip = (
+        "canonical gripper (1 = open, 0 = closed; the release's classes swapped)"
+        if args.gripper == "canonical"
+        else "the release's gripper (-1 = open, +1 = close)"
+    )
     print(
         f"wrote {out}: SDAT H={cfg.horizon} D={cfg.action_dim} scales {list(cfg.scales)} "
-        f"codebook {cfg.codebook_size}x{cfg.code_dim}, {n:,} parameters"
+        f"codebook {cfg.codebook_size}x{cfg.code_dim}, {n:,} parameters; {grip}"
     )
+    if info.get("action_norm_mode") not in (None, "none"):
+        print(f"mint: the release normalised actions with '{info['action_norm_mode']}' (not recorded in its files)")
+    elif info.get("action_norm_mode") == "none":
+        print(
+            "mint: the release's tokenizer saw raw (unnormalised) actions (action_norm_mode none); mint's runs "
+            "normalise actions unless --set data.normalization=none"
+        )
     return 0
 
 
@@ -138,12 +168,19 @@ def cmd_decode(args) -> int:
 
 
 def register_convert(sub) -> None:
-    p = sub.add_parser("sdat-torch", help="MINT's PyTorch SDAT state_dict -> a mint tokenizer checkpoint")
-    p.add_argument("--state-dict", required=True, help="state_dict as .npz or .safetensors (.pth with --allow-pickle)")
+    p = sub.add_parser("sdat-torch", help="MINT's released PyTorch SDAT -> a mint tokenizer checkpoint")
     p.add_argument(
-        "--config",
-        required=True,
-        help="JSON with the reference constructor arguments (`build_vqvae_model_kwargs`) and `horizon`",
+        "--checkpoint",
+        default=None,
+        help="the release's tokenizer folder or hf://OWNER/NAME (config.yaml + model.safetensors, or a .pth)",
+    )
+    p.add_argument("--state-dict", default=None, help="state_dict as .npz or .safetensors (.pth with --allow-pickle)")
+    p.add_argument("--config", default=None, help="the release's train.yaml / config.yaml, or a JSON of its arguments")
+    p.add_argument(
+        "--gripper",
+        default="canonical",
+        choices=("canonical", "release"),
+        help="canonical (default): read and write mint's gripper (1 = open, 0 = closed); release: keep its -1/+1",
     )
     p.add_argument("--out", required=True, help="output checkpoint directory")
     p.add_argument("--allow-pickle", action="store_true", help="allow reading torch pickle files (runs code!)")

@@ -9,6 +9,7 @@ import numpy as np
 from mint_jax.data import rlds
 from mint_jax.data._tf import tf, tfds
 from mint_jax.data.dataset import OpenedDataset, canonical_episodes, iterate_numpy
+from mint_jax.data.episode_filter import FILE_PATH, check_patterns, keep_np
 from mint_jax.files import figure, save_figure
 
 
@@ -37,8 +38,6 @@ def list_episodes(ds: OpenedDataset, pattern: str | None = None) -> list[dict]:
     """Every episode's id, length, file path and first instruction, in reading order; `pattern`: only those whose
     filter key (`data/episode_filter.py`: file path, instruction, id, one per line) matches it, as `include` does.
     An id picks one episode with `DatasetSpec(include=("^ID$",))`."""
-    from mint_jax.data.episode_filter import FILE_PATH, check_patterns, keep_np
-
     spec = dataclasses.replace(ds.spec, include=check_patterns(pattern, "include") if pattern else (), exclude=())
     lay = ds.layout
     keys = [lay.action_key] + ([lay.language_key] if lay.language_key else [])

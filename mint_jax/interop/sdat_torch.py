@@ -62,28 +62,67 @@ def load_state_dict(path, *, allow_pickle: bool = False) -> dict[str, np.ndarray
         except ImportError as e:
             raise ConversionError(f"{p}: reading torch pickles needs torch installed") from e
         sd = torch.load(str(p), map_location="cpu", weights_only=False)
-        for key in ("state_dict", "vae_wo_ddp", "model"):
+        # the release's trainer checkpoint nests the model as trainer.vae_wo_ddp; others as model_state_dict, ...
+        for key in ("trainer", "vae_wo_ddp", "model_state_dict", "state_dict", "model"):
             if isinstance(sd, dict) and key in sd and isinstance(sd[key], dict):
                 sd = sd[key]
         return {k: v.detach().cpu().numpy() for k, v in sd.items() if hasattr(v, "detach")}
     raise ConversionError(f"{p}: unknown state_dict format '{suffix}' (use .npz, .safetensors or .pth)")
 
 
-def load_reference_config(path, **overrides):
-    """SDATConfig from a JSON with `build_vqvae_model_kwargs` and `horizon` (the fixture's layout),
-    or a plain JSON of build_vqvae_model arguments plus `horizon`."""
+# constructor arguments of the release's `build_vqvae_model` (SDATConfig.reference reads them)
+MODEL_KEYS = (
+    "codebook_size",
+    "codebook_dim",
+    "ch",
+    "ch_mult",
+    "action_dim",
+    "dropout",
+    "patchwise",
+    "beta",
+    "znorm",
+    "quant_conv_ks",
+    "quant_resi",
+    "share_quant_resi",
+    "patch_nums",
+    "vae_init",
+    "vocab_init",
+)
 
+
+def read_config(path, **overrides) -> tuple[SDATConfig, dict]:
+    """(SDATConfig, {"action_norm_mode", "training_keys"}) from the release's yaml, or a JSON of constructor arguments
+    (with `horizon`; also the parity fixture's `build_vqvae_model_kwargs` layout)."""
     p = pathlib.Path(path)
     try:
-        d = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read reference config ({e})") from None
+        text = p.read_text()
+        if p.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            d = yaml.safe_load(text)
+        else:
+            d = json.loads(text)
+    except Exception as e:  # OSError, yaml's and json's errors
+        raise ConfigError(f"{p}: cannot read the tokenizer config ({type(e).__name__}: {e})") from None
+    if not isinstance(d, dict):
+        raise ConfigError(f"{p}: expected a mapping of settings, got {type(d).__name__}")
     kwargs = d.get("build_vqvae_model_kwargs", d)
     horizon = d.get("horizon", kwargs.get("horizon"))
     if horizon is None:
-        raise ConfigError(f"{p}: needs a 'horizon' field next to the constructor arguments")
-    kwargs = {k: v for k, v in kwargs.items() if k != "horizon"}
-    return SDATConfig.reference(kwargs, int(horizon), **overrides)
+        raise ConfigError(f"{p}: needs 'horizon' (the action chunk length) beside the model's arguments")
+    model = {k: kwargs[k] for k in MODEL_KEYS if k in kwargs}
+    if "codebook_size" not in model:
+        raise ConfigError(f"{p}: no 'codebook_size': not an SDAT config (keys: {sorted(kwargs)[:12]} ...)")
+    info = {
+        "action_norm_mode": d.get("action_norm_mode"),
+        "training_keys": sorted(k for k in kwargs if k not in MODEL_KEYS and k != "horizon"),
+    }
+    return SDATConfig.reference(model, int(horizon), **overrides), info
+
+
+def load_reference_config(path, **overrides) -> SDATConfig:
+    """The SDATConfig of `read_config`."""
+    return read_config(path, **overrides)[0]
 
 
 def torch_key(path: tuple[str, ...], cfg) -> str:
