@@ -81,12 +81,13 @@ test: $(STAMP)
 	$(PYTEST) -m "not slow" tests
 
 ## make test-all: every test, the slow tier included (what CI runs; goal <= 30 min on 2 cores): all but the `solo`
-## tests on TEST_WORKERS workers, then the solo ones (several compiling processes each) one at a time; one JAX
-## compilation cache for both runs.
+## tests on TEST_WORKERS workers, then the solo ones (several compiling processes each) one at a time, both run
+## even when the first fails (the status is the first failure's); one JAX compilation cache for both runs.
 test-all: $(STAMP) $(WARP) $(LIBERO_STAMP) $(METAWORLD_STAMP)
-	@cache=$$(mktemp -d -t mint-test-xla-XXXXXX); trap 'rm -rf "$$cache"' EXIT; \
-	MINT_TEST_COMPILE_CACHE=$$cache $(PYTEST) -m "not solo" tests && \
-	MINT_TEST_COMPILE_CACHE=$$cache $(BIN)/python -m pytest -q --durations=15 -n 0 -m solo tests
+	@cache=$$(mktemp -d -t mint-test-xla-XXXXXX); trap 'rm -rf "$$cache"' EXIT; rc=0; \
+	MINT_TEST_COMPILE_CACHE=$$cache $(PYTEST) -m "not solo" tests || rc=$$?; \
+	MINT_TEST_COMPILE_CACHE=$$cache $(BIN)/python -m pytest -q --durations=15 -n 0 -m solo tests || rc=$$?; \
+	exit $$rc
 
 ## make lint: ruff's rule set and formatting check (pyproject.toml [tool.ruff]); make format applies them
 lint: $(STAMP)
