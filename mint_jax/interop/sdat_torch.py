@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mint_jax.errors import ConfigError, MintError
-from mint_jax.tokenizer.config import SDATConfig
+from mint_jax.tokenizer.config import REFERENCE_ARGS, REFERENCE_INIT_ARGS, SDATConfig
 from mint_jax.tokenizer.model import SDAT
 
 # torch buffers that carry no parameters of ours (usage monitor of the reference quantizer)
@@ -70,24 +70,7 @@ def load_state_dict(path, *, allow_pickle: bool = False) -> dict[str, np.ndarray
     raise ConversionError(f"{p}: unknown state_dict format '{suffix}' (use .npz, .safetensors or .pth)")
 
 
-# constructor arguments of the release's `build_vqvae_model` (SDATConfig.reference reads them)
-MODEL_KEYS = (
-    "codebook_size",
-    "codebook_dim",
-    "ch",
-    "ch_mult",
-    "action_dim",
-    "dropout",
-    "patchwise",
-    "beta",
-    "znorm",
-    "quant_conv_ks",
-    "quant_resi",
-    "share_quant_resi",
-    "patch_nums",
-    "vae_init",
-    "vocab_init",
-)
+MODEL_KEYS = REFERENCE_ARGS + REFERENCE_INIT_ARGS  # what a release config holds of the model
 
 
 def read_config(path, **overrides) -> tuple[SDATConfig, dict]:

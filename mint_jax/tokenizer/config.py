@@ -15,6 +15,13 @@ import numpy as np
 
 from mint_jax.errors import ConfigError
 
+# the released PyTorch code's `build_vqvae_model` arguments that shape the model, and those that only set its init
+REFERENCE_ARGS = (
+    *("codebook_size", "codebook_dim", "ch", "ch_mult", "action_dim", "dropout", "patchwise", "beta", "znorm"),
+    *("quant_conv_ks", "quant_resi", "share_quant_resi", "patch_nums"),
+)
+REFERENCE_INIT_ARGS = ("vae_init", "vocab_init")
+
 
 @dataclasses.dataclass(frozen=True)
 class ActionLayout:
@@ -247,22 +254,7 @@ class SDATConfig:
     @staticmethod
     def reference(kwargs: dict, horizon: int, **overrides) -> SDATConfig:
         """From `build_vqvae_model(**kwargs)` arguments of the released PyTorch code + the horizon."""
-        used = {
-            "codebook_size",
-            "codebook_dim",
-            "ch",
-            "ch_mult",
-            "action_dim",
-            "dropout",
-            "patchwise",
-            "beta",
-            "znorm",
-            "quant_conv_ks",
-            "quant_resi",
-            "share_quant_resi",
-            "patch_nums",
-        }
-        init_only = {"vae_init", "vocab_init"}
+        used, init_only = set(REFERENCE_ARGS), set(REFERENCE_INIT_ARGS)
         ignored = sorted(set(kwargs) - used - init_only)
         if ignored:
             # build_vqvae_model(**kwargs) silently drops what it does not know (e.g. codebook_reset,
