@@ -1,7 +1,11 @@
-"""`mint convert openpi`: a π0.5 / π0 openpi checkpoint -> a MINT-4B init checkpoint.
+"""`mint convert openpi`: a π0.5 / π0 openpi checkpoint -> a MINT-4B init checkpoint;
+`mint convert mint-lerobot`: the authors' released MINT-4B (a LeRobot policy) -> a MINT policy checkpoint.
 
     mint convert openpi --checkpoint gs-mirror/pi05_base --out ckpts/mint4b_init [--config mint4b_libero]
                         [--expert-from-checkpoint] [--overwrite] [--set policy.KEY=VALUE ...]
+    mint convert mint-lerobot --checkpoint DIR|hf://huangrm/MINT-libero-130 --out CKPT
+                        [--tokenizer DIR|hf://huangrm/MINT-tokenizer-libero-130] [--text-tokenizer SP.model]
+                        [--max-text-len N] [--gripper canonical|release] [--allow-pickle] [--overwrite]
 
 SigLIP and the PaliGemma LLM are copied bit for bit (the action expert too with
 --expert-from-checkpoint, which gives the expert π0.5's adaRMS norms); MINT's heads and, by default, the
@@ -36,6 +40,33 @@ def cmd_convert_openpi(args) -> int:
     return 0
 
 
+def cmd_convert_mint_lerobot(args) -> int:
+    from mint_jax.policy.weights import convert_mint_lerobot
+
+    r = convert_mint_lerobot(
+        args.checkpoint,
+        args.out,
+        tokenizer=args.tokenizer,
+        text_tokenizer=args.text_tokenizer,
+        max_text_len=args.max_text_len,
+        gripper=args.gripper,
+        allow_pickle=args.allow_pickle,
+        overwrite=args.overwrite,
+    )
+    pcfg, scfg, src = r["policy_config"], r["sdat_config"], r["source"]
+    cams = ", ".join(f"{k} -> {v}" for k, v in src["cameras"].items())
+    print(
+        f"wrote {r['out']}: MINT-4B ({pcfg.paligemma}, expert {pcfg.expert}) {r['params']:,} parameters + SDAT "
+        f"H={scfg.horizon} scales {list(scfg.scales)} codebook {scfg.codebook_size}x{scfg.code_dim}; cameras {cams}"
+    )
+    grip = "mint's canonical gripper (1 = open, 0 = closed)" if args.gripper == "canonical" else "the release's -1/+1"
+    stats = "quantile statistics from the release" if r["stats"] else "no statistics in the folder (identity)"
+    print(
+        f"mint: {grip}; {stats}; serve with `mint serve --checkpoint {r['out']} --replan-every {src['n_action_steps']}`"
+    )
+    return 0
+
+
 def register_convert(sub) -> None:
     p = sub.add_parser("openpi", help="π0.5 / π0 openpi checkpoint -> MINT-4B init checkpoint")
     p.add_argument(
@@ -59,3 +90,40 @@ def register_convert(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="init seed of the fresh leaves")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=cmd_convert_openpi)
+
+    p = sub.add_parser(
+        "mint-lerobot", help="the authors' released MINT-4B (LeRobot policy) -> a MINT policy checkpoint"
+    )
+    p.add_argument(
+        "--checkpoint",
+        required=True,
+        help="the release's policy folder (config.json + model.safetensors) or hf://OWNER/NAME",
+    )
+    p.add_argument("--out", required=True, help="output checkpoint folder (`mint serve` / `mint eval` --checkpoint)")
+    p.add_argument(
+        "--tokenizer",
+        default=None,
+        help="the release's tokenizer folder or hf:// repo (its config.yaml holds the SDAT's scales and codebook, "
+        "which the policy's config.json lacks); default: a config.yaml in --checkpoint",
+    )
+    p.add_argument(
+        "--text-tokenizer",
+        default=None,
+        help="PaliGemma's SentencePiece tokenizer.model (needed at full size; without it prompts are bytes)",
+    )
+    p.add_argument(
+        "--max-text-len",
+        type=int,
+        default=None,
+        help="prompt tokens the context holds (default: the release's tokenizer_max_length; any length is valid: "
+        "RoPE positions, no learned position table)",
+    )
+    p.add_argument(
+        "--gripper",
+        choices=("canonical", "release"),
+        default="canonical",
+        help="canonical: map the release's -1 open / +1 closed onto mint's 1 / 0 (default); release: keep -1/+1",
+    )
+    p.add_argument("--allow-pickle", action="store_true", help="read torch .pth/.bin weights (unpickling runs code)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.set_defaults(func=cmd_convert_mint_lerobot)

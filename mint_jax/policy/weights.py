@@ -22,6 +22,7 @@ import functools
 import json
 import pathlib
 import shutil
+import tempfile
 from typing import Protocol
 
 import jax
@@ -30,6 +31,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from mint_jax.errors import ConfigError
+from mint_jax.files import checkpoint_manager
+from mint_jax.interop import mint_lerobot
 from mint_jax.interop.openpi import (
     OpenpiCheckpointError,
     load_params,
@@ -39,7 +42,8 @@ from mint_jax.interop.openpi import (
 from mint_jax.models.bert import load_bert_params
 from mint_jax.models.dinov2 import load_dinov2_params
 from mint_jax.policy.api import load_policy
-from mint_jax.policy.config import PolicyConfig
+from mint_jax.policy.config import ContextConfig, PolicyConfig
+from mint_jax.policy.frozen_tokenizer import check_tokenizer
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import dummy_observation
 
@@ -310,3 +314,128 @@ def convert_openpi(checkpoint, out, pcfg, *, expert: bool = False, seed: int = 0
 
 def _paths(tree):
     return [[str(getattr(k, "key", k)) for k in kp] for kp, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+# ------------------------------------------------------------------------------ the authors' MINT-4B (LeRobot)
+def mint4b_config_from_release(fields: dict, text_tokenizer: str | None = None) -> PolicyConfig:
+    """Our MINT-4B config for a released MINT-4B (`interop/mint_lerobot.policy_fields`): π0.5's prompt with the
+    256-bin state, greedy decoding's codebook intent, the release's cameras, state size, prompt length, dtype and
+    token layout. Full size needs PaliGemma's SentencePiece model (`text_tokenizer`); the tiny size may use bytes."""
+    if fields["paligemma"] == "pi05" and not text_tokenizer:
+        raise ConfigError(
+            "a full-size MINT-4B reads prompts with PaliGemma's SentencePiece tokenizer: pass --text-tokenizer "
+            "PATH/paligemma_tokenizer.model (the release tokenises with google/paligemma-3b-pt-224's: the same "
+            "vocabulary)"
+        )
+    ctx = ContextConfig(
+        vision="paligemma",
+        cameras=tuple(fields["cameras"]),
+        image_size=(224, 224),
+        patch=14,
+        text="paligemma" if text_tokenizer else "bytes",
+        text_encoder_path=str(text_tokenizer) if text_tokenizer else None,
+        max_text_len=fields["max_text_len"],
+        state_dim=fields["state_dim"],
+        prompt_format="pi05",
+    )
+    return PolicyConfig(
+        context=ctx,
+        backbone="paligemma",
+        paligemma=fields["paligemma"],
+        expert=fields["expert"],
+        scales=tuple(fields["scales"]),
+        codebook_size=fields["codebook_size"],
+        code_dim=fields["code_dim"],
+        intent="codebook",
+        start_token="learned",
+        dtype="bfloat16" if fields["dtype"] == "bfloat16" else "float32",
+    )
+
+
+def save_policy_checkpoint(
+    directory,
+    params,
+    tokenizer_params,
+    pcfg: PolicyConfig,
+    scfg,
+    *,
+    norm_stats=None,
+    source=None,
+    step: int = 0,
+    overwrite: bool = False,
+) -> pathlib.Path:
+    """A servable policy checkpoint (items params, tokenizer, assets: what `load_policy` reads; no train state) at
+    `directory`, complete or not at all (written beside it, then renamed into place)."""
+    d = pathlib.Path(directory).expanduser().resolve()
+    if d.exists() and (not d.is_dir() or any(d.iterdir())) and not overwrite:
+        raise ConfigError(f"{d}: exists and is not empty (pass --overwrite to replace it)")
+    f32 = lambda t: jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), t)  # noqa: E731
+    assets = {
+        "policy_config": pcfg.to_dict(),
+        "sdat_config": scfg.to_dict(),
+        "norm_stats": norm_stats,
+        "source": source or {},
+    }
+    d.parent.mkdir(parents=True, exist_ok=True)
+    tmp = pathlib.Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.tmp-"))
+    try:
+        mgr = checkpoint_manager(tmp / "ckpt", item_names=("params", "tokenizer", "assets"))
+        args = ocp.args.Composite(
+            params=ocp.args.StandardSave(f32(params)),
+            tokenizer=ocp.args.StandardSave(f32(tokenizer_params)),
+            assets=ocp.args.JsonSave(assets),
+        )
+        mgr.save(step, args=args)
+        mgr.wait_until_finished()
+        mgr.close()
+        if d.exists():
+            d.rename(tmp / "old")
+        (tmp / "ckpt").rename(d)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return d
+
+
+def convert_mint_lerobot(
+    checkpoint,
+    out,
+    *,
+    tokenizer=None,
+    text_tokenizer: str | None = None,
+    max_text_len: int | None = None,
+    gripper: str = "canonical",
+    allow_pickle: bool = False,
+    overwrite: bool = False,
+) -> dict:
+    """`mint convert mint-lerobot`: the authors' released MINT-4B (a LeRobot policy folder or `hf://` repo) -> a MINT
+    policy checkpoint at `out` that `Policy.load`, `mint serve` and `mint eval` read. Every check (config, each
+    leaf's name and shape, the SDAT, the statistics) runs before anything is written."""
+    target = pathlib.Path(out).expanduser().resolve()
+    if target.exists() and (not target.is_dir() or any(target.iterdir())) and not overwrite:
+        raise ConfigError(f"{target}: exists and is not empty (pass --overwrite to replace it)")
+    rel = mint_lerobot.read_release(checkpoint, tokenizer=tokenizer, allow_pickle=allow_pickle)
+    fields = mint_lerobot.policy_fields(rel)
+    if max_text_len is not None:  # prompt positions are RoPE's: the weights hold no length
+        fields = {**fields, "max_text_len": int(max_text_len)}
+    pcfg = mint4b_config_from_release(fields, text_tokenizer)
+    like = jax.eval_shape(_init_fn(pcfg), jax.random.PRNGKey(0))
+    params = mint_lerobot.map_params(rel.state_dict, like, where=rel.files["weights"])
+    tok, scfg = mint_lerobot.sdat_params(rel, gripper)
+    check_tokenizer(pcfg, scfg, where=rel.files["tokenizer_config"])
+    if scfg.action_dim != fields["action_dim"]:
+        raise ConfigError(
+            f"{rel.files['config']}: the policy's action has {fields['action_dim']} dims, its SDAT {scfg.action_dim}"
+        )
+    source = {
+        "kind": "mint convert mint-lerobot",
+        "checkpoint": str(checkpoint),
+        **{f"file_{k}": v for k, v in rel.files.items()},
+        "cameras": dict(zip(fields["image_keys"], fields["cameras"])),
+        "gripper": gripper,
+        "n_action_steps": fields["n_action_steps"],
+        "action_norm_mode": rel.sdat_info.get("action_norm_mode"),
+    }
+    norm = mint_lerobot.norm_stats_asset(rel)
+    d = save_policy_checkpoint(out, params, tok, pcfg, scfg, norm_stats=norm, source=source, overwrite=overwrite)
+    n = sum(int(np.size(x)) for x in jax.tree.leaves(params))
+    return {"out": str(d), "params": n, "policy_config": pcfg, "sdat_config": scfg, "source": source, "stats": norm}
