@@ -72,6 +72,17 @@ SLOW = {
     # one served episode of a random-weight checkpoint with the demos' statistics (most of it the server's compile;
     # the whole file 74 s beside a test-all run, 2026-12-24)
     "test_metaworld.py::test_an_episode_through_the_server": 60,
+    "test_libero.py::test_the_client_sends_the_demos_intent_at_every_step": 74,  # the worker's run (above)
+    # Variants of a compile-bound check (one new program each); the first stays in the fast tier, these run in
+    # test-all. CPU seconds in a `make test` beside other work (load 4-6), 2026-12-24:
+    "test_mint4b.py::test_train_steps_reduce_loss": 104,  # its compile (test-all trains MINT-4B thrice more)
+    "test_mint4b.py::test_cached_decode_equals_joint_pass[True]": 26,  # [False] stays
+    "test_mint4b.py::test_inference_variants_decode_the_same[unrolled]": 16,  # [xla_attention] stays
+    "test_policy_model.py::test_cached_decode_equals_full_pass[adaln]": 35,  # [film] stays
+    "test_policy_model.py::test_cached_decode_equals_full_pass[none_learned_zero]": 20,
+    "test_policy_model.py::test_cached_decode_equals_full_pass[state_only]": 17,
+    "test_policy_model.py::test_unrolled_layers_compute_the_same": 37,  # test_mint4b's [unrolled] in test-all too
+    "test_multihost.py::test_two_hosts_disjoint_complete[bridge_dataset-train[:5]-element]": 37,  # [libero...] stays
 }
 
 # Run alone, after the rest (`make test-all`: `-m "not solo"` on two workers, then `-m solo` on one).
@@ -85,11 +96,12 @@ _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
 _made_cache = None
 
 
-# The suite compiles far more than it runs: XLA:CPU with LLVM's optimisation level 0 compiles the same programs
-# in about half the CPU time (tests/test_policy_model.py's cached-decode tests: 91 -> 42 CPU-s). Every process
-# of the suite gets it through XLA_FLAGS (subprocesses: `tests.fixtures.xla_flags`); `MINT_TEST_XLA_OPT=1` keeps
-# XLA's default optimisation instead.
-FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
+# The suite compiles far more than it runs, so every process of it (subprocesses: `tests.fixtures.xla_flags`) gets
+# XLA:CPU flags that halve compilation: LLVM's optimisation level 0 (tests/test_policy_model.py's cached-decode
+# tests: 91 -> 42 CPU-s) and XLA:CPU's older fusion emitters instead of its MLIR ones (`sdat_family`'s forward
+# 4.4 -> 2.2 CPU-s to compile; the MINT-4B train step and the four cached-decode tests 244 -> 153 CPU-s;
+# 2026-12-24). `MINT_TEST_XLA_OPT=1` keeps XLA's defaults.
+FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 
 
 def pytest_configure(config):
@@ -98,8 +110,9 @@ def pytest_configure(config):
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has set the environment
         return
     flags = os.environ.get("XLA_FLAGS", "")
-    if os.environ.get("MINT_TEST_XLA_OPT") != "1" and "xla_backend_optimization_level" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAG}".strip()
+    if os.environ.get("MINT_TEST_XLA_OPT") != "1":
+        extra = [f for f in FAST_COMPILE_FLAGS if f.split("=")[0] not in flags]
+        os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
     want = os.environ.get("MINT_TEST_COMPILE_CACHE", "")
     if want == "0" or _CACHE_ENV in os.environ:
         return
@@ -122,14 +135,26 @@ def pytest_unconfigure(config):
         shutil.rmtree(_made_cache, ignore_errors=True)
 
 
+def _check_listed_tests_exist(items) -> None:
+    """A name in SLOW / SOLO whose file was collected must match a test of it (a renamed test or variant would
+    otherwise silently return to the fast tier)."""
+    files = {item.path.name for item in items}
+    names = {f"{item.path.name}::{n}" for item in items for n in (item.name, item.originalname)}
+    stale = sorted(k for k in (*SLOW, *SOLO) if k.split("::")[0] in files and k not in names)
+    if stale:
+        raise pytest.UsageError(f"tests/conftest.py names tests that do not exist: {stale}")
+
+
 def _slow_seconds(item) -> int | None:
-    key = f"{item.path.name}::{item.originalname}"
-    if key in SLOW:
-        return SLOW[key]
+    for key in (f"{item.path.name}::{item.name}", f"{item.path.name}::{item.originalname}"):  # one variant, or all
+        if key in SLOW:
+            return SLOW[key]
     return 300 if item.get_closest_marker("slow") else None  # marked in its file
 
 
 def pytest_collection_modifyitems(config, items):
+    if not any("::" in a for a in config.args):  # whole files collected (no single test named)
+        _check_listed_tests_exist(items)
     file_seconds: dict[str, int] = {}
     for item in items:
         if f"{item.path.name}::{item.originalname}" in SOLO:

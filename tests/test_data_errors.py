@@ -1,6 +1,8 @@
 """Bad input: every case gets a clear error naming the file (and key / episode), a non-zero exit from
 the CLI without a traceback, and nothing half-written at the output path."""
 
+import contextlib
+import io
 import shutil
 import subprocess
 import sys
@@ -46,14 +48,24 @@ def _write(tmp_path, name, episodes, **feat):
     return write_rlds(tmp_path / name, name, features, {"train": episodes}, num_shards=2)
 
 
-def _cli(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "mint_jax.cli", *map(str, args)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env={"PYTHONPATH": str(REPO_ROOT), "PATH": "/usr/bin:/bin"},
-    )
+def _cli(*args, cwd, subprocess_run=False):
+    """`mint ARGS`: in this process by default (`mint_jax.cli.main`, the function the console script runs; its
+    return value is the exit status), or as a real `python -m mint_jax.cli` process (each costs ~15 CPU-s of
+    imports), which one test per error path keeps."""
+    if subprocess_run:
+        return subprocess.run(
+            [sys.executable, "-m", "mint_jax.cli", *map(str, args)],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            env={"PYTHONPATH": str(REPO_ROOT), "PATH": "/usr/bin:/bin"},
+        )
+    from mint_jax.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in args])
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
 
 
 def _assert_clean_failure(res, *needles, out=None):
@@ -68,9 +80,11 @@ def _assert_clean_failure(res, *needles, out=None):
         assert not list(out.parent.glob(f".{out.name}*")), "temporary file left behind"
 
 
-def _stats(tmp_path, dataset, *extra):
+def _stats(tmp_path, dataset, *extra, subprocess_run=False):
     out = tmp_path / "out" / "norm_stats.json"
-    return _cli("data", "stats", "--dataset", dataset, "--out", out, *extra, cwd=tmp_path), out
+    return _cli(
+        "data", "stats", "--dataset", dataset, "--out", out, *extra, cwd=tmp_path, subprocess_run=subprocess_run
+    ), out
 
 
 @pytest.fixture
@@ -114,7 +128,7 @@ def test_corrupt_tfrecord(tmp_path, libero_copy):
     data = bytearray(shard.read_bytes())
     data[len(data) // 2 : len(data) // 2 + 64] = bytes(64)  # breaks the record's CRC
     shard.write_bytes(bytes(data))
-    res, out = _stats(tmp_path, libero_copy)
+    res, out = _stats(tmp_path, libero_copy, subprocess_run=True)  # the real process: exit 2, no traceback
     _assert_clean_failure(res, shard.name, "corrupt", out=out)
     res = _cli("data", "inspect", "--dataset", libero_copy, "--json", cwd=tmp_path)
     _assert_clean_failure(res, shard.name)

@@ -7,6 +7,7 @@ MINT's PyTorch code. Data: tests/data/sdat_family (made by its generate.py from 
 import json
 import pathlib
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -41,13 +42,13 @@ def test_family_member_converts_and_matches(name):
     for k, v in back.items():
         np.testing.assert_array_equal(v, sd[k], err_msg=k)
     m = SDAT(cfg)
-    out = m.apply({"params": params}, jnp.asarray(io["inputs"]))
+    out = jax.jit(m.apply)({"params": params}, jnp.asarray(io["inputs"]))  # one program: op by op is ~10x the time
     for k in range(cfg.num_scales):
         np.testing.assert_array_equal(np.asarray(out["idx"][k]), io[f"idx_s{k + 1}"])
         assert rel(out["xhat_k"][k], io[f"xhat_s{k + 1}"]) < 1e-5
     assert rel(out["xhat"], io["xhat"]) < 1e-5
     assert rel(out["vq_loss"], io["vq"]) < 1e-5
-    tf = m.apply({"params": params}, out["idx"], method=SDAT.teacher_forcing_inputs)
+    tf = jax.jit(lambda p, i: m.apply({"params": p}, i, method=SDAT.teacher_forcing_inputs))(params, out["idx"])
     assert rel(tf, io["tf"]) < 1e-5
     kw = json.loads((DATA / f"{name}.json").read_text())["build_vqvae_model_kwargs"]
     assert cfg.distance == ("cosine" if kw["znorm"] else "l2")

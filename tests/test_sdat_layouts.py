@@ -39,24 +39,23 @@ def model(request):
     for d in cfg.layout.grippers:
         a[..., d] = np.where(a[..., d] > 0, 1.0, -1.0)
     params = jax.jit(SDAT(cfg).init)(jax.random.PRNGKey(0), jnp.asarray(a))["params"]
-    return cfg, params, jnp.asarray(a)
+    return cfg, params, jnp.asarray(a), jax.jit(SDAT(cfg).apply)({"params": params}, jnp.asarray(a))
 
 
 def test_shapes_and_branches(model):
-    cfg, params, a = model
+    cfg, params, a, out = model
     g = len(cfg.layout.grippers)
     assert cfg.layout.num_branches == 2 * g + g  # pos/rot groups per arm + one gripper each
     emb = params["patchwise_embed"]
     assert {f"grip{i}_embed" if g > 1 else "grip_embed" for i in range(g)} <= set(emb)
     assert params["encoder"]["conv_in"]["kernel"].shape == (3, cfg.d_embed, cfg.ch)  # grouped by branch
-    out = SDAT(cfg).apply({"params": params}, a)
     assert out["xhat"].shape == (4, 8, cfg.layout.output_dim)
     assert cfg.layout.output_dim == len(cfg.layout.continuous_dims) + 2 * g
     assert [i.shape for i in out["idx"]] == [(4, 1), (4, 2), (4, 4)]
 
 
 def test_train_step_gradients_reach_every_branch(model):
-    cfg, params, a = model
+    cfg, params, a, _ = model
     m = SDAT(cfg)
 
     def loss(p):
@@ -73,8 +72,8 @@ def test_train_step_gradients_reach_every_branch(model):
 
 
 def test_grippers_are_outside_the_spectral_term(model):
-    cfg, params, a = model
-    x = SDAT(cfg).apply({"params": params}, a)["xhat"]
+    cfg, _, a, out = model
+    x = out["xhat"]
     n = len(cfg.layout.continuous_dims)
     x2 = x.at[..., n:].add(100.0)  # gripper logits only
     a2 = a.at[..., np.asarray(cfg.layout.grippers)].multiply(-1.0)

@@ -25,6 +25,11 @@ def rel(x, y) -> float:
     return float(np.abs(x - y).max() / max(np.abs(y).max(), 1e-30))
 
 
+def japply(m, params, x, method):
+    """`m.apply(..., method=method)` as one jitted program (op by op, the model takes tens of CPU seconds)."""
+    return jax.jit(lambda p, x: m.apply({"params": p}, x, method=method))(params, x)
+
+
 def nlc(x):
     """torch channels-first (B, C, L) -> ours (B, L, C)."""
     return np.asarray(x).transpose(0, 2, 1)
@@ -42,7 +47,25 @@ def ref():
 @pytest.fixture(scope="module")
 def forward(ref):
     cfg, params, io = ref
-    return SDAT(cfg).apply({"params": params}, jnp.asarray(io["inputs"]))
+    return jax.jit(SDAT(cfg).apply)({"params": params}, jnp.asarray(io["inputs"]))
+
+
+# loss term compared -> our name; one jitted program gives every term's gradient (and the total loss's) at once:
+# op by op, each gradient took 20-66 CPU-s.
+TERMS = {"vq": "vq", "rec": "rec", "l2": "l2", "dct": "spectral", "total": "total"}
+
+
+@pytest.fixture(scope="module")
+def grads(ref):
+    cfg, params, io = ref
+    m, a = SDAT(cfg), jnp.asarray(io["inputs"])
+
+    def losses(p):
+        loss, t = sdat_loss(cfg, m.apply({"params": p}, a), a)
+        return jnp.stack([loss] + [t[ours] for ours in TERMS.values()])
+
+    jac = jax.jit(jax.jacrev(losses))(params)  # every leaf (1 + len(TERMS), ...)
+    return {name: jax.tree.map(lambda g, i=i: g[i], jac) for i, name in enumerate(["loss", *TERMS])}
 
 
 def test_config_is_the_released_one(ref):
@@ -62,9 +85,9 @@ def test_indices_exact(ref, forward):
 def test_forward_intermediates(ref, forward):
     cfg, params, io = ref
     m, a = SDAT(cfg), jnp.asarray(io["inputs"])
-    emb = m.apply({"params": params}, a, method=SDAT.embed)
+    emb = japply(m, params, a, SDAT.embed)
     assert rel(emb, nlc(io["patchwise_embed_out"])) < FWD_TOL
-    enc = m.apply({"params": params}, emb, method=lambda mod, e: mod.encoder(e))
+    enc = japply(m, params, emb, lambda mod, e: mod.encoder(e))
     assert rel(enc, nlc(io["enc_out_before_quant_conv"])) < FWD_TOL
     assert rel(forward["f"], nlc(io["f_after_quant_conv"])) < FWD_TOL
     for k in range(K):
@@ -78,12 +101,12 @@ def test_decode_from_indices_and_teacher_forcing(ref):
     cfg, params, io = ref
     m = SDAT(cfg)
     idx = [jnp.asarray(io[f"idx_s{k + 1}"]) for k in range(K)]
-    fh = m.apply({"params": params}, idx, method=SDAT.fhat_from_indices)
+    fh = japply(m, params, idx, SDAT.fhat_from_indices)
     assert rel(fh[-1], nlc(io["fhat_from_idx"])) < FWD_TOL
-    assert rel(m.apply({"params": params}, idx, method=SDAT.decode_indices), io["xhat_from_idx"]) < FWD_TOL
-    tf = m.apply({"params": params}, idx, method=SDAT.teacher_forcing_inputs)
+    assert rel(japply(m, params, idx, SDAT.decode_indices), io["xhat_from_idx"]) < FWD_TOL
+    tf = japply(m, params, idx, SDAT.teacher_forcing_inputs)
     assert rel(tf, io["next_scale_input"]) < FWD_TOL
-    parts = m.apply({"params": params}, idx, method=SDAT.partial_reconstructions)
+    parts = japply(m, params, idx, SDAT.partial_reconstructions)
     for k in range(K):
         assert rel(parts[k], io[f"xhat_s{k + 1}"]) < FWD_TOL, k
 
@@ -107,14 +130,10 @@ def test_loss_terms(ref, forward):
         assert rel(t[ours], io[theirs]) < FWD_TOL, ours
 
 
-@pytest.mark.parametrize(
-    "term,ours", [("vq", "vq"), ("rec", "rec"), ("l2", "l2"), ("dct", "spectral"), ("total", "total")]
-)
-def test_gradients_and_reach(ref, term, ours):
-    cfg, params, io = ref
-    m, a = SDAT(cfg), jnp.asarray(io["inputs"])
-    g = jax.grad(lambda p: sdat_loss(cfg, m.apply({"params": p}, a), a)[1][ours])(params)
-    g = st.params_to_torch(g, cfg)
+@pytest.mark.parametrize("term", sorted(TERMS))
+def test_gradients_and_reach(ref, grads, term):
+    cfg, _, io = ref
+    g = st.params_to_torch(grads[term], cfg)
     keys = [k for k in io if k.startswith(f"grad/{term}/")]
     assert len(keys) == 16
     for k in keys:
@@ -125,10 +144,9 @@ def test_gradients_and_reach(ref, term, ours):
             assert rel(g[name], want) < GRAD_TOL, (name, rel(g[name], want))
 
 
-def test_codebook_gradient_only_on_used_rows(ref):
-    cfg, params, io = ref
-    m, a = SDAT(cfg), jnp.asarray(io["inputs"])
-    g = jax.grad(lambda p: sdat_loss(cfg, m.apply({"params": p}, a), a)[0])(params)
+def test_codebook_gradient_only_on_used_rows(ref, grads):
+    _, _, io = ref
+    g = grads["loss"]
     rows = np.flatnonzero(np.abs(np.asarray(g["quantizer"]["embedding"])).sum(1))
     used = np.unique(np.concatenate([io[f"idx_s{k + 1}"].ravel() for k in range(K)]))
     np.testing.assert_array_equal(rows, used)
@@ -148,7 +166,8 @@ def test_activations_rows_0_to_3(ref):
     """Every encoder/decoder block's output (batch rows 0..3) -- locates a mismatch if one appears."""
     cfg, params, io = ref
     m, a = SDAT(cfg), jnp.asarray(io["inputs"][:4])
-    _, state = m.apply({"params": params}, a, capture_intermediates=True, mutable=["intermediates"])
+    run = jax.jit(lambda p, x: m.apply({"params": p}, x, capture_intermediates=True, mutable=["intermediates"]))
+    _, state = run(params, a)
     inter = state["intermediates"]
     checked = 0
     for key in (k for k in io if k.startswith("act/")):

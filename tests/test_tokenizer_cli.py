@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mint_jax.cli import main
-from tests.fixtures import fixture_path
+from tests.fixtures import REPO_ROOT, fixture_path
 
 
 @pytest.fixture(scope="module")
@@ -340,3 +340,24 @@ def test_a_released_folder_without_weights_or_with_a_pickle(ref_files, tmp_path,
     (folder / "config.yaml").write_text("horizon: 16\nlr: 0.1\n")
     assert main(["convert", "sdat-torch", "--checkpoint", str(folder), "--out", str(tmp_path / "o")]) == 2
     assert "no 'codebook_size': not an SDAT config" in _err(capsys)
+
+
+def test_the_runtime_tokenizer_folder_converts_too(tmp_path):
+    """The layout the release's trainer writes into a tokenizer folder and its policy reads (`config.yaml` with
+    `horizon`, `model_cfg`, `quant_cfg`; `train_config.yaml` beside it), here the tiny one the release's own code
+    wrote for tests/data/mint_lerobot: read as such, every weight carried over exactly."""
+    from safetensors.numpy import load_file
+
+    from mint_jax.interop import sdat_torch as st
+    from mint_jax.tokenizer.api import Tokenizer
+
+    src = REPO_ROOT / "tests" / "data" / "mint_lerobot" / "tokenizer"
+    out = tmp_path / "tok"
+    assert main(["convert", "sdat-torch", "--checkpoint", str(src), "--gripper", "release", "--out", str(out)]) == 0
+    tok = Tokenizer.load(out)
+    assert tok.cfg.scales == (1, 2, 4) and (tok.cfg.codebook_size, tok.cfg.code_dim, tok.cfg.horizon) == (64, 8, 8)
+    assert tok.assets["source"]["action_norm_mode"] == "none"  # from train_config.yaml beside it
+    want, got = load_file(str(src / "model.safetensors")), st.params_to_torch(tok.params, tok.cfg)
+    assert set(want) - set(got) == {"quantizer.ema_vocab_hit_SV"} and set(got) <= set(want)  # a training buffer
+    for k in got:
+        np.testing.assert_array_equal(np.asarray(got[k]), want[k], err_msg=k)

@@ -61,6 +61,7 @@ import jax
 import numpy as np
 
 from mint_jax import hub
+from mint_jax.errors import ConfigError
 from mint_jax.interop import sdat_release, sdat_torch
 from mint_jax.interop.sdat_torch import ConversionError
 from mint_jax.tokenizer.config import SDATConfig
@@ -182,25 +183,11 @@ def read_stats(d: pathlib.Path) -> tuple[dict | None, str | None]:
 
 
 def tokenizer_config(path: pathlib.Path) -> tuple[SDATConfig, dict]:
-    """(SDATConfig, info) of the tokenizer's config: the runtime layout the release's SDAT trainer writes and its
-    policy reads (`horizon`, `model_cfg`, `quant_cfg`; the normalisation mode then comes from the
-    `train_config.yaml` beside it), or the flat training yaml (`sdat_torch.read_config`)."""
-    import yaml
-
+    """(SDATConfig, info) of the tokenizer's config, in any of the release's layouts (`sdat_torch.read_config`)."""
     try:
-        d = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as e:
-        raise ConversionError(f"{path}: cannot read the tokenizer config ({type(e).__name__}: {e})") from None
-    if not (isinstance(d, dict) and "model_cfg" in d and "quant_cfg" in d):
         return sdat_torch.read_config(path)
-    kwargs = {**(d.get("model_cfg") or {}), **(d.get("quant_cfg") or {})}
-    if "horizon" not in d or "codebook_size" not in kwargs:
-        raise ConversionError(f"{path}: a runtime tokenizer config needs 'horizon' and model_cfg.codebook_size")
-    model = {k: kwargs[k] for k in sdat_torch.MODEL_KEYS if k in kwargs}
-    train = path.with_name("train_config.yaml")
-    mode = (yaml.safe_load(train.read_text()) or {}).get("action_norm_mode") if train.is_file() else None
-    info = {"action_norm_mode": mode, "training_keys": sorted(set(kwargs) - set(model))}
-    return SDATConfig.reference(model, int(d["horizon"])), info
+    except ConfigError as e:
+        raise ConversionError(str(e)) from None
 
 
 def read_release(folder, *, tokenizer=None, allow_pickle: bool = False) -> Release:

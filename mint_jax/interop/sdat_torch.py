@@ -74,22 +74,24 @@ MODEL_KEYS = REFERENCE_ARGS + REFERENCE_INIT_ARGS  # what a release config holds
 
 
 def read_config(path, **overrides) -> tuple[SDATConfig, dict]:
-    """(SDATConfig, {"action_norm_mode", "training_keys"}) from the release's yaml, or a JSON of constructor arguments
-    (with `horizon`; also the parity fixture's `build_vqvae_model_kwargs` layout)."""
+    """(SDATConfig, {"action_norm_mode", "training_keys"}) from the release's configs: the flat hydra training yaml
+    (`SDAT/configs/train.yaml`), the runtime layout its trainer writes into a tokenizer folder and its policy reads
+    (`config.yaml` with `horizon`, `model_cfg`, `quant_cfg`; the normalisation mode then comes from the
+    `train_config.yaml` beside it), or a JSON of constructor arguments with `horizon` (also the parity fixture's
+    `build_vqvae_model_kwargs` layout)."""
     p = pathlib.Path(path)
-    try:
-        text = p.read_text()
-        if p.suffix.lower() in (".yaml", ".yml"):
-            import yaml
-
-            d = yaml.safe_load(text)
-        else:
-            d = json.loads(text)
-    except Exception as e:  # OSError, yaml's and json's errors
-        raise ConfigError(f"{p}: cannot read the tokenizer config ({type(e).__name__}: {e})") from None
+    d = _read_mapping(p)
     if not isinstance(d, dict):
         raise ConfigError(f"{p}: expected a mapping of settings, got {type(d).__name__}")
-    kwargs = d.get("build_vqvae_model_kwargs", d)
+    mode = d.get("action_norm_mode")
+    if "model_cfg" in d and "quant_cfg" in d:  # the runtime layout
+        kwargs = {**(d.get("model_cfg") or {}), **(d.get("quant_cfg") or {})}
+        train = p.with_name("train_config.yaml")
+        if mode is None and train.is_file():
+            sibling = _read_mapping(train)
+            mode = sibling.get("action_norm_mode") if isinstance(sibling, dict) else None
+    else:
+        kwargs = d.get("build_vqvae_model_kwargs", d)
     horizon = d.get("horizon", kwargs.get("horizon"))
     if horizon is None:
         raise ConfigError(f"{p}: needs 'horizon' (the action chunk length) beside the model's arguments")
@@ -97,10 +99,22 @@ def read_config(path, **overrides) -> tuple[SDATConfig, dict]:
     if "codebook_size" not in model:
         raise ConfigError(f"{p}: no 'codebook_size': not an SDAT config (keys: {sorted(kwargs)[:12]} ...)")
     info = {
-        "action_norm_mode": d.get("action_norm_mode"),
+        "action_norm_mode": mode,
         "training_keys": sorted(k for k in kwargs if k not in MODEL_KEYS and k != "horizon"),
     }
     return SDATConfig.reference(model, int(horizon), **overrides), info
+
+
+def _read_mapping(p: pathlib.Path):
+    try:
+        text = p.read_text()
+        if p.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            return yaml.safe_load(text)
+        return json.loads(text)
+    except Exception as e:  # OSError, yaml's and json's errors
+        raise ConfigError(f"{p}: cannot read the tokenizer config ({type(e).__name__}: {e})") from None
 
 
 def load_reference_config(path, **overrides) -> SDATConfig:
