@@ -30,10 +30,16 @@ Measurement
     and waits with `jax.block_until_ready`. The reported time per call is the median over repeats
     of elapsed / N. At batch 1 this is dispatch-bound pipelined throughput, not single-call latency.
 
+    `--impls` times each of several layer implementations (`mint_jax.tokenizer.layers.LayerImpl`, e.g.
+    'default;conv=shift;conv=shift,norm=onepass,attn=reduce'; the same parameters, the same function) and
+    compares each one's round trip at the largest batch (and its token indices, where encode was timed) with
+    the first one's on the same inputs.
+
     Optional: `--breakdown` times the pieces of the round trip separately at the largest batch
     (actions -> latent f, f -> indices, indices -> f_hat, f_hat -> actions); `--profile DIR` traces
     a few round-trip calls at the largest batch with `jax.profiler` and reports the device kernels
-    that take the most time (needs a GPU trace; the top kernels go into the JSON).
+    that take the most time (needs a GPU trace; the top kernels and the time by kind of kernel go into the
+    JSON). `--out FILE` rewrites the JSON there after every case, so a run cut off keeps what it measured.
 
     Progress goes to stderr; stdout gets exactly one JSON line. Imports nothing from
     `mint_jax.data` (no TensorFlow).
@@ -43,6 +49,7 @@ Run
     python benchmarks/tokenizer_throughput.py --quick              # CPU smoke run (small batches)
     python benchmarks/tokenizer_throughput.py --batches 65536 --dtypes bf16 --modes roundtrip
     python benchmarks/tokenizer_throughput.py --breakdown --profile /tmp/prof
+    python benchmarks/tokenizer_throughput.py --batches 65536 --modes roundtrip --impls 'default;conv=shift'
 """
 
 from __future__ import annotations
@@ -53,6 +60,7 @@ import glob
 import importlib.metadata
 import json
 import math
+import os
 import pathlib
 import platform
 import statistics
@@ -69,6 +77,7 @@ import numpy as np  # noqa: E402
 
 from mint_jax.tokenizer.api import raw_to_actions  # noqa: E402
 from mint_jax.tokenizer.config import SDATConfig  # noqa: E402
+from mint_jax.tokenizer.layers import LayerImpl  # noqa: E402
 from mint_jax.tokenizer.model import SDAT  # noqa: E402
 
 DTYPES = {"fp32": jnp.float32, "bf16": jnp.bfloat16}
@@ -96,8 +105,8 @@ def random_actions(cfg: SDATConfig, batch: int, seed: int) -> np.ndarray:
 class Programs:
     """The jittable functions of one (config, dtype): params first, then the batch."""
 
-    def __init__(self, cfg: SDATConfig, dtype):
-        self.cfg, self.model = cfg, SDAT(cfg, dtype=dtype)
+    def __init__(self, cfg: SDATConfig, dtype, impl: LayerImpl | None = None):
+        self.cfg, self.model = cfg, SDAT(cfg, dtype=dtype, impl=impl or LayerImpl())
 
     def apply(self, params, *args, method):
         return self.model.apply({"params": params}, *args, method=method)
@@ -188,6 +197,25 @@ def time_program(
     }
 
 
+def kernel_kind(name: str, op: str) -> str:
+    """A device kernel's kind, from its name and HLO op: conv (cuDNN), gemm (cuBLAS / cuBLASLt / Triton dot
+    fusions), reduce (reduction fusions), elementwise (loop fusions), copy (transposes, copies), other."""
+    n, o = name.lower(), op.lower()
+    if any(k in n for k in ("xmma", "cudnn", "implicit_convolve", "conv")) or "conv" in o:
+        return "conv"
+    if any(k in n for k in ("gemm", "cublas", "cutlass", "sm90_", "sm80_", "dot")) or any(
+        k in o for k in ("gemm", "dot", "cublas")
+    ):
+        return "gemm"
+    if "reduce" in n or "reduction" in n or "reduce" in o:
+        return "reduce"
+    if "copy" in n or "transpose" in n or "copy" in o or "transpose" in o:
+        return "copy"
+    if "fusion" in n or "loop" in n or "fusion" in o:
+        return "elementwise"
+    return "other"
+
+
 def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int = 25) -> dict:
     """Trace `calls` calls of compiled fn; sum device-kernel time by kernel name (per call)."""
     from jax.profiler import ProfileData
@@ -205,6 +233,7 @@ def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int
         return {"error": "no xplane.pb written"}
     data = ProfileData.from_file(files[-1])
     by_name, by_op, n_kernels = collections.Counter(), collections.Counter(), collections.Counter()
+    by_kind, n_kind = collections.Counter(), collections.Counter()
     lines = {}
     for plane in data.planes:
         if plane.name.startswith("/device:"):
@@ -216,7 +245,11 @@ def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int
             stats = dict(ev.stats)
             by_name[ev.name] += ev.duration_ns
             n_kernels[ev.name] += 1
-            by_op[str(stats.get("hlo_op") or ev.name)] += ev.duration_ns
+            op = str(stats.get("hlo_op") or ev.name)
+            by_op[op] += ev.duration_ns
+            kind = kernel_kind(ev.name, op)
+            by_kind[kind] += ev.duration_ns
+            n_kind[kind] += 1
     total = sum(by_name.values())
     if not total:
         return {"error": "no device kernel events found", "lines": sorted(lines)[:40]}
@@ -224,6 +257,10 @@ def profile_kernels(fn, params, inputs, trace_dir: str, calls: int = 5, top: int
         "calls": calls,
         "device_kernel_us_per_call": round(total / calls / 1e3, 2),
         "kernels_per_call": round(sum(n_kernels.values()) / calls, 1),
+        "by_kind": {
+            k: {"us_per_call": round(v / calls / 1e3, 2), "share": round(v / total, 4), "launches": n_kind[k] // calls}
+            for k, v in by_kind.most_common()
+        },
         "top_kernels": [
             {
                 "name": k[:160],
@@ -264,8 +301,15 @@ def main(argv=None) -> int:
         default="auto",
         help="count FLOPs on a CPU compile of each program (auto: when the device is not a CPU)",
     )
+    p.add_argument(
+        "--impls",
+        default="default",
+        help="';'-separated LayerImpl specs, e.g. 'default;conv=shift,norm=onepass' (the first is the reference)",
+    )
+    p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON here, after every case")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    impls = [LayerImpl.parse(x) for x in args.impls.split(";")]
 
     batches = [int(b) for b in (args.batches or ("1,32" if args.quick else "1,1024,65536")).split(",")]
     dtypes = args.dtypes.split(",")
@@ -301,136 +345,206 @@ def main(argv=None) -> int:
             return True
         return False
 
-    for dname in dtypes:
-        progs = Programs(cfg, DTYPES[dname])
-        for b in batches:
-            for mode in modes:
-                if out_of_time(f"{mode} {dname} B={b}"):
-                    continue
-                if mode == "decode":  # fed the real token indices of the actions (encoded untimed)
-                    enc = encoders.get((dname, b)) or jax.jit(progs.encode)
-                    inputs = [enc(params, a) for a in actions[b]]
-                else:
-                    inputs = actions[b]
-                r = time_program(
-                    getattr(progs, mode),
-                    params,
-                    inputs,
-                    warmup=args.warmup,
-                    repeats=repeats,
-                    min_time=min_time,
-                    label=f"{mode:9s} {dname} B={b}",
-                    cpu_flops=cpu_count,
+    def pick(mode, dtype, batch, impl):
+        return next(
+            (
+                r["chunks_per_s"]
+                for r in results
+                if (r["mode"], r["dtype"], r["batch"], r["impl"]) == (mode, dtype, batch, impl)
+            ),
+            None,
+        )
+
+    def report() -> dict:
+        return {
+            "benchmark": "tokenizer_throughput",
+            "device": dev.device_kind,
+            "platform": dev.platform,
+            "device_count": jax.device_count(),
+            "jax_version": jax.__version__,
+            "jaxlib_version": importlib.metadata.version("jaxlib"),
+            "flax_version": flax.__version__,
+            "python": platform.python_version(),
+            "default_matmul_precision": jax.config.jax_default_matmul_precision,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "config": {
+                "horizon": cfg.horizon,
+                "action_dim": cfg.action_dim,
+                "ch": cfg.ch,
+                "ch_mult": list(cfg.ch_mult),
+                "codebook": [cfg.codebook_size, cfg.code_dim],
+                "scales": list(cfg.scales),
+                "latent_len": cfg.latent_len,
+                "params": int(n_params),
+                "weights": "random init",
+            },
+            "impls": [i.spec() for i in impls],
+            "flops_source": (
+                "XLA cost_analysis()['flops'] of each program compiled for the CPU on 64 chunks (the GPU "
+                "count omits cuDNN convolutions; it is kept as backend_flops_per_chunk)"
+            )
+            if cpu_count
+            else "XLA compiled.cost_analysis()['flops'] of each timed program / batch",
+            "timing": {
+                "repeats": repeats,
+                "warmup": args.warmup,
+                "min_time_s": min_time,
+                "statistic": "median over repeats of (elapsed / calls) after block_until_ready",
+                "input_sets": N_INPUT_SETS,
+            },
+            "quick": args.quick,
+            "headline": {
+                f"roundtrip_{d}_B{big}_chunks_per_s" + ("" if i == impls[0] else f"[{i.spec()}]"): pick(
+                    "roundtrip", d, big, i.spec()
                 )
-                if mode == "encode":
-                    encoders[dname, b] = r["compiled"]
-                if mode == "roundtrip" and b == big:
-                    roundtrips[dname] = r["compiled"]
-                fpc = r["flops"] / b if r["flops"] else None
-                results.append(
-                    {
-                        "mode": mode,
-                        "dtype": dname,
-                        "batch": b,
-                        "chunks_per_s": round(b / r["sec"], 1),
+                for i in impls
+                for d in dtypes
+            },
+            "results": results,
+            "skipped": skipped,
+            **extras,
+            "total_s": round(time.perf_counter() - t_start, 1),
+        }
+
+    def save():
+        if args.out:
+            pathlib.Path(args.out).write_text(json.dumps(report()) + "\n")
+
+    for impl in impls:
+        ispec = impl.spec()
+        for dname in dtypes:
+            progs = Programs(cfg, DTYPES[dname], impl)
+            tag = dname if len(impls) == 1 else f"{dname} {ispec}"
+            for b in batches:
+                for mode in modes:
+                    if out_of_time(f"{mode} {tag} B={b}"):
+                        continue
+                    if mode == "decode":  # fed the real token indices of the actions (encoded untimed)
+                        enc = encoders.get((ispec, dname, b)) or jax.jit(progs.encode)
+                        inputs = [enc(params, a) for a in actions[b]]
+                    else:
+                        inputs = actions[b]
+                    r = time_program(
+                        getattr(progs, mode),
+                        params,
+                        inputs,
+                        warmup=args.warmup,
+                        repeats=repeats,
+                        min_time=min_time,
+                        label=f"{mode:9s} {tag} B={b}",
+                        cpu_flops=cpu_count,
+                    )
+                    if mode == "encode":
+                        encoders[ispec, dname, b] = r["compiled"]
+                    if mode == "roundtrip" and b == big:
+                        roundtrips[ispec, dname] = r["compiled"]
+                    fpc = r["flops"] / b if r["flops"] else None
+                    results.append(
+                        {
+                            "mode": mode,
+                            "dtype": dname,
+                            "batch": b,
+                            "impl": ispec,
+                            "chunks_per_s": round(b / r["sec"], 1),
+                            "ms_per_call": round(r["sec"] * 1e3, 5),
+                            "runs_ms": r["runs_ms"],
+                            "calls_per_repeat": r["calls_per_repeat"],
+                            "flops_per_chunk": round(fpc) if fpc else None,
+                            "backend_flops_per_chunk": round(r["backend_flops"] / b) if r["backend_flops"] else None,
+                            "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None,
+                            "compile_s": r["compile_s"],
+                        }
+                    )
+                    save()
+
+            if dname not in args.detail_dtypes.split(","):
+                continue
+            key = f"{dname}_B{big}" if len(impls) == 1 else f"{ispec}|{dname}_B{big}"
+            if args.breakdown and not out_of_time(f"breakdown {tag}"):
+                # each piece is fed what the previous piece computed from the same actions
+                pieces, inputs = {}, actions[big]
+                for name in ("latent", "quantize", "dequantize", "decode_latent"):
+                    r = time_program(
+                        getattr(progs, name),
+                        params,
+                        inputs,
+                        warmup=args.warmup,
+                        repeats=repeats,
+                        min_time=min_time,
+                        label=f"{name:13s} {tag} B={big}",
+                        cpu_flops=cpu_count,
+                    )
+                    pieces[name] = {
                         "ms_per_call": round(r["sec"] * 1e3, 5),
-                        "runs_ms": r["runs_ms"],
-                        "calls_per_repeat": r["calls_per_repeat"],
-                        "flops_per_chunk": round(fpc) if fpc else None,
-                        "backend_flops_per_chunk": round(r["backend_flops"] / b) if r["backend_flops"] else None,
+                        "flops_per_chunk": round(r["flops"] / big) if r["flops"] else None,
                         "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None,
-                        "compile_s": r["compile_s"],
                     }
-                )
+                    inputs = [r["compiled"](params, x) for x in inputs]
+                extras.setdefault("breakdown", {})[key] = pieces
+                save()
+            if args.profile and not out_of_time(f"profile {tag}"):
+                fn = roundtrips.get((ispec, dname)) or jax.jit(progs.roundtrip)
+                trace_dir = f"{args.profile}/{len(extras.get('profile', {}))}_{dname}_B{big}"
+                prof = profile_kernels(fn, params, actions[big], trace_dir)
+                prof["impl"] = ispec
+                extras.setdefault("profile", {})[f"roundtrip_{key}"] = prof
+                for k, v in prof.get("by_kind", {}).items():
+                    log(f"[profile {tag}] {k:12s} {v['us_per_call']:9.2f} us {v['share']:6.1%} x{v['launches']}")
+                for k in prof.get("top_kernels", [])[:12]:
+                    log(
+                        f"[profile {tag}] {k['us_per_call']:9.2f} us {k['share']:6.1%} "
+                        f"x{k['launches_per_call']:<5} {k['name'][:100]}"
+                    )
+                save()
 
-        if dname not in args.detail_dtypes.split(","):
-            continue
-        if args.breakdown and not out_of_time(f"breakdown {dname}"):
-            # each piece is fed what the previous piece computed from the same actions
-            pieces, inputs = {}, actions[big]
-            for name in ("latent", "quantize", "dequantize", "decode_latent"):
-                r = time_program(
-                    getattr(progs, name),
-                    params,
-                    inputs,
-                    warmup=args.warmup,
-                    repeats=repeats,
-                    min_time=min_time,
-                    label=f"{name:13s} {dname} B={big}",
-                    cpu_flops=cpu_count,
-                )
-                pieces[name] = {
-                    "ms_per_call": round(r["sec"] * 1e3, 5),
-                    "flops_per_chunk": round(r["flops"] / big) if r["flops"] else None,
-                    "tflops": round(r["flops"] / r["sec"] / 1e12, 2) if r["flops"] else None,
-                }
-                inputs = [r["compiled"](params, x) for x in inputs]
-            extras.setdefault("breakdown", {})[f"{dname}_B{big}"] = pieces
-        if args.profile and not out_of_time(f"profile {dname}"):
-            fn = roundtrips.get(dname) or jax.jit(progs.roundtrip)
-            prof = profile_kernels(fn, params, actions[big], f"{args.profile}/{dname}_B{big}")
-            extras.setdefault("profile", {})[f"roundtrip_{dname}_B{big}"] = prof
-            for k in prof.get("top_kernels", [])[:12]:
-                log(
-                    f"[profile {dname}] {k['us_per_call']:9.2f} us {k['share']:6.1%} "
-                    f"x{k['launches_per_call']:<5} {k['name'][:100]}"
-                )
-
-    # bf16 vs fp32 agreement of the token indices (same params, same actions)
+    # bf16 vs fp32 agreement of the token indices (same params, same actions, same impl)
     b = min((x for x in batches if x >= 64), default=big)
-    if ("fp32", b) in encoders and ("bf16", b) in encoders:
-        i32, i16 = encoders["fp32", b](params, actions[b][0]), encoders["bf16", b](params, actions[b][0])
+    i0 = impls[0].spec()
+    if (i0, "fp32", b) in encoders and (i0, "bf16", b) in encoders:
+        x0 = actions[b][0]
+        i32, i16 = encoders[i0, "fp32", b](params, x0), encoders[i0, "bf16", b](params, x0)
         extras["bf16_vs_fp32_index_agreement"] = {
             f"scale_{k + 1}": round(float(np.mean(np.asarray(x) == np.asarray(y))), 4)
             for k, (x, y) in enumerate(zip(i32, i16))
-        } | {"batch": b}
+        } | {"batch": b, "impl": i0}
 
-    def pick(mode, dtype, batch):
-        return next(
-            (r["chunks_per_s"] for r in results if (r["mode"], r["dtype"], r["batch"]) == (mode, dtype, batch)), None
-        )
+    # every impl against the first: token indices (where encode was timed) and round-trip actions
+    for impl in impls[1:]:
+        ispec, agree = impl.spec(), {}
+        for dname in dtypes:
+            enc0, enc1 = encoders.get((i0, dname, b)), encoders.get((ispec, dname, b))
+            if enc0 and enc1:
+                x0 = actions[b][0]
+                agree[f"{dname}_index_agreement_B{b}"] = [
+                    round(float(np.mean(np.asarray(x) == np.asarray(y))), 5)
+                    for x, y in zip(enc0(params, x0), enc1(params, x0))
+                ]
+            rt0, rt1 = roundtrips.get((i0, dname)), roundtrips.get((ispec, dname))
+            if rt0 and rt1:
+                y0 = np.asarray(rt0(params, actions[big][0]), np.float64)
+                y1 = np.asarray(rt1(params, actions[big][0]), np.float64)
+                per_chunk = np.abs(y1 - y0).max(axis=(1, 2))
+                agree[f"{dname}_roundtrip_B{big}"] = {
+                    "max_abs_diff": float(per_chunk.max()),
+                    "median_chunk_max_abs_diff": float(np.median(per_chunk)),
+                    "frac_chunks_within_1e-2": round(float(np.mean(per_chunk < 1e-2)), 5),
+                }
+        if agree:
+            extras.setdefault("impl_vs_first", {})[ispec] = agree
+    save()
 
-    result = {
-        "benchmark": "tokenizer_throughput",
-        "device": dev.device_kind,
-        "platform": dev.platform,
-        "device_count": jax.device_count(),
-        "jax_version": jax.__version__,
-        "jaxlib_version": importlib.metadata.version("jaxlib"),
-        "flax_version": flax.__version__,
-        "python": platform.python_version(),
-        "default_matmul_precision": jax.config.jax_default_matmul_precision,
-        "config": {
-            "horizon": cfg.horizon,
-            "action_dim": cfg.action_dim,
-            "ch": cfg.ch,
-            "ch_mult": list(cfg.ch_mult),
-            "codebook": [cfg.codebook_size, cfg.code_dim],
-            "scales": list(cfg.scales),
-            "latent_len": cfg.latent_len,
-            "params": int(n_params),
-            "weights": "random init",
-        },
-        "flops_source": (
-            "XLA cost_analysis()['flops'] of each program compiled for the CPU on 64 chunks (the GPU "
-            "count omits cuDNN convolutions; it is kept as backend_flops_per_chunk)"
+    log("[summary] impl | dtype | batch | mode | ms/call | chunks/s")
+    for r in results:
+        log(
+            f"[summary] {r['impl']} | {r['dtype']} | {r['batch']} | {r['mode']} | {r['ms_per_call']:.3f} | "
+            f"{r['chunks_per_s']:,.0f}"
         )
-        if cpu_count
-        else "XLA compiled.cost_analysis()['flops'] of each timed program / batch",
-        "timing": {
-            "repeats": repeats,
-            "warmup": args.warmup,
-            "min_time_s": min_time,
-            "statistic": "median over repeats of (elapsed / calls) after block_until_ready",
-            "input_sets": N_INPUT_SETS,
-        },
-        "quick": args.quick,
-        "headline": {f"roundtrip_{d}_B{big}_chunks_per_s": pick("roundtrip", d, big) for d in dtypes},
-        "results": results,
-        "skipped": skipped,
-        **extras,
-        "total_s": round(time.perf_counter() - t_start, 1),
-    }
+    for k, v in extras.get("breakdown", {}).items():
+        log(f"[summary] breakdown {k}: " + ", ".join(f"{n} {x['ms_per_call']:.2f} ms" for n, x in v.items()))
+    for k, v in extras.get("impl_vs_first", {}).items():
+        log(f"[summary] vs first {k}: {json.dumps(v)}")
+
+    result = report()
     print(json.dumps(result), flush=True)
     return 0
 

@@ -13,6 +13,8 @@ tokens `idx_k` (B, n_k) int32; raw reconstruction `x` (B, H, O) = [continuous di
 
 Use `SDAT(cfg).apply({'params': p}, a, method=...)` with `encode`, `decode_indices`,
 `teacher_forcing_inputs`, `partial_reconstructions`, or `__call__` (the training forward).
+`SDAT(cfg, dtype, impl=LayerImpl(...))` picks how the convs, GroupNorms and attention compute (layers.py); the
+parameters and the function are the same for every choice.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from mint_jax.tokenizer.layers import (
     AttnBlock,
     Conv1d,
     Downsample,
+    LayerImpl,
     ResnetBlock,
     Upsample,
     group_norm,
@@ -117,24 +120,19 @@ class _Level(nn.Module):
     resample: str | None  # 'down' | 'up' | None
     dtype: Dtype = jnp.float32
     gain: float = 0.1
+    impl: LayerImpl = LayerImpl()
 
     @nn.compact
     def __call__(self, h, train: bool = False):
+        kw = dict(dtype=self.dtype, gain=self.gain, impl=self.impl)
         for j in range(self.num_blocks):
-            h = ResnetBlock(
-                self.features,
-                groups=self.groups,
-                dropout=self.dropout,
-                dtype=self.dtype,
-                gain=self.gain,
-                name=f"block_{j}",
-            )(h, train)
+            h = ResnetBlock(self.features, groups=self.groups, dropout=self.dropout, **kw, name=f"block_{j}")(h, train)
             if self.attn:
-                h = AttnBlock(dtype=self.dtype, gain=self.gain, name=f"attn_{j}")(h)
+                h = AttnBlock(**kw, name=f"attn_{j}")(h)
         if self.resample == "down":
-            h = Downsample(dtype=self.dtype, gain=self.gain, name="downsample")(h)
+            h = Downsample(**kw, name="downsample")(h)
         elif self.resample == "up":
-            h = Upsample(dtype=self.dtype, gain=self.gain, name="upsample")(h)
+            h = Upsample(**kw, name="upsample")(h)
         return h
 
 
@@ -142,13 +140,15 @@ class _Mid(nn.Module):
     dropout: float
     dtype: Dtype = jnp.float32
     gain: float = 0.1
+    impl: LayerImpl = LayerImpl()
 
     @nn.compact
     def __call__(self, h, train: bool = False):
         c = h.shape[-1]
-        h = ResnetBlock(c, dropout=self.dropout, dtype=self.dtype, gain=self.gain, name="block_1")(h, train)
-        h = AttnBlock(dtype=self.dtype, gain=self.gain, name="attn_1")(h)
-        return ResnetBlock(c, dropout=self.dropout, dtype=self.dtype, gain=self.gain, name="block_2")(h, train)
+        kw = dict(dtype=self.dtype, gain=self.gain, impl=self.impl)
+        h = ResnetBlock(c, dropout=self.dropout, **kw, name="block_1")(h, train)
+        h = AttnBlock(**kw, name="attn_1")(h)
+        return ResnetBlock(c, dropout=self.dropout, **kw, name="block_2")(h, train)
 
 
 def _level_groups(cfg: SDATConfig, level: int) -> int:
@@ -158,14 +158,14 @@ def _level_groups(cfg: SDATConfig, level: int) -> int:
 class Encoder(nn.Module):
     cfg: SDATConfig
     dtype: Dtype = jnp.float32
+    impl: LayerImpl = LayerImpl()
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         cfg, n = self.cfg, len(self.cfg.ch_mult)
-        g = cfg.init_gain
-        h = Conv1d(
-            cfg.ch, 3, groups=cfg.layout.num_branches if cfg.patchwise else 1, gain=g, dtype=self.dtype, name="conv_in"
-        )(x)
+        g, ci, ni = cfg.init_gain, self.impl.conv, self.impl.norm
+        groups_in = cfg.layout.num_branches if cfg.patchwise else 1
+        h = Conv1d(cfg.ch, 3, groups=groups_in, gain=g, dtype=self.dtype, impl=ci, name="conv_in")(x)
         for i, m in enumerate(cfg.ch_mult):
             h = _Level(
                 cfg.ch * m,
@@ -176,23 +176,25 @@ class Encoder(nn.Module):
                 resample="down" if i != n - 1 else None,
                 dtype=self.dtype,
                 gain=g,
+                impl=self.impl,
                 name=f"down_{i}",
             )(h, train)
-        h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, name="mid")(h, train)
-        h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype)(h))
-        return Conv1d(cfg.code_dim, 3, gain=g, dtype=self.dtype, name="conv_out")(h)
+        h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, impl=self.impl, name="mid")(h, train)
+        h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype, ni)(h))
+        return Conv1d(cfg.code_dim, 3, gain=g, dtype=self.dtype, impl=ci, name="conv_out")(h)
 
 
 class Decoder(nn.Module):
     cfg: SDATConfig
     dtype: Dtype = jnp.float32
+    impl: LayerImpl = LayerImpl()
 
     @nn.compact
     def __call__(self, z, train: bool = False):
         cfg, n = self.cfg, len(self.cfg.ch_mult)
-        g = cfg.init_gain
-        h = Conv1d(cfg.ch * cfg.ch_mult[-1], 3, gain=g, dtype=self.dtype, name="conv_in")(z)
-        h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, name="mid")(h, train)
+        g, ci, ni = cfg.init_gain, self.impl.conv, self.impl.norm
+        h = Conv1d(cfg.ch * cfg.ch_mult[-1], 3, gain=g, dtype=self.dtype, impl=ci, name="conv_in")(z)
+        h = _Mid(cfg.dropout, dtype=self.dtype, gain=g, impl=self.impl, name="mid")(h, train)
         for i in reversed(range(n)):
             h = _Level(
                 cfg.ch * cfg.ch_mult[i],
@@ -203,14 +205,15 @@ class Decoder(nn.Module):
                 resample="up" if i != 0 else None,
                 dtype=self.dtype,
                 gain=g,
+                impl=self.impl,
                 name=f"up_{i}",
             )(h, train)
-        h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype)(h))
+        h = nn.silu(group_norm("norm_out", h.shape[-1], self.dtype, ni)(h))
         if cfg.patchwise:
             out, groups = cfg.layout.num_branches * cfg.d_embed, cfg.layout.num_branches
         else:
             out, groups = cfg.action_dim, 1
-        return Conv1d(out, 3, groups=groups, gain=g, dtype=self.dtype, name="conv_out")(h)
+        return Conv1d(out, 3, groups=groups, gain=g, dtype=self.dtype, impl=ci, name="conv_out")(h)
 
 
 class Phi(Conv1d):
@@ -246,13 +249,21 @@ class Quantizer(nn.Module):
     """Multi-scale residual quantizer with one shared codebook `embedding` (V, C) and K phis."""
 
     cfg: SDATConfig
+    conv_impl: str = "lax"  # LayerImpl.conv of the phis
 
     def setup(self):
         cfg = self.cfg
         bound = cfg.code_dim**-0.5 / 36.0  # reference init_vocab(vocab_init=-1)
         self.embedding = self.param("embedding", nn.initializers.uniform(2 * bound), (cfg.codebook_size, cfg.code_dim))
         self.phis = [
-            Phi(cfg.code_dim, 3, gain=cfg.init_gain, rho=abs(cfg.quant_resi), name=f"quant_resi_{i}")
+            Phi(
+                cfg.code_dim,
+                3,
+                gain=cfg.init_gain,
+                rho=abs(cfg.quant_resi),
+                impl=self.conv_impl,
+                name=f"quant_resi_{i}",
+            )
             for i in range(cfg.phi_count)
         ]
 
@@ -332,17 +343,18 @@ class SDAT(nn.Module):
 
     cfg: SDATConfig
     dtype: Dtype = jnp.float32  # compute dtype of encoder/decoder convs (params stay fp32)
+    impl: LayerImpl = LayerImpl()  # how convs / GroupNorms / attention compute (same params, same function)
 
     def setup(self):
-        cfg = self.cfg
+        cfg, ci = self.cfg, self.impl.conv
         if cfg.patchwise:
             self.patchwise_embed = PatchwiseEmbed(cfg)
             self.patchwise_proj = PatchwiseProj(cfg)
-        self.encoder = Encoder(cfg, self.dtype)
-        self.decoder = Decoder(cfg, self.dtype)
-        self.quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain)
-        self.post_quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain)
-        self.quantizer = Quantizer(cfg)
+        self.encoder = Encoder(cfg, self.dtype, self.impl)
+        self.decoder = Decoder(cfg, self.dtype, self.impl)
+        self.quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain, impl=ci)
+        self.post_quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain, impl=ci)
+        self.quantizer = Quantizer(cfg, ci)
 
     # ---------------------------------------------------------------- pieces
     def check_actions(self, a):
