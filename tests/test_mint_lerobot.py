@@ -138,6 +138,13 @@ def test_cli_convert_then_serve_style_inference(tmp_path, capsys):
     }
     action = policy.infer(raw)
     assert action.shape == (7,) and np.all(np.isfinite(action)) and action[6] in (0.0, 1.0)
+    # `mint serve` runs it as the release does: greedy decoding, MINT-4B's intent ensemble (T = 0.1, no confidence)
+    from mint_jax.policy.ensemble import EnsembleConfig
+    from mint_jax.serve.server import build_server
+
+    served = build_server(out, layout="generic").policy
+    assert served.sampling.method == "greedy" and served.ensemble_cfg == EnsembleConfig.mint4b()
+    assert build_server(out, layout="generic", sampling="top_k").policy.sampling.method == "top_k"
 
 
 # ------------------------------------------------------------------------------ bad input

@@ -270,3 +270,19 @@ def test_wrapper_needs_a_chunk_and_resets():
     assert w.act(4).shape == (4, D) and w.now == 4 and w.last_weights.shape == (4, 2)
     w.reset()
     assert w.now == 0 and not np.asarray(w.state.valid).any()
+
+
+def test_the_released_policies_settings_by_kind():
+    """`for_policy`: MINT-4B's intent ensemble (T = 0.1, no confidence, no age term) for a PaliGemma backbone,
+    MINT-Light's (T = 0.5, confidence, age decay 0.03) otherwise; greedy decoding for MINT-4B, top-k 3 otherwise."""
+    from mint_jax.policy.decode import SamplingConfig
+
+    m4b, light = ens.for_policy("intent", "paligemma"), ens.for_policy("intent", "small")
+    assert (m4b.temperature, m4b.use_confidence, m4b.age_decay) == (0.1, False, 0.0)
+    assert (light.temperature, light.use_confidence, light.age_decay) == (0.5, True, 0.03)
+    assert ens.for_policy("temporal", "paligemma").mode == "temporal" and ens.for_policy("none", "x").mode == "none"
+    with pytest.raises(ConfigError, match="ensemble must be one of"):
+        ens.for_policy("act", "small")
+    assert SamplingConfig.for_policy("paligemma").method == "greedy"
+    assert SamplingConfig.for_policy("small") == SamplingConfig()
+    assert SamplingConfig.for_policy("paligemma", "top_p").method == "top_p"

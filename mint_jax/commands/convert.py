@@ -62,8 +62,8 @@ def cmd_convert_mint_lerobot(args) -> int:
     grip = "mint's canonical gripper (1 = open, 0 = closed)" if args.gripper == "canonical" else "the release's -1/+1"
     stats = "quantile statistics from the release" if r["stats"] else "no statistics in the folder (identity)"
     print(
-        f"mint: {grip}; {stats}; the release decodes greedily: `mint serve --checkpoint {r['out']} --sampling "
-        f"greedy --replan-every {src['n_action_steps']}`"
+        f"mint: {grip}; {stats}; serve it as released (greedy, MINT-4B's intent ensemble, the defaults): "
+        f"`mint serve --checkpoint {r['out']} --replan-every {src['n_action_steps']}`"
     )
     return 0
 

@@ -16,6 +16,7 @@ import signal
 import sys
 
 from mint_jax.errors import EXIT_INTERRUPTED, EXIT_OK
+from mint_jax.policy import ensemble as ens
 
 
 def cmd_serve(args) -> int:
@@ -78,8 +79,17 @@ def register(sub) -> None:
         help="a connection's default: chunk = every request plans and gets the (H, 7) chunk (openpi), "
         "step = one action per request, a new chunk every K",
     )
-    p.add_argument("--ensemble", default="intent", choices=("intent", "temporal", "none"))
-    p.add_argument("--sampling", default=None, help="greedy | top_k | top_p | temperature (default: top_k 3)")
+    p.add_argument(
+        "--ensemble",
+        default="intent",
+        choices=ens.MODES,
+        help="intent (default: MINT-4B's for a PaliGemma policy, MINT-Light's otherwise) | temporal | none",
+    )
+    p.add_argument(
+        "--sampling",
+        default=None,
+        help="greedy | top_k | top_p | temperature (default: greedy for a PaliGemma policy, as released; else top_k 3)",
+    )
     p.add_argument("--resize", action="store_true", help="resize images of another size (default: an error)")
     p.add_argument("--max-frame-mb", type=float, default=16.0, help="largest request frame (MiB; default 16)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed of the first connection (+1 per connection)")

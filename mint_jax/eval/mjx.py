@@ -86,8 +86,7 @@ class EvalConfig:
                 f"num_envs {self.num_envs}, episodes_per_task {self.episodes_per_task}, "
                 f"replan_every {self.replan_every} and segment {self.segment} must be >= 1"
             )
-        if self.ensemble not in ("intent", "temporal", "none"):
-            raise ConfigError(f"ensemble must be intent | temporal | none, got {self.ensemble!r}")
+        ens.for_policy(self.ensemble, "")  # an unknown name: ConfigError
         if self.actor not in ACTORS:
             raise ConfigError(f"actor must be one of {' | '.join(ACTORS)}, got {self.actor!r}")
         if self.impl not in IMPLS:
@@ -131,14 +130,6 @@ class EvalConfig:
         """Counted episodes per env: enough for `episodes_per_task` on the task with the fewest envs (when
         the tasks do not divide total_envs, the last tasks get one env fewer than the first)."""
         return math.ceil(self.episodes_per_task / (self.total_envs // len(self.tasks)))
-
-
-def _ensemble_cfg(name: str) -> ens.EnsembleConfig:
-    return {
-        "intent": ens.EnsembleConfig.light,
-        "temporal": ens.EnsembleConfig.temporal,
-        "none": ens.EnsembleConfig.none,
-    }[name]()
 
 
 def _check_policy(policy):
@@ -218,7 +209,7 @@ def make_loop(policy: Policy, cfg: EvalConfig, env: TabletopEnv, inject=None) ->
         env=env,
         policy=policy,
         cfg=cfg,
-        ens_cfg=_ensemble_cfg(cfg.ensemble),
+        ens_cfg=ens.for_policy(cfg.ensemble, pcfg.backbone),
         envs=nb,
         horizon=h,
         capacity=-(-h // cfg.replan_every) + 1,

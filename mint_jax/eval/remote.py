@@ -33,9 +33,10 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 
 from mint_jax.errors import EXIT_TERMINATED, ConfigError, MintError
 from mint_jax.eval.report import wilson
+from mint_jax.policy import ensemble as ens
 from mint_jax.policy.api import Policy
 from mint_jax.serve.adapters import ObservationSpec, make_adapter
-from mint_jax.serve.server import ENSEMBLES, PolicyServer, ServeConfig, build_server
+from mint_jax.serve.server import PolicyServer, ServeConfig, build_server
 
 log = logging.getLogger("mint_jax.eval")
 CLIENTS = pathlib.Path(__file__).parent / "clients"  # standalone client scripts run in foreign venvs
@@ -68,8 +69,6 @@ def env_python(name: str) -> pathlib.Path:
 
 # ------------------------------------------------------------------ the server
 def _server(policy, *, layout, replan_every, ensemble, sampling, resize, cfg: ServeConfig, source) -> PolicyServer:
-    if ensemble not in ENSEMBLES:
-        raise ConfigError(f"ensemble must be one of {sorted(ENSEMBLES)}, got {ensemble!r}")
     if not isinstance(policy, Policy):  # a checkpoint dir or training workdir
         return build_server(
             policy,
@@ -82,7 +81,7 @@ def _server(policy, *, layout, replan_every, ensemble, sampling, resize, cfg: Se
         )
     if sampling is not None:
         raise ConfigError("sampling applies to a checkpoint path; an in-process Policy keeps its own")
-    p = policy.with_control(n_action_steps=replan_every, ensemble=ENSEMBLES[ensemble]())
+    p = policy.with_control(n_action_steps=replan_every, ensemble=ens.for_policy(ensemble, policy.cfg.backbone))
     return PolicyServer(p, make_adapter(layout, ObservationSpec.of(p), resize=resize), cfg, source=source)
 
 

@@ -56,6 +56,14 @@ class SamplingConfig:
                 f"best_of {self.best_of} and top_k {self.top_k} must be >= 1, temperature {self.temperature} > 0"
             )
 
+    @staticmethod
+    def for_policy(backbone: str, method: str | None = None) -> SamplingConfig:
+        """`method`, or the released policies' default: greedy for MINT-4B (a PaliGemma backbone), MINT-Light's
+        top-k 3 otherwise (REFERENCE-policy.md)."""
+        if method is None:
+            method = "greedy" if backbone == "paligemma" else "top_k"
+        return SamplingConfig(method=method)
+
 
 GREEDY = SamplingConfig(method="greedy")
 

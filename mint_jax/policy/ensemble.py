@@ -115,6 +115,20 @@ def light(**overrides) -> EnsembleConfig:
     return EnsembleConfig.light(**overrides)
 
 
+MODES = ("intent", "temporal", "none")
+
+
+def for_policy(mode: str, backbone: str) -> EnsembleConfig:
+    """The ensembler a released policy of this kind runs in `mode`: "intent" is MINT-4B's (T = 0.1, no confidence)
+    for a PaliGemma backbone and MINT-Light's otherwise (REFERENCE-policy.md 5.9); "temporal" / "none" the
+    ablations."""
+    if mode not in MODES:
+        raise ConfigError(f"ensemble must be one of {list(MODES)}, got {mode!r}")
+    if mode == "intent":
+        return EnsembleConfig.mint4b() if backbone == "paligemma" else EnsembleConfig.light()
+    return EnsembleConfig.temporal() if mode == "temporal" else EnsembleConfig.none()
+
+
 def mint4b(**overrides) -> EnsembleConfig:
     return EnsembleConfig.mint4b(**overrides)
 

@@ -52,11 +52,6 @@ from mint_jax.serve.session import CONTROLS, MODES, Session, warm_up
 
 log = logging.getLogger("mint_jax.serve")
 HARD_LIMIT_FACTOR = 2  # frames up to 2x the limit are read and answered with an error frame
-ENSEMBLES = {
-    "intent": ens.EnsembleConfig.light,
-    "temporal": ens.EnsembleConfig.temporal,
-    "none": ens.EnsembleConfig.none,
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,21 +262,21 @@ def build_server(
     resize: bool = False,
     cfg: ServeConfig = ServeConfig(),
 ) -> PolicyServer:
-    """A server for a policy checkpoint (a `mint train policy` workdir or checkpoint dir)."""
-    if ensemble not in ENSEMBLES:
-        raise ConfigError(f"ensemble must be one of {sorted(ENSEMBLES)}, got {ensemble!r}")
+    """A server for a policy checkpoint (a `mint train policy` workdir or checkpoint dir). `ensemble` and
+    `sampling` (None: the default) as the released policy of its kind runs them: MINT-4B's intent ensemble and greedy
+    decoding for a PaliGemma backbone, MINT-Light's (top-k 3) otherwise."""
+    ens.for_policy(ensemble, "")  # an unknown name fails before the checkpoint is read
     params, tok, pcfg, scfg, assets = load_policy(checkpoint, step)
-    kw = {"sampling": SamplingConfig(method=sampling)} if sampling else {}
     policy = Policy(
         params,
         tok,
         pcfg,
         scfg,
         norm_stats=assets.get("norm_stats"),
-        ensemble=ENSEMBLES[ensemble](),
+        ensemble=ens.for_policy(ensemble, pcfg.backbone),
+        sampling=SamplingConfig.for_policy(pcfg.backbone, sampling),
         n_action_steps=replan_every,
         seed=cfg.seed,
-        **kw,
     )
     adapter = make_adapter(layout, ObservationSpec.of(policy), resize=resize)
     return PolicyServer(policy, adapter, cfg, source=assets.get("source"))
