@@ -26,6 +26,8 @@ import tempfile
 
 import pytest
 
+from mint_jax.sim.flags import jaxlib_knows_fusion_emitters_flag as _flag_known  # imports no jax
+
 # The slow tier: `make test-all` (CI) runs it, `make test` does not. Only tests that cannot be made cheap: whole
 # runs end to end (a trainer through the CLI, its module fixture's run included), several processes, minutes of
 # MJX or full-size compilation. Seconds: the first two measured in `make test-all` on a fresh clone (2-core AMD
@@ -100,8 +102,9 @@ _made_cache = None
 # XLA:CPU flags that halve compilation: LLVM's optimisation level 0 (tests/test_policy_model.py's cached-decode
 # tests: 91 -> 42 CPU-s) and XLA:CPU's older fusion emitters instead of its MLIR ones (`sdat_family`'s forward
 # 4.4 -> 2.2 CPU-s to compile; the MINT-4B train step and the four cached-decode tests 244 -> 153 CPU-s;
-# 2026-12-24). `MINT_TEST_XLA_OPT=1` keeps XLA's defaults.
-FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+# 2026-12-24; the second flag only where jaxlib knows it, < 0.11: `mint_jax/sim/flags.py`). `MINT_TEST_XLA_OPT=1`
+# keeps XLA's defaults.
+FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", *(("--xla_cpu_use_fusion_emitters=false",) * _flag_known()))
 
 
 def pytest_configure(config):

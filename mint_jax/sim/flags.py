@@ -23,6 +23,11 @@ def _jaxlib_below(major: int, minor: int) -> bool:
         return False
 
 
+def jaxlib_knows_fusion_emitters_flag() -> bool:
+    """Whether XLA_FLAGS may carry FLAG (jaxlib < 0.11); the test suite adds it for faster compiles too."""
+    return _jaxlib_below(0, 11)
+
+
 def _flag_given() -> bool:
     return "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", "")
 
@@ -32,7 +37,7 @@ def cpu_mjx_flags() -> bool:
     flags = os.environ.get("XLA_FLAGS", "")
     if _flag_given():
         return True
-    if "jax" in sys.modules or not _jaxlib_below(0, 11):
+    if "jax" in sys.modules or not jaxlib_knows_fusion_emitters_flag():
         return False
     os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
     return True
