@@ -1,5 +1,5 @@
 """policy/ensemble.py: intent weights vs a hand computation (Light and 4B presets), a rollout vs a
-numpy port of the released ensembler loop, expiry, ring-buffer slots, ACT temporal weights, the
+numpy port of the released ensembler loop, expiry, ring-buffer slots, ACT temporal weights, CogACT action weights, the
 no-ensemble mode, gripper re-binarisation, and jit + vmap over environments."""
 
 import jax
@@ -199,6 +199,28 @@ def test_temporal_mode_matches_act():
     assert len([c for c in range(3) if 0 <= 13 - starts[c] < H]) == 2  # t=13 really drops one
 
 
+def test_action_mode_matches_cogacts_adaptive_ensembler():
+    """CogACT's AdaptiveEnsembler (a new chunk every step, the last H predictions of step t kept, the newest one the
+    reference; w = exp(alpha cos(ref, a_i)) normalised), ported to numpy, against the ring buffer step by step."""
+    h, alpha = 4, 0.7  # alpha larger than CogACT's 0.1, so weights differ visibly
+    rng = np.random.default_rng(5)
+    chunks = rng.normal(size=(9, h, D)).astype(np.float32)
+    cfg = EnsembleConfig.cogact(alpha, rebinarize_gripper=False)
+    state, history = ens.init(h, h, D, C), []
+    for t in range(len(chunks)):
+        state = ens.add(state, chunks[t], np.ones(C, np.float32), 1.0, t)
+        history = (history + [chunks[t]])[-h:]
+        preds = np.stack([c[len(history) - 1 - i] for i, c in enumerate(history)])  # each chunk's action for t
+        ref = preds[-1]
+        cos = preds @ ref / (np.linalg.norm(preds, axis=1) * np.linalg.norm(ref) + 1e-7)
+        w = np.exp(alpha * cos)
+        want = (w[:, None] / w.sum() * preds).sum(0)
+        got, got_w = ens.action_at(state, t, cfg)
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6, err_msg=f"step {t}")
+        assert int((np.asarray(got_w) > 0).sum()) == len(history)
+    assert EnsembleConfig.cogact().action_alpha == 0.1 and ens.for_policy("action", "mint").mode == "action"
+
+
 def test_gripper_rebinarised_after_averaging():
     # two chunks (same intent, mint4b: equal weights): gripper 1 and 0 -> mean 0.5; third chunk tips it
     state = ens.init(4, H, D, C)
@@ -227,14 +249,15 @@ def test_gripper_rebinarised_after_averaging():
     assert float(ens.action_at(ref_state, 2, ref_cfg)[0][3]) == -1.0
 
 
-def test_jit_and_vmap_over_envs_equal_a_python_loop():
+@pytest.mark.parametrize("mode", ["light", "cogact"])
+def test_jit_and_vmap_over_envs_equal_a_python_loop(mode):
     e, n_chunks = 4, 3
     rng = np.random.default_rng(5)
     chunks = rng.normal(size=(n_chunks, e, H, D)).astype(np.float32)
     chunks[..., 3] = rng.integers(0, 2, size=(n_chunks, e, H))
     intents = rng.normal(size=(n_chunks, e, C)).astype(np.float32)
     confs = rng.uniform(0, 1, size=(n_chunks, e)).astype(np.float32)
-    cfg = EnsembleConfig.light(gripper_dims=(3,))
+    cfg = getattr(EnsembleConfig, mode)(gripper_dims=(3,))
 
     add_v = jax.jit(jax.vmap(ens.add, in_axes=(0, 0, 0, 0, None)))
     act_v = jax.jit(jax.vmap(lambda s, t: ens.actions(s, t, 4, cfg), in_axes=(0, None)))

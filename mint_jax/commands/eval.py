@@ -1,7 +1,7 @@
 """`mint eval ...` subcommands.
 
     mint eval mjx --checkpoint CKPT --task NAME [--task ...] --num-envs N --episodes-per-task M
-                  --out DIR [--replan-every K] [--ensemble intent|temporal|none]
+                  --out DIR [--replan-every K] [--ensemble intent|temporal|action|none]
                   [--sampling greedy|top_k] [--inject [--inject-demos DEMOS_DIR]] [--seed S]
                   [--actor policy|expert|expert_sdat] [--impl jax|warp]
 
@@ -32,6 +32,7 @@ each task's planned chunks keep the intent token of one demonstration of its ins
 from __future__ import annotations
 
 from mint_jax.errors import MintError
+from mint_jax.policy import ensemble as ens
 
 
 def cmd_mjx(args) -> int:
@@ -124,7 +125,7 @@ def register_metaworld(sub) -> None:
     p.add_argument("--tasks", nargs="+", default=None, help="mt50 (default) | mt10 | task names")
     p.add_argument("--episodes", type=int, default=50, help="episodes per task")
     p.add_argument("--replan-every", type=int, default=4, help="actions executed per chunk")
-    p.add_argument("--ensemble", default="intent", choices=("intent", "temporal", "none"))
+    p.add_argument("--ensemble", default="intent", choices=ens.MODES)
     p.add_argument("--sampling", default="greedy", help="greedy | top_k | top_p | temperature")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=None, help="cap episodes at N steps (default: MetaWorld's 500)")
@@ -141,7 +142,7 @@ def register(sub) -> None:
     p.add_argument("--episodes-per-task", type=int, default=50)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--replan-every", type=int, default=1, help="episode steps between new chunks")
-    p.add_argument("--ensemble", default="intent", choices=("intent", "temporal", "none"))
+    p.add_argument("--ensemble", default="intent", choices=ens.MODES)
     p.add_argument("--sampling", default="greedy", help="greedy | top_k | top_p | temperature")
     p.add_argument(
         "--inject",
@@ -226,7 +227,7 @@ def register_libero(sub) -> None:
     p.add_argument("--task", type=int, nargs="+", default=None, help="task indices (default: the whole suite)")
     p.add_argument("--trials", type=int, default=50, help="trials per task (its init states 0..N-1; at most 50)")
     p.add_argument("--replan-every", type=int, default=4, help="actions executed per chunk (MINT: 4, openpi: 5)")
-    p.add_argument("--ensemble", default="intent", choices=("intent", "temporal", "none"))
+    p.add_argument("--ensemble", default="intent", choices=ens.MODES)
     p.add_argument("--sampling", default="greedy", help="greedy | top_k | top_p | temperature")
     p.add_argument("--seed", type=int, default=7, help="env.seed and the server's sampling seed (openpi: 7)")
     p.add_argument("--video", type=int, default=0, metavar="N", help="videos of the first N episodes")

@@ -1,7 +1,7 @@
 """`mint serve`: a policy checkpoint behind an openpi-compatible websocket server (`mint_jax/serve/`).
 
     mint serve --checkpoint DIR [--host 127.0.0.1] [--port 8000] [--layout libero|generic]
-               [--replan-every K] [--mode chunk|step] [--ensemble intent|temporal|none]
+               [--replan-every K] [--mode chunk|step] [--ensemble intent|temporal|action|none]
                [--sampling greedy|top_k|...] [--resize] [--max-frame-mb 16] [--step N] [--seed S]
                [--no-warmup] [--debug]
 

@@ -66,7 +66,7 @@ class EvalConfig:
     num_envs: int = 64
     episodes_per_task: int = 50
     replan_every: int = 1  # the policy plans every env's next chunk every this many control steps
-    ensemble: str = "intent"  # intent | temporal | none
+    ensemble: str = "intent"  # intent | temporal | action (CogACT) | none
     sampling: SamplingConfig = SamplingConfig(method="greedy")
     inject: bool = False  # force the s1 tokens of one expert demo per task
     actor: str = "policy"  # policy | expert | expert_sdat: who plans the chunks (below)

@@ -1,4 +1,4 @@
-"""Action-chunk ensembling: intent-based (MINT), temporal (ACT) or none, over a fixed ring buffer.
+"""Action-chunk ensembling: intent-based (MINT), temporal (ACT), action-based (CogACT) or none, over a ring buffer.
 
 Letters: N buffer slots, H chunk horizon, D action dims, C intent dims.
 
@@ -21,6 +21,9 @@ Temporal mode (ACT): the covering chunks ordered oldest first get w_i = exp(-m i
 oldest, normalised to sum 1. (The released MINT `TemporalEnsembler` instead uses i = t - s_c, the
 offset into the chunk, which favours the newest chunk; this module follows ACT.)
 
+Action mode (CogACT's adaptive ensemble): the reference is the newest chunk's action at t, and each covering chunk
+gets w_c = exp(alpha cos(A_new[t - s_new], A_c[t - s_c])), normalised (alpha 0.1 in CogACT's evaluations).
+
 None mode: the newest chunk's action at t (open-loop execution of the latest chunk).
 
 With `rebinarize_gripper`, the gripper dims of the blended action are snapped back to
@@ -39,7 +42,7 @@ import numpy as np
 
 from mint_jax.errors import ConfigError
 
-MODES = ("intent", "temporal", "none")
+MODES = ("intent", "temporal", "action", "none")
 _EPS = 1e-8
 
 
@@ -47,13 +50,14 @@ _EPS = 1e-8
 class EnsembleConfig:
     """How overlapping chunks are blended (defaults = MINT-Light's intent ensemble)."""
 
-    mode: str = "intent"  # 'intent' | 'temporal' (ACT) | 'none'
+    mode: str = "intent"  # 'intent' | 'temporal' (ACT) | 'action' (CogACT) | 'none'
     temperature: float = 0.5  # T of the intent softmax
     similarity_offset: float = 1.0  # o in exp((s - o) / T): 1 = Light's form, 0 = 4B's
     use_confidence: bool = True
     conf_min: float = 0.05  # confidence clip [conf_min, 1]
     age_decay: float = 0.03  # lambda of exp(-lambda (now - start))
     temporal_m: float = 0.01  # ACT's m of exp(-m i)
+    action_alpha: float = 0.1  # CogACT's alpha of exp(alpha cos(a_ref, a_c))
     rebinarize_gripper: bool = True
     gripper_dims: tuple[int, ...] = (6,)
     gripper_threshold: float = 0.5
@@ -106,6 +110,11 @@ class EnsembleConfig:
         return EnsembleConfig(**{**dict(mode="temporal", temporal_m=m), **overrides})
 
     @staticmethod
+    def cogact(alpha: float = 0.1, **overrides) -> EnsembleConfig:
+        """CogACT's adaptive (action-based) ensembling, alpha 0.1 as in its evaluations (ablation)."""
+        return EnsembleConfig(**{**dict(mode="action", action_alpha=alpha), **overrides})
+
+    @staticmethod
     def none(**overrides) -> EnsembleConfig:
         """No ensembling: execute the newest chunk (ablation)."""
         return EnsembleConfig(**{**dict(mode="none"), **overrides})
@@ -115,18 +124,15 @@ def light(**overrides) -> EnsembleConfig:
     return EnsembleConfig.light(**overrides)
 
 
-MODES = ("intent", "temporal", "none")
-
-
 def for_policy(mode: str, backbone: str) -> EnsembleConfig:
     """The ensembler a released policy of this kind runs in `mode`: "intent" is MINT-4B's (T = 0.1, no confidence)
     for a PaliGemma backbone and MINT-Light's otherwise (REFERENCE-policy.md 5.9); "temporal" / "none" the
-    ablations."""
+    ablations (ACT's temporal, CogACT's action-based, none)."""
     if mode not in MODES:
         raise ConfigError(f"ensemble must be one of {list(MODES)}, got {mode!r}")
     if mode == "intent":
         return EnsembleConfig.mint4b() if backbone == "paligemma" else EnsembleConfig.light()
-    return EnsembleConfig.temporal() if mode == "temporal" else EnsembleConfig.none()
+    return {"temporal": EnsembleConfig.temporal, "action": EnsembleConfig.cogact, "none": EnsembleConfig.none}[mode]()
 
 
 def mint4b(**overrides) -> EnsembleConfig:
@@ -222,7 +228,13 @@ def weights_at(state: EnsembleState, t, cfg: EnsembleConfig):
             w_N = w_N * jnp.exp(-cfg.age_decay * (state.step - state.starts).astype(jnp.float32))
         w_N = jnp.where(covers_N, w_N, 0.0)
         return w_N / (w_N.sum() + _EPS)
-    if cfg.mode == "temporal":
+    if cfg.mode == "action":  # CogACT: similarity of each chunk's action at t to the newest chunk's
+        off_N = jnp.clip(t - state.starts, 0, h - 1)
+        a_ND = jnp.take_along_axis(state.chunks, off_N[:, None, None], axis=1)[:, 0]
+        ref_D = a_ND[newest]
+        cos_N = (a_ND @ ref_D) / (jnp.linalg.norm(a_ND, axis=-1) * jnp.linalg.norm(ref_D) + 1e-7)
+        w_N = jnp.where(covers_N, jnp.exp(cfg.action_alpha * cos_N), 0.0)
+    elif cfg.mode == "temporal":
         older_NN = covers_N[None, :] & (state.seq[None, :] < state.seq[:, None])
         rank_N = older_NN.sum(-1).astype(jnp.float32)  # 0 = oldest covering chunk
         w_N = jnp.where(covers_N, jnp.exp(-cfg.temporal_m * rank_N), 0.0)
