@@ -8,9 +8,9 @@
 #                                               # alone and combined, each with a kernel profile (time by kind of
 #                                               # kernel, top kernels); then fp32 for the baseline and the combos,
 #                                               # and bf16 at batch 262,144
-#   bash benchmarks/gpu_sdat.sh detail SPEC     # the baseline and SPEC (e.g. conv=shift,norm=onepass): encode,
-#                                               # decode and round trip in bf16 and fp32 at 65,536; the round
-#                                               # trip at 16,384 and 262,144; SPEC with XLA's Triton GEMMs off
+#   bash benchmarks/gpu_sdat.sh detail SPEC     # the baseline and SPEC (e.g. conv=lax_dense,attn=reduce): encode,
+#                                               # decode and round trip in bf16 and fp32 at 65,536 with bf16
+#                                               # profiles; the bf16 round trip at 262,144
 #
 # FLOPs are not counted here (--cpu-flops off: a CPU compile per program would double the compile time); count
 # them on any CPU with `tokenizer_throughput.py --cpu-flops on --impls ...` at a small batch.
@@ -43,11 +43,9 @@ case $stage in
         --impls "$B;conv=shift,norm=onepass,attn=reduce" ;;
   detail)
     spec=${2:?detail needs the LayerImpl spec to compare with the baseline}
-    step detail 300 --batches 65536 --dtypes bf16,fp32 --modes encode,decode,roundtrip --impls "$B;$spec" \
-        --repeats 5 --budget-s 270
-    step batches 170 --batches 16384,262144 --dtypes bf16 --modes roundtrip --impls "$B;$spec" --repeats 5 \
-        --budget-s 150
-    XLA_FLAGS="--xla_gpu_enable_triton_gemm=false" \
-    step no_triton_gemm 90 --batches 65536 --dtypes bf16 --modes roundtrip --impls "$spec" --repeats 5 ;;
+    step detail 190 --batches 65536 --dtypes bf16,fp32 --modes encode,decode,roundtrip --impls "$B;$spec" \
+        --repeats 5 --profile /tmp/sdat_prof --detail-dtypes bf16 --budget-s 160
+    step batches 110 --batches 262144 --dtypes bf16 --modes roundtrip --impls "$spec;$B" --repeats 3 \
+        --budget-s 80 ;;
   *) echo "unknown stage $stage (survey | detail SPEC)"; exit 2 ;;
 esac

@@ -31,7 +31,8 @@ Measurement
     of elapsed / N. At batch 1 this is dispatch-bound pipelined throughput, not single-call latency.
 
     `--impls` times each of several layer implementations (`mint_jax.tokenizer.layers.LayerImpl`, e.g.
-    'default;conv=shift;conv=shift,norm=onepass,attn=reduce'; the same parameters, the same function) and
+    'default;conv=shift;conv=shift,norm=onepass,attn=reduce'; the same parameters, the same function; 'default'
+    is the original paths, 'auto' (the default) what `SDAT` picks on this backend) and
     compares each one's round trip at the largest batch (and its token indices, where encode was timed) with
     the first one's on the same inputs.
 
@@ -106,7 +107,7 @@ class Programs:
     """The jittable functions of one (config, dtype): params first, then the batch."""
 
     def __init__(self, cfg: SDATConfig, dtype, impl: LayerImpl | None = None):
-        self.cfg, self.model = cfg, SDAT(cfg, dtype=dtype, impl=impl or LayerImpl())
+        self.cfg, self.model = cfg, SDAT(cfg, dtype=dtype, impl=impl)
 
     def apply(self, params, *args, method):
         return self.model.apply({"params": params}, *args, method=method)
@@ -303,8 +304,9 @@ def main(argv=None) -> int:
     )
     p.add_argument(
         "--impls",
-        default="default",
-        help="';'-separated LayerImpl specs, e.g. 'default;conv=shift,norm=onepass' (the first is the reference)",
+        default="auto",
+        help="';'-separated LayerImpl specs, e.g. 'default;conv=shift,norm=onepass' (the first is the reference; "
+        "'default' = the original paths, 'auto' = what SDAT uses on this backend)",
     )
     p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON here, after every case")
     p.add_argument("--seed", type=int, default=0)

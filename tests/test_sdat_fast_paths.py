@@ -15,7 +15,14 @@ import pytest
 from flax import linen as nn
 
 from mint_jax.tokenizer.config import ActionLayout, SDATConfig
-from mint_jax.tokenizer.layers import LayerImpl, OnePassGroupNorm, conv1d, conv_transpose1d
+from mint_jax.tokenizer.layers import (
+    ACCELERATOR_IMPL,
+    LayerImpl,
+    OnePassGroupNorm,
+    conv1d,
+    conv_transpose1d,
+    default_impl,
+)
 from mint_jax.tokenizer.model import SDAT
 
 TOL = 1e-5
@@ -172,3 +179,11 @@ def test_impl_parse():
         LayerImpl(conv="winograd")
     with pytest.raises(ValueError):
         LayerImpl.parse("conv")
+
+
+def test_default_impl_by_backend():
+    """`SDAT(impl=None)`: the original paths on the CPU (what the release parity tests check), the measured faster
+    exact ones on accelerators."""
+    assert default_impl("cpu") == LayerImpl()
+    assert default_impl("gpu") == ACCELERATOR_IMPL == LayerImpl(conv="lax_dense", attn="reduce")
+    assert LayerImpl.parse("auto") == default_impl()

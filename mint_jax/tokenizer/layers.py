@@ -55,7 +55,10 @@ class LayerImpl:
 
     @staticmethod
     def parse(spec: str) -> LayerImpl:
-        """'conv=shift,norm=onepass' (any subset; '' or 'default' = the default)."""
+        """'conv=shift,norm=onepass' (any subset; '' or 'default' = the original paths, `LayerImpl()`;
+        'auto' = `default_impl()`, what `SDAT` uses on this backend)."""
+        if spec.strip() == "auto":
+            return default_impl()
         kw = {}
         for part in spec.replace(" ", "").split(","):
             if part in ("", "default", "base"):
@@ -68,6 +71,18 @@ class LayerImpl:
 
     def spec(self) -> str:
         return f"conv={self.conv},norm={self.norm},attn={self.attn}"
+
+
+# measured on an H200 (jax 0.11.2, 2026-12-24, benchmarks/README.md): the released SDAT's bf16 round trip at batch
+# 65,536 in 40.9 ms instead of 57.9 (cuDNN's grouped convs were the slow part, the batched 4 x 4 attention products
+# the next); on the CPU the original paths stay (the release parity tests run them)
+ACCELERATOR_IMPL = LayerImpl(conv="lax_dense", attn="reduce")
+
+
+def default_impl(backend: str | None = None) -> LayerImpl:
+    """The paths `SDAT(impl=None)` takes: `ACCELERATOR_IMPL` on GPUs / TPUs, the original `LayerImpl()` on the
+    CPU (`backend` defaults to jax's default backend)."""
+    return LayerImpl() if (backend or jax.default_backend()) == "cpu" else ACCELERATOR_IMPL
 
 
 def num_norm_groups(channels: int) -> int:

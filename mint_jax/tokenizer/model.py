@@ -14,7 +14,8 @@ tokens `idx_k` (B, n_k) int32; raw reconstruction `x` (B, H, O) = [continuous di
 Use `SDAT(cfg).apply({'params': p}, a, method=...)` with `encode`, `decode_indices`,
 `teacher_forcing_inputs`, `partial_reconstructions`, or `__call__` (the training forward).
 `SDAT(cfg, dtype, impl=LayerImpl(...))` picks how the convs, GroupNorms and attention compute (layers.py); the
-parameters and the function are the same for every choice.
+parameters and the function are the same for every choice. The default (`impl=None`) is the original paths on the
+CPU and `layers.ACCELERATOR_IMPL` (block-diagonal dense convs, attention as reductions) on accelerators.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from mint_jax.tokenizer.layers import (
     LayerImpl,
     ResnetBlock,
     Upsample,
+    default_impl,
     group_norm,
 )
 
@@ -343,15 +345,18 @@ class SDAT(nn.Module):
 
     cfg: SDATConfig
     dtype: Dtype = jnp.float32  # compute dtype of encoder/decoder convs (params stay fp32)
-    impl: LayerImpl = LayerImpl()  # how convs / GroupNorms / attention compute (same params, same function)
+    # how convs / GroupNorms / attention compute (same params, same function); None: `default_impl()`, the
+    # original paths on the CPU, `ACCELERATOR_IMPL` on accelerators
+    impl: LayerImpl | None = None
 
     def setup(self):
-        cfg, ci = self.cfg, self.impl.conv
+        impl = self.impl or default_impl()
+        cfg, ci = self.cfg, impl.conv
         if cfg.patchwise:
             self.patchwise_embed = PatchwiseEmbed(cfg)
             self.patchwise_proj = PatchwiseProj(cfg)
-        self.encoder = Encoder(cfg, self.dtype, self.impl)
-        self.decoder = Decoder(cfg, self.dtype, self.impl)
+        self.encoder = Encoder(cfg, self.dtype, impl)
+        self.decoder = Decoder(cfg, self.dtype, impl)
         self.quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain, impl=ci)
         self.post_quant_conv = Conv1d(cfg.code_dim, cfg.quant_conv_ks, gain=cfg.init_gain, impl=ci)
         self.quantizer = Quantizer(cfg, ci)
