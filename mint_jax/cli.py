@@ -12,6 +12,7 @@
     mint eval mjx --checkpoint CKPT [--task NAME ...] --num-envs N --episodes-per-task M --out DIR
     mint serve --checkpoint CKPT [--host 127.0.0.1] [--port 8000] [--layout libero|generic] [--replan-every K]
     mint quickstart [--out runs/quickstart]
+    mint ablate --study scales|horizon|objective|ensemble [--seeds 3] [--out runs/ablate]
 
 Bad input ends with one `mint: error: ...` line naming the file/key/episode, exit status 2, and no
 traceback (set MINT_DEBUG=1 for one); Ctrl-C exits 130. `main` returns the status; the table of
@@ -190,10 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
     eval_commands.register(ev.add_subparsers(dest="eval_command", required=True))
     serve_commands.register(sub)
     quickstart.register(sub)
+    from mint_jax.quickstart import ablate
+
+    ablate.register(sub)
     return parser
 
 
-MJX_COMMANDS = ("sim", "eval", "quickstart")
+MJX_COMMANDS = ("sim", "eval", "quickstart", "ablate")
 
 
 def cpu_mjx_flags() -> None:

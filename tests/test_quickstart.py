@@ -102,6 +102,28 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     assert r2.returncode == 0 and r2.stdout.count("done earlier") >= 4, r2.stdout[-2000:]
     assert _records(out) == recs
 
+    # 5: one more evaluation of the same policy (`run(evaluations=...)`, how `mint ablate`'s evaluation-only
+    # variants reuse a trained policy): only it runs, made from the policy stage's record
+    code = (
+        "from mint_jax.sim.flags import cpu_mjx_flags; cpu_mjx_flags()\n"
+        "import sys; from mint_jax.quickstart import pipeline\n"
+        "pipeline.run(sys.argv[1], tasks=['lift', 'push'], params={'policy_steps': 30}, dummy=True, progress=False, "
+        "evaluations={'none': {'ensemble': 'none'}})"
+    )
+    r6 = subprocess.run(
+        [sys.executable, "-c", code, str(out)], cwd=REPO_ROOT, capture_output=True, text=True, timeout=900
+    )
+    assert r6.returncode == 0, r6.stdout[-2000:] + r6.stderr[-4000:]
+    recs6 = _records(out)
+    assert {k: recs6[k] for k in recs} == recs  # nothing else redone
+    extra = recs6["evaluation_none"]
+    assert (
+        extra["complete"]
+        and extra["inputs"]["policy"] == recs["policy"]["id"]
+        and extra["inputs"]["ensemble"] == "none"
+    )
+    assert json.loads((out / "eval_none" / "results.json").read_text())["config"]["ensemble"] == "none"
+
     # one-shot intent injection as an eval mode: the quickstart's policy, its own demo of `lift`
     inj = tmp_path / "inject"
     r3 = subprocess.run(

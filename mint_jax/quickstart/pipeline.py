@@ -67,12 +67,19 @@ def run(
     overwrite: bool = False,
     seed: int = 0,
     progress: bool = True,
+    tokenizer_set: tuple[str, ...] = (),
+    policy_set: tuple[str, ...] = (),
+    evaluations: dict[str, dict] | None = None,
 ) -> dict:
     """Run (or continue) the pipeline under `out`; `params` overrides `DEFAULTS` (or `DUMMY`) where not None.
-    Returns {params, tasks, dummy, records, timings_s}; raises `stages.Interrupted` on SIGTERM (the interrupted
-    stage's record stays incomplete)."""
+    `tokenizer_set` / `policy_set`: `--set` texts on the two presets (the ablation studies' variants, which the
+    stage records then carry); `evaluations`: more evaluations of the same policy after the default one, name ->
+    `EvalConfig` fields (e.g. {"temporal": {"ensemble": "temporal"}}: stage `evaluation_temporal` in
+    OUT/eval_temporal). Returns {params, tasks, dummy, records, timings_s}; raises `stages.Interrupted` on SIGTERM
+    (the interrupted stage's record stays incomplete)."""
     from mint_jax.configs.policy import get_preset as policy_preset
     from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
+    from mint_jax.overrides import apply_strings
     from mint_jax.sim import tasks as sim_tasks
 
     p = dict(DUMMY if dummy else DEFAULTS)
@@ -93,10 +100,15 @@ def run(
 
     tcfg = tokenizer_preset("sdat_sim_dummy" if dummy else "sdat_sim").with_datasets([str(dirs["demos"])])
     tcfg = tcfg.replace(steps=p["tokenizer_steps"], checkpoint_every=_every(p["tokenizer_steps"]), seed=seed)
+    tcfg = apply_strings(tcfg, tokenizer_set)
     pcfg = policy_preset("mint30m_sim_dummy" if dummy else "mint30m_sim").with_datasets([str(dirs["demos"])])
     pcfg = pcfg.replace(
         steps=p["policy_steps"], checkpoint_every=_every(p["policy_steps"]), tokenizer=str(dirs["tokenizer"]), seed=seed
     )
+    pcfg = apply_strings(pcfg, policy_set)
+    extra_evals = {f"evaluation_{k}": v for k, v in (evaluations or {}).items()}
+    for name in extra_evals:
+        dirs[name] = out / name.replace("evaluation", "eval", 1)
     eval_params = dict(
         tasks=list(task_names), num_envs=p["num_envs"], episodes_per_task=p["episodes_per_task"], seed=seed + 1
     )
@@ -132,18 +144,21 @@ def run(
 
         return go
 
-    def evaluate(resume: bool) -> dict:
-        from mint_jax.eval.mjx import EvalConfig, Evaluator
-        from mint_jax.eval.report import write_all
-        from mint_jax.policy.api import Policy
+    def evaluate(name: str = "evaluation", fields: dict | None = None):
+        def go(resume: bool) -> dict:
+            from mint_jax.eval.mjx import EvalConfig, Evaluator
+            from mint_jax.eval.report import write_all
+            from mint_jax.policy.api import Policy
 
-        ecfg = EvalConfig(**{**eval_params, "tasks": task_names})
-        step = info["records"]["policy"]["outputs"]["step"]
-        ev = Evaluator(Policy.load(dirs["policy"], step=step), ecfg)
-        res = ev.run(progress=progress)
-        write_all(res, ev.env, dirs["evaluation"])
-        per_task = {k: v["success_rate"] for k, v in res["tasks"].items()}
-        return {"average_success": res["average_success"], "success": per_task, "policy_checkpoint_step": step}
+            ecfg = EvalConfig(**{**eval_params, **(fields or {}), "tasks": task_names})
+            step = info["records"]["policy"]["outputs"]["step"]
+            ev = Evaluator(Policy.load(dirs["policy"], step=step), ecfg)
+            res = ev.run(progress=progress)
+            write_all(res, ev.env, dirs[name])
+            per_task = {k: v["success_rate"] for k, v in res["tasks"].items()}
+            return {"average_success": res["average_success"], "success": per_task, "policy_checkpoint_step": step}
+
+        return go
 
     def ids(*names):  # the upstream stages' ids (from their records on disk before they have run here)
         recs = {n: info["records"].get(n) or st.read_record(st.record_path(records_dir, n)) or {} for n in names}
@@ -160,7 +175,11 @@ def run(
         ("policy", lambda: {"config": pcfg.to_dict(), **ids(*UPSTREAM["policy"])},
          trainer("policy", pcfg, dirs["policy"]), True, present(dirs["policy"] / "eval" / "metrics.json")),
         ("evaluation", lambda: {**eval_params, **ids(*UPSTREAM["evaluation"])},
-         evaluate, False, present(dirs["evaluation"] / "results.json")),
+         evaluate(), False, present(dirs["evaluation"] / "results.json")),
+    ] + [
+        (name, lambda f=fields: {**eval_params, **f, **ids(*UPSTREAM["evaluation"])},
+         evaluate(name, fields), False, present(dirs[name] / "results.json"))
+        for name, fields in extra_evals.items()
     ]  # fmt: skip
     _announce(plan, dirs, records_dir, p, len(task_names))
     t_all = time.time()
@@ -199,10 +218,11 @@ def _announce(plan, dirs, records_dir, p, n_tasks) -> None:
         if upstream_changed and how == "done":
             how = "run"
         upstream_changed |= how != "done"
+        cost = est[name.split("_")[0]]  # evaluation_NAME: as the evaluation
         if how != "done":
-            total += est[name]
+            total += cost
         what = {"done": "done earlier, skipped", "resume": "resumes from its last checkpoint", "run": "runs"}[how]
-        lines.append(f"  {name:<11} {what}" + (f" (≈ {est[name] / 60:.1f} min)" if how != "done" else ""))
+        lines.append(f"  {name:<11} {what}" + (f" (≈ {cost / 60:.1f} min)" if how != "done" else ""))
     _say(f"stages (estimates measured on {COST_MACHINE}; total ≈ {total / 60:.1f} min):")
     for line in lines:
         _say(line)
