@@ -40,7 +40,8 @@ from mint_jax.sim.flags import jaxlib_knows_fusion_emitters_flag as _flag_known 
 # (test_train_resilience), the layouts and rules of sharding (test_sharding, test_fsdp_layout), MJX's tasks,
 # controller and success checks (test_sim).
 SLOW = {
-    "test_quickstart.py::test_quickstart_dummy_end_to_end": 502,  # 4 quickstart runs (2 interrupted) + 3 evals
+    "test_quickstart.py::test_quickstart_dummy_end_to_end": 502,  # 4 quickstart runs (2 interrupted) + 3 evals (+ one
+    # extra evaluation stage since 2026-12-24, 162 s alone)
     "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 492,
     "test_multihost_train.py::test_sdat_dummy_two_processes_match_one": 300,
     "test_exact_resume.py::test_sdat_dummy_killed_and_resumed_is_bit_exact": 135,
