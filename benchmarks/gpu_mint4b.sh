@@ -11,10 +11,15 @@
 #                                       # program with XLA's while loops captured as CUDA graphs
 #   bash benchmarks/gpu_mint4b.sh t     # training with SigLIP rematerialised too (2026-12-23): nothing_saveable at
 #                                       # batch 16 / 32 / 64, dots_saveable at 16 / 32, with each step's memory table
+#   bash benchmarks/gpu_mint4b.sh p     # profiles (2026-12-24): the unrolled latency program (setting a) and the
+#                                       # train step (dots_saveable, batch 16) traced and summarised
+#                                       # by benchmarks/trace_summary.py (busy / idle device time, kernels by kind)
+#   bash benchmarks/gpu_mint4b.sh s     # per-layer weights (models/layer_stack.py) against stacked ones, unrolled,
+#                                       # setting a, with XLA's command buffers (CUDA graphs) as by default and off
 #
 # XLA_PYTHON_CLIENT_MEM_FRACTION=0.95: with JAX's 0.75 default an 80 GB card offers only 60 GB.
 set -u
-stage=${1:?usage: gpu_mint4b.sh a|b|l|m|t}
+stage=${1:?usage: gpu_mint4b.sh a|b|l|m|t|p|s}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 export PYTHONPATH=. PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.95
@@ -54,5 +59,22 @@ case $stage in
         --train-remat nothing_saveable --train-budget-s 250 --out "$out/train_nothing.json"
     run train_dots 230 python benchmarks/mint4b.py --what train --train-batches 16,32 \
         --train-remat dots_saveable --train-budget-s 120 --out "$out/train_dots.json" ;;
-  *) echo "unknown stage $stage (a | b | l | m | t)"; exit 2 ;;
+  p)
+    run prof_latency 300 python benchmarks/mint4b.py --what latency --settings a --repeats 20 --layer-unroll 27 \
+        --parts "" --trace /tmp/mint4b_trace --out "$out/prof_latency.json"
+    run prof_train 280 python benchmarks/mint4b.py --what train --train-batches 16 --train-remat dots_saveable \
+        --train-budget-s 200 --trace /tmp/mint4b_trace --out "$out/prof_train.json"
+    for f in /tmp/mint4b_trace/*/plugins/profile/*/perfetto_trace.json.gz; do  # flat: $OUT keeps 2 levels
+        [ -f "$f" ] && cp "$f" "$out/$(echo "$f" | cut -d/ -f4).perfetto.json.gz"
+    done ;;
+  s)
+    run split_graphs 330 python benchmarks/mint4b.py --what latency --settings a --repeats 30 --layer-unroll 27 \
+        --parts "" --split-layers 0,1 --latency-batches 8 --trace /tmp/mint4b_trace --out "$out/split_graphs.json"
+    XLA_FLAGS="--xla_gpu_enable_command_buffer=" \
+    run split_nographs 200 python benchmarks/mint4b.py --what latency --settings a --repeats 30 --layer-unroll 27 \
+        --parts "" --split-layers 1 --trace /tmp/mint4b_trace_ng --out "$out/split_nographs.json"
+    for f in /tmp/mint4b_trace/*split*/plugins/profile/*/perfetto_trace.json.gz; do
+        [ -f "$f" ] && cp "$f" "$out/$(echo "$f" | cut -d/ -f4).perfetto.json.gz"
+    done ;;
+  *) echo "unknown stage $stage (a | b | l | m | t | p | s)"; exit 2 ;;
 esac

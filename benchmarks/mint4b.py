@@ -45,6 +45,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mint_jax.models import layer_stack  # noqa: E402
 from mint_jax.models.paligemma import PaliGemma, prefix_attention, prefix_positions  # noqa: E402
 from mint_jax.policy import decode  # noqa: E402
 from mint_jax.policy.config import ContextConfig, PolicyConfig  # noqa: E402
@@ -121,6 +122,24 @@ def timed(fn, args_list, repeats: int, warmup: int = 3):
     return statistics.median(ts)
 
 
+def traced(trace_dir, name: str, fn, args, calls: int = 5) -> dict:
+    """`calls` calls of `fn(*args)` under `jax.profiler.trace` into TRACE_DIR/NAME, summarised by
+    `trace_summary.py` (device busy / idle time, kernels by kind, the top kernels); {} without `trace_dir`."""
+    if not trace_dir:
+        return {}
+    import trace_summary  # benchmarks/, on sys.path as this script's folder
+
+    jax.block_until_ready(fn(*args))
+    folder = pathlib.Path(trace_dir) / name
+    with jax.profiler.trace(str(folder), create_perfetto_trace=True):
+        for _ in range(calls):
+            jax.block_until_ready(fn(*args))
+    device = "/device:GPU:0" if jax.default_backend() == "gpu" else "/host:CPU"
+    res = trace_summary.summarize(trace_summary.load_events(trace_summary.find_trace(folder)), device, calls, top=30)
+    log(f"  trace {name}: " + json.dumps({k: v for k, v in res.items() if k not in ("top", "modules_ms")}))
+    return res
+
+
 def compile_s(fn, *args):
     t0 = time.perf_counter()
     fn.lower(*args).compile()
@@ -156,10 +175,13 @@ def latency(
     batches=(),
     params=None,
     parts=PARTS,
+    trace_dir=None,
+    split: bool = False,
 ) -> tuple[dict, dict]:
     """Batch-1 latency by part with layer loops unrolled `unroll` layers per iteration and the Gemma attention
     `attention`; with `batches`, also the end-to-end time (and observations/s) at those batch sizes. `params`
-    (bf16) are reused when given; `parts` picks what is timed besides `total` (each is compiled first)."""
+    (bf16) are reused when given; `parts` picks what is timed besides `total` (each is compiled first); `split`:
+    the end-to-end program gets per-layer weights (`models/layer_stack.py`, what `Policy` does without loops)."""
     cfg = policy_config(setting, quick, unroll=unroll, attention=attention)
     if params is None:
         _, params, _ = init_params(cfg, setting)
@@ -168,7 +190,7 @@ def latency(
     n = sum(x.size for x in jax.tree.leaves(params))
     sdat = SDAT(SDATConfig())
     tok = jax.jit(sdat.init)(jax.random.PRNGKey(1), jnp.zeros((1, 16, 7)))["params"]
-    full = {"policy": params, "tokenizer": tok}
+    full = {"policy": layer_stack.split(params) if split else params, "tokenizer": tok}
     obs = [observation(cfg, setting, 1, s) for s in range(3)]
     pg = paligemma_config(cfg)
     pgm = PaliGemma(pg, jnp.bfloat16, cfg.remat, cfg.layer_unroll, cfg.attention)
@@ -199,6 +221,7 @@ def latency(
         "setting": setting,
         "layer_unroll": unroll,
         "attention": attention,
+        "split_layers": split,
         "params": n,
         "prefix_tokens": int(ctx0[1].shape[1]),
         "compile_s": {},
@@ -206,8 +229,11 @@ def latency(
     }
     res["compile_s"]["total"] = compile_s(total, full, obs[0])
     res["ms"]["total"] = 1e3 * timed(total, [(full, o) for o in obs], repeats)
-    tag = f"[{setting} unroll {unroll} {attention}]"
+    tag = f"[{setting} unroll {unroll} {attention}{' split' if split else ''}]"
     log(f"  {tag} total {res['ms']['total']:.2f} ms (compile {res['compile_s']['total']:.0f}s)")
+    if trace_dir:
+        name = f"latency_{setting}_unroll{unroll}_{attention}{'_split' if split else ''}"
+        res["trace"] = traced(trace_dir, name, total, (full, obs[0]))
     for b in batches:  # throughput: one end-to-end call on a batch of observations
         obs_b = [observation(cfg, setting, b, 10 + s) for s in range(2)]
         ms = 1e3 * timed(total, [(full, o) for o in obs_b], max(5, repeats // 2))
@@ -269,7 +295,16 @@ def memory_table(compiled, state) -> dict:
 
 
 def train(
-    setting: str, quick: bool, batches, repeats: int, budget_s: float, remat: str, out: list, dump, unroll: int = 1
+    setting: str,
+    quick: bool,
+    batches,
+    repeats: int,
+    budget_s: float,
+    remat: str,
+    out: list,
+    dump,
+    unroll: int = 1,
+    trace_dir=None,
 ) -> None:
     """Appends one record per batch to `out` (and calls `dump` after each, so a run cut off keeps what it measured).
     Each record has the compiled step's memory table (`memory_table`), also for a batch that does not fit."""
@@ -350,6 +385,15 @@ def train(
             "peak_bytes": mem.get("peak_bytes_in_use"),
             "loss": float(m["total"]),
         }
+        if trace_dir:
+            holder = {"state": state}
+
+            def one(h=holder, obs=obs, actions=actions, compiled=compiled):
+                h["state"], mm = compiled(h["state"], tok, obs, actions, np.int32(30_000))
+                return mm
+
+            rec["trace"] = traced(trace_dir, f"train_{remat}_unroll{unroll}_b{b}", one, (), calls=3)
+            state = holder["state"]
         log(
             f"  train [{remat}] batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
             f"MFU {rec['mfu_datasheet']:.3f}, peak {(rec['peak_bytes'] or 0) / 2**30:.1f} GiB"
@@ -373,6 +417,12 @@ def main():
     ap.add_argument(
         "--attention", default="einsum", help="comma-separated PolicyConfig.attention values (einsum, xla, cudnn)"
     )
+    ap.add_argument(
+        "--split-layers",
+        default="0",
+        help="comma-separated 0/1: the end-to-end program with stacked (0) or per-layer (1) weights "
+        "(models/layer_stack.py; Policy splits them when no layer loop is left)",
+    )
     ap.add_argument("--parts", default=",".join(PARTS), help=f"latency parts besides total and prefix: {PARTS}")
     ap.add_argument("--latency-batches", default="", help="also time end to end at these batch sizes, e.g. 8,32")
     ap.add_argument("--train-budget-s", type=float, default=400.0, help="per remat policy")
@@ -385,6 +435,12 @@ def main():
         "--train-unroll", default="1", help="comma-separated layer_unroll values of the train step (1: layer loops)"
     )
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument(
+        "--trace",
+        default=None,
+        help="also trace 5 end-to-end calls (latency) / 3 steps (train) into this folder and summarise them "
+        "(benchmarks/trace_summary.py: device busy and idle time, kernels by kind, the top kernels)",
+    )
     ap.add_argument(
         "--out", default=None, help="also write the JSON here after every section (partial results survive a kill)"
     )
@@ -418,11 +474,21 @@ def main():
         for s in args.settings.split(","):
             params = None
             for u in [int(u) for u in args.layer_unroll.split(",")]:
-                for a in args.attention.split(","):
+                for a, sp in [(a, sp) for a in args.attention.split(",") for sp in args.split_layers.split(",")]:
                     key = s if (u, a) == (1, "einsum") else f"{s}_unroll{u}_{a}"
+                    key += "_split" if sp == "1" else ""
                     try:
                         r, params = latency(
-                            s, args.quick, 5 if args.quick else args.repeats, u, a, batches, params, parts
+                            s,
+                            args.quick,
+                            5 if args.quick else args.repeats,
+                            u,
+                            a,
+                            batches,
+                            params,
+                            parts,
+                            args.trace,
+                            sp == "1",
                         )
                     except Exception as e:  # e.g. cuDNN refusing a shape: the other variants still run
                         log(f"  [{key}] failed: {type(e).__name__}: {str(e)[:300]}")
@@ -446,6 +512,7 @@ def main():
                     res["train"],
                     dump,
                     unroll,
+                    args.trace,
                 )
     dump()
     print(json.dumps(res))

@@ -2,7 +2,7 @@
 step alone (one batch, reused) and the two together, as `mint quickstart` runs them (prints one JSON line).
 
     python benchmarks/quickstart_stages.py --demos runs/quickstart/demos --tokenizer runs/quickstart/sdat \
-        [--steps 200] [--what tokenizer,policy]
+        [--steps 200] [--what tokenizer,policy] [--policy-set policy.layer_unroll=4] [--trace DIR]
 
 `--demos`: a `mint sim demos` dataset (the quickstart's OUT/demos); `--tokenizer`: a trained `sdat_sim`
 checkpoint dir (OUT/sdat), needed for the policy. Seconds per step after `--warmup` steps (compilation).
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pathlib
 import platform
 import sys
 import tempfile
@@ -31,12 +32,10 @@ def _time(fn, n: int) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def profile(trainer, steps: int, warmup: int) -> dict:
+def profile(trainer, steps: int, warmup: int, trace_dir: str | None = None) -> dict:
     from mint_jax.train import lifecycle
 
     with tempfile.TemporaryDirectory() as wd:
-        import pathlib
-
         stats = trainer.norm_stats(None)
         t0 = time.perf_counter()
         batches = lifecycle._data_stream(trainer, stats, pathlib.Path(wd), 0)
@@ -63,7 +62,16 @@ def profile(trainer, steps: int, warmup: int) -> dict:
             state, m, _ = one_step(state, next(batches))
             return m
 
-        return {
+        res = {}
+        if trace_dir:  # XLA's thunks, by name (benchmarks/trace_summary.py)
+            import trace_summary
+
+            n = min(steps, 20)
+            with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+                _time(fixed, n)
+            events = trace_summary.load_events(trace_summary.find_trace(pathlib.Path(trace_dir)))
+            res["trace"] = trace_summary.summarize(events, "/host:CPU", n, top=25)
+        return res | {
             "open_and_first_batch_s": round(t_open, 2),
             "compile_and_warmup_s": round(t_compile, 2),
             "step_fixed_batch_ms": 1e3 * _time(fixed, steps),
@@ -80,9 +88,13 @@ def main():
     ap.add_argument("--what", default="tokenizer,policy")
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--tokenizer-set", action="append", default=[], help="KEY=VALUE override of sdat_sim (repeatable)")
+    ap.add_argument("--policy-set", action="append", default=[], help="KEY=VALUE override of mint30m_sim (repeatable)")
+    ap.add_argument("--trace", default=None, help="also trace 20 steps of each trainer into DIR/<trainer> (CPU thunks)")
     args = ap.parse_args()
     from mint_jax.configs.policy import get_preset as policy_preset
     from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
+    from mint_jax.overrides import apply_strings
 
     out = {
         "benchmark": "quickstart_stages",
@@ -95,8 +107,9 @@ def main():
     if "tokenizer" in what:
         from mint_jax.train import tokenizer as tt
 
-        cfg = tokenizer_preset("sdat_sim").with_datasets([args.demos])
-        out["tokenizer"] = profile(tt._Run(cfg, progress=False), args.steps, args.warmup)
+        cfg = apply_strings(tokenizer_preset("sdat_sim").with_datasets([args.demos]), args.tokenizer_set)
+        trace = args.trace and os.path.join(args.trace, "tokenizer")
+        out["tokenizer"] = profile(tt._Run(cfg, progress=False), args.steps, args.warmup, trace)
         print(json.dumps(out["tokenizer"]), file=sys.stderr)
     if "policy" in what:
         if not args.tokenizer:
@@ -105,10 +118,13 @@ def main():
         from mint_jax.train import policy as tp
 
         cfg = policy_preset("mint30m_sim").with_datasets([args.demos]).replace(tokenizer=args.tokenizer)
+        cfg = apply_strings(cfg, args.policy_set)
         tok_params, scfg, assets = load_frozen_tokenizer(args.tokenizer, cfg.policy, cfg.data.horizon)
         stats = assets.get("norm_stats")
         cfg = cfg.replace(data=cfg.data.replace(normalization=stats["normalization"]))
-        out["policy"] = profile(tp._Run(cfg, args.tokenizer, tok_params, scfg, stats), args.steps, args.warmup)
+        trace = args.trace and os.path.join(args.trace, "policy")
+        run = tp._Run(cfg, args.tokenizer, tok_params, scfg, {}, progress=False)
+        out["policy"] = profile(run, args.steps, args.warmup, trace)
         print(json.dumps(out["policy"]), file=sys.stderr)
     print(json.dumps(out))
 

@@ -31,6 +31,7 @@ import orbax.checkpoint as ocp
 from mint_jax.data.normalize import Normalizer
 from mint_jax.errors import DataError, MintError
 from mint_jax.files import checkpoint_manager
+from mint_jax.models import layer_stack
 from mint_jax.policy import ensemble as ens
 from mint_jax.policy.config import PolicyConfig
 from mint_jax.policy.decode import SamplingConfig, generate, generate_fn
@@ -123,6 +124,9 @@ class Policy:
         if not 1 <= n_action_steps <= sdat_cfg.horizon:
             raise MintError(f"n_action_steps {n_action_steps} must be in 1..{sdat_cfg.horizon} (the horizon)")
         self.cfg, self.sdat_cfg = cfg, sdat_cfg
+        # without layer loops, per-layer weight buffers: no weight copy per matmul, half the compile time
+        # (models/layer_stack.py)
+        params = layer_stack.split_if_unrolled(params, cfg.layer_unroll)
         self.params = {"policy": params, "tokenizer": tokenizer_params}
         self.model, self.sdat = build_policy(cfg), SDAT(sdat_cfg)
         self.sampling, self.n_action_steps = sampling, n_action_steps

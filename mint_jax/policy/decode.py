@@ -32,6 +32,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 
 from mint_jax.errors import ConfigError
+from mint_jax.models import layer_stack
 from mint_jax.policy import sampling as smp
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
@@ -90,7 +91,7 @@ def decode_scales(policy: nn.Module, sdat: SDAT, params, ctx, rng, sampling: Sam
     """Steps 2-3 above from a prefilled context `ctx = (valid_BC, cond_BD, cache)`."""
     cfg, m = policy.cfg, type(policy)  # MintPolicy or Mint4BPolicy: the same method names
     valid_BC, cond_BD, cache = ctx
-    pp, tp = {"params": params["policy"]}, {"params": params["tokenizer"]}
+    pp, tp = {"params": layer_stack.restack(params["policy"])}, {"params": params["tokenizer"]}
     x = policy.apply(pp, cond_BD, method=m.start_inputs)
     fhat, idx_list, logits_list, z_list, hid1 = 0.0, [], [], [], None
     keys = jax.random.split(rng, cfg.num_scales)
@@ -136,8 +137,9 @@ def decode_scales(policy: nn.Module, sdat: SDAT, params, ctx, rng, sampling: Sam
 
 
 def prefill_context(policy: nn.Module, params, obs):
-    """Encode the observation and write its keys/values: -> (valid_BC, cond_BD, cache)."""
-    pp, m = {"params": params["policy"]}, type(policy)
+    """Encode the observation and write its keys/values: -> (valid_BC, cond_BD, cache). `params` may hold
+    per-layer weights (`models/layer_stack.split`), as every function here."""
+    pp, m = {"params": layer_stack.restack(params["policy"])}, type(policy)
     ctx_BCD, valid_BC, cond_BD = policy.apply(pp, obs, method=m.encode_context)
     cache = policy.apply(pp, ctx_BCD, valid_BC, cond_BD, method=m.prefill)
     return valid_BC, cond_BD, cache
@@ -150,6 +152,7 @@ def generate(
     next_inputs (B, n_2+..+n_K, Z) (the autoregressive inputs of scales 2..K), fhat (B, L', Z),
     raw (B, H, O), actions (B, H, A)). `params = {'policy': ..., 'tokenizer': ...}`.
     Jit it with `policy`, `sdat` and `sampling` static (`generate_fn` does)."""
+    params = layer_stack.restack(params)
     valid_BC, cond_BD, cache = prefill_context(policy, params, obs)
     b = valid_BC.shape[0]
     forced = _check_forced(forced, policy.cfg.scales, b)

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mint_jax.errors import ConfigError
+from mint_jax.models import layer_stack
 
 STRATEGIES = ("time", "state", "embedding")
 
@@ -105,7 +106,9 @@ def context_embedding(policy, raw_obs) -> np.ndarray:
     if fn is None:
 
         def embed(params, obs):
-            ctx, valid, _ = policy.model.apply({"params": params}, obs, method=type(policy.model).encode_context)
+            ctx, valid, _ = policy.model.apply(
+                {"params": layer_stack.restack(params)}, obs, method=type(policy.model).encode_context
+            )
             m = valid.astype(jnp.float32)[..., None]
             return jnp.sum(ctx * m, 1) / jnp.maximum(jnp.sum(m, 1), 1.0)
 
