@@ -16,7 +16,7 @@ import pytest
 
 from mint_jax.errors import EXIT_INTERRUPTED, EXIT_TERMINATED
 from mint_jax.quickstart import estimate, pipeline, stages
-from mint_jax.quickstart.report import ReportError, check_chain
+from mint_jax.quickstart.report import ReportError, check_chain, machine_description
 
 # a signal's exception raised inside a finalizer is reported through sys.unraisablehook, not raised: expected here
 DROPPED = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
@@ -158,6 +158,23 @@ def test_the_report_refuses_records_of_different_runs():
         check_chain({**recs, "evaluation": _rec("e1", policy="p0")})
     with pytest.raises(ReportError, match="'policy' has no complete record"):
         check_chain({**recs, "policy": {**recs["policy"], "complete": False}})
+
+
+def test_the_machine_is_named_with_family_model_clock_and_cores():
+    cpuinfo = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 23\nmodel\t\t: 1\nmodel name\t: AMD EPYC\n"
+    cpuinfo += "cpu MHz\t\t: 1996.248\n\nprocessor\t: 1\ncpu family\t: 99\nmodel name\t: other\n"
+    cores = len(os.sched_getaffinity(0))
+    assert machine_description(cpuinfo) == f"AMD EPYC (family 23 model 1, 2.0 GHz, {cores} cores)"
+    assert machine_description("").endswith(f"({cores} cores)")  # no /proc/cpuinfo: still the cores
+
+
+def test_the_remaining_time_follows_this_machines_pace():
+    est = {"demos": 100.0, "tokenizer": 200.0, "policy": 300.0}
+    msg = pipeline.pace_message({"demos": 300.0}, est, ["tokenizer", "policy"])
+    assert msg == "the remaining stages ≈ 25.0 min at this machine's pace (x 3.0 the reference)"
+    msg = pipeline.pace_message({"demos": 50.0, "tokenizer": 250.0}, est, ["policy"])  # 300 s for 300 s estimated
+    assert msg == "the remaining stages ≈ 5.0 min at this machine's pace (x 1.0 the reference)"
+    assert pipeline.pace_message({"demos": 300.0}, est, []) == ""
 
 
 def test_the_estimate_grows_with_the_work():

@@ -21,7 +21,7 @@ import sys
 import time
 
 from mint_jax.quickstart import stages as st
-from mint_jax.quickstart.report import UPSTREAM, write_report
+from mint_jax.quickstart.report import UPSTREAM, machine_description, write_report
 
 # 120 demonstrations per task: 82.3% / 85.4% on evaluation seeds 1 / 2 in 644 s (80: 77.1% / 82.3% in 625 s; 160:
 # 82.3% / 81.3%; 120 with 2,500 policy steps: 80.2% on seed 1; 2026-12-22, docs/results.md)
@@ -182,8 +182,9 @@ def run(
         for name, fields in extra_evals.items()
     ]  # fmt: skip
     _announce(plan, dirs, records_dir, p, len(task_names))
+    est = estimate(p, len(task_names))
     t_all = time.time()
-    run_plan(plan, dirs, records_dir, info)
+    run_plan(plan, dirs, records_dir, info, estimates={n: est[n.split("_")[0]] for n, *_ in plan})
     info["timings_s"]["total"] = time.time() - t_all
     st.check(None, "after the last stage, before the report")
     report = write_report(out, info)
@@ -191,16 +192,37 @@ def run(
     return info
 
 
-def run_plan(plan, dirs, records_dir, info: dict, say=_say) -> None:
+def run_plan(plan, dirs, records_dir, info: dict, say=_say, estimates: dict[str, float] | None = None) -> None:
     """Run `plan`'s stages in order (`stages.run_stage`), each made from the records before it, into
     `info["records"]` / `info["timings_s"]`. The first interrupted one stops it: its `Interrupted` names it
-    (also one raised between two stages: it names the next), and no later stage starts."""
-    for name, inputs, fn, resumable, outputs_present in plan:
+    (also one raised between two stages: it names the next), and no later stage starts. With `estimates` (seconds
+    per stage on the reference machine), each stage that ran is followed by the remaining stages' time at this
+    machine's measured pace (`pace_message`)."""
+    names = [name for name, *_ in plan]
+    for i, (name, inputs, fn, resumable, outputs_present) in enumerate(plan):
         with st.named(name):
             stage = st.Stage(name, dirs[name], inputs(), fn, outputs_present, resumable)
             rec = st.run_stage(stage, records_dir, say=say)
             info["records"][name] = rec
             info["timings_s"][name] = None if rec.get("skipped") else rec["seconds"]
+        if estimates and not rec.get("skipped") and i + 1 < len(plan):
+            ran = {n: info["timings_s"][n] for n in names[: i + 1] if info["timings_s"].get(n) is not None}
+            msg = pace_message(ran, estimates, names[i + 1 :])
+            if msg:
+                say(msg)
+
+
+def pace_message(ran: dict[str, float], estimates: dict[str, float], remaining: list[str]) -> str:
+    """'the remaining stages ≈ M min at this machine's pace (x R the reference)': R is the seconds the stages in
+    `ran` took over their `estimates` (the reference machine's), M the remaining stages' estimates times R. The
+    reference figures come from one machine (`COST_MACHINE`); a CPU 3x slower (a 2.0 GHz Zen 1 EPYC) then sees
+    its real pace after the first stage instead of the reference's total. '' when nothing to scale by."""
+    est = sum(estimates[n] for n in ran)
+    rest = sum(estimates[n] for n in remaining)
+    if est <= 0 or not remaining:
+        return ""
+    pace = sum(ran.values()) / est
+    return f"the remaining stages ≈ {rest * pace / 60:.1f} min at this machine's pace (x {pace:.1f} the reference)"
 
 
 def _every(steps: int) -> int:
@@ -223,6 +245,7 @@ def _announce(plan, dirs, records_dir, p, n_tasks) -> None:
             total += cost
         what = {"done": "done earlier, skipped", "resume": "resumes from its last checkpoint", "run": "runs"}[how]
         lines.append(f"  {name:<11} {what}" + (f" (≈ {cost / 60:.1f} min)" if how != "done" else ""))
+    _say(f"this machine: {machine_description()}")
     _say(f"stages (estimates measured on {COST_MACHINE}; total ≈ {total / 60:.1f} min):")
     for line in lines:
         _say(line)

@@ -7,7 +7,9 @@ It is written from the stage records (`quickstart/stages.py`) and refuses a chai
 from __future__ import annotations
 
 import json
+import os
 import pathlib
+import platform
 
 from mint_jax.errors import MintError
 
@@ -17,6 +19,31 @@ UPSTREAM = {"demos": (), "tokenizer": ("demos",), "policy": ("demos", "tokenizer
 
 class ReportError(MintError):
     """The stage records under OUT/stages do not form one run."""
+
+
+def machine_description(cpuinfo: str | None = None) -> str:
+    """This computer's CPU as figures should name it: model name, x86 family / model (an "AMD EPYC" can be a Zen 1
+    at 2.0 GHz or a Zen 3: the quickstart's stages ran 2.8x slower on the first), clock and cores. `cpuinfo`: the
+    text of /proc/cpuinfo (read when None; absent outside Linux)."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = pathlib.Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    info: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        info.setdefault(key.strip(), value.strip())
+    parts = []
+    if info.get("cpu family"):
+        parts.append(f"family {info['cpu family']} model {info.get('model', '?')}")
+    try:
+        parts.append(f"{float(info['cpu MHz']) / 1000:.1f} GHz")
+    except (KeyError, ValueError):
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    parts.append(f"{cores} cores")
+    return f"{info.get('model name') or platform.processor() or platform.machine()} ({', '.join(parts)})"
 
 
 def check_chain(records: dict) -> None:
@@ -80,7 +107,13 @@ def write_report(out: pathlib.Path, info: dict) -> pathlib.Path:
             f"| {name} | {'done earlier' if r.get('skipped') else 'ran'} | {r['seconds']:.0f} | {r['id']} | {made} |"
         )
     total = info["timings_s"].get("total")
-    lines += ["", f"Total this run: {total:.0f} s (records: `stages/*.json`)." if total is not None else "", ""]
+    lines += [
+        "",
+        f"Total this run: {total:.0f} s on {machine_description()} (records: `stages/*.json`)."
+        if total is not None
+        else "",
+        "",
+    ]
 
     m = tok["eval"]
     lines += ["## Tokenizer (SDAT)", "", f"Checkpoint `{tok_ckpt}` (step {tok['step']}), on held chunks:", ""]
