@@ -66,7 +66,8 @@ $(WARP): $(STAMP)
 	@touch $(WARP)
 
 ## make quickstart: the main job on this machine: MJX demos -> SDAT -> MINT policy -> MJX evaluation
-## -> runs/quickstart/report.md (10.5 min on a 2-core AMD EPYC on 2026-12-22, 27 min on 2026-12-21: docs/results.md;
+## -> runs/quickstart/report.md (10.5 min on a 2-core AMD EPYC on 2026-12-22, 28.5 min on a 2-core EPYC Zen 1 at 2.0 GHz on
+## 2026-12-24, 27 min on 2026-12-21: docs/results.md;
 ## stages done and current are skipped, an interrupted one resumes).
 quickstart: $(STAMP)
 	$(BIN)/mint quickstart --out runs/quickstart
