@@ -14,22 +14,12 @@ from mint_jax.policy.mint4b import Mint4BPolicy
 from mint_jax.policy.model import build_policy
 from mint_jax.policy.observation import make_observation
 from mint_jax.policy.weights import init_from_openpi, init_policy_params
-from mint_jax.tokenizer.config import ActionLayout, SDATConfig
 from mint_jax.tokenizer.model import SDAT
 from mint_jax.train.policy import frozen_labels
 from tests.fixtures import fixture_path
+from tests.tiny import SDAT_CFG
 
 CAMS = ("base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb")
-SDAT_CFG = SDATConfig(
-    horizon=8,
-    layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
-    ch=24,
-    ch_mult=(1, 2),
-    num_res_blocks=1,
-    codebook_size=32,
-    code_dim=8,
-    scales=(1, 2, 4),
-)
 
 
 def cfg4b(**kw) -> PolicyConfig:

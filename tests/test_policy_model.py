@@ -21,19 +21,9 @@ from mint_jax.policy.observation import (
     trim_text_padding,
 )
 from mint_jax.policy.weights import init_policy_params
-from mint_jax.tokenizer.config import ActionLayout, SDATConfig
 from mint_jax.tokenizer.model import SDAT
+from tests.tiny import SDAT_CFG
 
-SDAT_CFG = SDATConfig(
-    horizon=8,
-    layout=ActionLayout.single_arm(gripper_threshold=0.5, gripper_values=(0.0, 1.0)),
-    ch=24,
-    ch_mult=(1, 2),
-    num_res_blocks=1,
-    codebook_size=32,
-    code_dim=8,
-    scales=(1, 2, 4),
-)
 B = 3
 
 
