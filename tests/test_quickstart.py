@@ -61,6 +61,8 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     r = _quickstart(out)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     assert "policy: resuming the interrupted run" in r.stdout and "from step 25" in r.stdout
+    # the CPU named first, and the evaluation's time at this machine's pace once the policy stage has run
+    assert "[quickstart] this machine: " in r.stdout and "the remaining stages ≈ " in r.stdout, r.stdout[-2000:]
     recs = _records(out)
     assert all(recs[k]["complete"] for k in ("demos", "tokenizer", "policy", "evaluation"))
     assert recs["policy"]["outputs"]["step"] == 30 and recs["evaluation"]["inputs"]["policy"] == recs["policy"]["id"]
@@ -75,6 +77,7 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     assert res["timing"]["timed_control_steps"] > 0
     report = (out / "report.md").read_text()
     assert "| lift |" in report and "| push |" in report and "Dummy run" in report
+    assert "s on " in report.split("Total this run: ")[1].split("\n")[0]  # the machine the stages ran on
     assert "Variance explained per action dim" not in report and "variance explained per action dim" in report
     assert "pos[1]" in report
     for ckpt in ("sdat/checkpoints/20", "policy/checkpoints/30"):  # every figure names its checkpoint
