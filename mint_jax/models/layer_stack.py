@@ -35,17 +35,18 @@ def _is_layers(x) -> bool:
     return isinstance(x, Layers)
 
 
-def _stacked_leaves(tree, stacked: bool = False):
+def _map_stacked(fn, tree, stacked: bool = False):
+    """`tree` with `fn` applied to every array leaf under a `STACKED` key (the others as they are)."""
     if isinstance(tree, dict):
-        for k, v in tree.items():
-            yield from _stacked_leaves(v, stacked or k in STACKED)
-    elif stacked and hasattr(tree, "shape") and tree.ndim >= 1:
-        yield tree
+        return {k: _map_stacked(fn, v, stacked or k in STACKED) for k, v in tree.items()}
+    return fn(tree) if stacked and hasattr(tree, "shape") and tree.ndim >= 1 else tree
 
 
 def depth(tree) -> int:
     """The deepest layer stack in a parameter tree (its leading axis); 0 without one."""
-    return max((x.shape[0] for x in _stacked_leaves(tree)), default=0)
+    depths = [0]
+    _map_stacked(lambda x: depths.append(x.shape[0]), tree)
+    return max(depths)
 
 
 def split_if_unrolled(tree, layer_unroll: int):
@@ -56,15 +57,7 @@ def split_if_unrolled(tree, layer_unroll: int):
 
 def split(tree):
     """`tree` with every leaf under a `STACKED` key replaced by `Layers` of its slices along axis 0."""
-
-    def walk(node, stacked: bool):
-        if isinstance(node, dict):
-            return {k: walk(v, stacked or k in STACKED) for k, v in node.items()}
-        if stacked and hasattr(node, "shape") and node.ndim >= 1:
-            return Layers(node[i] for i in range(node.shape[0]))
-        return node
-
-    return walk(tree, False)
+    return _map_stacked(lambda x: Layers(x[i] for i in range(x.shape[0])), tree)
 
 
 def restack(tree):

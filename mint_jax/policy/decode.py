@@ -152,7 +152,6 @@ def generate(
     next_inputs (B, n_2+..+n_K, Z) (the autoregressive inputs of scales 2..K), fhat (B, L', Z),
     raw (B, H, O), actions (B, H, A)). `params = {'policy': ..., 'tokenizer': ...}`.
     Jit it with `policy`, `sdat` and `sampling` static (`generate_fn` does)."""
-    params = layer_stack.restack(params)
     valid_BC, cond_BD, cache = prefill_context(policy, params, obs)
     b = valid_BC.shape[0]
     forced = _check_forced(forced, policy.cfg.scales, b)

@@ -181,8 +181,7 @@ def run(
          evaluate(name, fields), False, present(dirs[name] / "results.json"))
         for name, fields in extra_evals.items()
     ]  # fmt: skip
-    _announce(plan, dirs, records_dir, p, len(task_names))
-    est = estimate(p, len(task_names))
+    est = _announce(plan, dirs, records_dir, p, len(task_names))
     t_all = time.time()
     run_plan(plan, dirs, records_dir, info, estimates={n: est[n.split("_")[0]] for n, *_ in plan})
     info["timings_s"]["total"] = time.time() - t_all
@@ -230,8 +229,9 @@ def _every(steps: int) -> int:
     return min(steps, 500)
 
 
-def _announce(plan, dirs, records_dir, p, n_tasks) -> None:
-    """The stages, what each will do (run / resume / skip) and how long it takes on the reference machine."""
+def _announce(plan, dirs, records_dir, p, n_tasks) -> dict[str, float]:
+    """Print the stages, what each will do (run / resume / skip) and how long it takes on the reference machine;
+    -> the estimates (`estimate`)."""
     est = estimate(p, n_tasks)
     lines, total = [], 0.0
     upstream_changed = False
@@ -249,6 +249,7 @@ def _announce(plan, dirs, records_dir, p, n_tasks) -> None:
     _say(f"stages (estimates measured on {COST_MACHINE}; total ≈ {total / 60:.1f} min):")
     for line in lines:
         _say(line)
+    return est
 
 
 def cmd_quickstart(args) -> int:
