@@ -23,6 +23,7 @@ and small N: XLA:CPU deadlocked on MJX rollouts of 1,024 envs x 100 steps (SIM-N
 Run
     python benchmarks/mjx_rollout.py                      # N = 1, 64, 1024, 4096, 8192 (a GPU)
     python benchmarks/mjx_rollout.py --quick              # CPU: N = 1, 16, 64, small segments
+    python benchmarks/mjx_rollout.py --quick --impl c     # the same with MuJoCo C as the physics
     python benchmarks/mjx_rollout.py --sizes 4096 --contact-caps none,12,12:3 --replan-every 1,4
 """
 
@@ -209,6 +210,8 @@ def caps_env(spec: str, impl: str = "jax", max_envs: int = 8192):
 
     p, g = (-1, -1) if spec == "none" else (tuple(int(x) for x in spec.split(":")) + (-1,))[:2]
     env = sim_env.TabletopEnv(DEFAULT_SUITE, max_contact_points=p, max_geom_pairs=g, impl=impl, max_envs=max_envs)
+    if impl == "c":
+        return env, {"impl": impl}
     if impl == "warp":
         return env, {
             "impl": impl,
@@ -280,8 +283,9 @@ def main():
     ap.add_argument(
         "--impl",
         default="jax",
-        choices=("jax", "warp"),
-        help="MJX backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang)",
+        choices=("jax", "warp", "c"),
+        help="physics: jax (MJX), warp (MuJoCo Warp kernels; needs warp-lang) or c (MuJoCo C from the jitted loop, "
+        "`sim/cphysics.py`; contact caps do not apply)",
     )
     ap.add_argument(
         "--layer-unroll",

@@ -301,7 +301,8 @@ def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainC
     episodes each): 82.3% (evaluation seed 1) and 85.4% (seed 2) on 2026-12-22; with 80 demos 77.1% / 82.3%
     (docs/results.md); the goal is 85% on two seeds. On a slower CPU (EPYC Zen 1, family 23 model 1, 2.0 GHz,
     2026-12-24) the same steps took 664 s (≈ 290 frames/s) and the run reached 75.0% / 85.4%: the pipeline repeats
-    itself exactly on one machine, not across CPUs."""
+    itself exactly on one machine, not across CPUs. With the demonstrations and the evaluation in MuJoCo C's physics
+    (the CPU default since 2026-12-24, `sim/cphysics.py`; the gripper 3x stiffer): 670 s there, 75.0% / 67.7%."""
     data = data_presets.sim(data_root).replace(batch_size=64)
     optim = OptimConfig(
         lr=1e-3,

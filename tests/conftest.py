@@ -47,9 +47,9 @@ SLOW = {
     "test_exact_resume.py::test_sdat_dummy_killed_and_resumed_is_bit_exact": 135,
     "test_exact_resume.py::test_mint30m_dummy_killed_and_resumed_is_bit_exact": 120,
     "test_sim.py::test_warp_backend_matches_mujoco_c_and_runs_the_evaluator": 105,
-    "test_sim.py::test_dart_noise_perturbs_the_states_not_the_labels": 105,
-    "test_sim.py::test_experts_solve_every_task": 80,
-    "test_sim.py::test_demos_round_trip_through_the_data_layer": 80,
+    # the experts on MJX-JAX (compiling MJX's physics); their MuJoCo C variants ([c], seconds) stay in the fast tier
+    "test_sim.py::test_experts_solve_every_task[jax]": 80,
+    "test_sim.py::test_demos_round_trip_through_the_data_layer[jax]": 80,
     "test_policy_train.py::test_overfits_a_small_set": 144,
     "test_policy_train.py::test_mint4b_dummy_cli_from_openpi": 109,
     "test_policy_train.py::test_cli_run_and_resume": 71,  # its module fixture trains mint30m_dummy via the CLI

@@ -9,12 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def experts(n: int, seed: int, names: list, out: str):
-    """Expert episodes of every task in one program (sim/demos.py); the first two successful episodes
-    of each task are also written as RLDS to `out` (plus their arrays in `out/episodes.npz`)."""
+def experts(n: int, seed: int, names: list, out: str, impl: str = "auto"):
+    """Expert episodes of every task in one program (sim/demos.py) on physics `impl`; the first two successful
+    episodes of each task are also written as RLDS to `out` (plus their arrays in `out/episodes.npz`)."""
     from mint_jax.sim import demos
 
-    eps, stats = demos.collect(names, n, seed=seed, batch_envs=max(8, min(64, n * len(names))), progress=False)
+    batch = max(8, min(64, n * len(names)))
+    eps, stats = demos.collect(names, n, seed=seed, batch_envs=batch, progress=False, impl=impl)
     phases = {}
     for e in eps:
         phases.setdefault(e.task, set()).update(np.unique(e.phase).tolist())
@@ -162,7 +163,7 @@ def warp_vs_c(steps: int = 3):
 if __name__ == "__main__":
     what = sys.argv[1]
     if what == "experts":
-        out = experts(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), sys.argv[5])
+        out = experts(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), sys.argv[5], *sys.argv[6:7])
     elif what == "noise":
         out = noisy(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]))
     elif what == "agreement":

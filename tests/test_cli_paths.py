@@ -175,7 +175,7 @@ def stand_in_demos(tmp_path_factory):
         calls.append((list(names), episodes_per_task, kw))
         return _stand_in_episodes(names), {n: {"attempts": episodes_per_task, "successes": 1} for n in names}
 
-    args = "sim demos --task lift --task push --episodes 2 --seed 3 --batch-envs 4 --noise 0.002 --no-progress"
+    args = "sim demos --task lift --task push --episodes 2 --seed 3 --batch-envs 4 --noise 0.002 --impl c --no-progress"
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(printed):
         mp.setattr(sim_demos, "collect", collect)
         rc = main([*args.split(), "--out", str(out)])
@@ -186,7 +186,8 @@ def test_sim_demos_command_writes_what_collect_returns(stand_in_demos):
     from mint_jax.sim.demos import read_demos
 
     out, rc, printed, calls = stand_in_demos
-    assert rc == 0 and calls == [(["lift", "push"], 2, {"seed": 3, "batch_envs": 4, "noise": 0.002, "progress": False})]
+    kw = {"seed": 3, "batch_envs": 4, "noise": 0.002, "progress": False, "impl": "c"}
+    assert rc == 0 and calls == [(["lift", "push"], 2, kw)]
     assert printed == (
         f"mint: wrote 2 demonstrations (25 steps) to {out / '1.0.0'}; expert successes: lift 1/2, push 1/2\n"
     )

@@ -321,6 +321,7 @@ def _quickstart_args(out):
         overwrite=False,
         seed=0,
         no_progress=True,
+        physics="auto",
         **dict.fromkeys(pipeline.DEFAULTS),
     )
 

@@ -56,18 +56,28 @@ def test_warp_backend_matches_mujoco_c_and_runs_the_evaluator():
     assert out["eval_steps"] == 4 and out["eval_finite"], out
 
 
-@pytest.fixture(scope="module")
-def expert_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos")
-    return _worker("experts", "8", "7", ",".join(tasks.TASKS), str(out)), out
+# (attempts per task, least successes) per physics. MuJoCo C is the harder one for the pick experts (its box-box
+# contacts hold a cube less than MJX-JAX's): on seed 7 with 16 attempts stack 14, stack_far 12, every other task
+# 14-16 (2026-12-24); its episodes are cheap, so it gets 16. MJX-JAX: 8 attempts, 7 or 8 successes each.
+EXPERT_BAR = {"c": (16, 12), "jax": (8, 7)}
+
+
+@pytest.fixture(scope="module", params=["c", "jax"])
+def expert_run(tmp_path_factory, request):
+    """The experts on both physics the demonstrations are made in: MuJoCo C (a CPU's default) and MJX-JAX (an
+    accelerator's)."""
+    out = tmp_path_factory.mktemp(f"demos_{request.param}")
+    n = EXPERT_BAR[request.param][0]
+    return _worker("experts", str(n), "7", ",".join(tasks.TASKS), str(out), request.param), out, request.param
 
 
 def test_experts_solve_every_task(expert_run):
-    res, _ = expert_run
+    res, _, impl = expert_run
+    attempts, least = EXPERT_BAR[impl]
     assert set(res["stats"]) == set(tasks.TASKS)
     for name, st in res["stats"].items():
-        assert st["attempts"] == 8
-        assert st["successes"] >= 7, (name, st)
+        assert st["attempts"] == attempts
+        assert st["successes"] >= least, (impl, name, st)
     assert 8 in res["phases_seen"]["push"] and 6 in res["phases_seen"]["place"]
 
 
@@ -97,7 +107,7 @@ def test_demos_round_trip_through_the_data_layer(expert_run):
     from mint_jax.data.config import DatasetSpec
     from mint_jax.data.dataset import open_dataset
 
-    res, out = expert_run
+    res, out, _ = expert_run
     ds = open_dataset(DatasetSpec(str(out)))
     assert ds.layout.name == "mint_sim"
     ref = np.load(out / "episodes.npz")

@@ -3,12 +3,14 @@
     mint eval mjx --checkpoint CKPT --task NAME [--task ...] --num-envs N --episodes-per-task M
                   --out DIR [--replan-every K] [--ensemble intent|temporal|action|none]
                   [--sampling greedy|top_k] [--inject [--inject-demos DEMOS_DIR]] [--seed S]
-                  [--actor policy|expert|expert_sdat] [--impl jax|warp]
+                  [--actor policy|expert|expert_sdat] [--impl auto|jax|warp|c]
 
 `--actor expert` / `expert_sdat` are oracles: the scripted expert plans each chunk (optionally through
 the checkpoint's SDAT round trip), with the same normalisation, ensembler and controller, so they bound
-what the chunking / the tokenizer allow a perfect policy to reach. `--impl warp` steps the physics with
-MuJoCo Warp through MJX (needs `pip install 'mint_jax[warp]'`; for NVIDIA GPUs).
+what the chunking / the tokenizer allow a perfect policy to reach. `--impl` picks the physics: `auto` (the
+default) MuJoCo C on a CPU and MJX's JAX backend on an accelerator; `jax`; `warp`, MuJoCo Warp through MJX
+(needs `pip install 'mint_jax[warp]'`; for NVIDIA GPUs); `c`, MuJoCo C called from the jitted loop
+(`sim/cphysics.py`, ≈ 50x MJX-JAX on a CPU). Evaluate in the physics the demonstrations were made in.
 
 Writes DIR/results.json (success per task with 95% Wilson intervals, episode lengths, timing),
 DIR/success.png and DIR/rollouts.gif (`eval/mjx.py`, `eval/report.py`).
@@ -164,9 +166,10 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--impl",
-        default="jax",
-        choices=("jax", "warp"),
-        help="MJX physics backend: jax, or warp (MuJoCo Warp kernels; needs warp-lang, for NVIDIA GPUs)",
+        default="auto",
+        choices=("auto", "jax", "warp", "c"),
+        help="physics: auto (MuJoCo C on a CPU, MJX-JAX on an accelerator), jax (MJX), warp (MuJoCo Warp through "
+        "MJX; needs warp-lang, for NVIDIA GPUs) or c (MuJoCo C from the jitted loop)",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")

@@ -78,6 +78,7 @@ def cmd_demos(args) -> int:
         batch_envs=args.batch_envs,
         noise=args.noise,
         progress=not args.no_progress,
+        impl=args.impl,
     )
     path = demos.write_demos(
         eps, args.out, image_size=args.image_size, overwrite=args.overwrite, progress=not args.no_progress
@@ -112,6 +113,12 @@ def register(sub) -> None:
         help="DART-style: std (metres) added to each executed displacement; the clean expert action is recorded",
     )
     p.add_argument("--batch-envs", type=int, default=64, help="episodes simulated in parallel")
+    p.add_argument(
+        "--impl",
+        default="auto",
+        choices=("auto", "jax", "warp", "c"),
+        help="MJX: the physics (auto: MuJoCo C on a CPU, MJX-JAX on an accelerator; `mint eval mjx --impl`)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset version")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_demos)

@@ -12,8 +12,10 @@ Everything is one jitted, `vmap`ped function over N environments, in blocks of `
            -> success / horizon ends the episode: its result is recorded, the env and its buffer reset
 
 so the policy runs once per `replan_every` control steps (the reference executes 4 steps of each
-chunk). All envs share the plan clock: an episode that begins inside a block (after an auto-reset)
-holds still, gripper open, until the next plan (at most `replan_every` - 1 of its steps; none at 1).
+chunk). The physics is `cfg.impl`'s (`sim/env.py`): MuJoCo C through a host callback on a CPU by default (all
+envs in one call), MJX-JAX on an accelerator, or MuJoCo Warp. All envs share the plan clock: an episode that
+begins inside a block (after an auto-reset) holds still, gripper open, until the next plan (at most
+`replan_every` - 1 of its steps; none at 1).
 `lax.scan` runs `segment` steps (rounded up to whole blocks) per call (XLA:CPU deadlocks on very long
 MJX scans of many envs, SIM-NOTES; segments also give progress). Environments are split evenly over the tasks (one
 compiled program for all of them, `TaskTable`). Each env runs episodes back to back (auto-reset);
@@ -49,7 +51,7 @@ from mint_jax.policy.injection import IntentInjector
 from mint_jax.policy.observation import tokenize_prompts, trim_text_padding
 from mint_jax.sim import tasks as sim_tasks
 from mint_jax.sim.demos import collect
-from mint_jax.sim.env import IMPLS, State, TabletopEnv
+from mint_jax.sim.env import IMPLS, State, TabletopEnv, resolve_impl
 from mint_jax.tokenizer.api import raw_to_actions
 from mint_jax.tokenizer.model import SDAT
 
@@ -74,7 +76,7 @@ class EvalConfig:
     record_envs: int = 4  # envs whose first episode is kept for the GIF
     env_batch: int | None = None  # envs per compiled call: all on accelerators, 16 on CPU (below)
     seed: int = 0
-    impl: str = "jax"  # MJX backend: jax | warp (`sim/env.py`)
+    impl: str = "auto"  # physics: jax | warp | c | auto (c on a CPU, jax elsewhere; `sim/env.py`), resolved here
 
     def __post_init__(self):
         if not self.tasks:
@@ -89,8 +91,9 @@ class EvalConfig:
         ens.for_policy(self.ensemble, "")  # an unknown name: ConfigError
         if self.actor not in ACTORS:
             raise ConfigError(f"actor must be one of {' | '.join(ACTORS)}, got {self.actor!r}")
-        if self.impl not in IMPLS:
-            raise ConfigError(f"impl must be one of {' | '.join(IMPLS)}, got {self.impl!r}")
+        if self.impl not in (*IMPLS, "auto"):
+            raise ConfigError(f"impl must be one of {' | '.join(IMPLS)} | auto, got {self.impl!r}")
+        object.__setattr__(self, "impl", resolve_impl(self.impl))  # results.json names the physics that ran
         if self.num_envs < len(self.tasks):
             raise ConfigError(
                 f"num_envs {self.num_envs} < the {len(self.tasks)} tasks {list(self.tasks)}: "
@@ -100,11 +103,14 @@ class EvalConfig:
             raise ConfigError(f"inject needs actor='policy' (the oracle actor {self.actor!r} has no tokens to force)")
 
     def batch(self) -> int:
-        """Envs per compiled call. XLA:CPU deadlocked here on this loop at N = 100 (and on plain MJX
-        rollouts of 1,024 envs, SIM-NOTES), so CPU runs groups of 16 one after another."""
+        """Envs per compiled call. XLA:CPU deadlocked here on this loop with MJX's physics at N = 100 (and on
+        plain MJX rollouts of 1,024 envs, SIM-NOTES), so MJX on a CPU runs groups of 16 one after another;
+        MuJoCo C's physics (impl 'c') runs outside XLA and takes every env in one call."""
         if self.env_batch is not None:
             return min(self.env_batch, self.num_envs)
-        return min(self.num_envs, 16) if jax.default_backend() == "cpu" else self.num_envs
+        if jax.default_backend() == "cpu" and self.impl != "c":
+            return min(self.num_envs, 16)
+        return self.num_envs
 
     @property
     def blocks_per_call(self) -> int:
@@ -411,7 +417,7 @@ class Evaluator:
         {task: (T, 7) actions} dict, else rolled out here with a seed the evaluation never uses)."""
 
         if demos is None:
-            eps, _ = collect(self.cfg.tasks, 1, seed=self.cfg.seed + 10_007, progress=False)
+            eps, _ = collect(self.cfg.tasks, 1, seed=self.cfg.seed + 10_007, progress=False, impl=self.cfg.impl)
             demos = {}
             for e in eps:
                 demos.setdefault(e.task, e.action)

@@ -3,6 +3,9 @@
     demos (MJX scripted experts, `mint sim demos`)  ->  SDAT (`sdat_sim`)  ->  MINT policy
     (`mint30m_sim`)  ->  batched MJX evaluation (`mint eval mjx`)  ->  OUT/report.md
 
+The demonstrations and the evaluation step the same physics: MuJoCo C from the jitted loops on a CPU (impl
+'c', `sim/cphysics.py`), MJX's JAX backend on an accelerator (`sim/env.py: default_impl`).
+
 Each stage writes under OUT (demos/, sdat/, policy/, eval/) and records what it was made from in
 OUT/stages/NAME.json (`quickstart/stages.py`): a stage is skipped when its record is complete and its inputs
 (parameters, the upstream stages' ids) are unchanged; an interrupted trainer stage resumes from its last
@@ -30,19 +33,20 @@ DEFAULTS = dict(
 )
 DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
 
-# Seconds per stage on a 2-core AMD EPYC (the CI machine) as (fixed, per unit, unit): demos per episode (all
-# tasks), the trainers per step, the evaluation per episode (all tasks). Fitted to two runs each, measured
-# 2026-12-22 (a full `make quickstart` on a fresh clone: demos 81 s, tokenizer 138 s, policy 302 s, evaluation
-# 104 s; and one with 20 episodes per task, 300 steps each, 2 evaluation episodes per task: 56 / 67 / 48 / 79 s;
-# docs/results.md). Printed as the estimate before the stages run; another machine differs (2.5x slower on
-# 2026-12-21), the report has what this one took.
+# Seconds per stage on the CI machine, a 2-core AMD EPYC of family 23 model 1 (Zen 1, 2.0 GHz), as (fixed, per unit,
+# unit): demos per episode (all tasks), the trainers per step, the evaluation per episode (all tasks), MuJoCo C's
+# physics. Fitted to two quickstarts measured 2026-12-24 (docs/results.md): the full one (demos 41 s, tokenizer 374,
+# policy 670, evaluation 62) and the dummy sizes (2 episodes per task, 20 steps each, 1 evaluation episode per task:
+# 14 / 136 / 58 / 42 s; the tokenizer's and the policy's from a run with MJX's physics, which they do not use).
+# Printed as the estimate before the stages run; after each stage the quickstart rescales the rest by this machine's
+# measured pace (`pace_message`). A 2026-12-22 EPYC (model not recorded) ran the trainers 2-3x faster.
 COST = {
-    "demos": (48.0, 0.104, "episodes"),
-    "tokenizer": (55.0, 0.042, "tokenizer_steps"),
-    "policy": (20.0, 0.094, "policy_steps"),
-    "evaluation": (77.0, 0.28, "episodes_per_task"),
+    "demos": (13.0, 0.058, "episodes"),
+    "tokenizer": (134.0, 0.12, "tokenizer_steps"),
+    "policy": (54.0, 0.205, "policy_steps"),
+    "evaluation": (41.0, 0.22, "episodes_per_task"),
 }
-COST_MACHINE = "a 2-core AMD EPYC, 2026-12-22"
+COST_MACHINE = "a 2-core Zen 1 AMD EPYC at 2.0 GHz, 2026-12-24"
 
 
 def _say(msg: str):
@@ -70,17 +74,20 @@ def run(
     tokenizer_set: tuple[str, ...] = (),
     policy_set: tuple[str, ...] = (),
     evaluations: dict[str, dict] | None = None,
+    physics: str = "auto",
 ) -> dict:
     """Run (or continue) the pipeline under `out`; `params` overrides `DEFAULTS` (or `DUMMY`) where not None.
     `tokenizer_set` / `policy_set`: `--set` texts on the two presets (the ablation studies' variants, which the
     stage records then carry); `evaluations`: more evaluations of the same policy after the default one, name ->
     `EvalConfig` fields (e.g. {"temporal": {"ensemble": "temporal"}}: stage `evaluation_temporal` in
-    OUT/eval_temporal). Returns {params, tasks, dummy, records, timings_s}; raises `stages.Interrupted` on SIGTERM
-    (the interrupted stage's record stays incomplete)."""
+    OUT/eval_temporal). `physics`: the demonstrations' and the evaluation's (`sim/env.py: IMPLS`; 'auto': MuJoCo C
+    on a CPU, MJX-JAX on an accelerator), recorded with both stages. Returns {params, tasks, dummy, records,
+    timings_s}; raises `stages.Interrupted` on SIGTERM (the interrupted stage's record stays incomplete)."""
     from mint_jax.configs.policy import get_preset as policy_preset
     from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
     from mint_jax.overrides import apply_strings
     from mint_jax.sim import tasks as sim_tasks
+    from mint_jax.sim.env import resolve_impl
 
     p = dict(DUMMY if dummy else DEFAULTS)
     unknown = set(params or {}) - set(p)
@@ -109,14 +116,22 @@ def run(
     extra_evals = {f"evaluation_{k}": v for k, v in (evaluations or {}).items()}
     for name in extra_evals:
         dirs[name] = out / name.replace("evaluation", "eval", 1)
+    # the physics of the demonstrations and of the evaluation: by default MuJoCo C on a CPU, MJX on an accelerator
+    physics = resolve_impl(physics)
     eval_params = dict(
-        tasks=list(task_names), num_envs=p["num_envs"], episodes_per_task=p["episodes_per_task"], seed=seed + 1
+        tasks=list(task_names),
+        num_envs=p["num_envs"],
+        episodes_per_task=p["episodes_per_task"],
+        seed=seed + 1,
+        impl=physics,
     )
 
     def demos(resume: bool) -> dict:
         from mint_jax.sim import demos as d
 
-        eps, stats = d.collect(task_names, p["episodes"], seed=seed, noise=p["demo_noise"], progress=progress)
+        eps, stats = d.collect(
+            task_names, p["episodes"], seed=seed, noise=p["demo_noise"], progress=progress, impl=physics
+        )
         path = d.write_demos(eps, dirs["demos"], overwrite=True, progress=progress)
         (path / "expert_stats.json").write_text(json.dumps(stats, indent=2))
         return {"dataset": str(path.relative_to(out)), "files": st.digest_files(path), "expert": stats}
@@ -168,7 +183,8 @@ def run(
         return lambda: all(f.exists() for f in files)
 
     plan = [
-        ("demos", lambda: {"tasks": list(task_names), **{k: p[k] for k in ("episodes", "demo_noise")}, "seed": seed},
+        ("demos", lambda: {"tasks": list(task_names), **{k: p[k] for k in ("episodes", "demo_noise")}, "seed": seed,
+                           "physics": physics},
          demos, False, present(dirs["demos"] / "1.0.0" / "expert_stats.json")),
         ("tokenizer", lambda: {"config": tcfg.to_dict(), **ids(*UPSTREAM["tokenizer"])},
          trainer("tokenizer", tcfg, dirs["tokenizer"]), True, present(dirs["tokenizer"] / "eval" / "metrics.json")),
@@ -214,8 +230,8 @@ def run_plan(plan, dirs, records_dir, info: dict, say=_say, estimates: dict[str,
 def pace_message(ran: dict[str, float], estimates: dict[str, float], remaining: list[str]) -> str:
     """'the remaining stages ≈ M min at this machine's pace (x R the reference)': R is the seconds the stages in
     `ran` took over their `estimates` (the reference machine's), M the remaining stages' estimates times R. The
-    reference figures come from one machine (`COST_MACHINE`); a CPU 3x slower (a 2.0 GHz Zen 1 EPYC) then sees
-    its real pace after the first stage instead of the reference's total. '' when nothing to scale by."""
+    reference figures come from one machine (`COST_MACHINE`); a CPU 2-3x faster (2026-12-22's EPYC) or slower then
+    sees its real pace after the first stage instead of the reference's total. '' when nothing to scale by."""
     est = sum(estimates[n] for n in ran)
     rest = sum(estimates[n] for n in remaining)
     if est <= 0 or not remaining:
@@ -265,6 +281,7 @@ def cmd_quickstart(args) -> int:
                 overwrite=args.overwrite,
                 seed=args.seed,
                 progress=not args.no_progress,
+                physics=args.physics,
             )
     except st.Interrupted as e:
         where = f" in the {e.stage} stage" if e.stage else ""
@@ -300,7 +317,7 @@ def _stopped(code: int, args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("quickstart", help="demos -> SDAT -> MINT -> MJX evaluation -> report, on this machine")
+    p = sub.add_parser("quickstart", help="demos -> SDAT -> MINT -> closed-loop evaluation -> report, on this machine")
     p.add_argument("--out", default="runs/quickstart")
     p.add_argument("--task", action="append", help="task (repeat; default: the default suite)")
     for k, v in DEFAULTS.items():
@@ -308,5 +325,11 @@ def register(sub) -> None:
     p.add_argument("--dummy", action="store_true", help="tiny smoke run (seconds of training)")
     p.add_argument("--overwrite", action="store_true", help="redo every stage")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--physics",
+        default="auto",
+        choices=("auto", "jax", "warp", "c"),
+        help="the demos' and the evaluation's physics (auto: MuJoCo C on a CPU, MJX-JAX on an accelerator)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_quickstart, exit_at_once=True)  # `_stopped`

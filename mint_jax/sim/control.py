@@ -5,7 +5,7 @@ gripper]`, the first six an end-effector displacement per control step in the wo
 radians), the gripper in [0, 1] with 1 = open. One control step = `SUBSTEPS` physics steps (20 Hz).
 
     e = [dxyz ; drpy] (clipped to MAX_DPOS / MAX_DROT)
-    J = [jacp ; jacr] of the 'grip' site w.r.t. the 7 arm joints          (mjx.jac)
+    J = [jacp ; jacr] of the 'grip' site w.r.t. the 7 arm joints          (mjx.jac; MuJoCo C's mj_jac)
     dq = J^T (J J^T + lambda^2 I)^-1 e ;   ctrl[:7] = q + dq + qfrc_bias / kp ;   ctrl[7] = 255 * gripper
 
 The last term cancels the servos' gravity sag (position actuators: torque kp (ctrl - q) - kv qdot).
@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
+from mint_jax.sim import cphysics
 from mint_jax.sim.mjx_import import mjx
 
 SUBSTEPS = 10  # 10 x 5 ms = 50 ms per action (20 Hz)
@@ -51,9 +52,7 @@ def arm_ctrl(m, d, ids: Ids, action):
     dpos = jnp.clip(action[:3], -MAX_DPOS, MAX_DPOS)
     drot = jnp.clip(action[3:6], -MAX_DROT, MAX_DROT)
     grip = jnp.clip(action[6], 0.0, 1.0)
-    point = d.site_xpos[ids.grip_site]
-    jacp, jacr = mjx.jac(m, d, point, ids.hand_body)  # (nv, 3) each
-    J = jnp.concatenate([jacp[:ARM].T, jacr[:ARM].T], axis=0)  # (6, 7)
+    J = grip_jacobian(m, d, ids)
     e = jnp.concatenate([dpos, drot])
     dq = J.T @ jnp.linalg.solve(J @ J.T + DAMPING**2 * jnp.eye(6), e)
     # gravity feed-forward: a position servo settles where kp (target - q) = the bias torque, so without
@@ -64,7 +63,21 @@ def arm_ctrl(m, d, ids: Ids, action):
     return jnp.concatenate([jnp.clip(q, lo, hi), (255.0 * grip)[None]])
 
 
-def control_step(m, d, ids: Ids, action):
-    """Apply one canonical action for SUBSTEPS physics steps; returns the new data."""
+def grip_jacobian(m, d, ids: Ids):
+    """(6, 7) [jacp; jacr] of the grip site's point w.r.t. the arm joints: `mjx.jac` on mjx.Data; MuJoCo C
+    data (`cphysics.CData`) carries it from `mj_jac` at the same point and body."""
+    if isinstance(d, cphysics.CData):
+        return d.grip_jac
+    jacp, jacr = mjx.jac(m, d, d.site_xpos[ids.grip_site], ids.hand_body)  # (nv, 3) each
+    return jnp.concatenate([jacp[:ARM].T, jacr[:ARM].T], axis=0)
+
+
+def control_step(m, d, ids: Ids, action, c_model: mujoco.MjModel | None = None):
+    """Apply one canonical action for SUBSTEPS physics steps; returns the new data. MuJoCo C data
+    (`cphysics.CData`) steps in `c_model` (the MjModel `m` was put from)."""
     d = d.replace(ctrl=arm_ctrl(m, d, ids, action))
+    if isinstance(d, cphysics.CData):
+        if c_model is None:
+            raise ValueError("control_step: MuJoCo C data (impl='c') needs c_model, the MjModel to step")
+        return cphysics.step(c_model, d, SUBSTEPS)
     return jax.lax.fori_loop(0, SUBSTEPS, lambda _, x: mjx.step(m, x), d)

@@ -94,17 +94,19 @@ def collect(
     segment: int = 20,
     noise: float = 0.0,
     progress: bool = True,
+    impl: str = "auto",
 ) -> tuple[list[Episode], dict]:
     """Expert episodes for each task -> (successful episodes, {task: {'attempts', 'successes'}}).
 
     Batches hold one task each where possible (episodes in task order), and a batch stops as soon as
     all its episodes have ended (success + `settle` steps, or the horizon): short tasks cost little.
-    `noise` (metres per step, std) perturbs the executed displacement, DART-style (`segment_fn`)."""
+    `noise` (metres per step, std) perturbs the executed displacement, DART-style (`segment_fn`). `impl`: the
+    physics backend (`sim/env.py`; 'auto': MuJoCo C on a CPU, MJX elsewhere)."""
     if episodes_per_task < 1:
         raise ConfigError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
     if not 0.0 <= noise <= MAX_DPOS:
         raise ConfigError(f"noise must be in [0, {MAX_DPOS}] metres per step (control.MAX_DPOS), got {noise}")
-    env = TabletopEnv(task_names)
+    env = TabletopEnv(task_names, impl=impl)
     n_tasks = len(env.tasks)
     total = n_tasks * episodes_per_task
     task_ids = np.repeat(np.arange(n_tasks), episodes_per_task)

@@ -5,6 +5,7 @@
     state = jax.jit(env.reset)(rng, task_id)        # a suite's task `task_id` (may be traced / vmapped)
     state = jax.jit(env.step)(state, action)        # one control step (10 physics steps)
     env = TabletopEnv(suite, impl="warp", max_envs=4096)   # MuJoCo Warp physics (the `warp` extra)
+    env = TabletopEnv(suite, impl="c")              # MuJoCo C physics in the same jitted loop (`sim/cphysics.py`)
 
 `obs` is the 16-D state vector (`sim/tasks.py`); `reward` = 1 on success; `done` = success or the
 task's horizon reached; `info` carries the task id, the step, whether the episode has succeeded, and
@@ -25,12 +26,14 @@ from brax.envs.base import Env, State  # isort: skip
 
 import numpy as np
 
-from mint_jax.sim import control, flags, scene, tasks
+from mint_jax.sim import control, cphysics, flags, scene, tasks
 
-# MJX backends: 'jax' (pure JAX, any device) or 'warp' (MuJoCo Warp kernels called from JAX; needs
-# `warp-lang`, the `warp` extra; fast on NVIDIA GPUs, runs on CPU too). Warp allocates contacts and
-# constraint rows up front: the scene emits at most 32 contacts and 138 rows per env (`sim/scene.py`).
-IMPLS = ("jax", "warp")
+# Physics backends: 'jax' (MJX in pure JAX, any device), 'warp' (MuJoCo Warp kernels called from JAX; needs
+# `warp-lang`, the `warp` extra; fast on NVIDIA GPUs, runs on CPU too) or 'c' (MuJoCo C on the host through a
+# callback, `sim/cphysics.py`: ≈ 50x MJX-JAX on a 2-core CPU, no use on an accelerator). `default_impl()`
+# picks 'c' on a CPU and 'jax' elsewhere. Warp allocates contacts and constraint rows up front: the scene
+# emits at most 32 contacts and 138 rows per env (`sim/scene.py`).
+IMPLS = ("jax", "warp", "c")
 CONTACTS_PER_ENV = 32
 CONSTRAINTS_PER_ENV = 160
 
@@ -46,6 +49,20 @@ def _require_warp():
         warp.config.log_level = warp.LOG_WARNING
 
 
+def default_impl() -> str:
+    """'c' where JAX runs on the CPU (MuJoCo C is far faster there), 'jax' on an accelerator."""
+    return "c" if jax.default_backend() == "cpu" else "jax"
+
+
+def resolve_impl(impl: str) -> str:
+    """`impl` with 'auto' resolved (`default_impl`); an unknown name is a ValueError."""
+    if impl == "auto":
+        return default_impl()
+    if impl not in IMPLS:
+        raise ValueError(f"physics impl must be one of {IMPLS} or 'auto', got {impl!r}")
+    return impl
+
+
 class TabletopEnv(Env):
     """`impl`: the MJX backend (IMPLS). `max_envs`: the most envs stepped in one batch; Warp sizes its
     shared contact buffer for it (`max_envs * CONTACTS_PER_ENV`), MJX-JAX ignores it."""
@@ -59,19 +76,22 @@ class TabletopEnv(Env):
         impl: str = "jax",
         max_envs: int = 8192,
     ):
-        if impl not in IMPLS:
-            raise ValueError(f"TabletopEnv impl must be one of {IMPLS}, got {impl!r}")
+        impl = resolve_impl(impl)
         if impl == "warp":
             _require_warp()
-        flags.warn_if_slow_cpu()
+        if impl != "c":
+            flags.warn_if_slow_cpu()
         self.impl = impl
         names = [task] if isinstance(task, (str, tasks.Task)) else list(task)
         self.tasks = tuple(tasks.get_task(t) for t in names)
         self.table = tasks.TaskTable.of(self.tasks)
         self.mj_model = scene.build_model(max_contact_points, max_geom_pairs)
-        self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
+        # impl 'c': the controller still reads the model's constants (gains, joint ranges) from an mjx.Model
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax" if impl == "c" else impl)
         # Warp preallocates contacts for all worlds of a batch at once (JAX: per env, from the model)
-        self._data_kw = {} if impl == "jax" else {"naconmax": max_envs * CONTACTS_PER_ENV, "njmax": CONSTRAINTS_PER_ENV}
+        self._data_kw = (
+            {} if impl != "warp" else {"naconmax": max_envs * CONTACTS_PER_ENV, "njmax": CONSTRAINTS_PER_ENV}
+        )
         self.ids = control.Ids(self.mj_model)
         self._home = jnp.asarray(scene.home_qpos(self.mj_model), jnp.float32)
 
@@ -127,11 +147,14 @@ class TabletopEnv(Env):
         q = self._home
         q = q.at[ids.cube_a_qadr : ids.cube_a_qadr + 3].set(jnp.concatenate([a_xy, jnp.array([scene.CUBE_HALF])]))
         q = q.at[ids.cube_b_qadr : ids.cube_b_qadr + 3].set(jnp.concatenate([b_xy, jnp.array([scene.CUBE_HALF])]))
-        d = mjx.make_data(self.mjx_model if self.impl == "jax" else self.mj_model, impl=self.impl, **self._data_kw)
+        if self.impl == "c":
+            d = cphysics.make_data(self.mj_model)
+        else:
+            d = mjx.make_data(self.mjx_model if self.impl == "jax" else self.mj_model, impl=self.impl, **self._data_kw)
         mocap = d.mocap_pos.at[ids.target_mocap].set(jnp.concatenate([t_xy, jnp.array([0.001])]))
         ctrl = jnp.concatenate([q[: control.ARM], jnp.array([255.0])])
         d = d.replace(qpos=q, ctrl=ctrl, mocap_pos=mocap)
-        d = mjx.forward(self.mjx_model, d)
+        d = cphysics.forward(self.mj_model, d) if self.impl == "c" else mjx.forward(self.mjx_model, d)
         obs = self.state_vector(d)
         zero = jnp.zeros((), jnp.float32)
         info = {
@@ -144,7 +167,7 @@ class TabletopEnv(Env):
         return State(d, obs, zero, zero, {"success": zero}, info)
 
     def step(self, state: State, action) -> State:
-        d = control.control_step(self.mjx_model, state.pipeline_state, self.ids, action)
+        d = control.control_step(self.mjx_model, state.pipeline_state, self.ids, action, c_model=self.mj_model)
         obs = self.state_vector(d)
         tid = state.info["task"]
         ok = tasks.success(self.table.kind[tid], obs, self.table.swap[tid])

@@ -31,6 +31,12 @@ ARM_JOINTS = 7
 # before the controller's gravity feed-forward and the state-ended holds; not re-measured since)
 MAX_CONTACT_POINTS = -1
 MAX_GEOM_PAIRS = -1
+# The gripper servo's stiffness (gain and bias of menagerie's 'actuator8', same mapping of 0..255 to the opening) x
+# GRIP_STIFFNESS: about 3 x 4 N of squeeze on a 4 cm cube instead of 4 N (a real Panda hand squeezes 70 N). With
+# menagerie's value a cube slid ~2.5 cm down the fingerpads while the expert lifted it in MuJoCo C (and MuJoCo Warp,
+# which matches C): MJX-JAX's box-box collisions emit more contacts (6-10 against 2-4) and held it. MuJoCo C
+# expert success, 48 episodes per task (2026-12-24): stack 30 / 48 and place 40 / 48 at x 1, 45 and 48 at x 3.
+GRIP_STIFFNESS = 3.0
 
 
 @functools.lru_cache(maxsize=4)
@@ -47,6 +53,10 @@ def build_model(max_contact_points: int = MAX_CONTACT_POINTS, max_geom_pairs: in
     spec.option.ls_iterations = 8
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+    grip = spec.actuator("actuator8")
+    grip.gainprm[0] *= GRIP_STIFFNESS
+    grip.biasprm[1] *= GRIP_STIFFNESS
+    grip.biasprm[2] *= GRIP_STIFFNESS
     # collisions: primitives only (MJX); the arm's collision meshes become visual
     for g in spec.geoms:
         if g.type == mujoco.mjtGeom.mjGEOM_MESH:
