@@ -14,12 +14,15 @@
 #   bash benchmarks/gpu_mjx.sh u   # MuJoCo Warp + MINT-30M bf16 every 4 steps at 4,096 with layer loops and without
 #                                  # (the default on a GPU since 2026-12-22), then `mint eval mjx`'s whole run of
 #                                  # 10,000 episodes (EPISODES=...) without loops
+#   bash benchmarks/gpu_mjx.sh e   # the second half of u alone: MINT-30M bf16 every 4 steps at 4,096 envs on MuJoCo Warp
+#                                  # without loops, then `mint eval mjx`'s whole run of EPISODES (10,000) episodes
+#   bash benchmarks/gpu_mjx.sh i   # only the installs above (a warm machine's first call carries .whl and .wparts/a)
 #   bash benchmarks/gpu_mjx.sh w   # MuJoCo Warp as the MJX backend at 4,096: physics; MINT-30M bf16 every 4 (REPLAN=4,1: also every step)
 #
 # Limits as measured on an H200 (2026-12-20): ~30 s to compile a physics size, ~110 s a policy-in-the-loop
 # one, ~20 s for the MuJoCo C baseline each benchmark process runs first. Run each call with timeout_s 600.
 set -u
-stage=${1:?usage: gpu_mjx.sh a | b | c | d | p | t | u | w}
+stage=${1:?usage: gpu_mjx.sh a | b | c | d | e | i | p | t | u | w}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 if [ -d .whl ]; then
@@ -68,8 +71,12 @@ case $stage in
         --repeats 2 --mujoco-c-seconds 1 --layer-unroll 1
     run warp_unrolled_4096 330 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 4 \
         --repeats 2 --mujoco-c-seconds 1 --episodes ${EPISODES:-10000} ;;
+  e)
+    run warp_unrolled_4096 500 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 4 \
+        --repeats 2 --mujoco-c-seconds 1 --episodes ${EPISODES:-10000} ;;
+  i) ;;
   t)
     run warp_mint30m_4096 280 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 4 \
         --repeats 2 --mujoco-c-seconds 1 ;;
-  *) echo "unknown stage $stage (a | b | c | d | p | t | u | w)"; exit 2 ;;
+  *) echo "unknown stage $stage (a | b | c | d | e | i | p | t | u | w)"; exit 2 ;;
 esac
