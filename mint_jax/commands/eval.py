@@ -10,7 +10,8 @@ the checkpoint's SDAT round trip), with the same normalisation, ensembler and co
 what the chunking / the tokenizer allow a perfect policy to reach. `--impl` picks the physics: `auto` (the
 default) MuJoCo C on a CPU and MJX's JAX backend on an accelerator; `jax`; `warp`, MuJoCo Warp through MJX
 (needs `pip install 'mint_jax[warp]'`; for NVIDIA GPUs); `c`, MuJoCo C called from the jitted loop
-(`sim/cphysics.py`, ≈ 50x MJX-JAX on a CPU). Evaluate in the physics the demonstrations were made in.
+(`sim/cphysics.py`; the quickstart's evaluation 5x faster than MJX-JAX on a 2-core CPU). Evaluate in the
+physics the demonstrations were made in.
 
 Writes DIR/results.json (success per task with 95% Wilson intervals, episode lengths, timing),
 DIR/success.png and DIR/rollouts.gif (`eval/mjx.py`, `eval/report.py`).

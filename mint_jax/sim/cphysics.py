@@ -1,8 +1,8 @@
 """MuJoCo C physics inside the jitted loops: `TabletopEnv(impl='c')`, the fast backend on a CPU.
 
-MJX's JAX backend on XLA:CPU steps this scene at ≈ 140 control steps/s (10 physics steps each, all envs
-of a batch together: ≈ 1,500 physics steps/s), where plain MuJoCo C does ≈ 26,000 physics steps/s on one
-core: measured 2026-12-24 on a 2-core Zen 1 EPYC, docs/results.md. The `c` backend keeps every other part
+On XLA:CPU MJX's JAX backend made the quickstart's 480 demonstrations (28,620 kept control steps of 10 physics
+steps) in 340 s, where plain MuJoCo C does 26,358 physics steps/s on one core; with this backend they take 41 s
+(2-core Zen 1 EPYC, 2026-12-24, docs/results.md). The `c` backend keeps every other part
 of the loop (the controller, the tasks' success and expert functions, the policy, the ensemblers) in JAX
 and jitted, and calls MuJoCo C for the physics through `jax.pure_callback`: one host call per control
 step for a whole batch of envs (`vmap` hands the callback the batched arrays).

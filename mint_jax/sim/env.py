@@ -30,7 +30,8 @@ from mint_jax.sim import control, cphysics, flags, scene, tasks
 
 # Physics backends: 'jax' (MJX in pure JAX, any device), 'warp' (MuJoCo Warp kernels called from JAX; needs
 # `warp-lang`, the `warp` extra; fast on NVIDIA GPUs, runs on CPU too) or 'c' (MuJoCo C on the host through a
-# callback, `sim/cphysics.py`: ≈ 50x MJX-JAX on a 2-core CPU, no use on an accelerator). `default_impl()`
+# callback, `sim/cphysics.py`: the quickstart's demos 8x and its evaluation 5x faster than on MJX-JAX on a 2-core
+# CPU; no use on an accelerator). `default_impl()`
 # picks 'c' on a CPU and 'jax' elsewhere. Warp allocates contacts and constraint rows up front: the scene
 # emits at most 32 contacts and 138 rows per env (`sim/scene.py`).
 IMPLS = ("jax", "warp", "c")
