@@ -100,13 +100,12 @@ def warp_vs_c(steps: int = 3):
 
     from mint_jax.eval.mjx import EvalConfig, Evaluator
     from mint_jax.policy.api import Policy
-    from mint_jax.policy.config import ContextConfig, PolicyConfig
     from mint_jax.policy.weights import init_policy_params
     from mint_jax.sim import control
     from mint_jax.sim.env import TabletopEnv
-    from mint_jax.sim.tasks import STATE_DIM
     from mint_jax.tokenizer.config import SDATConfig
     from mint_jax.tokenizer.model import SDAT
+    from tests.tiny import sim_policy_config
 
     out = {}
     action = jnp.array([0.01, 0.01, -0.01, 0.0, 0.0, 0.0, 1.0])
@@ -139,14 +138,7 @@ def warp_vs_c(steps: int = 3):
     )
     shared = [a.shape for a in jax.tree.leaves(both.pipeline_state) if a.ndim and a.shape[0] != 2]
     out["leaves_without_env_axis"] = len(shared)
-    pcfg = PolicyConfig(
-        context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM),
-        width=32,
-        depth=1,
-        num_heads=2,
-        head_dim=16,
-        mlp_dim=64,
-    )
+    pcfg = sim_policy_config()
     scfg = SDATConfig()
     pp = init_policy_params(pcfg, jax.random.PRNGKey(0), load_pretrained=False)
     tp = SDAT(scfg).init(jax.random.PRNGKey(1), jnp.zeros((1, scfg.horizon, scfg.action_dim)))["params"]

@@ -14,9 +14,9 @@ from mint_jax.data.normalize import MODES, Normalizer, normalize, stats_from_ass
 from mint_jax.data.standardize import GRIPPER_DIMS
 from mint_jax.errors import DataError
 from mint_jax.policy.api import Policy
-from mint_jax.policy.config import ContextConfig, PolicyConfig
 from mint_jax.policy.observation import ObservationError
 from mint_jax.tokenizer.config import SDATConfig
+from tests.tiny import sim_policy_config
 
 STATE_DIM = 9
 
@@ -161,15 +161,7 @@ def test_bad_assets_are_data_errors():
 
 def _policy(norm):
     """A Policy for its unit methods only (no params: nothing is initialised or compiled)."""
-    pcfg = PolicyConfig(
-        context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM),
-        width=32,
-        depth=1,
-        num_heads=2,
-        head_dim=16,
-        mlp_dim=64,
-    )
-    return Policy(None, None, pcfg, SDATConfig(), norm_stats=norm)
+    return Policy(None, None, sim_policy_config(STATE_DIM), SDATConfig(), norm_stats=norm)
 
 
 @pytest.mark.parametrize("mode,clip", [("quantile", True), ("mean_std", False)])

@@ -15,30 +15,35 @@ SDAT_CFG = SDATConfig(
 )
 
 
-def sim_policy(seed: int = 0):
-    """A random MINT policy for the MJX tasks' 16-D state (no camera, no text; width 32, one layer) on a random
-    `SDAT_CFG` tokenizer: what the evaluator's tests drive the loop with."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from mint_jax.policy.api import Policy
+def sim_policy_config(state_dim: int | None = None, **kw):
+    """The tiny state-only MINT policy config of the tests: `state_dim` (default: the MJX tasks' 16-D state), no
+    camera, no text, width 32, one layer; `kw` overrides fields (e.g. the token layout of `SDAT_CFG`)."""
     from mint_jax.policy.config import ContextConfig, PolicyConfig
-    from mint_jax.policy.weights import init_policy_params
     from mint_jax.sim.tasks import STATE_DIM
-    from mint_jax.tokenizer.model import SDAT
 
-    pcfg = PolicyConfig(
-        context=ContextConfig(vision="none", text="none", state_dim=STATE_DIM),
+    base = dict(
+        context=ContextConfig(vision="none", text="none", state_dim=state_dim or STATE_DIM),
         width=32,
         depth=1,
         num_heads=2,
         head_dim=16,
         mlp_dim=64,
-        code_dim=SDAT_CFG.code_dim,
-        codebook_size=SDAT_CFG.codebook_size,
-        scales=SDAT_CFG.scales,
     )
+    return PolicyConfig(**{**base, **kw})
+
+
+def sim_policy(seed: int = 0):
+    """A random MINT policy (`sim_policy_config`) on a random `SDAT_CFG` tokenizer: what the evaluator's tests drive
+    the loop with."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from mint_jax.policy.api import Policy
+    from mint_jax.policy.weights import init_policy_params
+    from mint_jax.tokenizer.model import SDAT
+
+    pcfg = sim_policy_config(code_dim=SDAT_CFG.code_dim, codebook_size=SDAT_CFG.codebook_size, scales=SDAT_CFG.scales)
     # jitted: eager init dispatches op by op (22 s with both inits eager on the 2-core CPU). The tokenizer's init
     # compiles for 11 s even so: its leaves are drawn from their shapes instead (scales 1, biases 0, the rest N(0,
     # 0.05)), which is all a loop test needs of it
