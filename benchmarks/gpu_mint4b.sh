@@ -18,10 +18,13 @@
 #                                       # setting a, with XLA's command buffers (CUDA graphs) as by default and off
 #   bash benchmarks/gpu_mint4b.sh L     # weight layouts (2026-12-24, sixth session): per-layer and stacked weights, unrolled,
 #                                       # setting a, in default layouts and in the layouts XLA picks (`--auto-layout`)
+#   bash benchmarks/gpu_mint4b.sh A     # training attention (2026-12-25): the Gemma einsum against cuDNN's fused
+#                                       # kernel, dots_saveable at batch 16 / 32 (then call B)
+#   bash benchmarks/gpu_mint4b.sh B     # the same at nothing_saveable, batch 64
 #
 # XLA_PYTHON_CLIENT_MEM_FRACTION=0.95: with JAX's 0.75 default an 80 GB card offers only 60 GB.
 set -u
-stage=${1:?usage: gpu_mint4b.sh a|b|l|m|t|p|s|L}
+stage=${1:?usage: gpu_mint4b.sh a|b|l|m|t|p|s|L|A|B}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 export PYTHONPATH=. PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.95
@@ -83,5 +86,12 @@ case $stage in
         --parts "" --split-layers 1 --auto-layout 0,1 --latency-batches 8 --out "$out/layouts_split.json"
     run layouts_stacked 240 python benchmarks/mint4b.py --what latency --settings a --repeats 30 --layer-unroll 27 \
         --parts "" --split-layers 0 --auto-layout 1 --out "$out/layouts_stacked.json" ;;
-  *) echo "unknown stage $stage (a | b | l | m | t | p | s | L)"; exit 2 ;;
+  A)
+    run train_attn_dots 540 python benchmarks/mint4b.py --what train --train-batches 16,32 --train-remat dots_saveable \
+        --train-attention cudnn,einsum --train-budget-s 400 --out "$out/train_attn_dots.json" ;;
+  B)
+    run train_attn_nothing 540 python benchmarks/mint4b.py --what train --train-batches 64 \
+        --train-remat nothing_saveable --train-attention cudnn,einsum --train-budget-s 400 \
+        --out "$out/train_attn_nothing.json" ;;
+  *) echo "unknown stage $stage (a | b | l | m | t | p | s | L | A | B)"; exit 2 ;;
 esac

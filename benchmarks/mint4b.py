@@ -326,6 +326,7 @@ def train(
     dump,
     unroll: int = 1,
     trace_dir=None,
+    attention: str = "einsum",
 ) -> None:
     """Appends one record per batch to `out` (and calls `dump` after each, so a run cut off keeps what it measured).
     Each record has the compiled step's memory table (`memory_table`), also for a batch that does not fit."""
@@ -333,7 +334,7 @@ def train(
     from mint_jax.train.config import OptimConfig
     from mint_jax.train.policy import _optimizer, train_step_fn
 
-    cfg = policy_config(setting, quick, remat=remat, unroll=unroll)
+    cfg = policy_config(setting, quick, remat=remat, unroll=unroll, attention=attention)
     pg = paligemma_config(cfg)
     policy, params, n = init_params(cfg, setting)
     scfg = SDATConfig()
@@ -366,14 +367,17 @@ def train(
             break
         obs = observation(cfg, setting, b, 0)
         actions = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (b, 16, 7)), jnp.float32)
-        tag = {"batch": b, "remat": remat, "layer_unroll": unroll}
+        tag = {"batch": b, "remat": remat, "layer_unroll": unroll, "attention": attention}
         table = {}
         try:
             t0 = time.perf_counter()
             compiled = step.lower(state, tok, obs, actions, np.int32(30_000)).compile()
             compile_s = time.perf_counter() - t0
             table = memory_table(compiled, state)
-            log(f"  train [{remat}, unroll {unroll}] batch {b}: compiled in {compile_s:.0f} s, memory (GiB) {table}")
+            log(
+                f"  train [{remat}, unroll {unroll}, {attention}] batch {b}: compiled in {compile_s:.0f} s, "
+                f"memory (GiB) {table}"
+            )
             t0 = time.perf_counter()
             state, m = compiled(state, tok, obs, actions, np.int32(30_000))
             jax.block_until_ready(m)
@@ -416,7 +420,7 @@ def train(
             rec["trace"] = traced(trace_dir, f"train_{remat}_unroll{unroll}_b{b}", one, (), calls=3)
             state = holder["state"]
         log(
-            f"  train [{remat}] batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
+            f"  train [{remat}, {attention}] batch {b}: {t * 1e3:.1f} ms/step, {rec['samples_per_s']:.1f} samples/s, "
             f"MFU {rec['mfu_datasheet']:.3f}, peak {(rec['peak_bytes'] or 0) / 2**30:.1f} GiB"
         )
         out.append(rec)
@@ -457,6 +461,11 @@ def main():
         "--train-remat",
         default="nothing_saveable",
         help="comma-separated remat policies of Gemma and SigLIP to measure (models/remat.py REMAT_POLICIES)",
+    )
+    ap.add_argument(
+        "--train-attention",
+        default="einsum",
+        help="comma-separated PolicyConfig.attention values of the train step (einsum; cudnn: cuDNN's fused kernel)",
     )
     ap.add_argument(
         "--train-unroll", default="1", help="comma-separated layer_unroll values of the train step (1: layer loops)"
@@ -535,20 +544,26 @@ def main():
     if "train" in what:
         batches = [int(b) for b in args.train_batches.split(",")]
         res["train"] = []
-        for unroll in [int(u) for u in args.train_unroll.split(",")]:
-            for remat in args.train_remat.split(","):
-                train(
-                    args.train_setting,
-                    args.quick,
-                    batches,
-                    2 if args.quick else 5,
-                    args.train_budget_s,
-                    remat,
-                    res["train"],
-                    dump,
-                    unroll,
-                    args.trace,
-                )
+        combos = [
+            (u, r, a)
+            for u in [int(u) for u in args.train_unroll.split(",")]
+            for r in args.train_remat.split(",")
+            for a in args.train_attention.split(",")
+        ]
+        for unroll, remat, attention in combos:
+            train(
+                args.train_setting,
+                args.quick,
+                batches,
+                2 if args.quick else 5,
+                args.train_budget_s,
+                remat,
+                res["train"],
+                dump,
+                unroll,
+                args.trace,
+                attention,
+            )
     dump()
     print(json.dumps(res))
 

@@ -184,3 +184,31 @@ def test_remat_policies_agree():
         g = jax.grad(loss)(params, m)
         for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(ref)):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6, err_msg=r)
+
+
+@pytest.mark.parametrize("t", [5, 8])
+def test_fused_attention_equals_einsum_with_padding(t):
+    """The fused-kernel path (`attention="xla"` here; cuDNN on GPUs) pads odd sequence lengths to `FUSED_PAD` for
+    cuDNN's backward; with a prefix-LM mask its outputs and gradients equal openpi's einsum attention."""
+    cfg = gemma.get_config("dummy")
+    x = jax.random.normal(jax.random.PRNGKey(1), (2, t, 64))
+    pos = jnp.broadcast_to(jnp.arange(t), (2, t))
+    prefix = jnp.array([3, t - 1])  # bidirectional prefix, then causal
+    i = jnp.arange(t)
+    mask = (i[None, None, :] <= jnp.maximum(i[None, :, None], prefix[:, None, None] - 1)) & (
+        i[None, None, :] < jnp.array([t, t - 1])[:, None, None]  # sample 1: its last key is padding
+    )
+    mods = {a: gemma.Gemma((cfg,), vocab_size=16, dtype=jnp.float32, attention=a) for a in ("einsum", "xla")}
+    params = mods["einsum"].init(jax.random.PRNGKey(0), [x], pos, mask)
+
+    def out(p, m):
+        return m.apply(p, [x], pos, mask)[0][0]
+
+    ref, got = out(params, mods["einsum"]), out(params, mods["xla"])
+    assert got.shape == ref.shape == (2, t, 64)
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+    g_ref, g = (jax.grad(lambda p, m=m: jnp.sum(out(p, m) ** 2))(params) for m in mods.values())
+    scale = max(float(jnp.abs(b).max()) for b in jax.tree.leaves(g_ref))
+    assert scale > 1e-3
+    for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref)):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5 * scale)

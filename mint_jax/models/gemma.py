@@ -156,6 +156,25 @@ class _Einsum(nn.Module):
 ATTENTION_IMPLS = ("einsum", "xla", "cudnn")
 
 
+FUSED_PAD = 8  # sequence lengths padded to a multiple of this for the fused kernels (cuDNN's backward with a mask
+# wants even lengths: "Unsupported sequence length Q 567, KV 567" for 2 cameras + a 48-token prompt + 7 actions)
+
+
+def _fused_attention(q, k, v, mask_BTS, impl: str):
+    """`jax.nn.dot_product_attention` over (B, T, N, H) queries and (B, S, K, H) keys / values, T and S padded to a
+    multiple of `FUSED_PAD`: padded keys are masked out, padded queries see key 0 only (no fully masked row) and are
+    dropped from the output, so the result equals the unpadded attention."""
+    t, s = q.shape[1], k.shape[1]
+    pt, ps = -t % FUSED_PAD, -s % FUSED_PAD
+    if pt or ps:
+        q = jnp.pad(q, ((0, 0), (0, pt), (0, 0), (0, 0)))
+        k, v = (jnp.pad(a, ((0, 0), (0, ps), (0, 0), (0, 0))) for a in (k, v))
+        pad_rows = jnp.zeros((mask_BTS.shape[0], pt, s + ps), bool).at[:, :, 0].set(True)
+        mask_BTS = jnp.concatenate([jnp.pad(mask_BTS, ((0, 0), (0, 0), (0, ps))), pad_rows], axis=1)
+    enc = jax.nn.dot_product_attention(q, k, v, mask=mask_BTS[:, None], scale=1.0, implementation=impl)
+    return enc[:, :t]
+
+
 class Attention(nn.Module):
     """impl: 'einsum' (openpi's computation: fp32 logits, masked by a finite minimum), 'xla' or 'cudnn'
     (`jax.nn.dot_product_attention`, the latter cuDNN's fused kernel: NVIDIA GPUs, head dim <= 256 on Hopper)."""
@@ -202,9 +221,7 @@ class Attention(nn.Module):
             probs = jax.nn.softmax(logits, axis=-1).astype(dtype)
             enc = jnp.einsum("BKGTS,BSKH->BTKGH", probs, v).reshape(b, t, n, h)
         else:  # jax's fused attention (GQA by head groups; q is already scaled)
-            enc = jax.nn.dot_product_attention(
-                q, k, v, mask=mask_BTS[:, None], scale=1.0, implementation=self.impl
-            ).astype(dtype)
+            enc = _fused_attention(q, k, v, mask_BTS, self.impl).astype(dtype)
         outs, start = [], 0
         for i, (x, c) in enumerate(zip(xs, self.configs)):
             if x is None:

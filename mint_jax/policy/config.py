@@ -128,7 +128,8 @@ class PolicyConfig:
                   host round trip per loop iteration, which batch-1 inference feels). Parameters and
                   outputs are the same either way.
     attention:    MINT-4B's Gemma attention: 'einsum' (openpi's), 'xla' / 'cudnn' (`jax.nn.dot_product_attention`;
-                  'cudnn' its fused kernel, NVIDIA GPUs only).
+                  'cudnn' its fused kernel, NVIDIA GPUs only: MINT-4B's train step 3-5% faster on an H100,
+                  benchmarks/README.md; odd sequence lengths are padded with masked keys).
     freeze:       'none' | 'vision' (SigLIP gets no update) | 'backbone' (SigLIP + the PaliGemma LLM; only
                   the expert and MINT's heads train).
     """
