@@ -232,6 +232,32 @@ def sim_policy(tmp_path_factory, sim_cfgs):
     return policy_checkpoint(tmp_path_factory.mktemp("simpol") / "run", *sim_cfgs, state_dim=tasks.STATE_DIM)
 
 
+def test_sim_demos_recovery_from_a_policy(sim_policy, tmp_path, capsys):
+    """`mint sim demos --recovery-from CKPT@STEP`: the checkpoint's policy and the settings reach `collect_recovery`
+    (stood in for; tests/test_recovery.py runs the real one), its episodes are written like the expert's."""
+    from mint_jax.eval import recovery
+
+    calls = []
+
+    def collect(policy, names, episodes_per_task, **kw):
+        calls.append((type(policy).__name__, list(names), episodes_per_task, kw))
+        return _stand_in_episodes(names), {n: {"attempts": episodes_per_task, "successes": 1} for n in names}
+
+    out = tmp_path / "rec"
+    args = ["sim", "demos", "--task", "lift", "--episodes", "3", "--seed", "5", "--max-switch", "0.4", "--impl", "c"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(recovery, "collect_recovery", collect)
+        rc = main([*args, "--recovery-from", f"{sim_policy}", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    kw = {"seed": 5, "max_switch": 0.4, "impl": "c", "progress": False}
+    assert calls == [("Policy", ["lift"], 3, kw)]
+    assert "mint: wrote 1 demonstrations (12 steps)" in capsys.readouterr().out
+    assert open_dataset(DatasetSpec(str(out))).layout.name == "mint_sim"
+    bad = [*args, "--noise", "0.002", "--recovery-from", str(sim_policy), "--out", str(tmp_path / "bad")]
+    assert main([*bad, "--no-progress"]) == 2
+    assert "--noise is for the expert's own demonstrations" in _one_error_line(capsys)
+
+
 def _eval(checkpoint, out, *extra) -> int:
     return main(["eval", "mjx", "--checkpoint", str(checkpoint), "--out", str(out), "--no-progress", *extra])
 

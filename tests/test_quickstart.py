@@ -35,7 +35,9 @@ def _records(out):
 def test_quickstart_dummy_end_to_end(tmp_path):
     """Interrupted (SIGTERM through the trainers' step hook) in the tokenizer stage, then in the policy stage,
     each rerun resumes the stage from its checkpoint and nothing downstream of an interrupted stage runs; the
-    finished report names the checkpoints the stage records hold; a fourth run skips every stage."""
+    recovery round (recovery demonstrations from the policy's loop, the policy refined on them) and the evaluation
+    of the refined policy follow; the finished report names the checkpoints the stage records hold; a fourth run
+    skips every stage."""
     out = tmp_path / "qs"
     # 1: SIGTERM at the tokenizer's step 10 of 20
     r = _quickstart(out, signal_at="10:SIGTERM")
@@ -64,9 +66,20 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     # the CPU named first, and the evaluation's time at this machine's pace once the policy stage has run
     assert "[quickstart] this machine: " in r.stdout and "the remaining stages ≈ " in r.stdout, r.stdout[-2000:]
     recs = _records(out)
-    assert all(recs[k]["complete"] for k in ("demos", "tokenizer", "policy", "evaluation"))
-    assert recs["policy"]["outputs"]["step"] == 30 and recs["evaluation"]["inputs"]["policy"] == recs["policy"]["id"]
-    assert recs["evaluation"]["outputs"]["policy_checkpoint_step"] == 30
+    stages = ("demos", "tokenizer", "policy", "recovery", "refine", "evaluation")
+    assert set(recs) == set(stages) and all(recs[k]["complete"] for k in stages)
+    assert recs["policy"]["outputs"]["step"] == 30 and recs["recovery"]["inputs"]["policy"] == recs["policy"]["id"]
+    assert recs["recovery"]["outputs"]["policy_checkpoint_step"] == 30
+    expert = recs["recovery"]["outputs"]["expert"]
+    assert set(expert) == {"lift", "push"} and all(v["attempts"] == 1 for v in expert.values())
+    ref = recs["refine"]
+    assert ref["inputs"]["recovery"] == recs["recovery"]["id"] and ref["inputs"]["policy"] == recs["policy"]["id"]
+    assert ref["inputs"]["config"]["init_from"].endswith("policy@30") and ref["outputs"]["step"] == 10
+    datasets = [d["path"] for d in ref["inputs"]["config"]["data"]["datasets"]]
+    assert datasets == [str(out / "demos"), str(out / "recovery")]
+    assert recs["evaluation"]["inputs"]["refine"] == ref["id"] and "policy" not in recs["evaluation"]["inputs"]
+    assert recs["evaluation"]["outputs"]["policy_stage"] == "refine"
+    assert recs["evaluation"]["outputs"]["policy_checkpoint_step"] == 10
     res = json.loads((out / "eval" / "results.json").read_text())
     assert set(res["tasks"]) == {"lift", "push"}
     for t in res["tasks"].values():
@@ -80,16 +93,19 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     assert "s on " in report.split("Total this run: ")[1].split("\n")[0]  # the machine the stages ran on
     assert "Variance explained per action dim" not in report and "variance explained per action dim" in report
     assert "pos[1]" in report
-    for ckpt in ("sdat/checkpoints/20", "policy/checkpoints/30"):  # every figure names its checkpoint
-        assert f"`{ckpt}`" in report
-    assert report.count("policy/checkpoints/30](") == 3 and report.count("sdat/checkpoints/20](") == 2
-    for name in ("demos", "tokenizer", "policy", "evaluation"):
+    for ckpt in ("sdat/checkpoints/20", "policy/checkpoints/30", "refine/checkpoints/10"):  # every figure names its
+        assert f"`{ckpt}`" in report  # checkpoint
+    assert report.count("policy/checkpoints/30](") == 1 and report.count("sdat/checkpoints/20](") == 2
+    assert report.count("refine/checkpoints/10](") == 3  # its actions, the success plot, the rollouts
+    assert "Recovery demonstrations `recovery/1.0.0`" in report
+    for name in stages:
         assert recs[name]["id"] in report
     for f in (
         "eval/success.png",
         "sdat/eval/reconstructions.png",
         "sdat/eval/band_energy.png",
         "policy/eval/actions.png",
+        "refine/eval/actions.png",
     ):
         assert (out / f).stat().st_size > 1000, f
         assert f"]({f})" in report  # the report links every figure it shows
@@ -102,11 +118,11 @@ def test_quickstart_dummy_end_to_end(tmp_path):
 
     # 4: everything done: every stage skipped, the same records
     r2 = _quickstart(out, timeout=600)
-    assert r2.returncode == 0 and r2.stdout.count("done earlier") >= 4, r2.stdout[-2000:]
+    assert r2.returncode == 0 and r2.stdout.count("done earlier") >= 6, r2.stdout[-2000:]
     assert _records(out) == recs
 
     # 5: one more evaluation of the same policy (`run(evaluations=...)`, how `mint ablate`'s evaluation-only
-    # variants reuse a trained policy): only it runs, made from the policy stage's record
+    # variants reuse a trained policy): only it runs, made from the refined policy's record
     code = (
         "from mint_jax.sim.flags import cpu_mjx_flags; cpu_mjx_flags()\n"
         "import sys; from mint_jax.quickstart import pipeline\n"
@@ -122,7 +138,7 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     extra = recs6["evaluation_none"]
     assert (
         extra["complete"]
-        and extra["inputs"]["policy"] == recs["policy"]["id"]
+        and extra["inputs"]["refine"] == recs["refine"]["id"]
         and extra["inputs"]["ensemble"] == "none"
     )
     assert json.loads((out / "eval_none" / "results.json").read_text())["config"]["ensemble"] == "none"

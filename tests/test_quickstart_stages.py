@@ -153,11 +153,25 @@ def test_the_report_refuses_records_of_different_runs():
         "policy": _rec("p1", demos="d1", tokenizer="t1"),
         "evaluation": _rec("e1", policy="p1"),
     }
-    check_chain(recs)
+    check_chain(recs)  # no recovery round: the evaluation made from the policy
     with pytest.raises(ReportError, match="'evaluation' was made from policy p0"):
         check_chain({**recs, "evaluation": _rec("e1", policy="p0")})
     with pytest.raises(ReportError, match="'policy' has no complete record"):
         check_chain({**recs, "policy": {**recs["policy"], "complete": False}})
+    # with the recovery round: the evaluation made from the refined policy, that from the recovery demonstrations
+    full = {
+        **recs,
+        "recovery": _rec("r1", policy="p1"),
+        "refine": _rec("f1", demos="d1", tokenizer="t1", policy="p1", recovery="r1"),
+        "evaluation": _rec("e2", refine="f1"),
+    }
+    check_chain(full)
+    with pytest.raises(ReportError, match="'refine' was made from recovery r0"):
+        check_chain({**full, "refine": _rec("f1", demos="d1", tokenizer="t1", policy="p1", recovery="r0")})
+    with pytest.raises(ReportError, match="'evaluation' was made from refine None"):
+        check_chain({**full, "evaluation": _rec("e1", policy="p1")})  # the unrefined policy's evaluation
+    with pytest.raises(ReportError, match="'refine' has no complete record"):
+        check_chain({k: v for k, v in full.items() if k != "refine"})
 
 
 def test_the_machine_is_named_with_family_model_clock_and_cores():
@@ -179,8 +193,12 @@ def test_the_remaining_time_follows_this_machines_pace():
 
 def test_the_estimate_grows_with_the_work():
     small = estimate(dict(episodes=2, tokenizer_steps=20, policy_steps=20, episodes_per_task=1), 2)
-    full = estimate(dict(episodes=80, tokenizer_steps=2000, policy_steps=3000, episodes_per_task=24), 4)
-    assert set(small) == set(full) == {"demos", "tokenizer", "policy", "evaluation"}
+    full = estimate(
+        dict(episodes=80, tokenizer_steps=2000, policy_steps=3000, recovery_episodes=60, refine_steps=1000,
+             episodes_per_task=24),
+        4,
+    )  # fmt: skip
+    assert set(small) == set(full) == {"demos", "tokenizer", "policy", "recovery", "refine", "evaluation"}
     assert all(full[k] > small[k] > 0 for k in small)
 
 

@@ -71,15 +71,35 @@ def cmd_demos(args) -> int:
     if version.exists() and not args.overwrite:  # before the rollouts, not after them
         raise ConfigError(f"{version} exists: pass --overwrite to replace it, or another --out")
     names = args.task or list(tasks.DEFAULT_SUITE)
-    eps, stats = demos.collect(
-        names,
-        args.episodes,
-        seed=args.seed,
-        batch_envs=args.batch_envs,
-        noise=args.noise,
-        progress=not args.no_progress,
-        impl=args.impl,
-    )
+    if args.recovery_from:  # the policy drives, the expert finishes (`eval/recovery.py`)
+        from mint_jax.eval.recovery import collect_recovery
+        from mint_jax.policy.api import Policy
+
+        if args.noise:
+            raise ConfigError("--noise is for the expert's own demonstrations, not with --recovery-from")
+        from mint_jax.policy.weights import MintCheckpoint
+
+        ckpt = MintCheckpoint.parse(args.recovery_from)
+        policy = Policy.load(ckpt.path, step=ckpt.step)
+        eps, stats = collect_recovery(
+            policy,
+            names,
+            args.episodes,
+            seed=args.seed,
+            max_switch=args.max_switch,
+            impl=args.impl,
+            progress=not args.no_progress,
+        )
+    else:
+        eps, stats = demos.collect(
+            names,
+            args.episodes,
+            seed=args.seed,
+            batch_envs=args.batch_envs,
+            noise=args.noise,
+            progress=not args.no_progress,
+            impl=args.impl,
+        )
     path = demos.write_demos(
         eps, args.out, image_size=args.image_size, overwrite=args.overwrite, progress=not args.no_progress
     )
@@ -111,6 +131,19 @@ def register(sub) -> None:
         type=float,
         default=0.0,
         help="DART-style: std (metres) added to each executed displacement; the clean expert action is recorded",
+    )
+    p.add_argument(
+        "--recovery-from",
+        metavar="CKPT[@STEP]",
+        default=None,
+        help="recovery demonstrations: this MINT policy drives each episode for a random number of steps, the "
+        "expert finishes it from there; its successful continuations are written (eval/recovery.py)",
+    )
+    p.add_argument(
+        "--max-switch",
+        type=float,
+        default=0.7,
+        help="--recovery-from: the expert takes over before this fraction of the task's horizon (default 0.7)",
     )
     p.add_argument("--batch-envs", type=int, default=64, help="episodes simulated in parallel")
     p.add_argument(

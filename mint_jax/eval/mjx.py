@@ -78,6 +78,8 @@ class EvalConfig:
     env_batch: int | None = None  # envs per compiled call: all on accelerators, 16 on CPU (below)
     seed: int = 0
     impl: str = "auto"  # physics: jax | warp | c | auto (c on a CPU, jax elsewhere; `sim/env.py`), resolved here
+    track_expert: bool = False  # advance the scripted expert's phase with the real states while the policy drives
+    # (the oracles always do): the expert can then take over mid-episode (`eval/recovery.py`)
 
     def __post_init__(self):
         if not self.tasks:
@@ -352,7 +354,7 @@ def step(loop: Loop, st: EvalState, _=None):
     """One control step of every env from its ensembler (no policy call)."""
     rng, _, k_reset = jax.random.split(st.rng, 3)
     s, tid, t_ep = st.env, st.env.info["task"], st.env.info["t"]
-    if loop.oracle:  # the real env's expert phase advances with the real states, as in a demonstration
+    if loop.oracle or loop.cfg.track_expert:  # the expert's phase advances with the real states, as in a demo
         s = s.replace(info=jax.vmap(lambda x: loop.env.expert(x)[1])(s))
     act_N7 = blended_action(loop, st.ensembles, t_ep)
     # the recorded envs: their first episode's qpos per step

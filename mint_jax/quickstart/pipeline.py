@@ -1,12 +1,15 @@
 """`mint quickstart`: the project's main job on an embedded default, end to end on a laptop CPU.
 
     demos (MJX scripted experts, `mint sim demos`)  ->  SDAT (`sdat_sim`)  ->  MINT policy
-    (`mint30m_sim`)  ->  batched MJX evaluation (`mint eval mjx`)  ->  OUT/report.md
+    (`mint30m_sim`)  ->  recovery demos (the policy drives, the expert finishes; `eval/recovery.py`)  ->  the policy
+    refined on demos + recovery demos  ->  batched MJX evaluation (`mint eval mjx`)  ->  OUT/report.md
+
+`--recovery-episodes 0 --refine-steps 0` leaves out the recovery round (behaviour cloning on the demos alone).
 
 The demonstrations and the evaluation step the same physics: MuJoCo C from the jitted loops on a CPU (impl
 'c', `sim/cphysics.py`), MJX's JAX backend on an accelerator (`sim/env.py: default_impl`).
 
-Each stage writes under OUT (demos/, sdat/, policy/, eval/) and records what it was made from in
+Each stage writes under OUT (demos/, sdat/, policy/, recovery/, refine/, eval/) and records what it was made from in
 OUT/stages/NAME.json (`quickstart/stages.py`): a stage is skipped when its record is complete and its inputs
 (parameters, the upstream stages' ids) are unchanged; an interrupted trainer stage resumes from its last
 checkpoint; a stage whose upstream changed is redone. SIGTERM or Ctrl-C stops the pipeline (exit 143 /
@@ -24,16 +27,32 @@ import sys
 import time
 
 from mint_jax.quickstart import stages as st
-from mint_jax.quickstart.report import UPSTREAM, machine_description, write_report
+from mint_jax.quickstart.report import chain, final_policy, machine_description, write_report
 
 # 120 demonstrations per task, the tokenizer 4,000 steps: 82.3% / 80.2% on evaluation seeds 1 / 2 in 442 s on a 2-core
 # Zen 5 EPYC, MuJoCo C physics; 2,000 steps: 77.1% / 75.0% (its oracle, the expert's chunks through the tokenizer,
 # 91.7% against 92.7%); 6,000: 72.9% / 81.2%; 240 demonstrations with 4,500 policy steps: 75.0% / 68.8%. Over the 192
 # episodes 4,000 leads 2,000 by 1.25 standard errors: not separated (2026-12-24, docs/results.md)
 DEFAULTS = dict(
-    episodes=120, demo_noise=0.0, tokenizer_steps=4000, policy_steps=3000, num_envs=96, episodes_per_task=24
+    episodes=120,
+    demo_noise=0.0,
+    tokenizer_steps=4000,
+    policy_steps=3000,
+    recovery_episodes=60,
+    refine_steps=1000,
+    num_envs=96,
+    episodes_per_task=24,
 )
-DUMMY = dict(episodes=2, demo_noise=0.0, tokenizer_steps=20, policy_steps=20, num_envs=4, episodes_per_task=1)
+DUMMY = dict(
+    episodes=2,
+    demo_noise=0.0,
+    tokenizer_steps=20,
+    policy_steps=20,
+    recovery_episodes=1,
+    refine_steps=10,
+    num_envs=4,
+    episodes_per_task=1,
+)
 
 # Seconds per stage on a CI-like machine, a 2-core AMD EPYC of family 26 model 2 (Zen 5, 2.6 GHz), as (fixed, per
 # unit, unit): demos per episode (all tasks), the trainers per step, the evaluation per episode (all tasks), MuJoCo C's
@@ -46,8 +65,11 @@ COST = {
     "demos": (14.0, 0.012, "episodes"),
     "tokenizer": (66.0, 0.031, "tokenizer_steps"),
     "policy": (40.0, 0.070, "policy_steps"),
+    "recovery": (18.0, 0.13, "recovery_episodes"),
+    "refine": (40.0, 0.070, "refine_steps"),
     "evaluation": (10.0, 0.12, "episodes_per_task"),
 }
+RECOVERY_SEED = 3  # the recovery round's envs: seed + 3 (the evaluation runs seed + 1; `mint eval mjx --seed 2` next)
 COST_MACHINE = "a 2-core Zen 5 AMD EPYC at 2.6 GHz, 2026-12-24"
 
 
@@ -59,7 +81,7 @@ def estimate(p: dict, n_tasks: int) -> dict[str, float]:
     """Seconds each stage takes on the reference machine (`COST`) with parameters `p`."""
     out = {}
     for name, (fixed, per, key) in COST.items():
-        units = p[key] * (n_tasks if key in ("episodes", "episodes_per_task") else 1)
+        units = p.get(key, 0) * (n_tasks if key in ("episodes", "episodes_per_task", "recovery_episodes") else 1)
         out[name] = fixed + per * units
     return out
 
@@ -96,6 +118,14 @@ def run(
     if unknown:
         raise ValueError(f"unknown quickstart parameters {sorted(unknown)} (known: {sorted(p)})")
     p.update({k: v for k, v in (params or {}).items() if v is not None})
+    if (p["recovery_episodes"] > 0) != (p["refine_steps"] > 0):
+        raise ValueError(
+            f"recovery_episodes {p['recovery_episodes']} and refine_steps {p['refine_steps']}: the recovery round "
+            "needs both > 0 (both 0: no recovery round)"
+        )
+    with_recovery = p["recovery_episodes"] > 0
+    upstream = chain(with_recovery)
+    final = final_policy(upstream)
     task_names = tuple(tasks or sim_tasks.DEFAULT_SUITE)
     for t in task_names:
         sim_tasks.get_task(t)  # an unknown task is an error before anything runs
@@ -103,7 +133,14 @@ def run(
     if overwrite and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    dirs = {"demos": out / "demos", "tokenizer": out / "sdat", "policy": out / "policy", "evaluation": out / "eval"}
+    dirs = {
+        "demos": out / "demos",
+        "tokenizer": out / "sdat",
+        "policy": out / "policy",
+        "recovery": out / "recovery",
+        "refine": out / "refine",
+        "evaluation": out / "eval",
+    }
     records_dir = out / "stages"
     info = {"params": p, "tasks": list(task_names), "dummy": dummy, "records": {}, "timings_s": {}}
 
@@ -115,6 +152,14 @@ def run(
         steps=p["policy_steps"], checkpoint_every=_every(p["policy_steps"]), tokenizer=str(dirs["tokenizer"]), seed=seed
     )
     pcfg = apply_strings(pcfg, policy_set)
+
+    def refine_cfg():  # the policy's config on demos + recovery demos, from the policy stage's checkpoint
+        pol = info["records"].get("policy") or st.read_record(st.record_path(records_dir, "policy")) or {}
+        init = f"{dirs['policy']}@{pol['outputs']['step']}" if pol.get("complete") else str(dirs["policy"])
+        return pcfg.with_datasets([str(dirs["demos"]), str(dirs["recovery"])]).replace(
+            steps=p["refine_steps"], checkpoint_every=_every(p["refine_steps"]), init_from=init
+        )
+
     extra_evals = {f"evaluation_{k}": v for k, v in (evaluations or {}).items()}
     for name in extra_evals:
         dirs[name] = out / name.replace("evaluation", "eval", 1)
@@ -138,8 +183,9 @@ def run(
         (path / "expert_stats.json").write_text(json.dumps(stats, indent=2))
         return {"dataset": str(path.relative_to(out)), "files": st.digest_files(path), "expert": stats}
 
-    def trainer(kind: str, cfg, workdir: pathlib.Path):
+    def trainer(kind: str, make_cfg, workdir: pathlib.Path):
         def go(resume: bool) -> dict:
+            cfg = make_cfg()
             if kind == "tokenizer":
                 from mint_jax.train.tokenizer import train
             else:
@@ -161,6 +207,29 @@ def run(
 
         return go
 
+    def recovery(resume: bool) -> dict:
+        from mint_jax.eval.recovery import collect_recovery
+        from mint_jax.policy.api import Policy
+        from mint_jax.sim import demos as d
+
+        step = info["records"]["policy"]["outputs"]["step"]
+        eps, stats = collect_recovery(
+            Policy.load(dirs["policy"], step=step),
+            task_names,
+            p["recovery_episodes"],
+            seed=seed + RECOVERY_SEED,
+            impl=physics,
+            progress=progress,
+        )
+        path = d.write_demos(eps, dirs["recovery"], overwrite=True, progress=progress)
+        (path / "expert_stats.json").write_text(json.dumps(stats, indent=2))
+        return {
+            "dataset": str(path.relative_to(out)),
+            "files": st.digest_files(path),
+            "expert": stats,
+            "policy_checkpoint_step": step,
+        }
+
     def evaluate(name: str = "evaluation", fields: dict | None = None):
         def go(resume: bool) -> dict:
             from mint_jax.eval.mjx import EvalConfig, Evaluator
@@ -168,12 +237,17 @@ def run(
             from mint_jax.policy.api import Policy
 
             ecfg = EvalConfig(**{**eval_params, **(fields or {}), "tasks": task_names})
-            step = info["records"]["policy"]["outputs"]["step"]
-            ev = Evaluator(Policy.load(dirs["policy"], step=step), ecfg)
+            step = info["records"][final]["outputs"]["step"]
+            ev = Evaluator(Policy.load(dirs[final], step=step), ecfg)
             res = ev.run(progress=progress)
             write_all(res, ev.env, dirs[name])
             per_task = {k: v["success_rate"] for k, v in res["tasks"].items()}
-            return {"average_success": res["average_success"], "success": per_task, "policy_checkpoint_step": step}
+            return {
+                "average_success": res["average_success"],
+                "success": per_task,
+                "policy_stage": final,
+                "policy_checkpoint_step": step,
+            }
 
         return go
 
@@ -188,14 +262,22 @@ def run(
         ("demos", lambda: {"tasks": list(task_names), **{k: p[k] for k in ("episodes", "demo_noise")}, "seed": seed,
                            "physics": physics},
          demos, False, present(dirs["demos"] / "1.0.0" / "expert_stats.json")),
-        ("tokenizer", lambda: {"config": tcfg.to_dict(), **ids(*UPSTREAM["tokenizer"])},
-         trainer("tokenizer", tcfg, dirs["tokenizer"]), True, present(dirs["tokenizer"] / "eval" / "metrics.json")),
-        ("policy", lambda: {"config": pcfg.to_dict(), **ids(*UPSTREAM["policy"])},
-         trainer("policy", pcfg, dirs["policy"]), True, present(dirs["policy"] / "eval" / "metrics.json")),
-        ("evaluation", lambda: {**eval_params, **ids(*UPSTREAM["evaluation"])},
+        ("tokenizer", lambda: {"config": tcfg.to_dict(), **ids(*upstream["tokenizer"])},
+         trainer("tokenizer", lambda: tcfg, dirs["tokenizer"]), True,
+         present(dirs["tokenizer"] / "eval" / "metrics.json")),
+        ("policy", lambda: {"config": pcfg.to_dict(), **ids(*upstream["policy"])},
+         trainer("policy", lambda: pcfg, dirs["policy"]), True, present(dirs["policy"] / "eval" / "metrics.json")),
+    ] + ([
+        ("recovery", lambda: {"episodes": p["recovery_episodes"], "seed": seed + RECOVERY_SEED, "physics": physics,
+                              **ids(*upstream["recovery"])},
+         recovery, False, present(dirs["recovery"] / "1.0.0" / "expert_stats.json")),
+        ("refine", lambda: {"config": refine_cfg().to_dict(), **ids(*upstream["refine"])},
+         trainer("policy", refine_cfg, dirs["refine"]), True, present(dirs["refine"] / "eval" / "metrics.json")),
+    ] if with_recovery else []) + [
+        ("evaluation", lambda: {**eval_params, **ids(*upstream["evaluation"])},
          evaluate(), False, present(dirs["evaluation"] / "results.json")),
     ] + [
-        (name, lambda f=fields: {**eval_params, **f, **ids(*UPSTREAM["evaluation"])},
+        (name, lambda f=fields: {**eval_params, **f, **ids(*upstream["evaluation"])},
          evaluate(name, fields), False, present(dirs[name] / "results.json"))
         for name, fields in extra_evals.items()
     ]  # fmt: skip

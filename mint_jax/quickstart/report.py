@@ -13,8 +13,28 @@ import platform
 
 from mint_jax.errors import MintError
 
-# The stages in order, each with the stages it is made from (the pipeline's inputs and this report's check)
-UPSTREAM = {"demos": (), "tokenizer": ("demos",), "policy": ("demos", "tokenizer"), "evaluation": ("policy",)}
+# The stages in order, each with the stages it is made from (the pipeline's inputs and this report's check): the
+# policy trained on the demonstrations, recovery demonstrations from its closed loop (`eval/recovery.py`), the
+# policy refined on both, the evaluation of the refined one. `PLAIN`: without the recovery round (its episodes 0).
+UPSTREAM = {
+    "demos": (),
+    "tokenizer": ("demos",),
+    "policy": ("demos", "tokenizer"),
+    "recovery": ("policy",),
+    "refine": ("demos", "tokenizer", "policy", "recovery"),
+    "evaluation": ("refine",),
+}
+PLAIN = {"demos": (), "tokenizer": ("demos",), "policy": ("demos", "tokenizer"), "evaluation": ("policy",)}
+
+
+def chain(recovery: bool) -> dict[str, tuple[str, ...]]:
+    """The stages and their upstream stages of a run with or without the recovery round."""
+    return UPSTREAM if recovery else PLAIN
+
+
+def final_policy(upstream: dict[str, tuple[str, ...]]) -> str:
+    """The stage whose checkpoint the evaluation runs ('refine', or 'policy' without the recovery round)."""
+    return upstream["evaluation"][0]
 
 
 class ReportError(MintError):
@@ -46,9 +66,11 @@ def machine_description(cpuinfo: str | None = None) -> str:
     return f"{info.get('model name') or platform.processor() or platform.machine()} ({', '.join(parts)})"
 
 
-def check_chain(records: dict) -> None:
-    """Every stage complete and made from the upstream records it names."""
-    for name, ups in UPSTREAM.items():
+def check_chain(records: dict, upstream: dict | None = None) -> None:
+    """Every stage of `upstream` (default: the chain with the recovery round where `records` has a recovery stage)
+    complete and made from the upstream records it names."""
+    upstream = upstream or chain("recovery" in records)
+    for name, ups in upstream.items():
         rec = records.get(name)
         if not rec or not rec.get("complete"):
             raise ReportError(f"stage '{name}' has no complete record; run `mint quickstart` to finish it")
@@ -64,11 +86,53 @@ def _img(path: pathlib.Path, out: pathlib.Path, alt: str) -> str:
     return f"![{alt}]({path.relative_to(out)})" if path.exists() else f"*({alt}: not written)*"
 
 
+def _metrics(outputs: dict) -> str:
+    return ", ".join(
+        f"{k.removeprefix('eval_')} {v:.3f}"
+        for k, v in outputs["eval"].items()
+        if k.startswith("eval_") and isinstance(v, (int, float))
+    )
+
+
+def _policy_lines(out: pathlib.Path, recs: dict, upstream: dict, tok_ckpt: str) -> list[str]:
+    """The policy trained on the demonstrations and, with the recovery round, its recovery demonstrations and the
+    refined policy: each checkpoint with its held-batch metrics and its actions figure."""
+    pol = recs["policy"]["outputs"]
+    lines = [
+        f"Checkpoint `{pol['checkpoint']}` (step {pol['step']}, tokenizer `{tok_ckpt}`, on the demonstrations); "
+        f"held-batch metrics (EMA params, greedy): {_metrics(pol)}",
+        "",
+        _img(out / "policy" / "eval" / "actions.png", out, f"decoded actions vs demonstrations, {pol['checkpoint']}"),
+        "",
+    ]
+    if "recovery" not in upstream:
+        return lines
+    rec, ref = recs["recovery"]["outputs"], recs["refine"]["outputs"]
+    lines += [
+        f"Recovery demonstrations `{rec['dataset']}` (the policy `{pol['checkpoint']}` drove each episode for a random "
+        "number of steps, the scripted expert finished it; successful continuations kept): "
+        + ", ".join(
+            f"{k} {v['successes']}/{v['attempts']} (switch at step {v['mean_switch_step']:.0f} on average)"
+            for k, v in rec["expert"].items()
+        )
+        + ".",
+        "",
+        f"Refined: checkpoint `{ref['checkpoint']}` (step {ref['step']}, from `{pol['checkpoint']}`, on the "
+        f"demonstrations and the recovery demonstrations); held-batch metrics: {_metrics(ref)}",
+        "",
+        _img(out / "refine" / "eval" / "actions.png", out, f"decoded actions vs demonstrations, {ref['checkpoint']}"),
+        "",
+    ]
+    return lines
+
+
 def write_report(out: pathlib.Path, info: dict) -> pathlib.Path:
     out, recs = pathlib.Path(out), info["records"]
-    check_chain(recs)
+    upstream = chain(info["params"].get("recovery_episodes", 0) > 0)
+    check_chain(recs, upstream)
+    final = final_policy(upstream)
     res = json.loads((out / "eval" / "results.json").read_text())
-    tok, pol, ev = recs["tokenizer"]["outputs"], recs["policy"]["outputs"], recs["evaluation"]["outputs"]
+    tok, pol, ev = recs["tokenizer"]["outputs"], recs[final]["outputs"], recs["evaluation"]["outputs"]
     tok_ckpt, pol_ckpt = tok["checkpoint"], pol["checkpoint"]
     lines = ["# MINT quickstart report", ""]
     if info["dummy"]:
@@ -100,9 +164,9 @@ def write_report(out: pathlib.Path, info: dict) -> pathlib.Path:
         "| stage | this run | seconds | id | made from |",
         "|---|---|---|---|---|",
     ]
-    for name in UPSTREAM:
+    for name in upstream:
         r = recs[name]
-        made = ", ".join(f"{u} {r['inputs'][u]}" for u in UPSTREAM[name]) or "—"
+        made = ", ".join(f"{u} {r['inputs'][u]}" for u in upstream[name]) or "—"
         lines.append(
             f"| {name} | {'done earlier' if r.get('skipped') else 'ran'} | {r['seconds']:.0f} | {r['id']} | {made} |"
         )
@@ -145,16 +209,9 @@ def write_report(out: pathlib.Path, info: dict) -> pathlib.Path:
         "",
         "## Policy",
         "",
-        f"Checkpoint `{pol_ckpt}` (step {pol['step']}, tokenizer `{tok_ckpt}`); held-batch metrics (EMA params, "
-        "greedy): "
-        + ", ".join(
-            f"{k.removeprefix('eval_')} {v:.3f}"
-            for k, v in pol["eval"].items()
-            if k.startswith("eval_") and isinstance(v, (int, float))
-        ),
-        "",
-        _img(out / "policy" / "eval" / "actions.png", out, f"decoded actions vs demonstrations, {pol_ckpt}"),
-        "",
+    ]
+    lines += _policy_lines(out, recs, upstream, tok_ckpt)
+    lines += [
         "## MJX evaluation",
         "",
         f"Policy `{pol_ckpt}` in closed loop.",

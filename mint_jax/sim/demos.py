@@ -115,7 +115,6 @@ def collect(
     batch = min(batch_envs, total)
     reset = jax.jit(jax.vmap(env.reset))
     seg = segment_fn(env, segment, noise)
-    horizons = np.array([t.horizon for t in env.tasks])
     episodes, stats = [], {t.name: {"attempts": 0, "successes": 0} for t in env.tasks}
     t0 = time.time()
     for lo in range(0, total, batch):
@@ -127,45 +126,59 @@ def collect(
             pids = np.concatenate([ids, ids[:1].repeat(pad)])
         # committed like the segment's outputs, so the second segment call does not compile again
         s = jax.device_put(reset(ks, jnp.asarray(pids, jnp.int32)), jax.devices()[0])
-        recs, t, limit = [], 0, int(horizons[ids].max())
-        first_ok = np.full(len(ids), -1)
         nks = jax.device_put(nks, jax.devices()[0])
-        while t < limit:
-            s, rec = seg(s, jax.vmap(jax.random.fold_in, (0, None))(nks, t))
-            rec = jax.device_get(rec)
-            recs.append(rec)
-            ok = rec["success"][: len(ids)]
-            hit = (first_ok < 0) & ok.any(1)
-            first_ok[hit] = t + ok[hit].argmax(1)
-            t += segment
-            ends = np.where(first_ok >= 0, first_ok + 1 + settle, horizons[ids])
-            if (ends <= t).all():
-                break
-        rec = {k: np.concatenate([r[k] for r in recs], axis=1) for k in recs[0]}
-        for i, tid in enumerate(ids):
-            task = env.tasks[tid]
-            st = stats[task.name]
-            st["attempts"] += 1
-            if first_ok[i] < 0 or first_ok[i] >= task.horizon:
-                continue
-            st["successes"] += 1
-            end = min(int(first_ok[i]) + 1 + settle, task.horizon)
-            episodes.append(
-                Episode(
-                    task.name,
-                    task.instruction,
-                    rec["state"][i, :end],
-                    rec["action"][i, :end],
-                    rec["phase"][i, :end].astype(np.int32),
-                    rec["qpos"][i, :end],
-                    rec["target"][i, :end],
-                )
-            )
+        episodes += finish(env, seg, s, ids, nks, segment=segment, settle=settle, stats=stats)
         if progress:
             _progress(min(lo + batch, total), total, t0, len(episodes))
     if progress:
         sys.stderr.write("\n")
     return episodes, stats
+
+
+def finish(
+    env: TabletopEnv, seg, s, ids, keys, *, segment: int, settle: int, stats: dict, t_start=None
+) -> list[Episode]:
+    """The expert from states `s` (a batch of envs of tasks `ids`; the batch may be padded past `len(ids)`) to the end
+    of each env's episode: its first success + `settle` steps, or its task's horizon counted from its episode step
+    `t_start` ((len(ids),); None: 0, fresh resets). `seg` is `segment_fn(env, segment, ...)`, `keys` its noise keys.
+    -> the successful episodes (from `s` on); `stats[task]` counts attempts and successes."""
+    horizons = np.array([t.horizon for t in env.tasks])
+    left = horizons[ids] - (0 if t_start is None else np.asarray(t_start))
+    recs, t, limit = [], 0, int(left.max())
+    first_ok = np.full(len(ids), -1)
+    while t < limit:
+        s, rec = seg(s, jax.vmap(jax.random.fold_in, (0, None))(keys, t))
+        rec = jax.device_get(rec)
+        recs.append(rec)
+        ok = rec["success"][: len(ids)]
+        hit = (first_ok < 0) & ok.any(1)
+        first_ok[hit] = t + ok[hit].argmax(1)
+        t += segment
+        ends = np.where(first_ok >= 0, first_ok + 1 + settle, left)
+        if (ends <= t).all():
+            break
+    rec = {k: np.concatenate([r[k] for r in recs], axis=1) for k in recs[0]}
+    episodes = []
+    for i, tid in enumerate(ids):
+        task = env.tasks[tid]
+        st = stats[task.name]
+        st["attempts"] += 1
+        if first_ok[i] < 0 or first_ok[i] >= left[i]:
+            continue
+        st["successes"] += 1
+        end = min(int(first_ok[i]) + 1 + settle, int(left[i]))
+        episodes.append(
+            Episode(
+                task.name,
+                task.instruction,
+                rec["state"][i, :end],
+                rec["action"][i, :end],
+                rec["phase"][i, :end].astype(np.int32),
+                rec["qpos"][i, :end],
+                rec["target"][i, :end],
+            )
+        )
+    return episodes
 
 
 def _images(ep: Episode, size: int):
