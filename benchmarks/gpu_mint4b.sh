@@ -21,10 +21,11 @@
 #   bash benchmarks/gpu_mint4b.sh A     # training attention (2026-12-25): the Gemma einsum against cuDNN's fused
 #                                       # kernel, dots_saveable at batch 16 / 32 (then call B)
 #   bash benchmarks/gpu_mint4b.sh B     # the same at nothing_saveable, batch 64
+#   bash benchmarks/gpu_mint4b.sh C     # the same at dots_saveable, batch 32 (80.8 GiB peak: an H200, needs_h200)
 #
 # XLA_PYTHON_CLIENT_MEM_FRACTION=0.95: with JAX's 0.75 default an 80 GB card offers only 60 GB.
 set -u
-stage=${1:?usage: gpu_mint4b.sh a|b|l|m|t|p|s|L|A|B}
+stage=${1:?usage: gpu_mint4b.sh a|b|l|m|t|p|s|L|A|B|C}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 export PYTHONPATH=. PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.95
@@ -93,5 +94,8 @@ case $stage in
     run train_attn_nothing 540 python benchmarks/mint4b.py --what train --train-batches 64 \
         --train-remat nothing_saveable --train-attention cudnn,einsum --train-budget-s 400 \
         --out "$out/train_attn_nothing.json" ;;
-  *) echo "unknown stage $stage (a | b | l | m | t | p | s | L | A | B)"; exit 2 ;;
+  C)
+    run train_attn_dots32 540 python benchmarks/mint4b.py --what train --train-batches 32 --train-remat dots_saveable \
+        --train-attention cudnn,einsum --train-budget-s 400 --out "$out/train_attn_dots32.json" ;;
+  *) echo "unknown stage $stage (a | b | l | m | t | p | s | L | A | B | C)"; exit 2 ;;
 esac

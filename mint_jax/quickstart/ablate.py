@@ -2,13 +2,13 @@
 
     mint ablate --study scales|horizon|objective|ensemble [--seeds 3] [--out runs/ablate] [--dummy]
 
-A study is variants x seeds, each a quickstart pipeline (`pipeline.run`: MJX demos -> SDAT -> MINT policy -> MJX
-evaluation) with the variant's `--set` overrides on `sdat_sim` / `mint30m_sim`, under OUT/STUDY/VARIANT/seedS.
-Variants that only change the evaluation (the ensembles) evaluate the first variant's policy again
-(`evaluations=`), so they train once per seed. Every run keeps its stage records, so a study stopped anywhere
-resumes where it was (`mint ablate` again); OUT/STUDY/study.json is rewritten after each run and the report at the
-end: OUT/STUDY/report.md (success per variant and seed, pooled 95% Wilson intervals, the paper's figure, a
-verdict per pair against the paper's choice) and success.png.
+A study is variants x seeds, each a quickstart pipeline (`pipeline.run`: MJX demos -> SDAT -> MINT policy -> its
+recovery round, unless `--recovery-episodes 0 --refine-steps 0` -> MJX evaluation) with the variant's `--set`
+overrides on `sdat_sim` / `mint30m_sim`, under OUT/STUDY/VARIANT/seedS. Variants that only change the evaluation (the
+ensembles) evaluate the first variant's policy again (`evaluations=`), so they train once per seed. Every run keeps
+its stage records, so a study stopped anywhere resumes where it was (`mint ablate` again); OUT/STUDY/study.json is
+rewritten after each run and the report at the end: OUT/STUDY/report.md (success per variant and seed, pooled 95%
+Wilson intervals, the paper's figure, a verdict per pair against the paper's choice) and success.png.
 
 The verdict for "the paper's variant P beats V" (P = the one MINT uses): *holds* when P's interval lies above V's,
 *does not hold* when V's lies above P's, *not distinguishable at this sample size* otherwise. The paper's figures
@@ -274,7 +274,10 @@ def cmd_ablate(args) -> int:
     from mint_jax.quickstart import stages as st
 
     study = get_study(args.study)
-    params = {"episodes": args.episodes, "policy_steps": args.policy_steps, "tokenizer_steps": args.tokenizer_steps}
+    params = {
+        k: getattr(args, k)
+        for k in ("episodes", "policy_steps", "tokenizer_steps", "recovery_episodes", "refine_steps")
+    }
     try:
         with st.interruptions():
             s = run_study(study, args.out, args.seeds, dummy=args.dummy, params=params, progress=not args.no_progress)
@@ -294,6 +297,10 @@ def register(sub) -> None:
     p.add_argument("--episodes", type=int, default=None, help="demonstrations per task (default: the quickstart's)")
     p.add_argument("--tokenizer-steps", type=int, default=None)
     p.add_argument("--policy-steps", type=int, default=None)
+    p.add_argument(
+        "--recovery-episodes", type=int, default=None, help="the recovery round (0 with --refine-steps 0: none)"
+    )
+    p.add_argument("--refine-steps", type=int, default=None)
     p.add_argument("--dummy", action="store_true", help="tiny smoke run (seconds of training per variant)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_ablate)

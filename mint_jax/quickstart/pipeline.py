@@ -29,17 +29,18 @@ import time
 from mint_jax.quickstart import stages as st
 from mint_jax.quickstart.report import chain, final_policy, machine_description, write_report
 
-# 120 demonstrations per task, the tokenizer 4,000 steps: 82.3% / 80.2% on evaluation seeds 1 / 2 in 442 s on a 2-core
-# Zen 5 EPYC, MuJoCo C physics; 2,000 steps: 77.1% / 75.0% (its oracle, the expert's chunks through the tokenizer,
-# 91.7% against 92.7%); 6,000: 72.9% / 81.2%; 240 demonstrations with 4,500 policy steps: 75.0% / 68.8%. Over the 192
-# episodes 4,000 leads 2,000 by 1.25 standard errors: not separated (2026-12-24, docs/results.md)
+# 120 demonstrations per task, the tokenizer 4,000 steps, the policy 3,000 steps, then the recovery round (60 episodes
+# per task that the policy drives and the expert finishes, the policy refined 1,500 steps on both): 87.5% / 85.4% on
+# evaluation seeds 1 / 2 on a 2-core Zen 5 EPYC, MuJoCo C physics, in 720 s there on a slow day (2026-12-25; the same
+# settings on another day of that machine ran 442 s without the recovery round). Without it: 82.3% / 80.2%; with 1,500
+# more steps on the demonstrations alone instead: 81.2% / 75.0%; refined 1,000 steps: 90.6% / 83.3% (docs/results.md)
 DEFAULTS = dict(
     episodes=120,
     demo_noise=0.0,
     tokenizer_steps=4000,
     policy_steps=3000,
     recovery_episodes=60,
-    refine_steps=1000,
+    refine_steps=1500,
     num_envs=96,
     episodes_per_task=24,
 )
@@ -58,15 +59,17 @@ DUMMY = dict(
 # unit, unit): demos per episode (all tasks), the trainers per step, the evaluation per episode (all tasks), MuJoCo C's
 # physics. Fitted to the quickstarts measured there on 2026-12-24 (docs/results.md): demos 17-22 s for 480 episodes
 # and 26 s for 960; the tokenizer 125 s for 2,000 steps, 184 s for 4,000, 255 s for 6,000; the policy (no layer loop)
-# 216 s and 272 s for 3,000 steps; the evaluation 17-28 s for 96 episodes. Printed as the estimate before the stages
-# run; after each stage the quickstart rescales the rest by this machine's measured pace (`pace_message`). A Zen 1 EPYC
-# (family 23 model 1, 2.0 GHz) ran the same stages 2-3x slower on 2026-12-24 (1,147 s for the pipeline of then).
+# 216 s and 272 s for 3,000 steps; the evaluation 17-28 s for 96 episodes; on 2026-12-25 (a slower day there: the
+# policy 275-290 s for 3,000 steps) the recovery round 28-37 s for 240-320 episodes and its refinement 95-163 s for
+# 1,000-1,500 steps. Printed as the estimate before the stages run; after each stage the quickstart rescales the rest
+# by this machine's measured pace (`pace_message`). A Zen 1 EPYC (family 23 model 1, 2.0 GHz) ran the same stages
+# 2-3x slower on 2026-12-24 (1,147 s for the pipeline of then).
 COST = {
     "demos": (14.0, 0.012, "episodes"),
     "tokenizer": (66.0, 0.031, "tokenizer_steps"),
     "policy": (40.0, 0.070, "policy_steps"),
-    "recovery": (18.0, 0.13, "recovery_episodes"),
-    "refine": (40.0, 0.070, "refine_steps"),
+    "recovery": (15.0, 0.08, "recovery_episodes"),
+    "refine": (35.0, 0.065, "refine_steps"),
     "evaluation": (10.0, 0.12, "episodes_per_task"),
 }
 RECOVERY_SEED = 3  # the recovery round's envs: seed + 3 (the evaluation runs seed + 1; `mint eval mjx --seed 2` next)
@@ -153,7 +156,11 @@ def run(
     )
     pcfg = apply_strings(pcfg, policy_set)
 
-    def refine_cfg():  # the policy's config on demos + recovery demos, from the policy stage's checkpoint
+    def refine_cfg():
+        """The policy's config on demos + recovery demos from the policy stage's checkpoint. Its statistics are computed
+        over both datasets (the trainer's default), so the recovery states that leave the demonstrations' ranges are
+        not clipped: with the first policy's statistics instead, two runs reached 162 and 163 of 192 episodes against
+        167 and 168 (2026-12-25, docs/results.md)."""
         pol = info["records"].get("policy") or st.read_record(st.record_path(records_dir, "policy")) or {}
         init = f"{dirs['policy']}@{pol['outputs']['step']}" if pol.get("complete") else str(dirs["policy"])
         return pcfg.with_datasets([str(dirs["demos"]), str(dirs["recovery"])]).replace(
