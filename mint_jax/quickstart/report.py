@@ -118,7 +118,8 @@ def _policy_lines(out: pathlib.Path, recs: dict, upstream: dict, tok_ckpt: str) 
         + ".",
         "",
         f"Refined: checkpoint `{ref['checkpoint']}` (step {ref['step']}, from `{pol['checkpoint']}`, on the "
-        f"demonstrations and the recovery demonstrations); held-batch metrics: {_metrics(ref)}",
+        f"demonstrations and the recovery demonstrations); held-batch metrics on held frames of both datasets (so "
+        f"not comparable with the first policy's): {_metrics(ref)}",
         "",
         _img(out / "refine" / "eval" / "actions.png", out, f"decoded actions vs demonstrations, {ref['checkpoint']}"),
         "",
