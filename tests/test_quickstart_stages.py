@@ -486,3 +486,16 @@ def test_a_sigterm_after_the_loops_last_check_counts_as_preempted(monkeypatch, c
     saves = []
     assert _step_loop(saves) == (10, True)
     assert saves[-1] == (10, 10, False) and "SIGTERM received after step 10's stop check" in capsys.readouterr().out
+
+
+def test_the_recovery_round_needs_both_of_its_settings(tmp_path):
+    """Recovery episodes without refinement steps (or the reverse) is refused before anything runs; unknown
+    parameters too."""
+    from mint_jax.errors import ConfigError
+
+    for params in ({"refine_steps": 0}, {"recovery_episodes": 0}):
+        with pytest.raises(ConfigError, match="the recovery round needs both > 0"):
+            pipeline.run(tmp_path / "qs", params=params, progress=False)
+    with pytest.raises(ValueError, match="unknown quickstart parameters"):
+        pipeline.run(tmp_path / "qs", params={"refine_step": 10}, progress=False)
+    assert not (tmp_path / "qs").exists()

@@ -122,7 +122,9 @@ def run(
         raise ValueError(f"unknown quickstart parameters {sorted(unknown)} (known: {sorted(p)})")
     p.update({k: v for k, v in (params or {}).items() if v is not None})
     if (p["recovery_episodes"] > 0) != (p["refine_steps"] > 0):
-        raise ValueError(
+        from mint_jax.errors import ConfigError
+
+        raise ConfigError(
             f"recovery_episodes {p['recovery_episodes']} and refine_steps {p['refine_steps']}: the recovery round "
             "needs both > 0 (both 0: no recovery round)"
         )
