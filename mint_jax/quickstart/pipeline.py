@@ -160,9 +160,8 @@ def run(
 
     def refine_cfg():
         """The policy's config on demos + recovery demos from the policy stage's checkpoint. Its statistics are computed
-        over both datasets (the trainer's default), so the recovery states that leave the demonstrations' ranges are
-        not clipped: with the first policy's statistics instead, two runs reached 162 and 163 of 192 episodes against
-        167 and 168 (2026-12-25, docs/results.md)."""
+        over both datasets (the trainer's default): with the first policy's statistics instead, two runs (one with
+        other settings too) reached 162 and 163 of 192 episodes against 166-168 (2026-12-25, docs/results.md)."""
         pol = info["records"].get("policy") or st.read_record(st.record_path(records_dir, "policy")) or {}
         init = f"{dirs['policy']}@{pol['outputs']['step']}" if pol.get("complete") else str(dirs["policy"])
         return pcfg.with_datasets([str(dirs["demos"]), str(dirs["recovery"])]).replace(
