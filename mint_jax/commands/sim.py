@@ -74,11 +74,10 @@ def cmd_demos(args) -> int:
     if args.recovery_from:  # the policy drives, the expert finishes (`eval/recovery.py`)
         from mint_jax.eval.recovery import collect_recovery
         from mint_jax.policy.api import Policy
+        from mint_jax.policy.weights import MintCheckpoint
 
         if args.noise:
             raise ConfigError("--noise is for the expert's own demonstrations, not with --recovery-from")
-        from mint_jax.policy.weights import MintCheckpoint
-
         ckpt = MintCheckpoint.parse(args.recovery_from)
         policy = Policy.load(ckpt.path, step=ckpt.step)
         eps, stats = collect_recovery(
