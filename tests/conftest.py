@@ -42,6 +42,7 @@ from mint_jax.sim.flags import jaxlib_knows_fusion_emitters_flag as _flag_known 
 SLOW = {
     "test_quickstart.py::test_quickstart_dummy_end_to_end": 502,  # 4 quickstart runs (2 interrupted) + 3 evals (+ one
     # extra evaluation stage since 2026-12-24, 162 s alone)
+    "test_quickstart.py::test_quickstart_without_the_recovery_round": 74,  # one dummy quickstart (2026-12-25, alone)
     "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 492,
     "test_multihost_train.py::test_sdat_dummy_two_processes_match_one": 300,
     "test_exact_resume.py::test_sdat_dummy_killed_and_resumed_is_bit_exact": 135,

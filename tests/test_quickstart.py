@@ -32,6 +32,22 @@ def _records(out):
     return {p.stem: json.loads(p.read_text()) for p in (out / "stages").glob("*.json")}
 
 
+def test_quickstart_without_the_recovery_round(tmp_path):
+    """`--recovery-episodes 0 --refine-steps 0`: the pipeline of before (demos -> tokenizer -> policy -> evaluation of
+    that policy), its report's chain without the recovery stages."""
+    out = tmp_path / "plain"
+    r = _quickstart(out, "--recovery-episodes", "0", "--refine-steps", "0", timeout=900)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    recs = _records(out)
+    assert set(recs) == {"demos", "tokenizer", "policy", "evaluation"} and all(v["complete"] for v in recs.values())
+    ev = recs["evaluation"]
+    assert ev["inputs"]["policy"] == recs["policy"]["id"] and "refine" not in ev["inputs"]
+    assert recs["evaluation"]["outputs"]["policy_stage"] == "policy"
+    report = (out / "report.md").read_text()
+    assert "Recovery demonstrations" not in report and report.count("policy/checkpoints/30](") == 3
+    assert not (out / "recovery").exists() and not (out / "refine").exists()
+
+
 def test_quickstart_dummy_end_to_end(tmp_path):
     """Interrupted (SIGTERM through the trainers' step hook) in the tokenizer stage, then in the policy stage,
     each rerun resumes the stage from its checkpoint and nothing downstream of an interrupted stage runs; the
