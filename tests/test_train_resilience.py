@@ -187,3 +187,35 @@ def test_nonfinite_stop_or_skip(capsys):
     assert "25% of the steps before 20" in capsys.readouterr().out
     with pytest.raises(Exception, match="on_nonfinite='halt' is not 'stop' or 'skip'"):
         OptimConfig(on_nonfinite="halt")
+
+
+@pytest.mark.parametrize("backend", ["cpu", "gpu"])
+def test_steps_donate_their_state_only_off_the_cpu(monkeypatch, backend):
+    """Both trainers jit their step with the state donated on accelerators and kept on XLA:CPU (`donate_state`:
+    there donation only adds copies); checked by what `prepare` asks `make_train_step` for (no compile)."""
+    import jax
+
+    from mint_jax.configs.policy import get_preset as policy_preset
+    from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
+    from mint_jax.train import common
+    from mint_jax.train import policy as tp
+    from mint_jax.train import tokenizer as tt
+
+    monkeypatch.setattr(common.jax, "default_backend", lambda: backend)
+    asked = {}
+
+    def spy(kind):
+        def make(*args, donate=False, **kw):
+            asked[kind] = donate
+            return lambda *a: None
+
+        return make
+
+    monkeypatch.setattr(tt, "make_train_step", spy("tokenizer"))
+    monkeypatch.setattr(tp, "make_train_step", spy("policy"))
+    tcfg = tokenizer_preset("sdat_dummy")
+    tt._Run(tcfg, progress=False).prepare(tt.init_train_state(tcfg, abstract=True))
+    pcfg = policy_preset("mint30m_dummy").replace(eval_batch=0)
+    tp._Run(pcfg, "unused", None, tcfg.sdat, {}, progress=False).prepare(tp.init_train_state(pcfg, abstract=True))
+    assert asked == {"tokenizer": backend != "cpu", "policy": backend != "cpu"}
+    assert jax.default_backend() == backend  # the patched module is jax itself: its callers all see the backend

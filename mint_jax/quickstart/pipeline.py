@@ -26,6 +26,7 @@ import shutil
 import sys
 import time
 
+from mint_jax import compile_cache
 from mint_jax.quickstart import stages as st
 from mint_jax.quickstart.report import chain, final_policy, machine_description, write_report
 
@@ -291,7 +292,8 @@ def run(
     ]  # fmt: skip
     est = _announce(plan, dirs, records_dir, p, len(task_names))
     t_all = time.time()
-    run_plan(plan, dirs, records_dir, info, estimates={n: est[n.split("_")[0]] for n, *_ in plan})
+    with compile_cache.use(out / "xla_cache"):  # e.g. the refine stage loads the policy stage's programs
+        run_plan(plan, dirs, records_dir, info, estimates={n: est[n.split("_")[0]] for n, *_ in plan})
     info["timings_s"]["total"] = time.time() - t_all
     st.check(None, "after the last stage, before the report")
     report = write_report(out, info)

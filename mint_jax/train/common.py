@@ -114,6 +114,15 @@ def mesh_put(what: str = "training"):
     return (lambda s: host_to_global(s, jax.tree.map(lambda _: rep, s))), (lambda a: rows_to_global(a, split))
 
 
+def donate_state() -> bool:
+    """Whether the trainers' jitted steps donate their state (its buffers become the new state's): on accelerators,
+    where it halves the state's memory (MINT-4B), not on XLA:CPU, where it only costs time: there the donated step
+    of `mint30m_sim` holds 327 copies against 208 (the finite-step guard `keep_if_finite` reads the old state that the
+    outputs overwrite; 211 without the guard) and took 62 ms against 45 ms; the tokenizer's 38 against 40 ms (2-core
+    AMD EPYC, family 26 model 2, 2026-12-25, `benchmarks/quickstart_stages.py --donation`)."""
+    return jax.default_backend() != "cpu"
+
+
 def host_to_global(tree, shardings):
     """Host values (equal on every process) -> arrays laid out by `shardings` (a matching tree): each
     process writes only its own shards, so no process ever holds another's devices' data on device."""

@@ -56,6 +56,7 @@ from mint_jax.train import lifecycle
 from mint_jax.train.common import (
     Struct,
     TrainError,
+    donate_state,
     host_to_global,
     is_primary,
     keep_if_finite,
@@ -458,7 +459,7 @@ class _Run(lifecycle.Trainer):
             step_fn = self.fsdp.train_step(self.scfg, struct)
             print(f"mint: FSDP mesh {dict(self.fsdp.mesh.shape)}")
         else:
-            step_fn = make_train_step(cfg.policy, self.scfg, cfg.optim, struct, cfg.augment, donate=True)
+            step_fn = make_train_step(cfg.policy, self.scfg, cfg.optim, struct, cfg.augment, donate=donate_state())
         total = np.int32(cfg.steps)
 
         def one_step(state, batch):

@@ -51,7 +51,7 @@ from mint_jax.tokenizer.metrics import encode_partials_fn
 from mint_jax.tokenizer.model import SDAT
 from mint_jax.train import lifecycle
 from mint_jax.train.common import Struct as _Struct
-from mint_jax.train.common import TrainError, is_primary, keep_if_finite, mesh_put
+from mint_jax.train.common import TrainError, donate_state, is_primary, keep_if_finite, mesh_put
 from mint_jax.train.common import struct_of as _struct
 from mint_jax.train.config import OptimConfig, TokenizerTrainConfig
 from mint_jax.train.norm_stats import norm_stats_asset, run_norm_stats
@@ -272,7 +272,7 @@ class _Run(lifecycle.Trainer):
         return self.put_state(init_train_state(self.cfg))
 
     def prepare(self, state):
-        step_fn = make_train_step(self.cfg.sdat, self.cfg.optim, _struct(state["params"]), donate=True)
+        step_fn = make_train_step(self.cfg.sdat, self.cfg.optim, _struct(state["params"]), donate=donate_state())
         total = np.int32(self.cfg.steps)
 
         def one_step(state, batch):
