@@ -309,8 +309,10 @@ def mint30m_sim(data_root: str | None = None, steps: int = 3000) -> PolicyTrainC
     (the CPU default since 2026-12-24, `sim/cphysics.py`; the gripper 3x stiffer): 670 s there, 75.0% / 67.7%.
     Without the layer loop (since 2026-12-24) and with the quickstart's tokenizer trained 4,000 steps, on a Zen 5 EPYC
     (family 26 model 2, 2.6 GHz): these steps in 216 s, 82.3% / 80.2% (2,000 tokenizer steps, with the loop: 327 s,
-    77.1% / 75.0%). The quickstart then refines this policy on recovery demonstrations from its own closed loop
-    (`eval/recovery.py`, `--init-from`): see `quickstart/pipeline.py: DEFAULTS` for what that reached."""
+    77.1% / 75.0%). Since 2026-12-25 its state is not donated on a CPU (`train/common.py: donate_state`): these steps in
+    225-237 s in the quickstart there (63-69 ms per step). The quickstart then refines this policy on recovery
+    demonstrations from its own closed loop (`eval/recovery.py`, `--init-from`): see `quickstart/pipeline.py: DEFAULTS`
+    for what that reached."""
     data = data_presets.sim(data_root).replace(batch_size=64)
     optim = OptimConfig(
         lr=1e-3,

@@ -19,6 +19,13 @@ import os
 import pathlib
 import platform
 
+import jax
+
+try:  # JAX sets its cache up at the first compile and keeps that folder until the cache is reset (private API)
+    from jax._src import compilation_cache as _jax_cache
+except ImportError:  # pragma: no cover - another jax layout: the folder then holds from the first compile on
+    _jax_cache = None
+
 
 def cpu_fingerprint(cpuinfo: str | None = None) -> str:
     """12 hex digits of the CPU's vendor, model name and instruction-set flags (of `cpuinfo`, by default Linux's
@@ -39,8 +46,6 @@ def use(folder: str | os.PathLike, min_seconds: float = 1.0):
     """Inside: JAX's persistent compilation cache is folder/<cpu fingerprint> (created; yields that path), for the
     programs that take at least `min_seconds` to compile. After: the setting the process had before (none by
     default)."""
-    import jax
-
     path = pathlib.Path(folder) / cpu_fingerprint()
     path.mkdir(parents=True, exist_ok=True)
     before = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
@@ -52,13 +57,7 @@ def use(folder: str | os.PathLike, min_seconds: float = 1.0):
 
 
 def _point(path, min_seconds: float) -> None:
-    import jax
-
     jax.config.update("jax_compilation_cache_dir", None if path is None else str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", min_seconds)
-    try:  # JAX sets its cache up at the first compile and keeps that folder until the cache is reset
-        from jax._src import compilation_cache
-
-        compilation_cache.reset_cache()
-    except (ImportError, AttributeError):
-        pass
+    if _jax_cache is not None and hasattr(_jax_cache, "reset_cache"):
+        _jax_cache.reset_cache()

@@ -29,6 +29,7 @@ LAYERS = {
     "spectral": 0,
     "sharding": 0,
     "files": 0,
+    "compile_cache": 0,
     "overrides": 0,
     "hub": 0,
     "models": 0,

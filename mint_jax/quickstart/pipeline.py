@@ -34,7 +34,9 @@ from mint_jax.quickstart.report import chain, final_policy, machine_description,
 # per task that the policy drives and the expert finishes, the policy refined 1,500 steps on both): 87.5% / 85.4% on
 # evaluation seeds 1 / 2 on a 2-core Zen 5 EPYC, MuJoCo C physics, in 720 s there on a slow day (2026-12-25; the same
 # settings on another day of that machine ran 442 s without the recovery round). Without it: 82.3% / 80.2%; with 1,500
-# more steps on the demonstrations alone instead: 81.2% / 75.0%; refined 1,000 steps: 90.6% / 83.3% (docs/results.md)
+# more steps on the demonstrations alone instead: 81.2% / 75.0%; refined 1,000 steps: 90.6% / 83.3% (docs/results.md).
+# Without state donation on the CPU (its compiled programs differ, so another sample of the same pipeline): 83.3% /
+# 82.3% in 658-691 s there (two fresh runs, identical policies; 2026-12-25, the eighth session)
 DEFAULTS = dict(
     episodes=120,
     demo_noise=0.0,
@@ -62,15 +64,17 @@ DUMMY = dict(
 # and 26 s for 960; the tokenizer 125 s for 2,000 steps, 184 s for 4,000, 255 s for 6,000; the policy (no layer loop)
 # 216 s and 272 s for 3,000 steps; the evaluation 17-28 s for 96 episodes; on 2026-12-25 (a slower day there: the
 # policy 275-290 s for 3,000 steps) the recovery round 28-37 s for 240-320 episodes and its refinement 95-163 s for
-# 1,000-1,500 steps. Printed as the estimate before the stages run; after each stage the quickstart rescales the rest
+# 1,000-1,500 steps; on 2026-12-25 again, without state donation and with the compilation cache (the refine stage loads
+# the policy stage's programs), the policy 225-237 s for 3,000 steps and the refine 88-109 s for 1,500 (docs/results.md,
+# the eighth session). Printed as the estimate before the stages run; after each stage the quickstart rescales the rest
 # by this machine's measured pace (`pace_message`). A Zen 1 EPYC (family 23 model 1, 2.0 GHz) ran the same stages
 # 2-3x slower on 2026-12-24 (1,147 s for the pipeline of then).
 COST = {
     "demos": (14.0, 0.012, "episodes"),
     "tokenizer": (66.0, 0.031, "tokenizer_steps"),
-    "policy": (40.0, 0.070, "policy_steps"),
+    "policy": (30.0, 0.062, "policy_steps"),
     "recovery": (15.0, 0.08, "recovery_episodes"),
-    "refine": (35.0, 0.065, "refine_steps"),
+    "refine": (8.0, 0.058, "refine_steps"),
     "evaluation": (10.0, 0.12, "episodes_per_task"),
 }
 RECOVERY_SEED = 3  # the recovery round's envs: seed + 3 (the evaluation runs seed + 1; `mint eval mjx --seed 2` next)
