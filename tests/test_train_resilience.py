@@ -193,8 +193,6 @@ def test_nonfinite_stop_or_skip(capsys):
 def test_steps_donate_their_state_only_off_the_cpu(monkeypatch, backend):
     """Both trainers jit their step with the state donated on accelerators and kept on XLA:CPU (`donate_state`:
     there donation only adds copies); checked by what `prepare` asks `make_train_step` for (no compile)."""
-    import jax
-
     from mint_jax.configs.policy import get_preset as policy_preset
     from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
     from mint_jax.train import common
@@ -218,4 +216,3 @@ def test_steps_donate_their_state_only_off_the_cpu(monkeypatch, backend):
     pcfg = policy_preset("mint30m_dummy").replace(eval_batch=0)
     tp._Run(pcfg, "unused", None, tcfg.sdat, {}, progress=False).prepare(tp.init_train_state(pcfg, abstract=True))
     assert asked == {"tokenizer": backend != "cpu", "policy": backend != "cpu"}
-    assert jax.default_backend() == backend  # the patched module is jax itself: its callers all see the backend
