@@ -22,6 +22,7 @@ from mint_jax.tokenizer.layers import (
     conv1d,
     conv_transpose1d,
     default_impl,
+    training_impl,
 )
 from mint_jax.tokenizer.model import SDAT
 
@@ -187,3 +188,24 @@ def test_default_impl_by_backend():
     assert default_impl("cpu") == LayerImpl()
     assert default_impl("gpu") == ACCELERATOR_IMPL == LayerImpl(conv="lax_dense", attn="reduce")
     assert LayerImpl.parse("auto") == default_impl()
+
+
+def test_training_impl_by_backend_and_in_the_train_step():
+    """The tokenizer's train step computes with `training_impl()`: block-diagonal dense convs on the CPU too (the
+    measured faster path there), so its compiled program has no grouped convolution left, while `SDAT(impl=None)`
+    (inference, the release parity tests) keeps the grouped ones."""
+    import re
+
+    from mint_jax.configs.tokenizer import get_preset
+    from mint_jax.train import tokenizer as tt
+
+    assert training_impl("cpu") == LayerImpl(conv="lax_dense")
+    assert training_impl("gpu") == ACCELERATOR_IMPL
+    cfg = get_preset("sdat_sim_dummy")
+    state = tt.init_train_state(cfg)
+    actions = jnp.zeros((4, cfg.sdat.horizon, cfg.sdat.action_dim), jnp.float32)
+    step = tt.make_train_step(cfg.sdat, cfg.optim, tt._struct(state["params"]))
+    groups = lambda text: {int(g) for g in re.findall(r"feature_group_count = (\d+)", text)}  # noqa: E731
+    assert groups(step.lower(state, actions, np.int32(10)).as_text()) == {1}
+    forward = jax.jit(lambda p, a: SDAT(cfg.sdat).apply({"params": p}, a, method=SDAT.encode))
+    assert max(groups(forward.lower(state["params"], actions).as_text())) > 1  # the inference path: grouped convs

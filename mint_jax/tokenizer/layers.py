@@ -85,6 +85,19 @@ def default_impl(backend: str | None = None) -> LayerImpl:
     return LayerImpl() if (backend or jax.default_backend()) == "cpu" else ACCELERATOR_IMPL
 
 
+# the tokenizer's train step on the CPU (2-core Zen 5 EPYC, jax 0.10.2, `sdat_sim` at batch 64, timed alternately in
+# one process, 2026-12-25): 39.2 ms per step against 43.1 with the original grouped convs (32.0 / 40.1 in another
+# run); `attn=reduce` 57 ms and the one-pass GroupNorm 47.7 ms there are slower, so they stay off on the CPU
+CPU_TRAINING_IMPL = LayerImpl(conv="lax_dense")
+
+
+def training_impl(backend: str | None = None) -> LayerImpl:
+    """The paths the tokenizer's train step computes with (`train/tokenizer.py`): `CPU_TRAINING_IMPL` on the CPU,
+    `ACCELERATOR_IMPL` elsewhere. The same parameters and function as `default_impl`, so a checkpoint trained
+    either way loads and runs on any path; only the float rounding of training differs."""
+    return CPU_TRAINING_IMPL if (backend or jax.default_backend()) == "cpu" else ACCELERATOR_IMPL
+
+
 def num_norm_groups(channels: int) -> int:
     """The reference's GroupNorm: 8 groups, or 1 when there are fewer than 8 channels."""
     return 1 if channels < 8 else 8

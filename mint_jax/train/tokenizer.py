@@ -46,6 +46,7 @@ from mint_jax.files import atomic_write_text
 from mint_jax.tokenizer import ema
 from mint_jax.tokenizer import metrics as tm
 from mint_jax.tokenizer.config import SDATConfig
+from mint_jax.tokenizer.layers import training_impl
 from mint_jax.tokenizer.losses import sdat_loss
 from mint_jax.tokenizer.metrics import encode_partials_fn
 from mint_jax.tokenizer.model import SDAT
@@ -146,9 +147,9 @@ def _usage(cfg: SDATConfig, idx_list) -> dict:
 def make_train_step(sdat: SDATConfig, optim: OptimConfig, params_struct: _Struct, donate: bool = False):
     """Jitted (state, actions (B, H, D), total_steps) -> (state, metrics of scalars). Cached per
     configuration (total_steps is traced), so a resumed run in the same process does not compile
-    again."""
+    again. The model computes with `layers.training_impl()` (block-diagonal dense convs: faster on every backend)."""
 
-    model = SDAT(sdat)
+    model = SDAT(sdat, impl=training_impl())
     tx = _optimizer(sdat, optim, params_struct)
     paper = sdat.codebook_mode == "paper"
 
