@@ -8,6 +8,9 @@
     mint tokenizer decode --checkpoint CKPT_DIR --tokens IN.npz --out OUT.npz
         -> actions (B, H, D) (grippers as the checkpoint's gripper values: -1/+1 for converted
            reference checkpoints), xhat_s1 ... xhat_sK (continuous dims of each partial reconstruction)
+    mint tokenizer analyze --checkpoint CKPT_DIR --dataset DEMOS_DIR --out DIR [--max-chunks N]
+        -> DIR/s1_analysis.json (NMI of s1 with the expert's phase / task, chance levels; tokenizer/intent_analysis.py)
+           and DIR/s1_latents.png (the scale-1 latents' principal components by phase and by s1 id)
 
 Outputs are written atomically (a temporary file renamed into place): a failed run leaves nothing.
 """
@@ -130,6 +133,34 @@ def cmd_encode(args) -> int:
     return 0
 
 
+def cmd_analyze(args) -> int:
+    import json
+
+    from mint_jax.files import atomic_write_text
+    from mint_jax.sim.tasks import PHASES
+    from mint_jax.tokenizer import intent_analysis as ia
+    from mint_jax.tokenizer.api import Tokenizer
+
+    if args.max_chunks is not None and args.max_chunks < 1:
+        raise CommandError(f"--max-chunks must be >= 1, got {args.max_chunks}")
+    (dataset,) = args.dataset  # `mint` passes --dataset as a list
+    tok = Tokenizer.load(args.checkpoint)
+    res = ia.analyze(tok, dataset, max_chunks=args.max_chunks)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {k: v for k, v in res.items() if not k.startswith("_")}
+    summary |= {"checkpoint": str(args.checkpoint), "dataset": str(dataset), "phases": list(PHASES)}
+    atomic_write_text(out / "s1_analysis.json", json.dumps(summary, indent=2))
+    ia.plot_latents(out / "s1_latents.png", res, PHASES, title=f"s1 of {args.checkpoint} on {res['chunks']} chunks")
+    n, c = res["nmi"], res["chance"]
+    print(
+        f"mint: s1 over {res['chunks']} chunks ({res['codes_used']} codes): NMI with the phase {n['phase']:.3f} "
+        f"(chance {c['phase']:.3f}), the task {n['task']:.3f} ({c['task']:.3f}), task x phase {n['task_phase']:.3f} "
+        f"({c['task_phase']:.3f}) -> {out}"
+    )
+    return 0
+
+
 def cmd_decode(args) -> int:
     from mint_jax.tokenizer.api import (
         Tokenizer,
@@ -202,3 +233,10 @@ def register_tokenizer(sub) -> None:
     p.add_argument("--out", required=True, help="output .npz with actions and xhat_s1 ... xhat_sK")
     p.add_argument("--batch-size", type=int, default=4096)
     p.set_defaults(func=cmd_decode)
+
+    p = sub.add_parser("analyze", help="what the intent token encodes: s1 vs the expert's phase labels (NMI, PCA plot)")
+    p.add_argument("--checkpoint", required=True, help="tokenizer checkpoint dir (or training workdir)")
+    p.add_argument("--dataset", required=True, help="RLDS demonstrations with steps/phase (`mint sim demos`)")
+    p.add_argument("--out", required=True, help="output folder: s1_analysis.json, s1_latents.png")
+    p.add_argument("--max-chunks", type=int, default=None, help="the first N chunks in file order (default: all)")
+    p.set_defaults(func=cmd_analyze)
