@@ -36,7 +36,9 @@ from mint_jax.quickstart.report import chain, final_policy, machine_description,
 # settings on another day of that machine ran 442 s without the recovery round). Without it: 82.3% / 80.2%; with 1,500
 # more steps on the demonstrations alone instead: 81.2% / 75.0%; refined 1,000 steps: 90.6% / 83.3% (docs/results.md).
 # Without state donation on the CPU (its compiled programs differ, so another sample of the same pipeline): 83.3% /
-# 82.3% in 658-691 s there (two fresh runs, identical policies; 2026-12-25, the eighth session)
+# 82.3% in 492-691 s there (three fresh runs, identical policies; 2026-12-25, the eighth and ninth sessions). With the
+# tokenizer trained on dense convs (the ninth session): 81.3% / 87.5% in 654 s (a slow period); over training seeds 0 /
+# 1 / 2 (`mint ablate --study ensemble`) 81.3 / 67.7 / 91.7% on each one's evaluation seed: the seed moves it most
 DEFAULTS = dict(
     episodes=120,
     demo_noise=0.0,
