@@ -64,6 +64,28 @@ def test_a_stage_runs_once_and_is_skipped_after(tmp_path):
     assert again["skipped"] and again["id"] == rec["id"] and calls == [False]
 
 
+def test_records_stay_valid_in_a_copied_run_folder(tmp_path):
+    """Paths inside the run folder are recorded as OUT/...: the copy's stage (its inputs naming the copy's paths) is
+    done; a path outside the folder stays as it is, so changing it still redoes the stage."""
+    import shutil
+
+    def made(out, outside="/data/x"):
+        return _stage(out, inputs={"dataset": str(out / "demos"), "init": f"{out / 'policy'}@300", "other": outside})[0]
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    rec = stages.run_stage(made(a), a / "stages", say=lambda m: None)
+    assert rec["inputs"] == {"dataset": "OUT/demos", "init": "OUT/policy@300", "other": "/data/x"}
+    shutil.copytree(a, b)
+    assert stages.status(made(b), b / "stages") == "done"
+    assert stages.run_stage(made(b), b / "stages", say=lambda m: None)["id"] == rec["id"]
+    assert stages.status(made(b, outside="/data/y"), b / "stages") == "run"
+    # a record written before paths were portable (they were as given) still counts as the same inputs
+    old = json.loads((a / "stages" / "s.json").read_text())
+    old["inputs"] = {"dataset": str(a / "demos"), "init": f"{a / 'policy'}@300", "other": "/data/x"}
+    (a / "stages" / "s.json").write_text(json.dumps(old))
+    assert stages.status(made(a), a / "stages") == "done"
+
+
 def test_an_interrupted_resumable_stage_continues(tmp_path):
     recs = tmp_path / "stages"
     s, calls = _stage(tmp_path, fail_at=2)

@@ -9,8 +9,10 @@ Each stage has a record, RECORDS/NAME.json (outside the stage's folder, which a 
     {..., "complete": true, "outputs": {...}, "id": DIGEST, "seconds": ...}        once its outputs are written
 
 `inputs` is everything the stage's outputs depend on: its own parameters and the `id` of each upstream
-stage. `id` is a digest of the inputs and the outputs (e.g. the checkpoint step and a digest of the
-checkpoint's files), so a downstream stage's inputs change whenever what it was made from changed.
+stage. Paths inside the run folder (the parent of RECORDS) are recorded as `OUT/...`, so a run folder that is
+copied or moved keeps its records valid (a copy of a quickstart run is skipped stage by stage where it lands).
+`id` is a digest of the inputs and the outputs (e.g. the checkpoint step and a digest of the checkpoint's files),
+so a downstream stage's inputs change whenever what it was made from changed.
 
 `run_stage` rules:
 - complete, same inputs, outputs present      skipped (the record is returned)
@@ -98,10 +100,33 @@ def read_record(p) -> dict | None:
         return None
 
 
+def portable(obj, root):
+    """`obj` (JSON-able) with every string that is a path inside `root` (as given, or resolved) written `OUT/...`."""
+    prefixes = sorted({str(pathlib.Path(root)), str(pathlib.Path(root).resolve())}, key=len, reverse=True)
+
+    def fix(x):
+        if isinstance(x, dict):
+            return {k: fix(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [fix(v) for v in x]
+        if isinstance(x, str):
+            for pre in prefixes:
+                if x == pre or x.startswith(pre + "/"):
+                    return "OUT" + x[len(pre) :]
+        return x
+
+    return fix(_jsonable(obj))
+
+
+def _inputs(stage: Stage, records) -> dict:
+    return portable(stage.inputs, pathlib.Path(records).parent)
+
+
 def status(stage: Stage, records) -> str:
     """'done' (skipped), 'resume' (continued) or 'run' (from the start), by the rules above."""
     rec = read_record(record_path(records, stage.name))
-    if rec is None or rec.get("inputs") != _jsonable(stage.inputs):
+    # an older record holds the paths as they were given: compared in the portable form too
+    if rec is None or portable(rec.get("inputs"), pathlib.Path(records).parent) != _inputs(stage, records):
         return "run"
     if rec.get("complete"):
         return "done" if stage.outputs_present() else "run"
@@ -120,7 +145,7 @@ def run_stage(stage: Stage, records, say: Callable[[str], None] = print) -> dict
         if how == "run" and stage.dir.exists():
             shutil.rmtree(stage.dir)
         stage.dir.mkdir(parents=True, exist_ok=True)
-        inputs = _jsonable(stage.inputs)
+        inputs = _inputs(stage, records)
         started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         _write(path, {"stage": stage.name, "inputs": inputs, "complete": False, "started": started})
         say(f"{stage.name} ..." if how == "run" else f"{stage.name}: resuming the interrupted run")
