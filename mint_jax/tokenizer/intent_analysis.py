@@ -22,7 +22,6 @@ from mint_jax.data.config import DataConfig, DatasetSpec
 from mint_jax.data.normalize import stats_from_asset
 from mint_jax.errors import DataError
 from mint_jax.files import figure, save_figure
-from mint_jax.tokenizer.model import SDAT
 
 CHANCE_DRAWS = 5
 
@@ -122,8 +121,12 @@ def analyze(tok, directory: str, max_chunks: int | None = None, seed: int = 0, b
     the scale-1 latents' two principal components for the picture (`plot_latents`)."""
     data = chunks_with_phases(tok, directory, max_chunks)
     acts = data["actions"]
-    enc = jax.jit(lambda p, a: (tok.model.apply({"params": p}, a, method=SDAT.encode)[0],
-                                tok.model.apply({"params": p}, a, method=SDAT.latent).mean(axis=1)))  # fmt: skip
+
+    def s1_and_pooled_latent(model, a):  # one encoder pass: the s1 indices and the latent averaged over time
+        f = model.latent(a)
+        return model.quantizer(f)["idx"][0], f.mean(axis=1)
+
+    enc = jax.jit(lambda p, a: tok.model.apply({"params": p}, a, method=s1_and_pooled_latent))
     s1, lat = [], []
     for i in range(0, len(acts), batch):
         a = acts[i : i + batch]
