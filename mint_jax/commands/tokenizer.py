@@ -143,6 +143,8 @@ def cmd_analyze(args) -> int:
 
     if args.max_chunks is not None and args.max_chunks < 1:
         raise CommandError(f"--max-chunks must be >= 1, got {args.max_chunks}")
+    if len(args.dataset) != 1:
+        raise CommandError(f"mint tokenizer analyze takes one --dataset, got {len(args.dataset)}: {args.dataset}")
     (dataset,) = args.dataset  # `mint` passes --dataset as a list
     tok = Tokenizer.load(args.checkpoint)
     res = ia.analyze(tok, dataset, max_chunks=args.max_chunks)
