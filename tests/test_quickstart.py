@@ -90,9 +90,9 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     assert set(expert) == {"lift", "push"} and all(v["attempts"] == 1 for v in expert.values())
     ref = recs["refine"]
     assert ref["inputs"]["recovery"] == recs["recovery"]["id"] and ref["inputs"]["policy"] == recs["policy"]["id"]
-    assert ref["inputs"]["config"]["init_from"].endswith("policy@30") and ref["outputs"]["step"] == 10
+    assert ref["inputs"]["config"]["init_from"] == "OUT/policy@30" and ref["outputs"]["step"] == 10
     datasets = ref["inputs"]["config"]["data"]["datasets"]
-    assert [d["path"] for d in datasets] == [str(out / "demos"), str(out / "recovery")]
+    assert [d["path"] for d in datasets] == ["OUT/demos", "OUT/recovery"]  # paths inside the run folder: OUT/...
     assert {d["norm_stats"] for d in datasets} == {None}  # statistics over both
     assert recs["evaluation"]["inputs"]["refine"] == ref["id"] and "policy" not in recs["evaluation"]["inputs"]
     assert recs["evaluation"]["outputs"]["policy_stage"] == "refine"
