@@ -52,6 +52,10 @@ def normalized_mutual_information(a, b) -> float:
     return max(0.0, mi / ((ha + hb) / 2.0))
 
 
+def _text(x) -> str:
+    return x.decode() if isinstance(x, bytes) else str(x)
+
+
 def _ids(tokens) -> np.ndarray:
     """(N, n_1) s1 indices -> one id per chunk (the tuple's id when scale 1 has several tokens)."""
     t = np.asarray(tokens).reshape(len(tokens), -1)
@@ -70,10 +74,7 @@ def _phases(directory: str) -> dict[str, np.ndarray]:
             key="steps/phase",
         )
     eps = rlds.read_episodes(source, ["phase"])
-    return {
-        (e["episode_id"].decode() if isinstance(e["episode_id"], bytes) else str(e["episode_id"])): e["steps"]["phase"]
-        for e in iterate_numpy(eps, source.files)
-    }
+    return {_text(e["episode_id"]): e["steps"]["phase"] for e in iterate_numpy(eps, source.files)}
 
 
 def chunks_with_phases(tok, directory: str, max_chunks: int | None = None) -> dict:
@@ -101,11 +102,11 @@ def chunks_with_phases(tok, directory: str, max_chunks: int | None = None) -> di
     out = {"actions": [], "phase": [], "step": [], "language": []}
     have = 0
     for batch in loader:
-        eids = [e.decode() if isinstance(e, bytes) else str(e) for e in batch["episode_id"]]
+        eids = [_text(e) for e in batch["episode_id"]]
         out["actions"].append(batch["actions"])
         out["step"].append(batch["step"])
         out["phase"].append(np.array([phases[e][s] for e, s in zip(eids, batch["step"])], np.int32))
-        out["language"].append(np.array([x.decode() if isinstance(x, bytes) else str(x) for x in batch["language"]]))
+        out["language"].append(np.array([_text(x) for x in batch["language"]]))
         have += len(eids)
         if max_chunks and have >= max_chunks:
             break
