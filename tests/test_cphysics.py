@@ -141,3 +141,48 @@ def test_the_evaluator_on_mujoco_c():
     assert ev.cfg.impl == "c" and ev.nb == 2
     assert int(np.asarray(carry.env.info["t"]).min()) == 4 and np.isfinite(np.asarray(carry.env.obs)).all()
     assert scene.GRIP_STIFFNESS > 1
+
+
+def _grip_site(env, qpos):
+    d = mujoco.MjData(env.mj_model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(env.mj_model, d)
+    return d.site_xpos[env.ids.grip_site].copy()
+
+
+def test_replay_plays_the_demonstration_open_loop_then_holds():
+    """`actor='replay'`: each env executes its task's demonstration at the episode step (no plan, no ensembler), then
+    stands still with the demonstration's last gripper command. A demonstration that only moves up lifts the grip
+    site by what the controller allows per step; an all-zero one leaves the arm where it started."""
+    from types import SimpleNamespace
+
+    from mint_jax.errors import ConfigError
+    from mint_jax.eval.mjx import EvalConfig, Evaluator, replayed_action
+    from mint_jax.sim.control import MAX_DPOS
+    from tests.tiny import sim_policy
+
+    demo = np.zeros((2, 3, 7), np.float32)  # 2 tasks, 3 steps
+    demo[:, :, 2], demo[0, :, 6], demo[1, :, 6] = 0.5, 1.0, -1.0
+    loop = SimpleNamespace(replay=jnp.asarray(demo))
+    got = np.asarray(replayed_action(loop, jnp.array([0, 1, 1]), jnp.array([1, 2, 7])))
+    np.testing.assert_array_equal(got[:2], demo[[0, 1], [1, 2]])  # inside the demonstration: its row
+    np.testing.assert_array_equal(got[2], [0, 0, 0, 0, 0, 0, -1])  # past its end: still, its last gripper
+
+    policy, steps = sim_policy(), 10
+    up = np.zeros((steps, 7), np.float32)
+    up[:, 2], up[:, 6] = 1.0, 1.0  # full speed up, gripper open
+    cfg = EvalConfig(tasks=("lift",), num_envs=1, episodes_per_task=1, segment=60, actor="replay", impl="c")
+    with pytest.raises(ConfigError, match="actor 'replay': no demonstration for task"):
+        Evaluator(policy, cfg, demos={"push": up})
+    grip = {}
+    for name, actions in (("up", up), ("still", up * [0, 0, 0, 0, 0, 0, 1])):
+        ev = Evaluator(policy, cfg, demos={"lift": actions})
+        res = ev.run(progress=False)
+        assert res["recorded"][0]["intent_tokens"] == [[-1]] * res["recorded"][0]["length"]  # nothing planned
+        qpos = res["_frames"][0]  # (T, Q) the recorded env's first episode
+        grip[name] = np.stack([_grip_site(ev.env, q) for q in qpos[: res["_frame_lengths"][0]]])
+    assert res["tasks"]["lift"]["success_rate"] == 0.0
+    rise = grip["up"][steps] - grip["up"][0]
+    assert rise[2] > 0.25 * steps * MAX_DPOS and np.abs(rise[:2]).max() < 0.01, rise  # the servo lags the command
+    np.testing.assert_allclose(grip["up"][-1], grip["up"][steps + 2], atol=2e-3)  # then it holds
+    np.testing.assert_allclose(grip["still"], grip["still"][:1].repeat(len(grip["still"]), 0), atol=2e-3)

@@ -3,12 +3,13 @@
     mint eval mjx --checkpoint CKPT --task NAME [--task ...] --num-envs N --episodes-per-task M
                   --out DIR [--replan-every K] [--ensemble intent|temporal|action|none]
                   [--sampling greedy|top_k] [--inject [--inject-demos DEMOS_DIR]] [--seed S]
-                  [--actor policy|expert|expert_sdat] [--impl auto|jax|warp|c]
+                  [--actor policy|expert|expert_sdat|replay] [--impl auto|jax|warp|c]
 
 `--actor expert` / `expert_sdat` are oracles: the scripted expert plans each chunk (optionally through
 the checkpoint's SDAT round trip), with the same normalisation, ensembler and controller, so they bound
-what the chunking / the tokenizer allow a perfect policy to reach. `--impl` picks the physics: `auto` (the
-default) MuJoCo C on a CPU and MJX's JAX backend on an accelerator; `jax`; `warp`, MuJoCo Warp through MJX
+what the chunking / the tokenizer allow a perfect policy to reach. `--actor replay` plays one demonstration per
+task (`--inject-demos`, else one rolled out here) open loop: the one-shot baseline. `--impl` picks the physics:
+`auto` (the default) MuJoCo C on a CPU and MJX's JAX backend on an accelerator; `jax`; `warp`, MuJoCo Warp through MJX
 (needs `pip install 'mint_jax[warp]'`; for NVIDIA GPUs); `c`, MuJoCo C called from the jitted loop
 (`sim/cphysics.py`; the quickstart's evaluation 5x faster than MJX-JAX on a 2-core CPU). Evaluate in the
 physics the demonstrations were made in.
@@ -46,8 +47,8 @@ def cmd_mjx(args) -> int:
     from mint_jax.policy.decode import SamplingConfig
     from mint_jax.sim import tasks
 
-    if args.inject_demos and not args.inject:
-        raise ConfigError("--inject-demos needs --inject")
+    if args.inject_demos and not (args.inject or args.actor == "replay"):
+        raise ConfigError("--inject-demos needs --inject or --actor replay")
     policy = Policy.load(args.checkpoint)
     cfg = EvalConfig(
         tasks=tuple(args.task or tasks.DEFAULT_SUITE),
@@ -162,15 +163,15 @@ def register(sub) -> None:
     p.add_argument(
         "--inject-demos",
         default=None,
-        help="a `mint sim demos` dataset whose first episode per task is injected "
-        "(default: one expert episode rolled out here)",
+        help="a `mint sim demos` dataset whose first episode per task is injected (or replayed, "
+        "`--actor replay`; default: one expert episode rolled out here)",
     )
     p.add_argument(
         "--actor",
         default="policy",
-        choices=("policy", "expert", "expert_sdat"),
-        help="who plans the chunks: the policy, or an oracle (the scripted expert, raw or through "
-        "the checkpoint's SDAT round trip)",
+        choices=("policy", "expert", "expert_sdat", "replay"),
+        help="who plans the chunks: the policy, an oracle (the scripted expert, raw or through "
+        "the checkpoint's SDAT round trip), or replay (one demonstration per task, open loop)",
     )
     p.add_argument(
         "--impl",

@@ -22,7 +22,8 @@ compiled program for all of them, `TaskTable`). Each env runs episodes back to b
 only its first K = ceil(tasks * episodes_per_task / N) episodes count, so the tally does not favour
 short (successful) episodes. With `inject`, the s1 (intent) tokens of one expert demonstration per
 task are forced, time-aligned with the episode step (one-shot intent injection). With `actor`
-'expert' / 'expert_sdat' the scripted expert plans the chunks instead of the policy (oracles, `ACTORS`).
+'expert' / 'expert_sdat' the scripted expert plans the chunks instead of the policy (oracles, `ACTORS`); with
+'replay' each env plays the same demonstration's actions open loop (the one-shot baseline).
 
 The loop is pure functions (`init`, `replan`, `step`, `block`, `segment`) of its state `EvalState`, a
 NamedTuple of fixed-shape arrays, and of a `Loop` they close over (the env, the policy, the settings), as in
@@ -58,8 +59,11 @@ from mint_jax.tokenizer.model import SDAT
 # Who plans each chunk. The oracles bound what the rest of the loop allows: 'expert' plans the scripted
 # expert's next H actions (rolled out ahead in a copy of the env), 'expert_sdat' the same chunk after the
 # policy's SDAT round trip (encode -> all scales -> decode). Both go through the same normalisation,
-# ensembler and controller as the policy's chunks; their intent is the chunk's s1 codebook vector.
-ACTORS = ("policy", "expert", "expert_sdat")
+# ensembler and controller as the policy's chunks; their intent is the chunk's s1 codebook vector. 'replay' plays
+# one demonstration per task (the injection's, `Evaluator(demos=...)`) open loop at the episode step, then holds
+# still with the demonstration's last gripper command: no plan, no ensembler (the paper's one-shot "Replay" row).
+ACTORS = ("policy", "expert", "expert_sdat", "replay")
+ORACLES = ("expert", "expert_sdat")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +76,7 @@ class EvalConfig:
     ensemble_set: tuple[str, ...] = ()  # 'KEY=VALUE' field changes (`ensemble.for_policy`): 'age_decay=0.1'
     sampling: SamplingConfig = SamplingConfig(method="greedy")
     inject: bool = False  # force the s1 tokens of one expert demo per task
-    actor: str = "policy"  # policy | expert | expert_sdat: who plans the chunks (below)
+    actor: str = "policy"  # policy | expert | expert_sdat | replay: who plans the chunks (`ACTORS`)
     segment: int = 20  # control steps per jitted call
     record_envs: int = 4  # envs whose first episode is kept for the GIF
     env_batch: int | None = None  # envs per compiled call: all on accelerators, 16 on CPU (below)
@@ -103,7 +107,7 @@ class EvalConfig:
                 "every task needs at least one env"
             )
         if self.inject and self.actor != "policy":
-            raise ConfigError(f"inject needs actor='policy' (the oracle actor {self.actor!r} has no tokens to force)")
+            raise ConfigError(f"inject needs actor='policy' (actor {self.actor!r} plans no tokens to force)")
 
     def batch(self) -> int:
         """Envs per compiled call. XLA:CPU deadlocked here on this loop with MJX's physics at N = 100 (and on
@@ -201,13 +205,14 @@ class Loop:
     state_pad: int  # zeros appended to the sim state up to the policy's state_dim
     text: tuple | None  # (ids, mask) (tasks, L) of each task's prompt; None: no text
     inject: jax.Array | None  # (tasks, T_demo, n) forced s1 tokens per demo step; None: no injection
+    replay: jax.Array | None = None  # (tasks, T_demo, 7) raw demonstration actions (actor 'replay'); else None
 
     @property
     def oracle(self) -> bool:
-        return self.cfg.actor != "policy"
+        return self.cfg.actor in ORACLES
 
 
-def make_loop(policy: Policy, cfg: EvalConfig, env: TabletopEnv, inject=None) -> Loop:
+def make_loop(policy: Policy, cfg: EvalConfig, env: TabletopEnv, inject=None, replay=None) -> Loop:
     pcfg, h, nb = policy.cfg, policy.sdat_cfg.horizon, cfg.batch()
     text = None
     if pcfg.context.text != "none":
@@ -228,6 +233,7 @@ def make_loop(policy: Policy, cfg: EvalConfig, env: TabletopEnv, inject=None) ->
         state_pad=pcfg.context.state_dim - sim_tasks.STATE_DIM,
         text=text,
         inject=inject,
+        replay=replay,
     )
 
 
@@ -326,6 +332,13 @@ def blended_action(loop: Loop, ensembles: ens.EnsembleState, t_N):
     return jnp.where((w_NC.sum(-1) > 0)[:, None], loop.policy.normalizer.unnormalize_actions(act_N7, xp=jnp), HOLD_7)
 
 
+def replayed_action(loop: Loop, tid_N, t_N):
+    """(N, 7) the task's demonstration action at each env's episode step; past its end: still, its last gripper."""
+    demo = loop.replay[tid_N, jnp.minimum(t_N, loop.replay.shape[1] - 1)]
+    hold = jnp.concatenate([jnp.zeros_like(demo[:, :6]), demo[:, 6:]], axis=1)
+    return jnp.where((t_N < loop.replay.shape[1])[:, None], demo, hold)
+
+
 def tally(loop: Loop, st: EvalState, done_N) -> EvalState:
     """Record the episodes that ended at this step (only the first K of each env count)."""
     s, ep, k = st.env, st.episodes_N, loop.episodes
@@ -356,7 +369,7 @@ def step(loop: Loop, st: EvalState, _=None):
     s, tid, t_ep = st.env, st.env.info["task"], st.env.info["t"]
     if loop.oracle or loop.cfg.track_expert:  # the expert's phase advances with the real states, as in a demo
         s = s.replace(info=jax.vmap(lambda x: loop.env.expert(x)[1])(s))
-    act_N7 = blended_action(loop, st.ensembles, t_ep)
+    act_N7 = replayed_action(loop, tid, t_ep) if loop.replay is not None else blended_action(loop, st.ensembles, t_ep)
     # the recorded envs: their first episode's qpos per step
     qpos = record(st.qpos_GTQ, s.pipeline_state.qpos, t_ep, st.episodes_N)
     s = jax.vmap(loop.env.step)(s, act_N7)
@@ -367,10 +380,9 @@ def step(loop: Loop, st: EvalState, _=None):
 
 def block(loop: Loop, params, st: EvalState, _=None):
     """A plan for every env, then `replan_every` control steps: the policy runs once per block, so its
-    cost is shared by `replan_every` steps (the reference executes 4 of each 16-step chunk)."""
-    return jax.lax.scan(functools.partial(step, loop), replan(loop, params, st), None, length=loop.cfg.replan_every)[
-        0
-    ], None
+    cost is shared by `replan_every` steps (the reference executes 4 of each 16-step chunk). 'replay' plans nothing."""
+    st = st if loop.replay is not None else replan(loop, params, st)
+    return jax.lax.scan(functools.partial(step, loop), st, None, length=loop.cfg.replan_every)[0], None
 
 
 def segment(loop: Loop, params, st: EvalState) -> EvalState:
@@ -386,6 +398,17 @@ def _make_env(cfg: EvalConfig, env: TabletopEnv | None) -> TabletopEnv:
     return env
 
 
+def demo_seed(seed: int) -> int:
+    """The seed of the demonstrations an evaluation of seed `seed` injects or replays when none are given."""
+    return seed + 10_007
+
+
+def _padded(per_task: list[np.ndarray]) -> np.ndarray:
+    """(tasks, T_max, ...) each task's (T, ...) array, its last row repeated up to the longest."""
+    t_max = max(len(x) for x in per_task)
+    return np.stack([np.concatenate([x, np.repeat(x[-1:], t_max - len(x), 0)]) for x in per_task])
+
+
 class Evaluator:
     """Builds the jitted segment function once for (policy, env suite, config). `env`: a prebuilt
     `TabletopEnv` of `cfg.tasks` (e.g. with other MJX collision caps); default `TabletopEnv(cfg.tasks)`."""
@@ -397,8 +420,14 @@ class Evaluator:
         self.nb = cfg.batch()
         self.task_of_env = cfg.task_of_env()
         self.episodes_per_env = cfg.episodes_per_env
-        inject = jnp.asarray(self._demo_intents(demos)) if cfg.inject else None  # (tasks, T_demo, n_1)
-        self.loop = make_loop(policy, cfg, self.env, inject)
+        inject = replay = None
+        if cfg.inject or cfg.actor == "replay":
+            demos = self._demos(demos)
+            if cfg.inject:
+                inject = jnp.asarray(self._demo_intents(demos))  # (tasks, T_demo, n_1)
+            else:
+                replay = jnp.asarray(_padded([np.asarray(demos[t], np.float32) for t in cfg.tasks]))  # (tasks, T, 7)
+        self.loop = make_loop(policy, cfg, self.env, inject, replay)
         self.ens_cfg, self.horizon = self.loop.ens_cfg, self.loop.horizon
         self._init = jax.jit(functools.partial(init, self.loop))
         self._segment = jax.jit(functools.partial(segment, self.loop), donate_argnums=1)
@@ -415,21 +444,23 @@ class Evaluator:
         """`cfg.steps_per_call` control steps of every env in the group (the carry is donated)."""
         return self._segment(self.policy.params, carry)
 
-    def _demo_intents(self, demos):
-        """(tasks, T, n_1) s1 tokens per demo step: one expert demonstration per task (from `demos`, a
-        {task: (T, 7) actions} dict, else rolled out here with a seed the evaluation never uses)."""
-
+    def _demos(self, demos) -> dict:
+        """One expert demonstration per task: `demos`, a {task: (T, 7) raw actions} dict, else rolled out here with
+        a seed the evaluation never uses (`demo_seed`)."""
         if demos is None:
-            eps, _ = collect(self.cfg.tasks, 1, seed=self.cfg.seed + 10_007, progress=False, impl=self.cfg.impl)
+            eps, _ = collect(self.cfg.tasks, 1, seed=demo_seed(self.cfg.seed), progress=False, impl=self.cfg.impl)
             demos = {}
             for e in eps:
                 demos.setdefault(e.task, e.action)
         missing = [t for t in self.cfg.tasks if t not in demos]
         if missing:
-            raise ConfigError(f"intent injection: no demonstration for task(s) {missing}")
-        toks = [IntentInjector.from_demo(self.policy, demos[t]).tokens[0] for t in self.cfg.tasks]
-        t_max = max(len(x) for x in toks)
-        return np.stack([np.concatenate([x, np.repeat(x[-1:], t_max - len(x), 0)]) for x in toks])
+            what = "intent injection" if self.cfg.inject else f"actor {self.cfg.actor!r}"
+            raise ConfigError(f"{what}: no demonstration for task(s) {missing}")
+        return demos
+
+    def _demo_intents(self, demos: dict):
+        """(tasks, T, n_1) s1 tokens per demo step of each task's demonstration."""
+        return _padded([IntentInjector.from_demo(self.policy, demos[t]).tokens[0] for t in self.cfg.tasks])
 
     def run(self, progress: bool = True) -> dict:
         cfg, nb, k = self.cfg, self.nb, self.episodes_per_env

@@ -1,6 +1,6 @@
 """`mint ablate`: the paper's ablations (its LIBERO-Long table) as studies on the quickstart's MJX suite.
 
-    mint ablate --study scales|horizon|objective|ensemble [--seeds 3] [--out runs/ablate] [--dummy]
+    mint ablate --study scales|horizon|objective|ensemble|oneshot [--seeds 3] [--out runs/ablate] [--dummy]
 
 A study is variants x seeds, each a quickstart pipeline (`pipeline.run`: MJX demos -> SDAT -> MINT policy -> its
 recovery round, unless `--recovery-episodes 0 --refine-steps 0` -> MJX evaluation) with the variant's `--set`
@@ -13,6 +13,7 @@ Wilson intervals, the paper's figure, a verdict per pair against the paper's cho
 The verdict for "the paper's variant P beats V" (P = the one MINT uses): *holds* when P's interval lies above V's,
 *does not hold* when V's lies above P's, *not distinguishable at this sample size* otherwise. The paper's figures
 are LIBERO-Long success (%); ours are the MJX suite's (lift / place / push / stack), so only orderings compare.
+The one-shot study (held-out tasks, one demonstration each) has its own runs and report: `quickstart/oneshot.py`.
 """
 
 from __future__ import annotations
@@ -114,9 +115,7 @@ STUDIES = {
 
 def get_study(name: str) -> Study:
     if name not in STUDIES:
-        raise ConfigError(
-            f"unknown study {name!r}; known: {', '.join(STUDIES)} (one-shot transfer: `mint eval mjx --inject`)"
-        )
+        raise ConfigError(f"unknown study {name!r}; known: {', '.join(STUDIES)}, oneshot")
     return STUDIES[name]
 
 
@@ -272,26 +271,30 @@ def _plot(rows: dict, path: pathlib.Path) -> None:
 
 def cmd_ablate(args) -> int:
     from mint_jax.quickstart import stages as st
+    from mint_jax.quickstart.oneshot import run_oneshot
 
-    study = get_study(args.study)
     params = {
         k: getattr(args, k)
         for k in ("episodes", "policy_steps", "tokenizer_steps", "recovery_episodes", "refine_steps")
     }
+    kw = dict(dummy=args.dummy, params=params, progress=not args.no_progress)
     try:
         with st.interruptions():
-            s = run_study(study, args.out, args.seeds, dummy=args.dummy, params=params, progress=not args.no_progress)
+            if args.study == "oneshot":
+                s = run_oneshot(args.out, args.seeds, **kw)
+            else:
+                s = run_study(get_study(args.study), args.out, args.seeds, **kw)
     except st.Interrupted as e:
-        print(f"mint: ablation stopped ({e}); `mint ablate --study {study.name}` again resumes it", flush=True)
+        print(f"mint: ablation stopped ({e}); `mint ablate --study {args.study}` again resumes it", flush=True)
         return e.exit_code
     for name, v in s["verdicts"].items():
-        print(f"mint: {study.name}: {study.best} vs {name}: {v}")
+        print(f"mint: {args.study}: {s['best']} vs {name}: {v.get('all', v) if isinstance(v, dict) else v}")
     return 0
 
 
 def register(sub) -> None:
     p = sub.add_parser("ablate", help="the paper's ablations on the MJX suite: variants x seeds -> report")
-    p.add_argument("--study", required=True, choices=sorted(STUDIES))
+    p.add_argument("--study", required=True, choices=sorted([*STUDIES, "oneshot"]))
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--out", default="runs/ablate")
     p.add_argument("--episodes", type=int, default=None, help="demonstrations per task (default: the quickstart's)")

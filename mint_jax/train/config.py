@@ -107,8 +107,7 @@ class TokenizerTrainConfig:
         return self.replace(data=self.data.replace(datasets=specs))
 
     def with_norm_stats(self, path) -> TokenizerTrainConfig:
-        specs = tuple(dataclasses.replace(s, norm_stats=str(path)) for s in self.data.datasets)
-        return self.replace(data=self.data.replace(datasets=specs))
+        return self.replace(data=_with_norm_stats(self.data, path))
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -201,9 +200,17 @@ class PolicyTrainConfig:
         specs = tuple(DatasetSpec(path=_local_or_hub(p)) for p in paths)
         return self.replace(data=self.data.replace(datasets=specs))
 
+    def with_norm_stats(self, path) -> PolicyTrainConfig:
+        """Every dataset normalised with the statistics file `path` (e.g. the checkpoint a fine-tuning starts from)."""
+        return self.replace(data=_with_norm_stats(self.data, path))
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         return json.loads(json.dumps(d, default=lambda o: dict(o) if hasattr(o, "items") else list(o)))
+
+
+def _with_norm_stats(data: DataConfig, path) -> DataConfig:
+    return data.replace(datasets=tuple(dataclasses.replace(s, norm_stats=str(path)) for s in data.datasets))
 
 
 def _local_or_hub(path) -> str:
