@@ -137,7 +137,7 @@ def test_sim_demos_command(tmp_path):
     assert json.loads((out / "1.0.0" / "expert_stats.json").read_text()) == {"lift": {"attempts": 1, "successes": 1}}
     ds = open_dataset(DatasetSpec(str(out)))
     assert ds.layout.name == "mint_sim" and ds.source.num_episodes == 1 and ds.state_dim == tasks.STATE_DIM
-    actions = read_demos(out, ["lift"])["lift"]
+    actions = read_demos(out, ["lift"])["lift"]["action"]
     assert actions.shape == (int(m.group(1)), 7) and np.isfinite(actions).all()
 
 
@@ -196,7 +196,8 @@ def test_sim_demos_command_writes_what_collect_returns(stand_in_demos):
     assert open_dataset(DatasetSpec(str(out))).layout.name == "mint_sim"
     got = read_demos(out, ["lift", "push"])
     for ep in _stand_in_episodes(["lift", "push"]):
-        np.testing.assert_array_equal(got[ep.task], ep.action)
+        np.testing.assert_array_equal(got[ep.task]["action"], ep.action)
+        np.testing.assert_array_equal(got[ep.task]["state"], ep.state)
 
 
 def test_sim_demos_refuses_an_existing_dataset_before_rolling_out(stand_in_demos, capsys):

@@ -186,3 +186,46 @@ def test_replay_plays_the_demonstration_open_loop_then_holds():
     assert rise[2] > 0.25 * steps * MAX_DPOS and np.abs(rise[:2]).max() < 0.01, rise  # the servo lags the command
     np.testing.assert_allclose(grip["up"][-1], grip["up"][steps + 2], atol=2e-3)  # then it holds
     np.testing.assert_allclose(grip["still"], grip["still"][:1].repeat(len(grip["still"]), 0), atol=2e-3)
+
+
+def test_anchored_layouts_start_around_the_given_scene():
+    """`layouts` + `layout_jitter`: every episode's objects start within +- jitter of its task's anchor (x and y);
+    without them, anywhere in the task's range. Bad anchors are refused."""
+    from mint_jax.errors import ConfigError
+    from mint_jax.sim import tasks as sim_tasks
+
+    anchors = np.array([[[0.50, 0.10], [0.55, -0.05], [0.45, 0.0]], [[0.66, 0.0], [0.52, 0.12], [0.48, -0.1]]])
+    env = TabletopEnv(["lift", "place"], impl="c", layouts=anchors, layout_jitter=0.02)
+    s = _reset(env, n=16, seed=3)
+    obs = np.asarray(s.obs)
+    tid = np.arange(16) % 2
+    xy = np.stack([obs[:, 4:6], obs[:, 7:9], obs[:, 10:12]], axis=1)  # cube_a, cube_b, target
+    off = xy - anchors[tid]
+    assert np.abs(off).max() <= 0.02 + 1e-5 and np.abs(off).max() > 0.005  # around the anchor, not on it
+    free = np.asarray(_reset(TabletopEnv(["lift"], impl="c"), n=16, seed=3).obs)[:, 4:6]
+    lo, hi = sim_tasks.get_task("lift").x_range, sim_tasks.get_task("lift").y_range
+    assert (free[:, 0] >= lo[0]).all() and (free[:, 0] <= lo[1]).all() and (np.abs(free[:, 1]) <= hi[1]).all()
+    with pytest.raises(ConfigError, match=r"need \(2, 3, 2\)"):
+        TabletopEnv(["lift", "place"], impl="c", layouts=anchors[:1], layout_jitter=0.02)
+    with pytest.raises(ConfigError, match="jitter > 0"):
+        TabletopEnv(["lift", "place"], impl="c", layouts=anchors, layout_jitter=0.0)
+
+
+def test_replaying_an_expert_demonstration_in_its_own_scene_succeeds():
+    """The one-shot protocol's scene: with `layout_jitter` the evaluation starts at the demonstration's own layout
+    (here within 0.1 mm), where replaying the expert's recorded actions repeats its successful episode; demonstrations
+    without states cannot give a layout."""
+    from mint_jax.errors import ConfigError
+    from mint_jax.eval.mjx import EvalConfig, Evaluator
+    from mint_jax.sim.demos import collect
+    from tests.tiny import sim_policy
+
+    (ep,), _ = collect(("lift",), 1, seed=11, progress=False, impl="c")
+    cfg = EvalConfig(
+        tasks=("lift",), num_envs=2, episodes_per_task=2, segment=60, actor="replay", impl="c", layout_jitter=1e-4
+    )
+    policy = sim_policy()
+    res = Evaluator(policy, cfg, demos={"lift": {"action": ep.action, "state": ep.state}}).run(progress=False)
+    assert res["tasks"]["lift"]["success_rate"] == 1.0, res["tasks"]
+    with pytest.raises(ConfigError, match=r"demonstrations of \['lift'\] carry no states"):
+        Evaluator(policy, cfg, demos={"lift": ep.action})

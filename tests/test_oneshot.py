@@ -100,15 +100,12 @@ def test_oneshot_dummy_end_to_end(tmp_path):
         assert rec["inputs"][policy] == made_from and rec["inputs"]["demos"] == recs["."]["demos"]["id"]
         assert all(rec["inputs"][k] == x for k, x in fields.items()), (v, rec["inputs"])
         assert (root / f"eval_{v}" / "results.json").exists()
-    config = json.loads((root / "eval_replay" / "results.json").read_text())["config"]
-    assert (
-        config["actor"] == "replay"
-        and json.loads((root / "eval_inject_zero" / "results.json").read_text())["config"]["inject"]
-    )
+    config = {v: json.loads((root / f"eval_{v}" / "results.json").read_text())["config"] for v in oneshot.VARIANTS}
+    assert config["replay"]["actor"] == "replay" and config["inject_zero"]["inject"]
+    assert {c["layout_jitter"] for c in config.values()} == {oneshot.LAYOUT_JITTER}  # around each demo's scene
     summary = json.loads((tmp_path / "oneshot" / "study.json").read_text())
-    assert set(summary["variants"]) == set(oneshot.VARIANTS) and set(summary["verdicts"]) == set(oneshot.VARIANTS) - {
-        "inject_zero"
-    }
+    assert set(summary["variants"]) == set(oneshot.VARIANTS)
+    assert set(summary["verdicts"]) == set(oneshot.VARIANTS) - {"inject_zero"}
     assert (tmp_path / "oneshot" / "report.md").exists() and (tmp_path / "oneshot" / "success.png").exists()
     out = ablate()  # everything done: 6 + 6 pipeline stages and the study's 7 skipped, none run
     assert len(re.findall(r": done earlier \(", out)) == 19 and not re.search(

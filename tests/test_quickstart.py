@@ -197,7 +197,7 @@ def test_quickstart_dummy_end_to_end(tmp_path):
     from mint_jax.sim.demos import read_demos
 
     policy = Policy.load(out / "policy")
-    demo = read_demos(out / "demos", ["lift"])["lift"]
+    demo = read_demos(out / "demos", ["lift"])["lift"]["action"]
     want = np.asarray(IntentInjector.from_demo(policy, demo).tokens[0])  # (T, n_1) per demo step
     for rec in res["recorded"]:
         got = np.asarray(rec["intent_tokens"])

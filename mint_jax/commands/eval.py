@@ -3,16 +3,17 @@
     mint eval mjx --checkpoint CKPT --task NAME [--task ...] --num-envs N --episodes-per-task M
                   --out DIR [--replan-every K] [--ensemble intent|temporal|action|none]
                   [--sampling greedy|top_k] [--inject [--inject-demos DEMOS_DIR]] [--seed S]
-                  [--actor policy|expert|expert_sdat|replay] [--impl auto|jax|warp|c]
+                  [--actor policy|expert|expert_sdat|replay] [--layout-jitter M] [--impl auto|jax|warp|c]
 
-`--actor expert` / `expert_sdat` are oracles: the scripted expert plans each chunk (optionally through
-the checkpoint's SDAT round trip), with the same normalisation, ensembler and controller, so they bound
-what the chunking / the tokenizer allow a perfect policy to reach. `--actor replay` plays one demonstration per
-task (`--inject-demos`, else one rolled out here) open loop: the one-shot baseline. `--impl` picks the physics:
-`auto` (the default) MuJoCo C on a CPU and MJX's JAX backend on an accelerator; `jax`; `warp`, MuJoCo Warp through MJX
-(needs `pip install 'mint_jax[warp]'`; for NVIDIA GPUs); `c`, MuJoCo C called from the jitted loop
-(`sim/cphysics.py`; the quickstart's evaluation 5x faster than MJX-JAX on a 2-core CPU). Evaluate in the
-physics the demonstrations were made in.
+`--actor expert` / `expert_sdat` are oracles: the scripted expert plans each chunk (optionally through the
+checkpoint's SDAT round trip), with the same normalisation, ensembler and controller, so they bound what the
+chunking / the tokenizer allow a perfect policy to reach. `--actor replay` plays one demonstration per task
+(`--inject-demos`, else one rolled out here) open loop: the one-shot baseline. `--layout-jitter M`: every episode
+starts at its task's demonstration's layout, each object moved by up to +- M metres (the one-shot protocol:
+LIBERO's init states vary around one scene). `--impl` picks the physics: `auto` (the default) MuJoCo C on a CPU and
+MJX's JAX backend on an accelerator; `jax`; `warp`, MuJoCo Warp through MJX (needs `pip install 'mint_jax[warp]'`;
+for NVIDIA GPUs); `c`, MuJoCo C called from the jitted loop (`sim/cphysics.py`; the quickstart's evaluation 5x
+faster than MJX-JAX on a 2-core CPU). Evaluate in the physics the demonstrations were made in.
 
 Writes DIR/results.json (success per task with 95% Wilson intervals, episode lengths, timing),
 DIR/success.png and DIR/rollouts.gif (`eval/mjx.py`, `eval/report.py`).
@@ -47,8 +48,8 @@ def cmd_mjx(args) -> int:
     from mint_jax.policy.decode import SamplingConfig
     from mint_jax.sim import tasks
 
-    if args.inject_demos and not (args.inject or args.actor == "replay"):
-        raise ConfigError("--inject-demos needs --inject or --actor replay")
+    if args.inject_demos and not (args.inject or args.actor == "replay" or args.layout_jitter):
+        raise ConfigError("--inject-demos needs --inject, --actor replay or --layout-jitter")
     policy = Policy.load(args.checkpoint)
     cfg = EvalConfig(
         tasks=tuple(args.task or tasks.DEFAULT_SUITE),
@@ -62,6 +63,7 @@ def cmd_mjx(args) -> int:
         seed=args.seed,
         actor=args.actor,
         impl=args.impl,
+        layout_jitter=args.layout_jitter,
     )
     demos = None
     if args.inject_demos:
@@ -172,6 +174,13 @@ def register(sub) -> None:
         choices=("policy", "expert", "expert_sdat", "replay"),
         help="who plans the chunks: the policy, an oracle (the scripted expert, raw or through "
         "the checkpoint's SDAT round trip), or replay (one demonstration per task, open loop)",
+    )
+    p.add_argument(
+        "--layout-jitter",
+        type=float,
+        default=0.0,
+        help="metres: every episode starts at its task's demonstration's layout (`--inject-demos`, else one rolled "
+        "out here), each object moved by up to +- this (default 0: layouts anywhere in the task's range)",
     )
     p.add_argument(
         "--impl",

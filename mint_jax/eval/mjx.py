@@ -82,6 +82,9 @@ class EvalConfig:
     env_batch: int | None = None  # envs per compiled call: all on accelerators, 16 on CPU (below)
     seed: int = 0
     impl: str = "auto"  # physics: jax | warp | c | auto (c on a CPU, jax elsewhere; `sim/env.py`), resolved here
+    # > 0: every episode of a task starts at the layout of its demonstration (the injected / replayed one, else one
+    # rolled out here) with each object moved by up to +- this (m), as LIBERO's init states vary around one scene
+    layout_jitter: float = 0.0
     track_expert: bool = False  # advance the scripted expert's phase with the real states while the policy drives
     # (the oracles always do): the expert can then take over mid-episode (`eval/recovery.py`)
 
@@ -106,6 +109,8 @@ class EvalConfig:
                 f"num_envs {self.num_envs} < the {len(self.tasks)} tasks {list(self.tasks)}: "
                 "every task needs at least one env"
             )
+        if self.layout_jitter < 0:
+            raise ConfigError(f"layout_jitter must be >= 0 (metres), got {self.layout_jitter}")
         if self.inject and self.actor != "policy":
             raise ConfigError(f"inject needs actor='policy' (actor {self.actor!r} plans no tokens to force)")
 
@@ -390,9 +395,12 @@ def segment(loop: Loop, params, st: EvalState) -> EvalState:
     return jax.lax.scan(functools.partial(block, loop, params), st, None, length=loop.cfg.blocks_per_call)[0]
 
 
-def _make_env(cfg: EvalConfig, env: TabletopEnv | None) -> TabletopEnv:
+def _make_env(cfg: EvalConfig, env: TabletopEnv | None, layouts=None) -> TabletopEnv:
     if env is None:
-        return TabletopEnv(cfg.tasks, impl=cfg.impl, max_envs=max(cfg.batch(), 1))
+        kw = dict(layouts=layouts, layout_jitter=cfg.layout_jitter) if cfg.layout_jitter > 0 else {}
+        return TabletopEnv(cfg.tasks, impl=cfg.impl, max_envs=max(cfg.batch(), 1), **kw)
+    if cfg.layout_jitter > 0:
+        raise ConfigError("Evaluator: layout_jitter > 0 builds its own env (around the demonstrations); pass no env")
     if [t.name for t in env.tasks] != [sim_tasks.get_task(t).name for t in cfg.tasks]:
         raise ConfigError(f"Evaluator: env tasks {[t.name for t in env.tasks]} != EvalConfig.tasks {list(cfg.tasks)}")
     return env
@@ -401,6 +409,15 @@ def _make_env(cfg: EvalConfig, env: TabletopEnv | None) -> TabletopEnv:
 def demo_seed(seed: int) -> int:
     """The seed of the demonstrations an evaluation of seed `seed` injects or replays when none are given."""
     return seed + 10_007
+
+
+def _layouts(demos: dict, tasks) -> np.ndarray:
+    """(tasks, 3, 2) the xy of cube_a, cube_b and the target at each task's demonstration's first state."""
+    no_state = [t for t in tasks if demos[t].get("state") is None]
+    if no_state:
+        raise ConfigError(f"layout_jitter: the demonstrations of {no_state} carry no states (actions only)")
+    s0 = np.stack([demos[t]["state"][0] for t in tasks])
+    return np.stack([s0[:, 4:6], s0[:, 7:9], s0[:, 10:12]], axis=1)
 
 
 def _padded(per_task: list[np.ndarray]) -> np.ndarray:
@@ -414,19 +431,21 @@ class Evaluator:
     `TabletopEnv` of `cfg.tasks` (e.g. with other MJX collision caps); default `TabletopEnv(cfg.tasks)`."""
 
     def __init__(self, policy: Policy, cfg: EvalConfig, *, demos=None, env: TabletopEnv | None = None):
+        """`demos`: one demonstration per task, {task: (T, 7) raw actions} or {task: {"action", "state"}} (the state
+        (T, 16) gives `layout_jitter` its layout); None: rolled out here where injection, replay or layouts need one."""
         _check_policy(policy)
         self.policy, self.cfg = policy, cfg
-        self.env = _make_env(cfg, env)
+        if cfg.inject or cfg.actor == "replay" or cfg.layout_jitter > 0:
+            demos = self._demos(demos)
+        self.env = _make_env(cfg, env, _layouts(demos, cfg.tasks) if cfg.layout_jitter > 0 else None)
         self.nb = cfg.batch()
         self.task_of_env = cfg.task_of_env()
         self.episodes_per_env = cfg.episodes_per_env
         inject = replay = None
-        if cfg.inject or cfg.actor == "replay":
-            demos = self._demos(demos)
-            if cfg.inject:
-                inject = jnp.asarray(self._demo_intents(demos))  # (tasks, T_demo, n_1)
-            else:
-                replay = jnp.asarray(_padded([np.asarray(demos[t], np.float32) for t in cfg.tasks]))  # (tasks, T, 7)
+        if cfg.inject:
+            inject = jnp.asarray(self._demo_intents(demos))  # (tasks, T_demo, n_1)
+        elif cfg.actor == "replay":
+            replay = jnp.asarray(_padded([demos[t]["action"] for t in cfg.tasks]))  # (tasks, T, 7)
         self.loop = make_loop(policy, cfg, self.env, inject, replay)
         self.ens_cfg, self.horizon = self.loop.ens_cfg, self.loop.horizon
         self._init = jax.jit(functools.partial(init, self.loop))
@@ -445,22 +464,24 @@ class Evaluator:
         return self._segment(self.policy.params, carry)
 
     def _demos(self, demos) -> dict:
-        """One expert demonstration per task: `demos`, a {task: (T, 7) raw actions} dict, else rolled out here with
-        a seed the evaluation never uses (`demo_seed`)."""
+        """{task: {"action": (T, 7), "state": (T, 16) or None}}: `demos`, else one expert demonstration per task
+        rolled out here with a seed the evaluation never uses (`demo_seed`)."""
         if demos is None:
             eps, _ = collect(self.cfg.tasks, 1, seed=demo_seed(self.cfg.seed), progress=False, impl=self.cfg.impl)
             demos = {}
             for e in eps:
-                demos.setdefault(e.task, e.action)
+                demos.setdefault(e.task, {"action": e.action, "state": e.state})
         missing = [t for t in self.cfg.tasks if t not in demos]
         if missing:
-            what = "intent injection" if self.cfg.inject else f"actor {self.cfg.actor!r}"
-            raise ConfigError(f"{what}: no demonstration for task(s) {missing}")
-        return demos
+            what = "intent injection" if self.cfg.inject else "layout_jitter" if self.cfg.actor == "policy" else None
+            raise ConfigError(f"{what or f'actor {self.cfg.actor!r}'}: no demonstration for task(s) {missing}")
+        as_dict = lambda d: d if isinstance(d, dict) else {"action": d, "state": None}  # noqa: E731
+        return {t: {k: None if v is None else np.asarray(v, np.float32) for k, v in as_dict(demos[t]).items()}
+                for t in self.cfg.tasks}  # fmt: skip
 
     def _demo_intents(self, demos: dict):
         """(tasks, T, n_1) s1 tokens per demo step of each task's demonstration."""
-        return _padded([IntentInjector.from_demo(self.policy, demos[t]).tokens[0] for t in self.cfg.tasks])
+        return _padded([IntentInjector.from_demo(self.policy, demos[t]["action"]).tokens[0] for t in self.cfg.tasks])
 
     def run(self, progress: bool = True) -> dict:
         cfg, nb, k = self.cfg, self.nb, self.episodes_per_env

@@ -18,7 +18,8 @@ Per seed S, under OUT/oneshot/seedS:
                 method gets
     finetune/   the language policy trained `FINETUNE_STEPS` more steps on those demonstrations alone (its own
                 normalisation statistics, so the demonstrations are read as the policy reads every state)
-    eval_V/     variant V on the held-out tasks (`VARIANTS`; evaluation seed S + 1, `episodes_per_task` each)
+    eval_V/     variant V on the held-out tasks (`VARIANTS`; evaluation seed S + 1, `episodes_per_task` each),
+                every episode around its task's demonstration's layout (objects within +- `LAYOUT_JITTER`)
 
 Every step is a stage with a record (`quickstart/stages.py`), so a stopped study resumes where it was. Rows
 beyond the paper's: `language` (the language policy with the held-out instruction, no demonstration) and `inject`
@@ -55,6 +56,11 @@ VARIANTS = {
 BEST = "inject_zero"  # MINT's (the paper's choice)
 ZERO_SET = ("policy.context.text=none",)
 FINETUNE_STEPS = 300
+# every held-out episode starts at its demonstration's layout, each object moved by up to +- this (m): the paper's
+# demonstration comes from the evaluation scene (LIBERO's init states vary a few cm around it); from a random layout
+# a demonstration's motions (and its s1 tokens) point the wrong way (2026-12-25: every method at 0-5% except the
+# language policy on lift_then_place, docs/results.md)
+LAYOUT_JITTER = 0.02
 
 
 def _say(msg: str):
@@ -136,7 +142,10 @@ def _held_out(where: pathlib.Path, seed: int, p: dict, policies: dict, dummy: bo
     dirs = {"demos": where / "demos", "finetune": where / "finetune"}
     info: dict = {"records": {}}
     n = len(HELD_OUT) * p["episodes_per_task"]
-    eval_params = dict(tasks=list(HELD_OUT), num_envs=n, episodes_per_task=p["episodes_per_task"], seed=seed + 1)
+    eval_params = dict(
+        tasks=list(HELD_OUT), num_envs=n, episodes_per_task=p["episodes_per_task"], seed=seed + 1,
+        layout_jitter=LAYOUT_JITTER,
+    )  # fmt: skip
     lang_dir, lang_step, lang_id = policies["language"]
     steps = _finetune_steps(dummy)
 
@@ -181,7 +190,7 @@ def _held_out(where: pathlib.Path, seed: int, p: dict, policies: dict, dummy: bo
             else:
                 workdir, step, _ = policies[policy_name]
             cfg = EvalConfig(**{**eval_params, **fields, "tasks": HELD_OUT})
-            demos = read_demos(dirs["demos"], HELD_OUT) if cfg.inject or cfg.actor == "replay" else None
+            demos = read_demos(dirs["demos"], HELD_OUT)  # the layouts, the injected s1 tokens, the replayed actions
             ev = Evaluator(Policy.load(workdir, step=step), cfg, demos=demos)
             res = ev.run(progress=progress)
             write_all(res, ev.env, where / f"eval_{variant}")

@@ -247,9 +247,9 @@ def write_demos(
     return write_rlds(out, name, feats, {"train": rlds}, num_shards=num_shards, overwrite=overwrite)
 
 
-def read_demos(path, task_names) -> dict[str, np.ndarray]:
-    """{task: (T, 7) actions} of the first episode of each task in a `mint sim demos` dataset (the
-    demonstrations `mint eval mjx --inject` injects). Accepts the dataset folder or its `1.0.0`."""
+def read_demos(path, task_names) -> dict[str, dict[str, np.ndarray]]:
+    """{task: {"action": (T, 7), "state": (T, 16)}} of the first episode of each task in a `mint sim demos` dataset
+    (the demonstrations `mint eval mjx --inject` injects). Accepts the dataset folder or its `1.0.0`."""
     from mint_jax.data._tf import tfds
     from mint_jax.data.rlds import open_rlds
 
@@ -261,7 +261,11 @@ def read_demos(path, task_names) -> dict[str, np.ndarray]:
     for ep in tfds.as_numpy(src.builder.as_dataset(split=src.split)):
         task = ep["episode_metadata"]["task"].decode()
         if task in want and task not in found:
-            found[task] = np.stack([s["action"] for s in ep["steps"]]).astype(np.float32)
+            steps = list(ep["steps"])
+            found[task] = {
+                "action": np.stack([s["action"] for s in steps]).astype(np.float32),
+                "state": np.stack([s["observation"]["state"] for s in steps]).astype(np.float32),
+            }
             if len(found) == len(want):
                 break
     missing = sorted(want - set(found))

@@ -66,7 +66,9 @@ def resolve_impl(impl: str) -> str:
 
 class TabletopEnv(Env):
     """`impl`: the MJX backend (IMPLS). `max_envs`: the most envs stepped in one batch; Warp sizes its
-    shared contact buffer for it (`max_envs * CONTACTS_PER_ENV`), MJX-JAX ignores it."""
+    shared contact buffer for it (`max_envs * CONTACTS_PER_ENV`), MJX-JAX ignores it. `layouts` (tasks, 3, 2) with
+    `layout_jitter` > 0: each task's episodes start around that layout (`tasks.TaskTable.of`), not anywhere in its
+    range (the one-shot evaluation: the scene of the demonstration, as LIBERO's init states)."""
 
     def __init__(
         self,
@@ -76,6 +78,8 @@ class TabletopEnv(Env):
         max_geom_pairs: int = scene.MAX_GEOM_PAIRS,
         impl: str = "jax",
         max_envs: int = 8192,
+        layouts=None,
+        layout_jitter: float = 0.0,
     ):
         impl = resolve_impl(impl)
         if impl == "warp":
@@ -85,7 +89,7 @@ class TabletopEnv(Env):
         self.impl = impl
         names = [task] if isinstance(task, (str, tasks.Task)) else list(task)
         self.tasks = tuple(tasks.get_task(t) for t in names)
-        self.table = tasks.TaskTable.of(self.tasks)
+        self.table = tasks.TaskTable.of(self.tasks, layouts, layout_jitter)
         self.mj_model = scene.build_model(max_contact_points, max_geom_pairs)
         # impl 'c': the controller still reads the model's constants (gains, joint ranges) from an mjx.Model
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax" if impl == "c" else impl)
@@ -144,7 +148,9 @@ class TabletopEnv(Env):
     def reset(self, rng, task_id=0) -> State:
         ids, tab = self.ids, self.table
         task_id = jnp.asarray(task_id, jnp.int32)
-        a_xy, b_xy, t_xy = tasks.sample_layout(tab.lo[task_id], tab.hi[task_id], rng)
+        a_xy, b_xy, t_xy = tasks.sample_layout(
+            tab.lo[task_id], tab.hi[task_id], rng, tab.anchor[task_id], tab.jitter[task_id]
+        )
         q = self._home
         q = q.at[ids.cube_a_qadr : ids.cube_a_qadr + 3].set(jnp.concatenate([a_xy, jnp.array([scene.CUBE_HALF])]))
         q = q.at[ids.cube_b_qadr : ids.cube_b_qadr + 3].set(jnp.concatenate([b_xy, jnp.array([scene.CUBE_HALF])]))

@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mint_jax.errors import ConfigError
 from mint_jax.sim.control import MAX_DPOS
@@ -99,29 +100,45 @@ class TaskTable(NamedTuple):
     hi: jax.Array  # (T, 2)
     horizon: jax.Array  # (T,) int32
     swap: jax.Array  # (T,) bool: the task manipulates cube_b
+    anchor: jax.Array  # (T, 3, 2) a fixed layout (cube_a, cube_b, target xy) where `jitter` > 0
+    jitter: jax.Array  # (T,) float32 0: layouts drawn from [lo, hi]; > 0: each object within +- jitter of `anchor`
 
     @staticmethod
-    def of(tasks) -> TaskTable:
+    def of(tasks, anchors=None, jitter: float = 0.0) -> TaskTable:
+        """`anchors` (T, 3, 2): every episode of task i starts at layout anchors[i] with each object moved by up to
+        +- `jitter` (m) in x and y, as LIBERO's init states vary around one scene; None: the tasks' ranges."""
         ts = [get_task(t) for t in tasks]
         if not ts:
             raise ConfigError("no tasks given")
+        if anchors is not None and (np.shape(anchors) != (len(ts), 3, 2) or not jitter > 0):
+            raise ConfigError(
+                f"layout anchors of shape {np.shape(anchors)} with jitter {jitter}: need ({len(ts)}, 3, 2) "
+                "(cube_a, cube_b, target xy per task) and jitter > 0"
+            )
         return TaskTable(
             kind=jnp.array([t.kind_id for t in ts], jnp.int32),
             lo=jnp.array([[t.x_range[0], t.y_range[0]] for t in ts], jnp.float32),
             hi=jnp.array([[t.x_range[1], t.y_range[1]] for t in ts], jnp.float32),
             horizon=jnp.array([t.horizon for t in ts], jnp.int32),
             swap=jnp.array([t.swap_cubes for t in ts], bool),
+            anchor=jnp.zeros((len(ts), 3, 2), jnp.float32) if anchors is None else jnp.asarray(anchors, jnp.float32),
+            jitter=jnp.full((len(ts),), 0.0 if anchors is None else jitter, jnp.float32),
         )
 
 
-def sample_layout(lo, hi, rng):
-    """(cube_a xy, cube_b xy, target xy) uniform in the box [lo, hi]: objects at least 12 cm apart."""
-    k1, _ = jax.random.split(rng)
+def sample_layout(lo, hi, rng, anchor=None, jitter=0.0):
+    """(cube_a xy, cube_b xy, target xy) uniform in the box [lo, hi]: objects at least 12 cm apart. With `jitter` > 0
+    (may be traced): `anchor` (3, 2) with each object moved uniformly by up to +- jitter instead."""
+    k1, k2 = jax.random.split(rng)
     cand = jax.random.uniform(k1, (8, 3, 2), minval=lo, maxval=hi)
     d = lambda a, b: jnp.linalg.norm(cand[:, a] - cand[:, b], axis=-1)  # noqa: E731
     ok = (d(0, 1) > 0.12) & (d(0, 2) > 0.12) & (d(1, 2) > 0.08)
     i = jnp.argmax(ok)  # the first good candidate (candidate 0 if none: rare, still a valid scene)
-    return cand[i, 0], cand[i, 1], cand[i, 2]
+    xy = cand[i]
+    if anchor is not None:
+        near = anchor + jax.random.uniform(k2, (3, 2), minval=-1.0, maxval=1.0) * jitter
+        xy = jnp.where(jitter > 0, near, xy)
+    return xy[0], xy[1], xy[2]
 
 
 # ------------------------------------------------------------------------------ state pieces
