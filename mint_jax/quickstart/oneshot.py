@@ -344,9 +344,10 @@ def _plot(rows: dict, path: pathlib.Path) -> None:
             if row["paper"]:
                 ax.plot(x, 100 * row["paper"][g], marker="D", color="#dd8452", linestyle="none", markersize=4)
     ax.set_xticks(np.arange(len(rows)), list(rows))
-    ax.set_ylim(0, 100)
+    ax.set_ylim(0, 118)  # room for the legend above the bars
+    ax.set_yticks(range(0, 101, 20))
     ax.set_ylabel("success (%)")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="upper center", ncol=len(GROUPS), frameon=False)
     ax.set_title("one-shot transfer: ours (bars, 95% CI) and the paper's (diamonds)", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path)
