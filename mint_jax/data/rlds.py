@@ -245,7 +245,7 @@ def make_parse_fn(source: RldsSource, keys, episode_keys=()):
     """
     spec, shapes = _serialized_spec(source, keys)
     top = source.features.get_serialized_info()
-    present = [k for k in episode_keys if _has_path(top, k)]
+    present = [k for k in episode_keys if has_path(top, k)]
     for k in present:
         spec[k] = tf.io.FixedLenFeature([], tf.string, default_value="")
     names = tf.constant([pathlib.Path(f).name for f in source.files])
@@ -267,7 +267,8 @@ def make_parse_fn(source: RldsSource, keys, episode_keys=()):
     return parse
 
 
-def _has_path(info, path: str) -> bool:
+def has_path(info, path: str) -> bool:
+    """Whether the nested feature info (`features.get_serialized_info()`) has the key path 'a/b/c'."""
     node = info
     for part in path.split("/"):
         try:

@@ -29,6 +29,13 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def beats(a_ci95, b_ci95) -> str:
+    """Whether A beats B, from their 95% intervals: 'holds' when A's lies above B's, 'does not hold' when B's lies above
+    A's, else 'not distinguishable at this sample size' (the ablation studies' verdicts)."""
+    (alo, ahi), (blo, bhi) = a_ci95, b_ci95
+    return "holds" if alo > bhi else "does not hold" if ahi < blo else "not distinguishable at this sample size"
+
+
 def public(results: dict) -> dict:
     """The JSON-able part of `evaluate`'s output (no frames)."""
     return {k: v for k, v in results.items() if not k.startswith("_")}

@@ -185,7 +185,7 @@ def _outcome(info: dict, stage: str, where: pathlib.Path) -> dict:
 
 def summarise(study: Study, runs: dict[str, dict], seeds: int, seconds: float) -> dict:
     """Per variant: each seed's success, the pooled count and its Wilson interval; then the verdicts."""
-    from mint_jax.eval.report import wilson
+    from mint_jax.eval.report import beats, wilson
 
     rows = {}
     for v in study.variants:
@@ -202,10 +202,7 @@ def summarise(study: Study, runs: dict[str, dict], seeds: int, seconds: float) -
     for name, row in rows.items():
         if name == study.best or row["pooled"]["episodes"] == 0 or best["episodes"] == 0:
             continue
-        (blo, bhi), (lo, hi) = best["ci95"], row["pooled"]["ci95"]
-        verdicts[name] = (
-            "holds" if blo > hi else "does not hold" if bhi < lo else "not distinguishable at this sample size"
-        )
+        verdicts[name] = beats(best["ci95"], row["pooled"]["ci95"])
     return {
         "study": study.name,
         "claim": study.claim,

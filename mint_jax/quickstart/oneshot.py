@@ -233,7 +233,7 @@ def _held_out(where: pathlib.Path, seed: int, p: dict, policies: dict, dummy: bo
 def summarise(results: dict[str, dict], seeds: int, seconds: float, finetune_steps: int = FINETUNE_STEPS) -> dict:
     """Per variant and group (and all held-out episodes): successes pooled over the seeds done, Wilson 95%; per seed
     the group rates; the average over the groups, as the paper's; verdicts of `BEST` against each other variant."""
-    from mint_jax.eval.report import wilson
+    from mint_jax.eval.report import beats, wilson
 
     def pooled(per_seed: dict, tasks) -> dict:
         k = sum(r[t]["successes"] for r in per_seed.values() for t in tasks)
@@ -263,15 +263,10 @@ def summarise(results: dict[str, dict], seeds: int, seconds: float, finetune_ste
     for v, row in rows.items():
         if v == BEST or not row["all"]["episodes"] or not rows[BEST]["all"]["episodes"]:
             continue
-        verdicts[v] = {g: _verdict(rows[BEST]["groups"][g], row["groups"][g]) for g in GROUPS}
-        verdicts[v]["all"] = _verdict(rows[BEST]["all"], row["all"])
+        verdicts[v] = {g: beats(rows[BEST]["groups"][g]["ci95"], row["groups"][g]["ci95"]) for g in GROUPS}
+        verdicts[v]["all"] = beats(rows[BEST]["all"]["ci95"], row["all"]["ci95"])
     return {"study": "oneshot", "best": BEST, "seeds": seeds, "variants": rows, "verdicts": verdicts,
             "finetune_steps": finetune_steps, "seconds": round(seconds, 1)}  # fmt: skip
-
-
-def _verdict(best: dict, other: dict) -> str:
-    (blo, bhi), (lo, hi) = best["ci95"], other["ci95"]
-    return "holds" if blo > hi else "does not hold" if bhi < lo else "not distinguishable at this sample size"
 
 
 def write_report(summary: dict, root: pathlib.Path) -> pathlib.Path:

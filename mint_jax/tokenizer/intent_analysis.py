@@ -67,7 +67,7 @@ def _phases(directory: str) -> dict[str, np.ndarray]:
     from mint_jax.data.dataset import iterate_numpy
 
     source = rlds.open_rlds(lerobot.rlds_copy(str(directory)), "train")  # any layout: only steps/phase is read
-    if not rlds._has_path(source.features.get_serialized_info(), "steps/phase"):
+    if not rlds.has_path(source.features.get_serialized_info(), "steps/phase"):
         raise DataError(
             f"{directory}: the episodes have no steps/phase; the s1 analysis needs the expert's phase per step "
             "(`mint sim demos` writes it)",
