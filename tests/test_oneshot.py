@@ -111,3 +111,30 @@ def test_oneshot_dummy_end_to_end(tmp_path):
     assert len(re.findall(r": done earlier \(", out)) == 19 and not re.search(
         r"^\[(quickstart|oneshot)\] \w+ \.\.\.$", out, re.M
     )
+
+
+def test_a_held_out_task_the_expert_failed_is_retried_on_the_next_seed():
+    from types import SimpleNamespace
+
+    from mint_jax.errors import ConfigError
+    from mint_jax.eval.mjx import demo_seed
+
+    calls = []
+
+    def collect(tasks, n, *, seed, progress):  # the expert fails stack_far at the first seed, succeeds on attempt 3
+        calls.append((tuple(tasks), n, seed))
+        ok = [t for t in tasks if t != "stack_far" or seed != demo_seed(3)]
+        eps = [SimpleNamespace(task=t, attempt=i) for i in range(n) for t in ok if t != "stack_far" or i >= 2]
+        return eps, {t: {"attempts": n, "successes": sum(e.task == t for e in eps)} for t in tasks}
+
+    eps, stats = oneshot.held_out_demos(2, collect)
+    assert calls == [(oneshot.HELD_OUT, 1, demo_seed(3)), (("stack_far",), oneshot.RETRIES, demo_seed(3) + 1)]
+    assert [e.task for e in eps] == [t for t in oneshot.HELD_OUT if t != "stack_far"] + ["stack_far"]
+    assert eps[-1].attempt == 2 and stats["stack_far"]["successes"] == 0
+    assert stats["stack_far (retried)"] == {"attempts": oneshot.RETRIES, "successes": oneshot.RETRIES - 2}
+
+    def never(tasks, n, *, seed, progress):
+        return [], {t: {"attempts": n, "successes": 0} for t in tasks}
+
+    with pytest.raises(ConfigError, match=r"failed the held-out task\(s\) \['lift_far'"):
+        oneshot.held_out_demos(0, never)

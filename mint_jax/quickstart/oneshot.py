@@ -56,6 +56,7 @@ VARIANTS = {
 BEST = "inject_zero"  # MINT's (the paper's choice)
 ZERO_SET = ("policy.context.text=none",)
 FINETUNE_STEPS = 300
+RETRIES = 8  # more expert attempts at a held-out task whose first demonstration failed
 # every held-out episode starts at its demonstration's layout, each object moved by up to +- this (m): the paper's
 # demonstration comes from the evaluation scene (LIBERO's init states vary a few cm around it); from a random layout
 # a demonstration's motions (and its s1 tokens) point the wrong way (2026-12-25: every method at 0-5% except the
@@ -129,6 +130,26 @@ def run_oneshot(
     return summary
 
 
+def held_out_demos(seed: int, collect) -> tuple[list, dict]:
+    """One expert demonstration per held-out task (`collect`: `sim.demos.collect`): the first attempt at seed
+    `demo_seed(seed + 1)`; where the expert failed that layout, the first success of `RETRIES` more (the next seed)."""
+    from mint_jax.eval.mjx import demo_seed
+
+    eps, stats = collect(HELD_OUT, 1, seed=demo_seed(seed + 1), progress=False)
+    missing = sorted(set(HELD_OUT) - {e.task for e in eps})
+    if missing:
+        more, more_stats = collect(missing, RETRIES, seed=demo_seed(seed + 1) + 1, progress=False)
+        eps = eps + [next(e for e in more if e.task == t) for t in missing if any(e.task == t for e in more)]
+        stats = {**stats, **{f"{t} (retried)": v for t, v in more_stats.items()}}
+    missing = sorted(set(HELD_OUT) - {e.task for e in eps})
+    if missing:
+        raise ConfigError(
+            f"the scripted expert failed the held-out task(s) {missing} in 1 + {RETRIES} attempts (seed "
+            f"{demo_seed(seed + 1)}): no demonstration to transfer from"
+        )
+    return eps, stats
+
+
 def _finetune_steps(dummy: bool) -> int:
     return 5 if dummy else FINETUNE_STEPS
 
@@ -152,10 +173,7 @@ def _held_out(where: pathlib.Path, seed: int, p: dict, policies: dict, dummy: bo
     def demos(resume: bool) -> dict:
         from mint_jax.sim import demos as d
 
-        eps, stats = d.collect(HELD_OUT, 1, seed=demo_seed(seed + 1), progress=False)
-        missing = sorted(set(HELD_OUT) - {e.task for e in eps})
-        if missing:
-            raise ConfigError(f"the scripted expert failed the held-out task(s) {missing} (seed {demo_seed(seed + 1)})")
+        eps, stats = held_out_demos(seed, d.collect)
         path = d.write_demos(eps, dirs["demos"], overwrite=True, progress=False)
         return {"dataset": str(path), "files": st.digest_files(path), "expert": stats}
 
