@@ -44,7 +44,7 @@ SLOW = {
     # extra evaluation stage since 2026-12-24, 162 s alone)
     "test_quickstart.py::test_quickstart_without_the_recovery_round": 74,  # one dummy quickstart (2026-12-25, alone)
     # two dummy pipelines, the held-out demos, a fine-tuning, 5 evaluations, then all skipped (2026-12-25, beside a
-    # quickstart-sized run)
+    # quickstart-sized run; 515 s in a fresh clone's test-all beside a study)
     "test_oneshot.py::test_oneshot_dummy_end_to_end": 267,
     "test_multihost_train.py::test_mint4b_dummy_fsdp_two_processes_match_one_through_preemption": 492,
     "test_multihost_train.py::test_sdat_dummy_two_processes_match_one": 300,
