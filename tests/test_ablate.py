@@ -101,3 +101,60 @@ def test_the_fake_runner_has_the_pipelines_signature():
     taken = list(inspect.signature(pipeline.run).parameters)[1:]  # after the output folder
     passed = list(inspect.signature(_fake_runner({}, [])).parameters)[1:]
     assert set(passed) <= set(taken), set(passed) - set(taken)
+
+
+def _finished_run(where, seed: int, tokenizer_set=(), policy_set=()):
+    """A run folder whose records say what `pipeline.run(where, seed=seed, ...)` with these sets trained (no files)."""
+    from mint_jax.quickstart import pipeline
+    from mint_jax.quickstart import stages as st
+    from mint_jax.sim import tasks as sim_tasks
+
+    p = pipeline.resolve_params()
+    tcfg, pcfg = pipeline.configs(where, p, dummy=False, seed=seed, tokenizer_set=tokenizer_set, policy_set=policy_set)
+    demos = {"tasks": list(sim_tasks.DEFAULT_SUITE), "episodes": p["episodes"], "demo_noise": p["demo_noise"]}
+    inputs = {
+        "demos": {**demos, "seed": seed, "physics": "mujoco"},
+        "tokenizer": {"config": tcfg.to_dict()},
+        "policy": {"config": pcfg.to_dict()},
+        "evaluation": {"seed": seed + 1},
+    }
+    (where / "stages").mkdir(parents=True)
+    (where / "sdat").mkdir()
+    (where / "sdat" / "weights.bin").write_bytes(b"\1" * 4)
+    for name, inp in inputs.items():
+        rec = {"stage": name, "inputs": st.portable(inp, where), "complete": True, "outputs": {}, "id": name}
+        st.record_path(where / "stages", name).write_text(json.dumps(rec))
+
+
+def test_a_variant_that_restates_the_defaults_is_a_copy_of_the_run_made_so(tmp_path):
+    """`horizon`'s h8 and `objective`'s scalewise_time set what the presets already say: they start as copies of the
+    scales study's default run of the same seed (its records and folders), not as trainings of their own; a variant
+    that differs (h16, L1), another seed or a folder with records of its own finds none."""
+    from mint_jax.quickstart import stages as st
+
+    default = tmp_path / "scales" / "s1_2_4" / "seed0"
+    _finished_run(default, 0, *ablate._scales("1,2,4"))
+    horizon, objective = ablate.get_study("horizon"), ablate.get_study("objective")
+    h = {v.name: v for v in horizon.variants}
+    o = {v.name: v for v in objective.variants}
+    where = tmp_path / "horizon" / "h8" / "seed0"
+    assert ablate.same_run(tmp_path, where, h["h8"], 0) == default
+    assert ablate.same_run(tmp_path, tmp_path / "objective" / "t" / "seed0", o["scalewise_time"], 0) == default
+    assert ablate.same_run(tmp_path, where, h["h16"], 0) is None
+    assert ablate.same_run(tmp_path, where, o["scalewise_l1"], 0) is None
+    assert ablate.same_run(tmp_path, tmp_path / "horizon" / "h8" / "seed1", h["h8"], 1) is None
+    st.seed_run(default, where, ablate.MAIN_STAGES, ablate.MAIN_DIRS)
+    assert (where / "sdat" / "weights.bin").read_bytes() == b"\1" * 4
+    assert sorted(p.name for p in (where / "stages").iterdir()) == sorted(
+        f"{n}.json" for n in ("demos", "tokenizer", "policy", "evaluation")
+    )
+    assert ablate.same_run(tmp_path, where, h["h8"], 0) is None  # it has records of its own now
+
+    calls = []  # the loop copies before it runs the pipeline there (whose own checks then skip the stages)
+    success = {v.name: [0.5] for v in horizon.variants}
+    ablate.run_study(horizon, tmp_path / "copy", seeds=1, runner=_fake_runner(success, calls), progress=False)
+    assert not (tmp_path / "copy" / "horizon" / "h8" / "seed0" / "stages").exists()  # nothing finished there
+    _finished_run(tmp_path / "copy" / "scales" / "s1_2_4" / "seed0", 0, *ablate._scales("1,2,4"))
+    ablate.run_study(horizon, tmp_path / "copy", seeds=1, runner=_fake_runner(success, calls), progress=False)
+    assert (tmp_path / "copy" / "horizon" / "h8" / "seed0" / "sdat" / "weights.bin").exists()
+    assert not (tmp_path / "copy" / "horizon" / "h16" / "seed0" / "stages").exists()

@@ -47,20 +47,20 @@ def test_groups_pool_over_seeds_and_the_verdicts_follow_the_intervals(tmp_path):
 
 
 def test_a_seeded_run_folder_skips_the_copied_stages(tmp_path):
-    """`seed_from` copies the demos and tokenizer folders and their records: the records name `OUT/...` paths, so the
-    copy's stages are 'done'; a folder with records of its own is left alone."""
+    """`stages.seed_run` copies the demos and tokenizer folders and their records: the records name `OUT/...` paths,
+    so the copy's stages are 'done'; a folder with records of its own is left alone."""
     src, dst = tmp_path / "language", tmp_path / "zero"
     for name, folder in (("demos", "demos"), ("tokenizer", "sdat")):
         stage = st.Stage(name, src / folder, {"data": str(src / "demos"), "seed": 0}, lambda resume, f=folder: {})
         st.run_stage(stage, src / "stages", say=lambda m: None)
         (src / folder / "weights.bin").write_bytes(b"\0" * 8)
-    oneshot.seed_from(src, dst)
+    st.seed_run(src, dst, ("demos", "tokenizer"), ("demos", "sdat"))
     for name, folder in (("demos", "demos"), ("tokenizer", "sdat")):
         stage = st.Stage(name, dst / folder, {"data": str(dst / "demos"), "seed": 0}, None)
         assert st.status(stage, dst / "stages") == "done"
         assert (dst / folder / "weights.bin").read_bytes() == b"\0" * 8
     (dst / "sdat" / "weights.bin").unlink()
-    oneshot.seed_from(src, dst)  # records there already: nothing is copied again
+    st.seed_run(src, dst, ("demos", "tokenizer"), ("demos", "sdat"))  # records there already: nothing is copied again
     assert not (dst / "sdat" / "weights.bin").exists()
 
 

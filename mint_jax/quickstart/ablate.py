@@ -6,7 +6,9 @@ A study is variants x seeds, each a quickstart pipeline (`pipeline.run`: MJX dem
 recovery round, unless `--recovery-episodes 0 --refine-steps 0` -> MJX evaluation) with the variant's `--set`
 overrides on `sdat_sim` / `mint30m_sim`, under OUT/STUDY/VARIANT/seedS. Variants that only change the evaluation (the
 ensembles) evaluate the first variant's policy again (`evaluations=`), so they train once per seed. Every run keeps
-its stage records, so a study stopped anywhere resumes where it was (`mint ablate` again); OUT/STUDY/study.json is
+its stage records, so a study stopped anywhere resumes where it was (`mint ablate` again). A variant whose configs
+equal a finished run's of the same seed under OUT (a default restated: `horizon`'s `h8` is `scales`' `s1_2_4`) starts
+as a copy of it (`same_run`), its stages skipped where their inputs match. OUT/STUDY/study.json is
 rewritten after each run and the report at the end: OUT/STUDY/report.md (success per variant and seed, pooled 95%
 Wilson intervals, the paper's figure, a verdict per pair against the paper's choice) and success.png.
 
@@ -25,6 +27,7 @@ import time
 
 from mint_jax.errors import ConfigError
 from mint_jax.files import atomic_write_text, figure, save_figure
+from mint_jax.quickstart import stages as st
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,6 +152,10 @@ def run_study(
         for i, v in enumerate(trained):
             where = root / v.name / f"seed{seed}"
             _say(f"{study.name}: {v.name}, seed {seed} -> {where}")
+            twin = same_run(pathlib.Path(out), where, v, seed, params=params, dummy=dummy)
+            if twin is not None:
+                _say(f"{v.name} trains as {twin} did (the same configs): its stages are copied from there")
+                st.seed_run(twin, where, MAIN_STAGES, MAIN_DIRS)
             info = runner(
                 where,
                 params=params,
@@ -167,6 +174,26 @@ def run_study(
     report = write_report(study, summary, root)
     _say(f"report: {report}")
     return summary
+
+
+MAIN_STAGES = ("demos", "tokenizer", "policy", "recovery", "refine", "evaluation")
+MAIN_DIRS = ("demos", "sdat", "policy", "recovery", "refine", "eval")
+
+
+def same_run(out: pathlib.Path, where: pathlib.Path, v: Variant, seed: int, **kw) -> pathlib.Path | None:
+    """A finished run of seed `seed` under OUT (any study's, e.g. the default pipeline that `scales`' `s1_2_4`,
+    `horizon`'s `h8` and `objective`'s `scalewise_time` all are) made with the configs variant `v` would use
+    (`pipeline.made_alike`); None when `where` has records of its own or no such run exists."""
+    from mint_jax.quickstart import pipeline
+
+    if (where / "stages").exists():
+        return None
+    for cand in sorted(out.glob(f"*/*/seed{seed}")):
+        if cand.resolve() != where.resolve() and pipeline.made_alike(
+            cand, where, seed=seed, tokenizer_set=v.tokenizer, policy_set=v.policy, **kw
+        ):
+            return cand
+    return None
 
 
 def _outcome(info: dict, stage: str, where: pathlib.Path) -> dict:

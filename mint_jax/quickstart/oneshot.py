@@ -30,9 +30,7 @@ Wilson intervals) beside the paper's, and a verdict for MINT's `inject_zero` aga
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import shutil
 import time
 
 from mint_jax.errors import ConfigError
@@ -75,25 +73,6 @@ def _final(info: dict, where: pathlib.Path) -> tuple[pathlib.Path, int, str]:
     return where / pathlib.Path(rec["outputs"]["checkpoint"]).parents[1], rec["outputs"]["step"], rec["id"]
 
 
-def seed_from(src: pathlib.Path, dst: pathlib.Path, stages=("demos", "tokenizer"), dirs=("demos", "sdat")) -> None:
-    """Start run folder `dst` with `src`'s first stages (hard links where the filesystem allows): their records name
-    `OUT/...` paths, so the pipeline in `dst` skips them. Nothing happens once `dst` has records of its own."""
-    if (dst / "stages").exists():
-        return
-    (dst / "stages").mkdir(parents=True)
-    for d in dirs:
-        shutil.copytree(src / d, dst / d, copy_function=_link_or_copy, dirs_exist_ok=True)
-    for s in stages:
-        shutil.copy2(st.record_path(src / "stages", s), st.record_path(dst / "stages", s))
-
-
-def _link_or_copy(a, b):
-    try:
-        os.link(a, b)
-    except OSError:
-        shutil.copy2(a, b)
-
-
 def run_oneshot(
     out,
     seeds: int = 3,
@@ -117,7 +96,7 @@ def run_oneshot(
         where = root / f"seed{seed}"
         _say(f"seed {seed}: the language-conditioned policy -> {where / 'language'}")
         lang = runner(where / "language", params=params, dummy=dummy, seed=seed, progress=progress)
-        seed_from(where / "language", where / "zero")
+        st.seed_run(where / "language", where / "zero", ("demos", "tokenizer"), ("demos", "sdat"))
         _say(f"seed {seed}: the policy without language (MINT-Zero) -> {where / 'zero'}")
         zero = runner(where / "zero", params=params, dummy=dummy, seed=seed, progress=progress, policy_set=ZERO_SET)
         policies = {"language": _final(lang, where / "language"), "zero": _final(zero, where / "zero")}

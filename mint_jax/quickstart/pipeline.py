@@ -96,6 +96,61 @@ def estimate(p: dict, n_tasks: int) -> dict[str, float]:
     return out
 
 
+def resolve_params(params: dict | None = None, dummy: bool = False) -> dict:
+    """`DEFAULTS` (or `DUMMY`) with `params` where not None; an unknown name is an error."""
+    p = dict(DUMMY if dummy else DEFAULTS)
+    unknown = set(params or {}) - set(p)
+    if unknown:
+        raise ValueError(f"unknown quickstart parameters {sorted(unknown)} (known: {sorted(p)})")
+    p.update({k: v for k, v in (params or {}).items() if v is not None})
+    return p
+
+
+def configs(out, p: dict, *, dummy: bool, seed: int, tokenizer_set=(), policy_set=()):
+    """The tokenizer's and the first policy's configs of a run in folder `out` (`p`: `resolve_params`)."""
+    from mint_jax.configs.policy import get_preset as policy_preset
+    from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
+    from mint_jax.overrides import apply_strings
+
+    out = pathlib.Path(out)
+    tcfg = tokenizer_preset("sdat_sim_dummy" if dummy else "sdat_sim").with_datasets([str(out / "demos")])
+    tcfg = tcfg.replace(steps=p["tokenizer_steps"], checkpoint_every=_every(p["tokenizer_steps"]), seed=seed)
+    tcfg = apply_strings(tcfg, tokenizer_set)
+    pcfg = policy_preset("mint30m_sim_dummy" if dummy else "mint30m_sim").with_datasets([str(out / "demos")])
+    pcfg = pcfg.replace(
+        steps=p["policy_steps"], checkpoint_every=_every(p["policy_steps"]), tokenizer=str(out / "sdat"), seed=seed
+    )
+    return tcfg, apply_strings(pcfg, policy_set)
+
+
+def made_alike(src, out, *, tasks=None, params=None, dummy=False, seed=0, tokenizer_set=(), policy_set=()) -> bool:
+    """Whether the finished run in folder `src` (its evaluation recorded) trained its tokenizer and first policy with
+    the configs that `run(out, ...)` with these arguments would use, on the same demonstrations' settings: a variant
+    whose `--set` texts only restate defaults (e.g. `sdat.horizon=8`) is then a copy of `src` (`stages.seed_run`), not
+    another training. The recovery round and the evaluation are left to `run`'s own checks."""
+    from mint_jax.sim import tasks as sim_tasks
+
+    src = pathlib.Path(src)
+    recs = {n: st.read_record(st.record_path(src / "stages", n)) or {} for n in ("demos", "tokenizer", "policy")}
+    done = st.read_record(st.record_path(src / "stages", "evaluation")) or {}
+    if not (done.get("complete") and all(r.get("complete") for r in recs.values())):
+        return False
+    p = resolve_params(params, dummy)
+    tcfg, pcfg = configs(out, p, dummy=dummy, seed=seed, tokenizer_set=tokenizer_set, policy_set=policy_set)
+    d = recs["demos"]["inputs"]
+    same_demos = (d.get("tasks"), d.get("episodes"), d.get("demo_noise"), d.get("seed")) == (
+        list(tasks or sim_tasks.DEFAULT_SUITE),
+        p["episodes"],
+        p["demo_noise"],
+        seed,
+    )
+    return (
+        same_demos
+        and recs["tokenizer"]["inputs"].get("config") == st.portable(tcfg.to_dict(), out)
+        and recs["policy"]["inputs"].get("config") == st.portable(pcfg.to_dict(), out)
+    )
+
+
 def run(
     out="runs/quickstart",
     *,
@@ -117,17 +172,10 @@ def run(
     OUT/eval_temporal). `physics`: the demonstrations' and the evaluation's (`sim/env.py: IMPLS`; 'auto': MuJoCo C
     on a CPU, MJX-JAX on an accelerator), recorded with both stages. Returns {params, tasks, dummy, records,
     timings_s}; raises `stages.Interrupted` on SIGTERM (the interrupted stage's record stays incomplete)."""
-    from mint_jax.configs.policy import get_preset as policy_preset
-    from mint_jax.configs.tokenizer import get_preset as tokenizer_preset
-    from mint_jax.overrides import apply_strings
     from mint_jax.sim import tasks as sim_tasks
     from mint_jax.sim.env import resolve_impl
 
-    p = dict(DUMMY if dummy else DEFAULTS)
-    unknown = set(params or {}) - set(p)
-    if unknown:
-        raise ValueError(f"unknown quickstart parameters {sorted(unknown)} (known: {sorted(p)})")
-    p.update({k: v for k, v in (params or {}).items() if v is not None})
+    p = resolve_params(params, dummy)
     if (p["recovery_episodes"] > 0) != (p["refine_steps"] > 0):
         from mint_jax.errors import ConfigError
 
@@ -156,14 +204,7 @@ def run(
     records_dir = out / "stages"
     info = {"params": p, "tasks": list(task_names), "dummy": dummy, "records": {}, "timings_s": {}}
 
-    tcfg = tokenizer_preset("sdat_sim_dummy" if dummy else "sdat_sim").with_datasets([str(dirs["demos"])])
-    tcfg = tcfg.replace(steps=p["tokenizer_steps"], checkpoint_every=_every(p["tokenizer_steps"]), seed=seed)
-    tcfg = apply_strings(tcfg, tokenizer_set)
-    pcfg = policy_preset("mint30m_sim_dummy" if dummy else "mint30m_sim").with_datasets([str(dirs["demos"])])
-    pcfg = pcfg.replace(
-        steps=p["policy_steps"], checkpoint_every=_every(p["policy_steps"]), tokenizer=str(dirs["tokenizer"]), seed=seed
-    )
-    pcfg = apply_strings(pcfg, policy_set)
+    tcfg, pcfg = configs(out, p, dummy=dummy, seed=seed, tokenizer_set=tokenizer_set, policy_set=policy_set)
 
     def refine_cfg():
         """The policy's config on demos + recovery demos from the policy stage's checkpoint. Its statistics are computed

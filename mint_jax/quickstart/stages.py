@@ -35,6 +35,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import os
 import pathlib
 import shutil
 import signal
@@ -90,6 +91,30 @@ def digest_files(root) -> str:
 
 def record_path(records, name: str) -> pathlib.Path:
     return pathlib.Path(records) / f"{name}.json"
+
+
+def seed_run(src, dst, stages, dirs) -> None:
+    """Start run folder `dst` with run `src`'s stages `stages` (their records) and folders `dirs` (hard links where
+    the filesystem allows): the records name `OUT/...` paths, so a pipeline in `dst` skips each of those stages whose
+    inputs there are the same, and redoes the others (a redone stage's folder is emptied first: a hard link goes,
+    `src`'s file stays). Stages or folders `src` lacks are left out; nothing happens once `dst` has records."""
+    src, dst = pathlib.Path(src), pathlib.Path(dst)
+    if (dst / "stages").exists():
+        return
+    (dst / "stages").mkdir(parents=True)
+    for d in dirs:
+        if (src / d).is_dir():
+            shutil.copytree(src / d, dst / d, copy_function=_link_or_copy, dirs_exist_ok=True)
+    for s in stages:
+        if record_path(src / "stages", s).exists():
+            shutil.copy2(record_path(src / "stages", s), record_path(dst / "stages", s))
+
+
+def _link_or_copy(a, b):
+    try:
+        os.link(a, b)
+    except OSError:
+        shutil.copy2(a, b)
 
 
 def read_record(p) -> dict | None:
