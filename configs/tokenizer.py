@@ -168,6 +168,36 @@ def sdat_calvin(data_root: str | None = None, recipe: str = "paper") -> Tokenize
     )
 
 
+def cpu_optim() -> OptimConfig:
+    """The small CPU presets' optimizer ('custom' recipe): lr 2e-3, 20 warm-up steps, cosine to 0.1x."""
+    return OptimConfig(
+        lr=2e-3,
+        b1=0.9,
+        b2=0.95,
+        weight_decay=0.005,
+        grad_clip=10.0,
+        schedule="warmup_cosine",
+        warmup_steps=20,
+        final_lr_factor=0.1,
+    )
+
+
+def _cpu_run(name, recipe, sdat, data, optim, steps: int, eval_chunks: int) -> TokenizerTrainConfig:
+    """A small CPU preset's run: one checkpoint at the end, a log line every 100 steps."""
+    return TokenizerTrainConfig(
+        name=name,
+        recipe=recipe,
+        sdat=sdat,
+        data=data,
+        optim=optim,
+        steps=steps,
+        log_every=100,
+        checkpoint_every=steps,
+        keep_checkpoints=1,
+        eval_chunks=eval_chunks,
+    )
+
+
 # MetaWorld's 4-D action [dx, dy, dz, g]: its gripper dim is MetaWorld's grab effort, a finger position target
 # the experts set to -1, 0, 0.6-0.9 or 1 (canonical g = (1 - effort) / 2 in [0, 1], 1 = open), not a binary command:
 # a 2-class head would turn pick-place's "0 = half open while approaching" into "closed". So both groups are
@@ -201,33 +231,9 @@ def sdat_metaworld(data_root: str | None = None, recipe: str = "custom", steps: 
         init_gain=1.0,
         dct_channels=(0, 1, 2),
     )
-    optim = (
-        OptimConfig(
-            lr=2e-3,
-            b1=0.9,
-            b2=0.95,
-            weight_decay=0.005,
-            grad_clip=10.0,
-            schedule="warmup_cosine",
-            warmup_steps=20,
-            final_lr_factor=0.1,
-        )
-        if recipe == "custom"
-        else _optim(recipe, 300)
-    )
+    optim = cpu_optim() if recipe == "custom" else _optim(recipe, 300)
     data = data_presets.metaworld(data_root).replace(actions_only=True, batch_size=128)
-    return TokenizerTrainConfig(
-        name="sdat_metaworld",
-        recipe=recipe,
-        sdat=sdat,
-        data=data,
-        optim=optim,
-        steps=steps,
-        log_every=100,
-        checkpoint_every=steps,
-        keep_checkpoints=1,
-        eval_chunks=1024,
-    )
+    return _cpu_run("sdat_metaworld", recipe, sdat, data, optim, steps, eval_chunks=1024)
 
 
 def sdat_metaworld_dummy(data_root: str | None = None, recipe: str = "custom") -> TokenizerTrainConfig:
@@ -380,29 +386,9 @@ def sdat_sim(data_root: str | None = None, recipe: str = "custom", steps: int = 
         branch_weights=(0.0, 0.0, 0.05),
         init_gain=1.0,
     )
-    optim = OptimConfig(
-        lr=2e-3,
-        b1=0.9,
-        b2=0.95,
-        weight_decay=0.005,
-        grad_clip=10.0,
-        schedule="warmup_cosine",
-        warmup_steps=20,
-        final_lr_factor=0.1,
-    )
+    optim = cpu_optim()
     data = data_presets.sim(data_root).replace(actions_only=True, batch_size=64)
-    return TokenizerTrainConfig(
-        name="sdat_sim",
-        recipe=recipe,
-        sdat=sdat,
-        data=data,
-        optim=optim,
-        steps=steps,
-        log_every=100,
-        checkpoint_every=steps,
-        keep_checkpoints=1,
-        eval_chunks=512,
-    )
+    return _cpu_run("sdat_sim", recipe, sdat, data, optim, steps, eval_chunks=512)
 
 
 def sdat_sim_dummy(data_root: str | None = None, recipe: str = "custom") -> TokenizerTrainConfig:
