@@ -158,3 +158,30 @@ def test_a_variant_that_restates_the_defaults_is_a_copy_of_the_run_made_so(tmp_p
     ablate.run_study(horizon, tmp_path / "copy", seeds=1, runner=_fake_runner(success, calls), progress=False)
     assert (tmp_path / "copy" / "horizon" / "h8" / "seed0" / "sdat" / "weights.bin").exists()
     assert not (tmp_path / "copy" / "horizon" / "h16" / "seed0" / "stages").exists()
+
+
+def test_variants_runs_a_subset_with_the_papers_choice(tmp_path):
+    """`--variants`: only the named variants train (the first trains anyway where an evaluation-only one needs its
+    policy); the others are 'not run' in the report; unknown names and a subset without the paper's choice are
+    errors naming them."""
+    objective = ablate.get_study("objective")
+    success = {v.name: [0.5] for v in objective.variants}
+    calls = []
+    only = ("scalewise_l1", "terminal_time")
+    s = ablate.run_study(
+        objective, tmp_path, seeds=1, runner=_fake_runner(success, calls), progress=False, variants=only
+    )
+    assert [c[0].split("/")[-2] for c in calls] == list(only)
+    assert set(s["verdicts"]) == {"terminal_time"}
+    assert "| `scalewise_band` | - | not run |" in (tmp_path / "objective" / "report.md").read_text()
+    ensemble = ablate.get_study("ensemble")
+    success = {v.name: [0.5] for v in ensemble.variants}
+    calls = []
+    s = ablate.run_study(
+        ensemble, tmp_path, seeds=1, runner=_fake_runner(success, calls), progress=False, variants=("intent", "none")
+    )
+    assert [c[4] for c in calls] == [["none"]] and set(s["verdicts"]) == {"none"}
+    with pytest.raises(ConfigError, match="h64 not in study horizon"):
+        ablate.run_study(ablate.get_study("horizon"), tmp_path, runner=_fake_runner({}, []), variants=("h16", "h64"))
+    with pytest.raises(ConfigError, match="must include 'h16'"):
+        ablate.run_study(ablate.get_study("horizon"), tmp_path, runner=_fake_runner({}, []), variants=("h8", "h32"))

@@ -1,6 +1,7 @@
 """`mint ablate`: the paper's ablations (its LIBERO-Long table) as studies on the quickstart's MJX suite.
 
-    mint ablate --study scales|horizon|objective|ensemble|oneshot [--seeds 3] [--out runs/ablate] [--dummy]
+    mint ablate --study scales|horizon|objective|ensemble|oneshot [--seeds 3] [--out runs/ablate] [--variants A,B]
+                [--dummy]
 
 A study is variants x seeds, each a quickstart pipeline (`pipeline.run`: MJX demos -> SDAT -> MINT policy -> its
 recovery round, unless `--recovery-episodes 0 --refine-steps 0` -> MJX evaluation) with the variant's `--set`
@@ -135,17 +136,20 @@ def run_study(
     params: dict | None = None,
     runner=None,
     progress: bool = True,
+    variants: tuple[str, ...] | None = None,
 ) -> dict:
     """Every variant x seed of `study` under OUT/STUDY (done runs are skipped, a stopped one resumes); returns the
-    summary written to study.json and the report. `runner`: `pipeline.run`'s signature (tests pass another)."""
+    summary written to study.json and the report. `variants`: only these (with the paper's choice; the rest are
+    'not run' in the report); `runner`: `pipeline.run`'s signature (tests pass another)."""
     from mint_jax.quickstart import pipeline
 
     runner = runner or pipeline.run
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    chosen = _chosen(study, variants)
     root = pathlib.Path(out) / study.name
-    trained = [v for v in study.variants if v.evaluation is None]
-    extra = {v.name: v.evaluation for v in study.variants if v.evaluation is not None}
+    trained = [v for i, v in enumerate(study.variants) if v.evaluation is None and (i == 0 or v.name in chosen)]
+    extra = {v.name: v.evaluation for v in study.variants if v.evaluation is not None and v.name in chosen}
     runs: dict[str, dict] = {v.name: {} for v in study.variants}
     t0 = time.time()
     for seed in range(seeds):
@@ -166,7 +170,8 @@ def run_study(
                 policy_set=v.policy,
                 evaluations=extra if i == 0 else None,
             )
-            runs[v.name][seed] = _outcome(info, "evaluation", where)
+            if v.name in chosen:
+                runs[v.name][seed] = _outcome(info, "evaluation", where)
             for name in extra if i == 0 else ():
                 runs[name][seed] = _outcome(info, f"evaluation_{name}", where)
             summary = summarise(study, runs, seeds, time.time() - t0)
@@ -174,6 +179,20 @@ def run_study(
     report = write_report(study, summary, root)
     _say(f"report: {report}")
     return summary
+
+
+def _chosen(study: Study, variants: tuple[str, ...] | None) -> set[str]:
+    names = [v.name for v in study.variants]
+    if variants is None:
+        return set(names)
+    unknown = [v for v in variants if v not in names]
+    if unknown:
+        raise ConfigError(
+            f"--variants: {', '.join(unknown)} not in study {study.name} (its variants: {', '.join(names)})"
+        )
+    if study.best not in variants:
+        raise ConfigError(f"--variants must include {study.best!r}, the paper's choice every verdict compares with")
+    return set(variants)
 
 
 MAIN_STAGES = ("demos", "tokenizer", "policy", "recovery", "refine", "evaluation")
@@ -302,12 +321,15 @@ def cmd_ablate(args) -> int:
         for k in ("episodes", "policy_steps", "tokenizer_steps", "recovery_episodes", "refine_steps")
     }
     kw = dict(dummy=args.dummy, params=params, progress=not args.no_progress)
+    if args.study == "oneshot" and args.variants:
+        raise ConfigError("--variants: the one-shot study runs all of its methods (it has no variants to choose)")
     try:
         with st.interruptions():
             if args.study == "oneshot":
                 s = run_oneshot(args.out, args.seeds, **kw)
             else:
-                s = run_study(get_study(args.study), args.out, args.seeds, **kw)
+                only = tuple(x for x in args.variants.split(",") if x) if args.variants else None
+                s = run_study(get_study(args.study), args.out, args.seeds, variants=only, **kw)
     except st.Interrupted as e:
         print(f"mint: ablation stopped ({e}); `mint ablate --study {args.study}` again resumes it", flush=True)
         return e.exit_code
@@ -321,6 +343,9 @@ def register(sub) -> None:
     p.add_argument("--study", required=True, choices=sorted([*STUDIES, "oneshot"]))
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--out", default="runs/ablate")
+    p.add_argument(
+        "--variants", default=None, help="comma-separated: run only these of the study's variants (with the paper's)"
+    )
     p.add_argument("--episodes", type=int, default=None, help="demonstrations per task (default: the quickstart's)")
     p.add_argument("--tokenizer-steps", type=int, default=None)
     p.add_argument("--policy-steps", type=int, default=None)
