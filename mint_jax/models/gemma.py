@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 
 from mint_jax.errors import ConfigError
+from mint_jax.models.layer_stack import scan_unroll
 from mint_jax.models.remat import remat_layer
 from mint_jax.sharding import constrain
 
@@ -312,7 +313,7 @@ class Gemma(nn.Module):
             split_rngs={"params": True, "dropout": True},
             in_axes=(0, nn.broadcast, nn.broadcast, nn.broadcast),
             length=self.configs[0].depth,
-            unroll=min(max(int(self.unroll), 1), self.configs[0].depth),
+            unroll=scan_unroll(self.unroll, self.configs[0].depth),
         )(self.configs, self.dropout, self.deterministic, self.attention)
         self.final_norms = [RMSNorm(name=_name("final_norm", i)) for i in range(len(self.configs))]
         for c in self.configs[1:]:

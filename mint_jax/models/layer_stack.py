@@ -24,6 +24,12 @@ import jax.numpy as jnp
 STACKED = ("layers", "encoderblock")  # the nn.scan modules whose parameters carry a leading layer axis
 
 
+def scan_unroll(unroll, depth: int) -> int:
+    """`nn.scan`'s `unroll` for a stack of `depth` layers: `unroll` (a config's `layer_unroll`) clamped to
+    [1, depth] (1: a layer loop; depth: none)."""
+    return min(max(int(unroll), 1), int(depth))
+
+
 class Layers(tuple):
     """One stacked parameter as its per-layer arrays (a pytree node: each layer is a separate jit argument)."""
 

@@ -27,6 +27,7 @@ from typing import Any
 import jax.numpy as jnp
 from flax import linen as nn
 
+from mint_jax.models.layer_stack import scan_unroll
 from mint_jax.models.remat import remat_layer
 
 Dtype = Any
@@ -117,7 +118,7 @@ class _Encoder(nn.Module):
             variable_axes={"params": 0},
             split_rngs={"params": True},
             length=self.cfg.depth,
-            unroll=min(max(int(self.unroll), 1), self.cfg.depth),
+            unroll=scan_unroll(self.unroll, self.cfg.depth),
         )
         x, _ = scan(self.cfg.mlp_dim, self.cfg.num_heads, self.dtype, name="encoderblock")(x, None)
         return nn.LayerNorm(name="encoder_norm", dtype=self.dtype)(x)

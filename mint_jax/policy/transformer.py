@@ -36,6 +36,8 @@ import jax
 import jax.numpy as jnp
 from flax import linen as nn
 
+from mint_jax.models.layer_stack import scan_unroll
+
 Dtype = Any
 NEG_INF = -1e30  # finite: a fully masked row (padding) gives a uniform softmax, never NaN
 
@@ -229,7 +231,7 @@ class Transformer(nn.Module):
             split_rngs={"params": True, "dropout": True},
             in_axes=(0, nn.broadcast, nn.broadcast),
             length=self.depth,
-            unroll=min(max(int(self.unroll), 1), self.depth),
+            unroll=scan_unroll(self.unroll, self.depth),
         )
         x_BTD, new_cache = scan(block=block, pos=int(pos), mode=mode, train=train, name="layers")(
             x_BTD.astype(jnp.float32), cache, cond_BD, mask_BTS
