@@ -15,13 +15,11 @@ compiled program steps any mix of them.
 
 from __future__ import annotations
 
-import os
-
 import jax
 import jax.numpy as jnp
 import mujoco
 
-from mint_jax.sim.mjx_import import mjx  # isort: skip  (before brax, which imports mujoco.mjx itself)
+from mint_jax.sim.mjx_import import mjx, require_warp  # isort: skip  (before brax, which imports mujoco.mjx itself)
 from brax.envs.base import Env, State  # isort: skip
 
 import numpy as np
@@ -37,17 +35,6 @@ from mint_jax.sim import control, cphysics, flags, scene, tasks
 IMPLS = ("jax", "warp", "c")
 CONTACTS_PER_ENV = 32
 CONSTRAINTS_PER_ENV = 160
-
-
-def _require_warp():
-    try:
-        import warp
-    except ImportError as e:
-        raise ImportError("TabletopEnv(impl='warp') needs warp-lang: pip install 'mint_jax[warp]'") from e
-    # Warp prints its start-up banner and one line per kernel module to stdout (a benchmark's JSON went
-    # after 200 such lines); MINT_WARP_VERBOSE=1 keeps them
-    if not os.environ.get("MINT_WARP_VERBOSE"):
-        warp.config.log_level = warp.LOG_WARNING
 
 
 def default_impl() -> str:
@@ -83,7 +70,7 @@ class TabletopEnv(Env):
     ):
         impl = resolve_impl(impl)
         if impl == "warp":
-            _require_warp()
+            require_warp()
         if impl != "c":
             flags.warn_if_slow_cpu()
         self.impl = impl

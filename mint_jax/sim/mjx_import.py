@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import sys
 
 _WARP_LINES = ("Failed to import warp:", "Failed to import mujoco_warp:")
@@ -28,3 +29,14 @@ def _import():
 
 
 mjx = _import()
+
+
+def require_warp(what: str = "TabletopEnv(impl='warp')") -> None:
+    """A clear ImportError where warp-lang is missing; Warp's start-up banner and per-module lines (stdout) are
+    silenced unless MINT_WARP_VERBOSE=1 (a benchmark's JSON once came after 200 of them)."""
+    try:
+        import warp
+    except ImportError as e:
+        raise ImportError(f"{what} needs warp-lang: pip install 'mint_jax[warp]'") from e
+    if not os.environ.get("MINT_WARP_VERBOSE"):
+        warp.config.log_level = warp.LOG_WARNING
