@@ -41,11 +41,11 @@ def _fake_runner(success: dict, calls: list):
     def run(where, *, params, dummy, seed, progress, tokenizer_set, policy_set, evaluations):
         calls.append((str(where), seed, tokenizer_set, policy_set, sorted(evaluations or {})))
         key = where.parent.name
-        recs = {"evaluation": {"outputs": {"average_success": success[key][seed], "policy_checkpoint_step": 20}}}
+        out = {"average_success": success[key][seed], "policy_checkpoint_step": 20}
+        recs = {"evaluation": {"outputs": out, "seconds": 60.0}}
         for name in evaluations or {}:
-            recs[f"evaluation_{name}"] = {
-                "outputs": {"average_success": success[name][seed], "policy_checkpoint_step": 20}
-            }
+            out = {"average_success": success[name][seed], "policy_checkpoint_step": 20}
+            recs[f"evaluation_{name}"] = {"outputs": out, "seconds": 10.0}
         return {"params": {"episodes_per_task": 24}, "tasks": ["lift", "place", "push", "stack"], "records": recs}
 
     return run
@@ -73,7 +73,9 @@ def test_the_study_loop_pools_seeds_and_judges_against_the_papers_choice(tmp_pat
         "none": "does not hold",
     }
     assert json.loads((tmp_path / "ensemble" / "study.json").read_text()) == s
+    assert s["stage_seconds"] == 2 * (60 + 3 * 10)  # each seed's run once, with its three extra evaluations
     report = (tmp_path / "ensemble" / "report.md").read_text()
+    assert "stages took 3.0 min in all" in report
     assert "| `intent` | 93.2 | 90.0, 87.5 |" in report and "does not hold" in report and "success.png" in report
     assert (tmp_path / "ensemble" / "success.png").stat().st_size > 1000
 

@@ -226,6 +226,8 @@ def _outcome(info: dict, stage: str, where: pathlib.Path) -> dict:
         "run": str(where),
         "stage": stage,
         "policy_step": rec["outputs"]["policy_checkpoint_step"],
+        # the time its stages took when they ran (also in an earlier invocation, or in the run it was copied from)
+        "stage_seconds": round(sum(r.get("seconds") or 0.0 for r in info["records"].values()), 1),
     }
 
 
@@ -258,6 +260,13 @@ def summarise(study: Study, runs: dict[str, dict], seeds: int, seconds: float) -
         "variants": rows,
         "verdicts": verdicts,
         "seconds": round(seconds, 1),
+        # each distinct run once (evaluation-only variants share their run's records)
+        "stage_seconds": round(
+            sum(
+                {r["run"]: r.get("stage_seconds", 0.0) for row in rows.values() for r in row["seeds"].values()}.values()
+            ),
+            1,
+        ),
     }
 
 
@@ -268,7 +277,8 @@ def write_report(study: Study, summary: dict, root: pathlib.Path) -> pathlib.Pat
         "",
         f"Claim (the paper's LIBERO-Long table): {study.claim}.",
         "",
-        f"{summary['seeds']} seed(s) per variant on the quickstart's MJX suite; {summary['seconds'] / 60:.1f} min.",
+        f"{summary['seeds']} seed(s) per variant on the quickstart's MJX suite; its runs' stages took "
+        f"{summary['stage_seconds'] / 60:.1f} min in all ({summary['seconds'] / 60:.1f} min in this invocation).",
         "",
         "| variant | paper (LIBERO-Long %) | ours per seed (%) | ours pooled (%) [95% CI] | verdict vs "
         f"`{study.best}` |",
