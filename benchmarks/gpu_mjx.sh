@@ -16,13 +16,15 @@
 #                                  # 10,000 episodes (EPISODES=...) without loops
 #   bash benchmarks/gpu_mjx.sh e   # the second half of u alone: MINT-30M bf16 every 4 steps at 4,096 envs on MuJoCo Warp
 #                                  # without loops, then `mint eval mjx`'s whole run of EPISODES (10,000) episodes
+#   bash benchmarks/gpu_mjx.sh l   # LIBERO in MJX-Warp: env steps/s at 1 / 64 / 1,024 / 4,096 envs (ENVS=...), the bundle
+#                                  # in .wlibero/task0 (a third call, after the two that carry .whl + .wparts/a, .wparts/b)
 #   bash benchmarks/gpu_mjx.sh i   # only the installs above (a warm machine's first call carries .whl and .wparts/a)
 #   bash benchmarks/gpu_mjx.sh w   # MuJoCo Warp as the MJX backend at 4,096: physics; MINT-30M bf16 every 4 (REPLAN=4,1: also every step)
 #
 # Limits as measured on an H200 (2026-12-20): ~30 s to compile a physics size, ~110 s a policy-in-the-loop
 # one, ~20 s for the MuJoCo C baseline each benchmark process runs first. Run each call with timeout_s 600.
 set -u
-stage=${1:?usage: gpu_mjx.sh a | b | c | d | e | i | p | t | u | w}
+stage=${1:?usage: gpu_mjx.sh a | b | c | d | e | i | l | p | t | u | w}
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 if [ -d .whl ]; then
@@ -77,8 +79,13 @@ case $stage in
     run warp_unrolled_4096 500 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 4 \
         --repeats 2 --mujoco-c-seconds 1 --episodes ${EPISODES:-10000} ;;
   i) ;;
+  l)  # LIBERO in MJX-Warp (benchmarks/libero_mjx.py) on a portable bundle carried in .wlibero/ (`write_portable`)
+    echo "== libero_mjx"
+    timeout 520 python3 benchmarks/libero_mjx.py --bundle .wlibero/task0 --envs ${ENVS:-1,64,1024,4096} --steps 10 \
+        > "$out/libero_mjx.json" 2> >(tee "$out/libero_mjx.log" >&2)
+    echo "== libero_mjx: rc $?" ;;
   t)
     run warp_mint30m_4096 280 --impl warp --sizes 4096 --skip-physics --dtype bfloat16 --replan-every 4 \
         --repeats 2 --mujoco-c-seconds 1 ;;
-  *) echo "unknown stage $stage (a | b | c | d | e | i | p | t | u | w)"; exit 2 ;;
+  *) echo "unknown stage $stage (a | b | c | d | e | i | l | p | t | u | w)"; exit 2 ;;
 esac

@@ -5,6 +5,7 @@
     task.init_states      # (trials, 1 + nq + nv): the benchmark's fixed init states
     task.osc, task.gripper   # the controller's and the gripper's parameters (`osc.py`)
     task.reference()      # the reference rollout (reference.npz), when exported with --reference-steps
+    write_portable(task, OUT)   # the same bundle for another machine: the model as an .mjb without textures
 
 The arm's mass-matrix block is read from MJX-Warp's sparse inertia (`mass_index`: which entry of MuJoCo's sparse
 `M` each (i, j) of the arm's block is, found once from MuJoCo C's own `mj_fullM`); `mjx.full_m` does not take
@@ -15,15 +16,66 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import json
+import lzma
 import pathlib
+import re
+import shutil
+import tempfile
 
 import mujoco
 import numpy as np
 
 from mint_jax.sim.libero.osc import GripperParams, OSCParams
 
-FILES = ("scene.xml", "init_states.npy", "meta.json")
+FILES = ("init_states.npy", "meta.json")
+SCENES = ("scene.xml", "scene.mjb.xz")  # the reference's XML (assets by absolute path) or `write_portable`'s binary
+
+
+def _load_model(d: pathlib.Path) -> mujoco.MjModel:
+    if (d / "scene.xml").exists():
+        try:
+            return mujoco.MjModel.from_xml_path(str(d / "scene.xml"))
+        except ValueError as e:
+            raise ValueError(f"{d / 'scene.xml'}: MuJoCo {mujoco.__version__} cannot load it: {e}") from None
+    with tempfile.NamedTemporaryFile(suffix=".mjb") as f:
+        f.write(lzma.decompress((d / "scene.mjb.xz").read_bytes()))
+        f.flush()
+        return mujoco.MjModel.from_binary_path(f.name)
+
+
+def write_portable(task: LiberoTask, out) -> pathlib.Path:
+    """The bundle without its absolute asset paths, for another machine: the compiled model as MuJoCo's binary
+    (`scene.mjb.xz`, meshes inside) with the texture images left out (the physics is the same: `model_digest`),
+    and the other files as they are. libero_spatial task 0: 23 MB (its assets: 77 MB)."""
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    xml = (task.dir / "scene.xml").read_text()
+    xml = re.sub(r"<texture[^>]*\sfile=\"[^\"]*\"[^>]*/>", "", xml)
+    xml = re.sub(r'\stexture="[^"]*"', "", xml)
+    model = mujoco.MjModel.from_xml_string(xml)
+    if model_digest(model) != model_digest(task.model):
+        raise ValueError(f"{task.dir}: the scene without textures differs in its physics; not written")
+    with tempfile.NamedTemporaryFile(suffix=".mjb") as f:
+        mujoco.mj_saveModel(model, f.name, None)
+        (out / "scene.mjb.xz").write_bytes(lzma.compress(pathlib.Path(f.name).read_bytes(), preset=6))
+    for name in (*FILES, "reference.npz"):
+        if (task.dir / name).exists():
+            shutil.copy2(task.dir / name, out / name)
+    return out
+
+
+def model_digest(m: mujoco.MjModel) -> str:
+    """A digest of what the physics reads: bodies, joints, geoms, meshes, actuators, options."""
+    h = hashlib.sha256()
+    for f in ("body_mass", "body_inertia", "body_pos", "body_quat", "jnt_type", "jnt_range", "dof_damping",
+              "dof_armature", "geom_type", "geom_size", "geom_pos", "geom_quat", "geom_friction", "geom_contype",
+              "geom_conaffinity", "mesh_vert", "mesh_face", "actuator_gainprm", "actuator_biasprm",
+              "actuator_ctrlrange", "qpos0"):  # fmt: skip
+        h.update(np.ascontiguousarray(getattr(m, f)).tobytes())
+    h.update(str((m.opt.timestep, m.opt.integrator, m.opt.cone, m.opt.solver, m.opt.iterations)).encode())
+    return h.hexdigest()[:16]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,16 +89,15 @@ class LiberoTask:
     def load(cls, path) -> LiberoTask:
         d = pathlib.Path(path)
         missing = [f for f in FILES if not (d / f).exists()]
+        if not any((d / f).exists() for f in SCENES):
+            missing.insert(0, " or ".join(SCENES))
         if missing:
             raise FileNotFoundError(
                 f"{d}: not a LIBERO task bundle (missing {', '.join(missing)}); write one with "
                 "`mint_jax/eval/clients/libero_export.py` in .venv-libero"
             )
         meta = json.loads((d / "meta.json").read_text())
-        try:
-            model = mujoco.MjModel.from_xml_path(str(d / "scene.xml"))
-        except ValueError as e:
-            raise ValueError(f"{d / 'scene.xml'}: MuJoCo {mujoco.__version__} cannot load it: {e}") from None
+        model = _load_model(d)
         init = np.load(d / "init_states.npy")
         want = 1 + model.nq + model.nv
         if init.ndim != 2 or init.shape[1] != want:
