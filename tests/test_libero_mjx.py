@@ -189,3 +189,16 @@ def test_the_warp_env_follows_the_reference_step_for_step(bundle):
     assert int(s.steps[0]) == len(ref["actions"])
     with pytest.raises(ValueError, match="Warp backend only"):
         LiberoEnv(task, impl="jax")
+
+
+def test_a_portable_bundle_has_the_same_physics_without_the_asset_paths(bundle, tmp_path):
+    """`write_portable`: the model as a texture-free binary (no absolute paths into .venv-libero), the same physics
+    (`model_digest`), init states and reference."""
+    from mint_jax.sim.libero.task import model_digest, write_portable
+
+    out = write_portable(bundle, tmp_path / "task0")
+    assert not (out / "scene.xml").exists() and (out / "scene.mjb.xz").stat().st_size < 40e6
+    moved = LiberoTask.load(out)
+    assert model_digest(moved.model) == model_digest(bundle.model) and moved.model.ntex < bundle.model.ntex
+    np.testing.assert_array_equal(moved.init_states, bundle.init_states)
+    np.testing.assert_array_equal(moved.reference()["ctrl"], bundle.reference()["ctrl"])
