@@ -179,9 +179,13 @@ def reference_rollout(env, init_state, meta: dict, steps: int, seed: int) -> dic
     ctrl = []  # what robosuite's controller and gripper command at each physics substep
     physics_step = sim.step
 
+    peaks = {"contacts": 0, "constraints": 0}  # the most contacts and constraint rows any substep had
+
     def step_and_record():
         ctrl.append(np.array(sim.data.ctrl))
         physics_step()
+        peaks["contacts"] = max(peaks["contacts"], int(sim.data.ncon))
+        peaks["constraints"] = max(peaks["constraints"], int(sim.data.nefc))
 
     sim.step = step_and_record
     snap()
@@ -191,6 +195,7 @@ def reference_rollout(env, init_state, meta: dict, steps: int, seed: int) -> dic
     sim.step = physics_step
     out = {k: np.asarray(v) for k, v in rec.items()}
     out["ctrl"] = np.asarray(ctrl)
+    out["peak_contacts"], out["peak_constraints"] = np.int64(peaks["contacts"]), np.int64(peaks["constraints"])
     out["actions"] = actions
     out["goal_ori0"] = goal_ori0
     out["init_state"] = np.asarray(init_state)
@@ -239,7 +244,13 @@ def main(argv=None) -> int:
             if args.reference_steps:
                 ref = reference_rollout(env, init_states[0], meta, args.reference_steps, args.seed)
                 np.savez(where / "reference.npz", **ref)
-                meta["reference"] = {"steps": int(len(ref["actions"])), "seed": args.seed, "init_state": 0}
+                meta["reference"] = {
+                    "steps": int(len(ref["actions"])),
+                    "seed": args.seed,
+                    "init_state": 0,
+                    "peak_contacts": int(ref["peak_contacts"]),
+                    "peak_constraints": int(ref["peak_constraints"]),
+                }
             if args.time_steps:
                 meta["timing"] = time_steps(env, init_states[0], args.time_steps, args.seed)
             (where / "meta.json").write_text(json.dumps(meta, indent=1))

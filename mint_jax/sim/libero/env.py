@@ -29,7 +29,8 @@ from mint_jax.sim.mjx_import import mjx, require_warp
 
 STALE_KEYS = ("ee_pos", "ee_mat", "j_pos", "j_ori", "mass", "q", "qd")
 # Warp preallocates contacts and constraint rows: libero_spatial task 0 peaks at 228 contacts and 693 rows (elliptic
-# cones) over its reference rollout in MuJoCo C; a world past these limits loses contacts (objects sink, drift)
+# cones) over its reference rollout in MuJoCo C; a world past these limits loses contacts (objects sink, drift), so
+# a bundle whose reference rollout peaked higher (meta.json "reference") gets twice its peaks
 CONTACTS_PER_ENV = 320
 CONSTRAINTS_PER_ENV = 1024
 
@@ -65,6 +66,9 @@ class LiberoEnv:
         self.goal0 = np.asarray(c["goal_ori"], np.float32)
         self.grip0 = np.asarray(task.meta["gripper"]["action_state"], np.float32)
         self.substeps = task.substeps
+        peaks = task.meta.get("reference", {})
+        self.contacts = max(CONTACTS_PER_ENV, 2 * int(peaks.get("peak_contacts", 0)))
+        self.constraints = max(CONSTRAINTS_PER_ENV, 2 * int(peaks.get("peak_constraints", 0)))
         self.osc, self.grip_params = task.osc, task.gripper
         first = c.get("first_step") or {"fresh": True}
         self.stale = None if first["fresh"] else {k: np.asarray(first[k], np.float32) for k in STALE_KEYS}
@@ -73,7 +77,7 @@ class LiberoEnv:
     def _reset1(self, init_state, num_envs: int) -> LiberoState:
         nq = self.model.nq
         # Warp's contact buffer is shared by all worlds (`naconmax`), its constraint rows are per world (`njmax`)
-        d = mjx.make_data(self.model, impl="warp", naconmax=CONTACTS_PER_ENV * num_envs, njmax=CONSTRAINTS_PER_ENV)
+        d = mjx.make_data(self.model, impl="warp", naconmax=self.contacts * num_envs, njmax=self.constraints)
         d = d.replace(time=init_state[0], qpos=init_state[1 : 1 + nq], qvel=init_state[1 + nq :])
         d = mjx.forward(self.mx, d)
         return LiberoState(d, jnp.asarray(self.goal0), jnp.asarray(self.grip0), jnp.zeros((), jnp.int32))
