@@ -81,10 +81,11 @@ SLOW = {
     "test_metaworld.py::test_an_episode_through_the_server": 60,
     "test_libero.py::test_the_client_sends_the_demos_intent_at_every_step": 74,  # the worker's run (above)
     # LIBERO in MJX against the reference (2-core EPYC beside two ablation studies, 2026-12-25): the bundle's export
-    # in .venv-libero (~40 s, the first test's setup) and 30 env steps of two Warp envs (~66 s with the compile)
+    # in .venv-libero (~70 s, the first test's setup) and 30 env steps of two Warp envs (~66 s with the compile)
     "test_libero_mjx.py::test_the_controller_commands_what_robosuite_commanded": 50,
     "test_libero_mjx.py::test_the_warp_env_follows_the_reference_step_for_step": 66,
     "test_libero_mjx.py::test_a_portable_bundle_has_the_same_physics_without_the_asset_paths": 10,
+    "test_libero_mjx.py::test_the_goal_check_agrees_with_the_benchmarks_own": 30,
     # Variants of a compile-bound check (one new program each); the first stays in the fast tier, these run in
     # test-all. CPU seconds in a `make test` beside other work (load 4-6), 2026-12-24:
     "test_mint4b.py::test_train_steps_reduce_loss": 104,  # its compile (test-all trains MINT-4B thrice more)

@@ -9,6 +9,7 @@ reference, the eef site within 1.1e-6 m, the fingers within 3e-8, the objects' c
 they drop onto the table in the first steps; 3.5e-5 once at rest).
 """
 
+import dataclasses
 import subprocess
 
 import jax
@@ -99,12 +100,12 @@ def test_controllers_the_backend_does_not_implement_are_refused(tmp_path):
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory) -> LiberoTask:
-    """libero_spatial task 0 exported by the reference in .venv-libero, with a reference rollout."""
+    """libero_spatial task 0 exported by the reference in .venv-libero, with a reference rollout and goal states."""
     python = libero_python()
     out = tmp_path_factory.mktemp("libero_mjx")
     r = subprocess.run(
-        [str(python), EXPORT, "--suite", "libero_spatial", "--tasks", "0", "--reference-steps", str(STEPS), "--out",
-         str(out)],
+        [str(python), EXPORT, "--suite", "libero_spatial", "--tasks", "0", "--reference-steps", str(STEPS),
+         "--goal-states", "--out", str(out)],
         capture_output=True, text=True, timeout=900, check=False,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
@@ -202,3 +203,20 @@ def test_a_portable_bundle_has_the_same_physics_without_the_asset_paths(bundle, 
     assert model_digest(moved.model) == model_digest(bundle.model) and moved.model.ntex < bundle.model.ntex
     np.testing.assert_array_equal(moved.init_states, bundle.init_states)
     np.testing.assert_array_equal(moved.reference()["ctrl"], bundle.reference()["ctrl"])
+
+
+def test_the_goal_check_agrees_with_the_benchmarks_own(bundle):
+    """The bowl on the plate (settled), 6 cm off its centre, held 10 cm above it (no contact), and the init state,
+    all four in one batch: our check says what LIBERO's `check_success` said of each (on: True, the rest False)."""
+    from mint_jax.sim.libero.env import LiberoEnv
+    from mint_jax.sim.libero.goals import GoalCheck
+
+    with np.load(bundle.dir / "goal_states.npz") as z:
+        states, verdicts, names = z["states"], z["success"], list(z["names"])
+    assert names == ["init", "on", "off_centre", "above"] and verdicts.tolist() == [False, True, False, False]
+    env = LiberoEnv(bundle)
+    s = jax.jit(env.reset)(states)
+    np.testing.assert_array_equal(np.asarray(jax.jit(GoalCheck(bundle))(s.data)), verdicts)
+    other = dataclasses.replace(bundle, meta={**bundle.meta, "goal": [["open", "wooden_cabinet_1_top_region"]]})
+    with pytest.raises(NotImplementedError, match="reference backend"):
+        GoalCheck(other)

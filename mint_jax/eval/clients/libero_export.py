@@ -20,7 +20,9 @@ writes DIR/task<k>/ with
   action sequence (the 10 no-op settling steps, then seeded smooth random actions): per env step qpos, qvel, the
   eef site's position and rotation, each object body's position, the gripper's action state and `check_success()`;
   per physics substep the ctrl robosuite commanded: what the backend's parity tests replay;
-- with `--time-steps N`, meta.json's "timing": N env steps of the reference without its cameras, on this core.
+- with `--time-steps N`, meta.json's "timing": N env steps of the reference without its cameras, on this core;
+- with `--goal-states`, `goal_states.npz`: states (the init state, the first `on` goal's object placed on, beside and
+  above its target) with the benchmark's own verdict on each, for the backend's goal check.
 
 stdout carries JSON lines ({"type": "task", ...} per task, then {"type": "done"}), everything else stderr.
 """
@@ -48,22 +50,13 @@ def _names(model, kind, ids) -> list[str]:
 
 def _object_entry(env, name: str, obj, fixture: bool) -> dict:
     m = env.sim.model._model
-    body = env.obj_body_id[name]
-    geoms = [g for g in range(m.ngeom) if _root_of(m, m.geom_bodyid[g]) == _root_of(m, body)]
     return {
-        "body": mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, body),
+        "body": mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, env.obj_body_id[name]),
         "fixture": fixture,
         "class": type(obj).__name__,
-        "contact_geoms": [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in geoms],
+        "contact_geoms": list(obj.contact_geoms),  # what robosuite's check_contact(obj, other) compares
         "joints": list(getattr(obj, "joints", []) or []),
     }
-
-
-def _root_of(m, body: int) -> int:
-    """The body's ancestor just below the world: an object's geoms are those of its whole subtree."""
-    while m.body_parentid[body] != 0:
-        body = m.body_parentid[body]
-    return body
 
 
 def task_meta(env, suite_name: str, task_id: int, task) -> dict:
@@ -217,6 +210,41 @@ def time_steps(env, init_state, steps: int, seed: int) -> dict:
     return {"steps": steps, "seconds": round(dt, 3), "env_steps_per_s": round(steps / dt, 2)}
 
 
+def goal_states(env, init_state, meta: dict) -> dict:
+    """States to judge the backend's goal check by, each with the benchmark's own verdict (`check_success` after a
+    forward at that state): the init state, and for the first `on` goal (A on B) A dropped onto B's centre and left
+    to settle (30 no-op steps), the same 6 cm off B's centre, and A held 10 cm above B's centre (just placed)."""
+    lc.start(env, init_state)
+    inner = env.env
+    sim = inner.sim
+    states, verdicts, names = [], [], []
+
+    def record(name):
+        sim.forward()
+        states.append(np.array(sim.get_state().flatten()))
+        verdicts.append(bool(inner._check_success()))
+        names.append(name)
+
+    record("init")
+    on = [g for g in meta["goal"] if g[0].lower() == "on" and g[2] in meta["objects"]]
+    if on:
+        a, b = on[0][1], on[0][2]
+        joint = meta["objects"][a]["joints"][0]
+        for name, dx, dz, settle in (("on", 0.0, 0.05, 30), ("off_centre", 0.06, 0.05, 30), ("above", 0.0, 0.10, 0)):
+            lc.start(env, init_state)
+            inner, sim = env.env, env.env.sim
+            target = np.array(sim.data.body_xpos[inner.obj_body_id[b]]) + np.array([dx, 0.0, dz])
+            qpos = np.array(sim.data.get_joint_qpos(joint))
+            qpos[:3] = target
+            sim.data.set_joint_qpos(joint, qpos)
+            sim.data.set_joint_qvel(joint, np.zeros(6))
+            sim.forward()
+            for _ in range(settle):
+                env.step(lc.NOOP)
+            record(name)
+    return {"states": np.asarray(states), "success": np.asarray(verdicts), "names": np.asarray(names)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--suite", required=True, choices=sorted(lc.MAX_STEPS))
@@ -225,6 +253,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reference-steps", type=int, default=0, help="also a reference rollout of this many steps")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--time-steps", type=int, default=0, help="also time this many env steps without cameras")
+    ap.add_argument("--goal-states", action="store_true", help="also states with the benchmark's goal verdicts")
     args = ap.parse_args(argv)
     try:
         suite = benchmark.get_benchmark_dict()[args.suite]()
@@ -251,6 +280,8 @@ def main(argv=None) -> int:
                     "peak_contacts": int(ref["peak_contacts"]),
                     "peak_constraints": int(ref["peak_constraints"]),
                 }
+            if args.goal_states:
+                np.savez(where / "goal_states.npz", **goal_states(env, init_states[0], meta))
             if args.time_steps:
                 meta["timing"] = time_steps(env, init_states[0], args.time_steps, args.seed)
             (where / "meta.json").write_text(json.dumps(meta, indent=1))
