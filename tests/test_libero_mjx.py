@@ -205,18 +205,40 @@ def test_a_portable_bundle_has_the_same_physics_without_the_asset_paths(bundle, 
     np.testing.assert_array_equal(moved.reference()["ctrl"], bundle.reference()["ctrl"])
 
 
-def test_the_goal_check_agrees_with_the_benchmarks_own(bundle):
-    """The bowl on the plate (settled), 6 cm off its centre, held 10 cm above it (no contact), and the init state,
-    all four in one batch: our check says what LIBERO's `check_success` said of each (on: True, the rest False)."""
+@pytest.fixture(scope="module")
+def object_bundle(tmp_path_factory) -> LiberoTask:
+    """libero_object task 0 (its goal: the alphabet soup in the basket's region), with goal states only."""
+    python = libero_python()
+    out = tmp_path_factory.mktemp("libero_mjx_object")
+    r = subprocess.run(
+        [str(python), EXPORT, "--suite", "libero_object", "--tasks", "0", "--goal-states", "--out", str(out)],
+        capture_output=True, text=True, timeout=900, check=False,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
+    return LiberoTask.load(out / "task0")
+
+
+@pytest.mark.parametrize(
+    "which, names, verdicts",
+    [
+        ("bundle", ["init", "on", "off_centre", "above"], [False, True, False, False]),
+        ("object_bundle", ["init", "in", "beside"], [False, True, False]),
+    ],
+)
+def test_the_goal_check_agrees_with_the_benchmarks_own(which, names, verdicts, request):
+    """libero_spatial 0 (On bowl plate): the bowl settled on the plate, 6 cm off its centre, held 10 cm above it (no
+    contact), the init state; libero_object 0 (In soup basket_region): the soup at the region's centre, 10 cm beside
+    it, the init state. Each batch in one call: our check says what LIBERO's `check_success` said of each."""
     from mint_jax.sim.libero.env import LiberoEnv
     from mint_jax.sim.libero.goals import GoalCheck
 
+    bundle = request.getfixturevalue(which)
     with np.load(bundle.dir / "goal_states.npz") as z:
-        states, verdicts, names = z["states"], z["success"], list(z["names"])
-    assert names == ["init", "on", "off_centre", "above"] and verdicts.tolist() == [False, True, False, False]
+        states, reference, found = z["states"], z["success"], list(z["names"])
+    assert found == names and reference.tolist() == verdicts
     env = LiberoEnv(bundle)
     s = jax.jit(env.reset)(states)
-    np.testing.assert_array_equal(np.asarray(jax.jit(GoalCheck(bundle))(s.data)), verdicts)
+    np.testing.assert_array_equal(np.asarray(jax.jit(GoalCheck(bundle))(s.data)), reference)
     other = dataclasses.replace(bundle, meta={**bundle.meta, "goal": [["open", "wooden_cabinet_1_top_region"]]})
     with pytest.raises(NotImplementedError, match="reference backend"):
         GoalCheck(other)

@@ -126,6 +126,16 @@ def task_meta(env, suite_name: str, task_id: int, task) -> dict:
         },
         "objects": objects,
         "fixtures": fixtures,
+        # the goal regions (LIBERO's site objects): the MuJoCo site of each, its box half-sizes, its class, its parent
+        "sites": {
+            n: {
+                "site": n,
+                "size": np.asarray(o.size, float).tolist(),
+                "class": type(o).__name__,
+                "parent": getattr(o, "parent_name", None),
+            }
+            for n, o in inner.object_sites_dict.items()
+        },  # fmt: skip
         "goal": [list(map(str, g)) for g in inner.parsed_problem["goal_state"]],
         "nq": int(m.nq),
         "nv": int(m.nv),
@@ -212,8 +222,9 @@ def time_steps(env, init_state, steps: int, seed: int) -> dict:
 
 def goal_states(env, init_state, meta: dict) -> dict:
     """States to judge the backend's goal check by, each with the benchmark's own verdict (`check_success` after a
-    forward at that state): the init state, and for the first `on` goal (A on B) A dropped onto B's centre and left
-    to settle (30 no-op steps), the same 6 cm off B's centre, and A held 10 cm above B's centre (just placed)."""
+    forward at that state): the init state; for the first `on` goal (A on B) A dropped onto B's centre and left to
+    settle (30 no-op steps), the same 6 cm off B's centre, and A held 10 cm above B's centre (just placed); for an `in`
+    goal of a region, A placed at the region's centre, and 10 cm beside it."""
     lc.start(env, init_state)
     inner = env.env
     sim = inner.sim
@@ -227,13 +238,24 @@ def goal_states(env, init_state, meta: dict) -> dict:
 
     record("init")
     on = [g for g in meta["goal"] if g[0].lower() == "on" and g[2] in meta["objects"]]
-    if on:
+    inside = [g for g in meta["goal"] if g[0].lower() == "in" and g[2] in meta.get("sites", {})]
+    cases = ()
+    if on:  # A on B
         a, b = on[0][1], on[0][2]
+        cases = (("on", 0.0, 0.05, 30), ("off_centre", 0.06, 0.05, 30), ("above", 0.0, 0.10, 0))
+    elif inside:  # A in a region: placed at its centre, and 10 cm beside it
+        a, b = inside[0][1], inside[0][2]
+        cases = (("in", 0.0, 0.0, 0), ("beside", 0.10, 0.0, 0))
+    if cases:
         joint = meta["objects"][a]["joints"][0]
-        for name, dx, dz, settle in (("on", 0.0, 0.05, 30), ("off_centre", 0.06, 0.05, 30), ("above", 0.0, 0.10, 0)):
+        for name, dx, dz, settle in cases:
             lc.start(env, init_state)
             inner, sim = env.env, env.env.sim
-            target = np.array(sim.data.body_xpos[inner.obj_body_id[b]]) + np.array([dx, 0.0, dz])
+            if b in meta["objects"]:
+                centre = np.array(sim.data.body_xpos[inner.obj_body_id[b]])
+            else:
+                centre = np.array(sim.data.get_site_xpos(b))
+            target = centre + np.array([dx, 0.0, dz])
             qpos = np.array(sim.data.get_joint_qpos(joint))
             qpos[:3] = target
             sim.data.set_joint_qpos(joint, qpos)

@@ -7,9 +7,11 @@ Written from LIBERO's own predicates (`envs/predicates/base_predicates.py`, `env
 base_object_states.py`) and robosuite's `check_contact`:
 
 - `(On A B)`, B an object: B.check_ontop(A) = B's body z <= A's body z, a contact between any of B's and A's
-  contact geoms (robosuite's list of contacts, margins included), and |A - B| in x, y < 0.03 m.
+  contact geoms (robosuite's list of contacts, margins included), and |A - B| in x, y < 0.03 m;
+- `(In A R)`, R a region (a site object): R.check_contact(A) is always True, R.check_contain(A) = A's body position
+  strictly inside R's box of half-sizes |R_mat @ size| around R's site, reaching 0.01 m further down.
 
-The other predicates LIBERO's suites use (`In` a region or container, `Open`, `Close`, `TurnOn`, `TurnOff`, and
+The other predicates LIBERO's suites use (`In` a container object, `Open`, `Close`, `TurnOn`, `TurnOff`, and
 `On` a region) are not implemented yet: such a task is refused by name, for the reference backend (`mint eval
 libero`). Contacts: Warp keeps every world's contacts in one buffer (`contact__geom`, `contact__worldid`, the first
 `nacon` valid), so the check runs on the batched data, not inside a vmap.
@@ -24,28 +26,40 @@ import numpy as np
 from mint_jax.sim.libero.task import LiberoTask
 
 ON_XY = 0.03  # LIBERO's check_ontop: the two bodies' x, y within this distance
+REGION_BELOW = 0.01  # a region's in_box reaches this far below its box
 
 
 class GoalCheck:
     def __init__(self, task: LiberoTask):
         self.task = task
         objects = {**task.meta.get("fixtures", {}), **task.meta["objects"]}
+        sites = task.meta.get("sites", {})
         goal = [[str(x) for x in g] for g in task.meta["goal"]]
         names: list[str] = []
-        self.preds = []
+        self.preds, regions = [], []
         for g in goal:
             kind = g[0].lower()
-            if kind != "on" or len(g) != 3 or any(x not in objects for x in g[1:]):
+            ok = len(g) == 3 and g[1] in objects
+            ok &= (kind == "on" and g[2] in objects) or (kind == "in" and g[2] in sites)
+            if not ok:
                 raise NotImplementedError(
                     f"task {task.name}: goal predicate {tuple(g)} is not implemented in the MJX backend (it checks "
-                    "(On OBJECT OBJECT) so far); evaluate this task with the reference backend (`mint eval libero`)"
+                    "(On OBJECT OBJECT) and (In OBJECT REGION) so far); evaluate this task with the reference backend "
+                    "(`mint eval libero`)"
                 )
-            for x in g[1:]:
-                if x not in names:
-                    names.append(x)
-            self.preds.append((kind, names.index(g[1]), names.index(g[2])))
+            if g[1] not in names:
+                names.append(g[1])
+            if kind == "on":
+                if g[2] not in names:
+                    names.append(g[2])
+                self.preds.append((kind, names.index(g[1]), names.index(g[2])))
+            else:
+                regions.append(g[2])
+                self.preds.append((kind, names.index(g[1]), len(regions) - 1))
         self.names = names
         m = task.model
+        self.sites = np.array([task.id("site", sites[r]["site"]) for r in regions], np.int32)
+        self.site_size = np.array([sites[r]["size"] for r in regions], np.float32).reshape(-1, 3)
         self.bodies = np.array([task.id("body", objects[n]["body"]) for n in names])
         owner = np.full(m.ngeom, len(names), np.int32)  # geoms of no goal object -> the sink index K
         for k, n in enumerate(names):
@@ -72,8 +86,15 @@ class GoalCheck:
         pos = data.xpos[:, self.bodies]  # (N, K, 3)
         touch = self.contacts(data, n)
         ok = jnp.ones((n,), bool)
-        for _, a, b in self.preds:  # (On A B): B.check_ontop(A)
-            on = (pos[:, b, 2] <= pos[:, a, 2]) & touch[:, b, a]
-            on &= jnp.linalg.norm(pos[:, b, :2] - pos[:, a, :2], axis=-1) < ON_XY
-            ok &= on
+        for kind, a, b in self.preds:
+            if kind == "on":  # (On A B): B.check_ontop(A)
+                on = (pos[:, b, 2] <= pos[:, a, 2]) & touch[:, b, a]
+                on &= jnp.linalg.norm(pos[:, b, :2] - pos[:, a, :2], axis=-1) < ON_XY
+                ok &= on
+            else:  # (In A REGION): the region's in_box(A's body position); a region's contact check is always True
+                centre = data.site_xpos[:, self.sites[b]]
+                mat = data.site_xmat[:, self.sites[b]].reshape(n, 3, 3)
+                half = jnp.abs(mat @ jnp.asarray(self.site_size[b]))
+                lo = (centre - half).at[:, 2].add(-REGION_BELOW)
+                ok &= jnp.all((pos[:, a] > lo) & (pos[:, a] < centre + half), axis=-1)
         return ok
