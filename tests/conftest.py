@@ -85,8 +85,10 @@ SLOW = {
     "test_libero_mjx.py::test_the_controller_commands_what_robosuite_commanded": 50,
     "test_libero_mjx.py::test_the_warp_env_follows_the_reference_step_for_step": 66,
     "test_libero_mjx.py::test_a_portable_bundle_has_the_same_physics_without_the_asset_paths": 10,
-    "test_libero_mjx.py::test_the_goal_check_agrees_with_the_benchmarks_own[bundle-names0-verdicts0]": 30,
-    "test_libero_mjx.py::test_the_goal_check_agrees_with_the_benchmarks_own[object_bundle-names1-verdicts1]": 60,
+    "test_libero_mjx.py::test_the_goal_check_agrees_with_the_benchmarks_own[libero_spatial-0-names0-verdicts0]": 30,
+    "test_libero_mjx.py::test_the_goal_check_agrees_with_the_benchmarks_own[libero_object-0-names1-verdicts1]": 60,
+    "test_libero_mjx.py::test_the_goal_check_agrees_with_the_benchmarks_own[libero_goal-0-names2-verdicts2]": 60,
+    "test_libero_mjx.py::test_the_goal_check_agrees_with_the_benchmarks_own[libero_goal-7-names3-verdicts3]": 60,
     # Variants of a compile-bound check (one new program each); the first stays in the fast tier, these run in
     # test-all. CPU seconds in a `make test` beside other work (load 4-6), 2026-12-24:
     "test_mint4b.py::test_train_steps_reduce_loss": 104,  # its compile (test-all trains MINT-4B thrice more)

@@ -206,33 +206,42 @@ def test_a_portable_bundle_has_the_same_physics_without_the_asset_paths(bundle, 
 
 
 @pytest.fixture(scope="module")
-def object_bundle(tmp_path_factory) -> LiberoTask:
-    """libero_object task 0 (its goal: the alphabet soup in the basket's region), with goal states only."""
-    python = libero_python()
-    out = tmp_path_factory.mktemp("libero_mjx_object")
-    r = subprocess.run(
-        [str(python), EXPORT, "--suite", "libero_object", "--tasks", "0", "--goal-states", "--out", str(out)],
-        capture_output=True, text=True, timeout=900, check=False,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
-    return LiberoTask.load(out / "task0")
+def goal_bundles(tmp_path_factory) -> dict:
+    """(suite, task) -> its bundle with goal states only, exported on first use."""
+    python, out, made = libero_python(), tmp_path_factory.mktemp("libero_goals"), {}
+
+    def get(suite: str, task: int) -> LiberoTask:
+        if (suite, task) not in made:
+            where = out / suite
+            r = subprocess.run(
+                [str(python), EXPORT, "--suite", suite, "--tasks", str(task), "--goal-states", "--out", str(where)],
+                capture_output=True, text=True, timeout=900, check=False,
+            )  # fmt: skip
+            assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
+            made[suite, task] = LiberoTask.load(where / f"task{task}")
+        return made[suite, task]
+
+    return get
 
 
 @pytest.mark.parametrize(
-    "which, names, verdicts",
+    "suite, task, names, verdicts",
     [
-        ("bundle", ["init", "on", "off_centre", "above"], [False, True, False, False]),
-        ("object_bundle", ["init", "in", "beside"], [False, True, False]),
+        ("libero_spatial", 0, ["init", "on", "off_centre", "above"], [False, True, False, False]),
+        ("libero_object", 0, ["init", "in", "beside"], [False, True, False]),
+        ("libero_goal", 0, ["init", "open_holds", "open_fails"], [False, True, False]),
+        ("libero_goal", 7, ["init", "turnon_holds", "turnon_fails"], [False, True, False]),
     ],
 )
-def test_the_goal_check_agrees_with_the_benchmarks_own(which, names, verdicts, request):
+def test_the_goal_check_agrees_with_the_benchmarks_own(suite, task, names, verdicts, bundle, goal_bundles):
     """libero_spatial 0 (On bowl plate): the bowl settled on the plate, 6 cm off its centre, held 10 cm above it (no
     contact), the init state; libero_object 0 (In soup basket_region): the soup at the region's centre, 10 cm beside
-    it, the init state. Each batch in one call: our check says what LIBERO's `check_success` said of each."""
+    it; libero_goal 0 (Open the middle drawer) and 7 (TurnOn the stove): the joint inside and just outside where
+    LIBERO's test holds. Each batch in one call: our check says what LIBERO's `check_success` said of each."""
     from mint_jax.sim.libero.env import LiberoEnv
     from mint_jax.sim.libero.goals import GoalCheck
 
-    bundle = request.getfixturevalue(which)
+    bundle = bundle if (suite, task) == ("libero_spatial", 0) else goal_bundles(suite, task)
     with np.load(bundle.dir / "goal_states.npz") as z:
         states, reference, found = z["states"], z["success"], list(z["names"])
     assert found == names and reference.tolist() == verdicts

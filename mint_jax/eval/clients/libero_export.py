@@ -59,6 +59,60 @@ def _object_entry(env, name: str, obj, fixture: bool) -> dict:
     }
 
 
+ARTICULATION = {"open": "is_open", "close": "is_close", "turnon": "turn_on", "turnoff": "turn_off"}
+
+
+def _true_intervals(fn, lo: float, hi: float, n: int = 20001) -> list[list[float]]:
+    """Where `fn(q)` (a LIBERO object's is_open / is_close / turn_on / turn_off of one joint position) is True on
+    [lo, hi], as intervals whose ends are refined by bisection to 1e-9 (the functions are thresholds); an end at lo
+    or hi is None (the test holds beyond it)."""
+    q = np.linspace(lo, hi, n)
+    v = np.array([bool(fn(float(x))) for x in q])
+
+    def edge(a, b):  # fn(a) != fn(b): the switch point between them
+        fa = bool(fn(a))
+        for _ in range(40):
+            mid = (a + b) / 2
+            a, b = (mid, b) if bool(fn(mid)) == fa else (a, mid)
+        return (a + b) / 2
+
+    out, start, open_start = [], None, bool(v[0])
+    for i in range(1, n):
+        if v[i] and not v[i - 1]:
+            start, open_start = edge(q[i - 1], q[i]), False
+        elif v[i - 1] and not v[i]:
+            out.append([None if open_start else start, edge(q[i - 1], q[i])])
+            open_start = False
+    if v[-1]:
+        out.append([None if open_start else start, None])
+    return out
+
+
+def _articulation(inner, name: str, kind: str) -> dict:
+    """The joints an Open / Close / TurnOn / TurnOff goal on `name` reads and where its test holds per joint (LIBERO:
+    open and turn-on hold when any joint's does, close and turn-off when all joints' do)."""
+    m = inner.sim.model._model
+    if name in inner.object_sites_dict:  # a site object: its own joints, its parent's functions
+        joints, owner = (
+            inner.object_sites_dict[name].joints,
+            inner.get_object(inner.object_sites_dict[name].parent_name),
+        )
+    else:
+        owner = inner.get_object(name)
+        joints = owner.joints
+    fn = getattr(owner, ARTICULATION[kind])
+    out = {"joints": list(joints), "qpos_adr": [], "true": []}
+    for j in joints:
+        jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+        lo, hi = (float(x) for x in m.jnt_range[jid])
+        if not m.jnt_limited[jid] or hi <= lo:
+            lo, hi = -2 * np.pi, 2 * np.pi
+        pad = 0.5 * (hi - lo)
+        out["qpos_adr"].append(int(m.jnt_qposadr[jid]))
+        out["true"].append(_true_intervals(fn, lo - pad, hi + pad))
+    return out
+
+
 def task_meta(env, suite_name: str, task_id: int, task) -> dict:
     inner = env.env
     robot = inner.robots[0]
@@ -137,6 +191,13 @@ def task_meta(env, suite_name: str, task_id: int, task) -> dict:
             for n, o in inner.object_sites_dict.items()
         },  # fmt: skip
         "goal": [list(map(str, g)) for g in inner.parsed_problem["goal_state"]],
+        # per articulation goal (open / close / turnon / turnoff of an object or region): its joints and where the
+        # benchmark's test holds ("true" intervals of each joint's position, sampled from LIBERO's own functions)
+        "articulation": {
+            f"{g[0].lower()} {g[1]}": _articulation(inner, str(g[1]), str(g[0]).lower())
+            for g in inner.parsed_problem["goal_state"]
+            if str(g[0]).lower() in ARTICULATION
+        },
         "nq": int(m.nq),
         "nv": int(m.nv),
         "nu": int(m.nu),
@@ -224,7 +285,8 @@ def goal_states(env, init_state, meta: dict) -> dict:
     """States to judge the backend's goal check by, each with the benchmark's own verdict (`check_success` after a
     forward at that state): the init state; for the first `on` goal (A on B) A dropped onto B's centre and left to
     settle (30 no-op steps), the same 6 cm off B's centre, and A held 10 cm above B's centre (just placed); for an `in`
-    goal of a region, A placed at the region's centre, and 10 cm beside it."""
+    goal of a region, A placed at the region's centre, and 10 cm beside it; for the first articulation goal, its
+    joints set inside and just outside the interval where the benchmark's test holds."""
     lc.start(env, init_state)
     inner = env.env
     sim = inner.sim
@@ -246,6 +308,23 @@ def goal_states(env, init_state, meta: dict) -> dict:
     elif inside:  # A in a region: placed at its centre, and 10 cm beside it
         a, b = inside[0][1], inside[0][2]
         cases = (("in", 0.0, 0.0, 0), ("beside", 0.10, 0.0, 0))
+    for key, art in meta.get("articulation", {}).items():  # the first joint inside / outside its true intervals
+        kind = key.split(" ")[0]
+        t = art["true"][0]
+        if not t:
+            break
+        a0, b0 = t[0]
+        inside_q = (a0 + b0) / 2 if a0 is not None and b0 is not None else (b0 - 0.05 if a0 is None else a0 + 0.05)
+        outside_q = a0 - 0.05 if a0 is not None else b0 + 0.05
+        for name, q in ((f"{kind}_holds", inside_q), (f"{kind}_fails", outside_q)):
+            if q is None:
+                continue
+            lc.start(env, init_state)
+            inner, sim = env.env, env.env.sim
+            for adr in art["qpos_adr"]:
+                sim.data.qpos[adr] = q
+            record(name)
+        break
     if cases:
         joint = meta["objects"][a]["joints"][0]
         for name, dx, dz, settle in cases:
