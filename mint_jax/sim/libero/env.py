@@ -12,8 +12,10 @@ its success check see them. robosuite's first env step after `set_init_state` ac
 arm from the reset (the bundle's `first_step`): so does this one.
 
 MJX-JAX cannot collide LIBERO's meshes with cylinders ("(CYLINDER, MESH) collisions not implemented"), so this is
-Warp only (`warp-lang`, the `warp` extra); Warp runs on the CPU too, slowly (one env, ~0.15 s per physics step on
-a 2-core EPYC, 2026-12-25).
+Warp only (`warp-lang`, the `warp` extra); Warp runs on the CPU too, slowly: 0.7 env steps/s at 1 env, 3.2 at 4
+on a 2-core EPYC beside other work (2026-12-25, `benchmarks/libero_mjx.py`; the reference: 34-51 per core without
+cameras). The goal check is `goals.py` (on the batched data: Warp's contacts are shared by the worlds); cameras and the
+policy in the loop are not here yet.
 """
 
 from __future__ import annotations
