@@ -13,9 +13,9 @@ arm from the reset (the bundle's `first_step`): so does this one.
 
 MJX-JAX cannot collide LIBERO's meshes with cylinders ("(CYLINDER, MESH) collisions not implemented"), so this is
 Warp only (`warp-lang`, the `warp` extra); Warp runs on the CPU too, slowly: 0.7 env steps/s at 1 env, 3.2 at 4
-on a 2-core EPYC beside other work (2026-12-25, `benchmarks/libero_mjx.py`; the reference: 34-51 per core without
-cameras). The goal check is `goals.py` (on the batched data: Warp's contacts are shared by the worlds); cameras and the
-policy in the loop are not here yet.
+on a 2-core AMD EPYC (Zen 5) beside other work (2026-12-25, `benchmarks/libero_mjx.py`; the reference: 34-51 per
+core without cameras). The goal check is `goals.py` (on the batched data: Warp's contacts are shared by the
+worlds); cameras and the policy in the loop are not here yet.
 """
 
 from __future__ import annotations
@@ -110,20 +110,22 @@ class LiberoEnv:
         return {k: jnp.where(stale, self.stale[k], v) if k in self.stale else v for k, v in arm.items()}
 
     def _step1(self, s: LiberoState, action) -> LiberoState:
-        d = mjx.forward(self.mx, s.data)
         first = s.steps == 0
-        arm = self._view(d, first)
-        goal_pos, goal_mat = osc.new_goal(action[:6], arm["ee_pos"], arm["ee_mat"], s.goal_mat, self.osc)
 
         def substep(carry, i):
-            d, grip = carry
+            d, grip, goal_pos, goal_mat = carry
             d = mjx.forward(self.mx, d)
-            tau = osc.torques(goal_pos, goal_mat, **self._view(d, first & (i == 0)), p=self.osc)
+            arm = self._view(d, first & (i == 0))
+            # the policy action sets the goal on the first substep, from that substep's own view
+            new_pos, new_mat = osc.new_goal(action[:6], arm["ee_pos"], arm["ee_mat"], goal_mat, self.osc)
+            goal_pos, goal_mat = jnp.where(i == 0, new_pos, goal_pos), jnp.where(i == 0, new_mat, goal_mat)
+            tau = osc.torques(goal_pos, goal_mat, **arm, p=self.osc)
             grip, gctrl = osc.gripper_step(grip, action[6], self.grip_params)
             ctrl = d.ctrl.at[self.arm_act].set(tau.astype(d.ctrl.dtype)).at[self.grip_act].set(gctrl)
-            return (mjx.step(self.mx, d.replace(ctrl=ctrl)), grip), None
+            return (mjx.step(self.mx, d.replace(ctrl=ctrl)), grip, goal_pos, goal_mat), None
 
-        (d, grip), _ = jax.lax.scan(substep, (d, s.grip), jnp.arange(self.substeps))
+        carry = (s.data, s.grip, jnp.zeros(3, s.goal_mat.dtype), s.goal_mat)
+        (d, grip, _, goal_mat), _ = jax.lax.scan(substep, carry, jnp.arange(self.substeps))
         # no forward after the last physics step: its position-dependent fields (site and body poses, contacts) stay
         # those of the state before it, as robosuite's observations and LIBERO's success check read them
         return LiberoState(d, goal_mat, grip, s.steps + 1)
