@@ -106,6 +106,11 @@ def resolve_params(params: dict | None = None, dummy: bool = False) -> dict:
     return p
 
 
+def demos_inputs(tasks, p: dict, seed: int, physics) -> dict:
+    """What the demonstrations stage is made from (its record's inputs)."""
+    return {"tasks": list(tasks), **{k: p[k] for k in ("episodes", "demo_noise")}, "seed": seed, "physics": physics}
+
+
 def configs(out, p: dict, *, dummy: bool, seed: int, tokenizer_set=(), policy_set=()):
     """The tokenizer's and the first policy's configs of a run in folder `out` (`p`: `resolve_params`)."""
     from mint_jax.configs.policy import get_preset as policy_preset
@@ -137,13 +142,8 @@ def made_alike(src, out, *, tasks=None, params=None, dummy=False, seed=0, tokeni
         return False
     p = resolve_params(params, dummy)
     tcfg, pcfg = configs(out, p, dummy=dummy, seed=seed, tokenizer_set=tokenizer_set, policy_set=policy_set)
-    d = recs["demos"]["inputs"]
-    same_demos = (d.get("tasks"), d.get("episodes"), d.get("demo_noise"), d.get("seed")) == (
-        list(tasks or sim_tasks.DEFAULT_SUITE),
-        p["episodes"],
-        p["demo_noise"],
-        seed,
-    )
+    want = demos_inputs(tasks or sim_tasks.DEFAULT_SUITE, p, seed, physics=None)
+    same_demos = all(recs["demos"]["inputs"].get(k) == v for k, v in want.items() if k != "physics")
     return (
         same_demos
         and recs["tokenizer"]["inputs"].get("config") == st.portable(tcfg.to_dict(), out)
@@ -315,8 +315,7 @@ def run(
         return lambda: all(f.exists() for f in files)
 
     plan = [
-        ("demos", lambda: {"tasks": list(task_names), **{k: p[k] for k in ("episodes", "demo_noise")}, "seed": seed,
-                           "physics": physics},
+        ("demos", lambda: demos_inputs(task_names, p, seed, physics),
          demos, False, present(dirs["demos"] / "1.0.0" / "expert_stats.json")),
         ("tokenizer", lambda: {"config": tcfg.to_dict(), **ids(*upstream["tokenizer"])},
          trainer("tokenizer", lambda: tcfg, dirs["tokenizer"]), True,
